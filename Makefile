@@ -14,6 +14,10 @@ APT_PACKAGES += g++ cmake pkg-config libzmq3-dev cppzmq-dev libprotobuf-dev prot
   nlohmann-json3-dev libgtest-dev clang-format
 # the flight software (fsw/): PowerPC cross-compiler, qemu-user (qemu-ppc), file
 APT_PACKAGES += gcc gcc-powerpc-linux-gnu qemu-user file
+# the ground system (ground/): Java 17 and Maven for Yamcs; gdb-multiarch for the emulated FSW
+APT_PACKAGES += openjdk-17-jre-headless maven gdb-multiarch
+# browser tests: Debian's Chromium, driven by Playwright (the machine's Node.js/npm build the viz page)
+APT_PACKAGES += chromium
 CPP_BUILD := build/cpp
 CPP_SOURCES = $(shell find cpp -name '*.hpp' -o -name '*.cpp')
 
@@ -80,6 +84,7 @@ demo: setup
 
 
 bench: setup cpp fsw
+	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) bench/null_nodes.py --record docs/benchmarks.md
 	$(PY) bench/basilisk_node.py --record docs/benchmarks.md
 	$(PY) bench/fsw_sbc.py --record docs/benchmarks.md
