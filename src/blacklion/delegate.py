@@ -339,7 +339,9 @@ class Delegate:
         while time.monotonic() < deadline:
             self._pub.send_multipart(self.core.hello(attempt))
             attempt += 1
-            until = time.monotonic() + PROBE_INTERVAL_S
+            # back off (20, 40, 80 ... 320 ms): hundreds of nodes probing at once must not
+            # flood the broker they are waiting for
+            until = time.monotonic() + PROBE_INTERVAL_S * (1 << min(attempt - 1, 4))
             while (left := until - time.monotonic()) > 0:
                 events = dict(poller.poll(int(left * 1000) + 1))
                 if self._dealer in events:  # only a heartbeat or an Error can come now

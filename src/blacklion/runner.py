@@ -26,6 +26,8 @@ from blacklion.protocol import controller as cc
 from blacklion.scenario import NodeSpec, Scenario
 
 _children: list[subprocess.Popen] = []
+LAUNCH_FIRST = 32  # nodes started before the controller loop; the rest from inside it
+LAUNCH_BUDGET_S = 0.08  # per controller poll (about every 100 ms) while nodes are queued
 
 
 def _kill_all() -> None:
@@ -328,6 +330,21 @@ def run(
         _children.append(p)
         return p
 
+    pending: list[NodeSpec] = []
+
+    def launch_pending(at_least: int = 0, budget_s: float = LAUNCH_BUDGET_S) -> None:
+        """Start queued nodes: ``at_least`` of them, then more while within ``budget_s``.
+        A big scenario is launched from inside the controller loop, so the first nodes get
+        their Welcome while the last ones are still starting (each waits only its connect
+        timeout for it)."""
+        t0 = time.monotonic()
+        started = 0
+        while pending and (started < at_least or time.monotonic() - t0 < budget_s):
+            spec = pending.pop(0)
+            procs[spec.name] = launch(spec)
+            started += 1
+        write_pids()
+
     try:
         if not curve and c.transport == "tcp" and not _loopback(c.host):
             if not c.allow_insecure:
@@ -359,8 +376,8 @@ def run(
                         )
                     )
                     continue
-                procs[spec.name] = launch(spec)
-            write_pids()
+                pending.append(spec)
+            launch_pending(LAUNCH_FIRST)
 
         def watch(now):
             for name, p in list(procs.items()):
@@ -385,6 +402,8 @@ def run(
         live.write(None)
 
         def on_poll(now):
+            if pending:
+                launch_pending()
             watch(now)
             live.maybe_write(ctl.core, now)
 

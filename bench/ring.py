@@ -1,0 +1,215 @@
+"""Black Lion beside HELICS 3.6 and mosaik 3, and beside ZeroMQ's floor (issue 9).
+
+    python bench/ring.py [--steps 1000] [--sizes 1,4,16,64] [--scale 1,16,64,128,256]
+                         [--only ring,fan,scale] [--record docs/benchmarks.md]
+
+All in one run on one machine, so the ratios compare like with like:
+
+- the floor: raw ZeroMQ REQ/REP round trip (64 bytes, echo in a child process), tcp and ipc;
+- ring: N nodes, each publishing one 64-byte value per step to its neighbour, lock-stepped:
+  Black Lion (null nodes, tcp and ipc), HELICS (zmq and ipc cores; Python federates in
+  spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
+  connections); the same number of steps for every framework at one N;
+- fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
+- scale: Black Lion null-node rings up to 256 nodes, cost per tick per node.
+
+µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
+HELICS = the slowest federate, entering executing mode to its last grant; mosaik =
+``world.run``. Process start-up and set-up are excluded everywhere. Prints pass/miss against
+the targets of issue 9; HELICS's tcp core is left out (it crashed on this machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import resource
+import statistics
+import time
+
+import zmq
+from _common import emit, run_nodes
+from _peers import helics_us_per_step, mosaik_us_per_step
+from null_nodes import raw_round_trip_us
+
+PAYLOAD = 64
+
+
+def ring(n: int) -> list[tuple[int, int]]:
+    return [(i, (i + 1) % n) for i in range(n)]
+
+
+def fan_out(n: int) -> list[tuple[int, int]]:
+    return [(0, i) for i in range(1, n)]
+
+
+def fan_in(n: int) -> list[tuple[int, int]]:
+    return [(i, 0) for i in range(1, n)]
+
+
+def blacklion_us_per_step(n: int, edges, transport: str, steps: int) -> float:
+    subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
+    nodes = [
+        {
+            "name": f"n{i}",
+            "type": "null",
+            "config": {"payload_bytes": PAYLOAD, "subscribe": subs[i]},
+        }
+        for i in range(n)
+    ]
+    summary = run_nodes(f"bench{n}", nodes, steps, transport)
+    return summary["tick_wall_s"] / steps * 1e6
+
+
+FRAMEWORKS = {
+    "Black Lion tcp": lambda n, e, s: blacklion_us_per_step(n, e, "tcp", s),
+    "Black Lion ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s),
+    "HELICS zmq": lambda n, e, s: helics_us_per_step(n, e, "zmq", s),
+    "HELICS ipc": lambda n, e, s: helics_us_per_step(n, e, "ipc", s),
+    "mosaik": lambda n, e, s: mosaik_us_per_step(n, e, s),
+}
+
+
+def steps_for(n: int, steps: int) -> int:
+    return steps if n <= 16 else max(100, steps // 5)
+
+
+def raise_fd_limit() -> int:
+    """256 nodes need about 4 descriptors each at the controller: lift the soft limit."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    want = hard if hard != resource.RLIM_INFINITY else 65536
+    if soft < want:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (want, hard))
+    return resource.getrlimit(resource.RLIMIT_NOFILE)[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--sizes", default="1,4,16,64")
+    ap.add_argument("--fan", type=int, default=64, help="nodes in the fan-out/fan-in runs")
+    ap.add_argument("--scale", default="1,16,64,128,256")
+    ap.add_argument("--scale-steps", type=int, default=200)
+    ap.add_argument("--frameworks", default=",".join(FRAMEWORKS))
+    ap.add_argument("--only", default="ring,fan,scale")
+    ap.add_argument("--record", help="append the tables to this markdown file")
+    a = ap.parse_args()
+    parts = a.only.split(",")
+    fws = [f for f in a.frameworks.split(",") if f]
+    fd_limit = raise_fd_limit()
+    load0 = os.getloadavg()[0]
+    t_start = time.time()
+    raw = {t: statistics.median(raw_round_trip_us(t) for _ in range(3)) for t in ("tcp", "ipc")}
+
+    lines = [
+        f"Black Lion beside HELICS and mosaik — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
+        f"{platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"libzmq {zmq.zmq_version()}; `python bench/ring.py "
+        f"--steps {a.steps}`",
+        "",
+        f"Floor, raw ZeroMQ REQ/REP round trip (64 bytes, 5000 round trips, median of 3): "
+        f"tcp {raw['tcp']:.1f} µs, ipc {raw['ipc']:.1f} µs.",
+    ]
+    ring_us: dict[tuple[str, int], float] = {}
+    if "ring" in parts:
+        sizes = [int(x) for x in a.sizes.split(",")]
+        for n in sizes:
+            for fw in fws:
+                ring_us[fw, n] = FRAMEWORKS[fw](n, ring(n), steps_for(n, a.steps))
+                print(f"ring N={n} {fw}: {ring_us[fw, n]:.1f} µs/step", flush=True)
+        lines += [
+            "",
+            "Ring, one 64-byte value per node per step to its neighbour, µs/step "
+            "(× = Black Lion ipc's step time over the other's: < 1 means Black Lion is faster)",
+            "",
+            "| N | steps | " + " | ".join(fws) + " | BL ipc × HELICS ipc | BL ipc × HELICS zmq"
+            " | BL ipc × mosaik |",
+            "|---:|---:|" + "---:|" * (len(fws) + 3),
+        ]
+        for n in sizes:
+            cells = [f"{ring_us[fw, n]:.0f}" for fw in fws]
+            bl = ring_us.get(("Black Lion ipc", n))
+
+            def ratio(other, n=n, bl=bl):
+                o = ring_us.get((other, n))
+                return f"{bl / o:.2f}" if bl and o else "—"
+
+            lines.append(
+                f"| {n} | {steps_for(n, a.steps)} | "
+                + " | ".join(cells)
+                + f" | {ratio('HELICS ipc')} | {ratio('HELICS zmq')} | {ratio('mosaik')} |"
+            )
+    if "fan" in parts:
+        n = a.fan
+        steps = steps_for(n, a.steps)
+        fan: dict[tuple[str, str], float] = {}
+        shapes = {f"fan-out 1→{n - 1}": fan_out(n), f"fan-in {n - 1}→1": fan_in(n)}
+        for shape, edges in shapes.items():
+            for fw in fws:
+                fan[fw, shape] = FRAMEWORKS[fw](n, edges, steps)
+                print(f"{shape} {fw}: {fan[fw, shape]:.1f} µs/step", flush=True)
+        lines += [
+            "",
+            f"Fan-out / fan-in, {n} nodes, {steps} steps, µs/step",
+            "",
+            "| shape | " + " | ".join(fws) + " |",
+            "|---|" + "---:|" * len(fws),
+        ]
+        for shape in shapes:
+            lines.append(f"| {shape} | " + " | ".join(f"{fan[fw, shape]:.0f}" for fw in fws) + " |")
+    if "scale" in parts:
+        scale = [int(x) for x in a.scale.split(",")]
+        rows = []
+        for n in scale:
+            for t in ("ipc", "tcp"):
+                us = blacklion_us_per_step(n, ring(n), t, a.scale_steps)
+                rows.append((n, t, us))
+                print(f"scale N={n} {t}: {us:.1f} µs/tick", flush=True)
+        lines += [
+            "",
+            f"Scale, Black Lion null-node ring, {a.scale_steps} ticks (every run completed; "
+            f"open-file limit {fd_limit})",
+            "",
+            "| N | transport | µs/tick | µs per tick per node |",
+            "|---:|---|---:|---:|",
+        ]
+        for n, t, us in rows:
+            lines.append(f"| {n} | {t} | {us:.0f} | {us / n:.0f} |")
+    lines += [
+        "",
+        f"Machine load: load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
+        f"end ({time.time() - t_start:.0f} s); the machine is shared with other work "
+        "(builds and test suites), so absolute numbers drift; compare ratios within this run.",
+    ]
+    verdicts = []
+    if ("Black Lion ipc", 4) in ring_us:
+        for t in ("ipc", "tcp"):
+            bl = ring_us.get((f"Black Lion {t}", 4))
+            hi, hz = ring_us.get(("HELICS ipc", 4)), ring_us.get(("HELICS zmq", 4))
+            if bl and hi:
+                verdicts.append(
+                    f"- target ring N=4 ({t}) ≤ HELICS ipc: {bl:.0f} vs {hi:.0f} µs = "
+                    f"{bl / hi:.2f}× — {'pass' if bl <= hi else 'MISS'}"
+                )
+            if bl and hz:
+                verdicts.append(
+                    f"- target ring N=4 ({t}) ≤ ⅓ HELICS zmq: {bl:.0f} vs {hz / 3:.0f} µs = "
+                    f"{bl / hz:.2f}× HELICS zmq — {'pass' if bl <= hz / 3 else 'MISS'}"
+                )
+    for t in ("tcp", "ipc"):
+        bl = ring_us.get((f"Black Lion {t}", 1))
+        if bl:
+            verdicts.append(
+                f"- target N=1 ({t}) ≤ 1.5× raw REQ/REP: {bl:.0f} vs {raw[t]:.0f} µs = "
+                f"{bl / raw[t]:.2f}× — {'pass' if bl <= 1.5 * raw[t] else 'MISS'}"
+            )
+    if verdicts:
+        lines += [""] + verdicts
+    emit(lines, a.record)
+
+
+if __name__ == "__main__":
+    main()
