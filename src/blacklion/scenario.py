@@ -92,6 +92,7 @@ class Scenario:
     controller: ControllerSpec = dataclasses.field(default_factory=ControllerSpec)
     record_names: list[str] = dataclasses.field(default_factory=list)
     security: SecuritySpec = dataclasses.field(default_factory=SecuritySpec)
+    report: dict | None = None  # [report]: write the run's report at the end (blacklion.report)
     source: str = "<scenario>"
     base_dir: Path = dataclasses.field(default_factory=Path.cwd)
 
@@ -343,6 +344,13 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
     else:
         top.used.add("recording")
 
+    report = None
+    if "report" in data:
+        from blacklion.report.config import validate as validate_report
+
+        report = validate_report(top.get("report", dict), source, "report")
+    top.used.add("report")
+
     raw_nodes = top.get("nodes", list, required=True)
     top.done()
     if not raw_nodes:
@@ -454,6 +462,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         controller=ctl,
         record_names=record_names,
         security=sec,
+        report=report,
         source=source,
         base_dir=base_dir or Path.cwd(),
     )
