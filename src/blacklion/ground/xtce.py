@@ -1,0 +1,356 @@
+"""The XTCE mission database, generated from the flight software's datasheet.
+
+``python -m blacklion.ground.xtce [OUT]`` (default ``ground/mdb/blacklion.xml``; ``make mdb``)
+writes one XTCE 1.2 SpaceSystem ``BlackLion`` describing every telecommand and telemetry packet
+of ``fsw/datasheet.toml``, so the ground (Yamcs, or the headless station through
+space-packet-parser and ``blacklion.ground.mdb``) and the flight software share one source of
+truth. The file is generated, never committed, never edited.
+
+Layout (the names both backends see):
+
+- Telemetry: abstract ``CCSDSPacket`` (primary header: ``VERSION``, ``TYPE``, ``SEC_HDR_FLG``,
+  ``PKT_APID``, ``SEQ_FLGS``, ``SRC_SEQ_CTR``, ``PKT_LEN`` — space-packet-parser's names) ->
+  abstract ``CFSTelemetryPacket`` (restricted to TYPE = 0 and SEC_HDR_FLG = 1; the cFS time
+  secondary header ``TM_SECONDS``, ``TM_SUBSECONDS``) -> one concrete container per packet
+  (``ADCS_HK``), restricted to its APID. A parser picks the packet by APID.
+- Telemetry parameter names: ``<PACKET>_<field>``; an array field of count n becomes n scalar
+  parameters ``<PACKET>_<field>_<i>`` (neither tool decodes XTCE arrays the same way). The
+  procedure API's name (``ADCS_HK.att_lock``, ``ADCS_HK.sigma_est[0]``) is each parameter's
+  alias in the ``blacklion`` alias namespace; ``parameter_name``/``api_name`` convert.
+- Enumerated fields (``enum = ...`` in the datasheet) are EnumeratedParameterTypes: their
+  engineering value is the label (``"MONITOR"``), their raw value the number.
+- Telecommands: abstract MetaCommand ``CFS_COMMAND`` whose container is the primary header
+  (version 0, type 1, secondary header 1, ``ccsds_apid``, sequence flags 3, sequence count and
+  length 0 — filled by the link: Yamcs's cFS post-processor, or ``blacklion.ground.mdb``) and
+  the cFS command secondary header (``function_code``, ``checksum`` 0 — filled by the link). Each
+  command extends it, assigning ``ccsds_apid`` and ``function_code``, and adds its arguments
+  with their valid ranges (the type's range) or enumerations.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from blacklion.fsw import datasheet as dsm
+
+NS = "http://www.omg.org/spec/XTCE/20180204"
+ALIAS_NS = "blacklion"
+SPACE_SYSTEM = "BlackLion"
+ROOT_CONTAINER = "CCSDSPacket"
+TM_CONTAINER = "CFSTelemetryPacket"
+TC_BASE = "CFS_COMMAND"
+DEFAULT_OUT = Path(__file__).resolve().parents[3] / "ground" / "mdb" / "blacklion.xml"
+BANNER = "generated from fsw/datasheet.toml by blacklion.ground.xtce — do not edit"
+
+#: (name, bits, value or None for the argument of that name) of the telecommand primary header
+TC_PRIMARY = [
+    ("ccsds_version", 3, 0),
+    ("ccsds_type", 1, 1),
+    ("ccsds_sec_hdr_flag", 1, 1),
+    ("ccsds_apid", 11, None),
+    ("ccsds_seq_flags", 2, 3),
+    ("ccsds_seq_count", 14, 0),
+    ("ccsds_length", 16, 0),
+]
+#: telemetry primary header parameters (space-packet-parser's names) and their bits
+TM_PRIMARY = [
+    ("VERSION", 3),
+    ("TYPE", 1),
+    ("SEC_HDR_FLG", 1),
+    ("PKT_APID", 11),
+    ("SEQ_FLGS", 2),
+    ("SRC_SEQ_CTR", 14),
+    ("PKT_LEN", 16),
+]
+TM_SECONDARY_PREFIX = "TM_"  # TM_SECONDS, TM_SUBSECONDS
+
+_INT_RANGE = {
+    "u8": (0, 0xFF),
+    "u16": (0, 0xFFFF),
+    "u32": (0, 0xFFFFFFFF),
+    "u64": (0, 2**64 - 1),
+    "i32": (-(2**31), 2**31 - 1),
+    "i64": (-(2**63), 2**63 - 1),
+}
+
+
+def parameter_name(packet: str, field: str, index: int | None = None) -> str:
+    """The XTCE parameter of a telemetry field (``ADCS_HK``, ``sigma_est``, 0 ->
+    ``ADCS_HK_sigma_est_0``)."""
+    return f"{packet}_{field}" if index is None else f"{packet}_{field}_{index}"
+
+
+def api_name(packet: str, field: str, index: int | None = None) -> str:
+    """The procedure API's name of a telemetry field (``ADCS_HK.sigma_est[0]``)."""
+    return f"{packet}.{field}" if index is None else f"{packet}.{field}[{index}]"
+
+
+def telemetry_names(ds: dsm.Datasheet) -> dict[str, str]:
+    """Procedure API name -> XTCE parameter name, for every telemetry field of the datasheet
+    (header fields included: ``ADCS_HK.seconds`` -> ``TM_SECONDS``)."""
+    out = {}
+    for p in ds.telemetry.values():
+        for f in ds.raw["telemetry"]["secondary_header"]:
+            out[api_name(p.name, f["name"])] = TM_SECONDARY_PREFIX + f["name"].upper()
+        for f in p.fields:
+            if f.count == 1:
+                out[api_name(p.name, f.name)] = parameter_name(p.name, f.name)
+            else:
+                for i in range(f.count):
+                    out[api_name(p.name, f.name, i)] = parameter_name(p.name, f.name, i)
+    return out
+
+
+def _q(tag: str) -> str:
+    return f"{{{NS}}}{tag}"
+
+
+def _el(parent, tag: str, **attrib) -> ET.Element:
+    return ET.SubElement(parent, _q(tag), {k: str(v) for k, v in attrib.items()})
+
+
+def _describe(attrib: dict, text: str) -> dict:
+    if text:
+        attrib["shortDescription"] = text
+    return attrib
+
+
+def _int_encoding(parent, bits: int, signed: bool) -> None:
+    _el(parent, "IntegerDataEncoding", sizeInBits=bits,
+        encoding="twosComplement" if signed else "unsigned")  # fmt: skip
+
+
+def _type_name(t: str, suffix: str = "t") -> str:
+    """``u32`` -> ``uint32_t``, ``i64`` -> ``int64_t``, ``f32`` -> ``float32_t``."""
+    kind = {"u": "uint", "i": "int", "f": "float"}[t[0]]
+    return f"{kind}{dsm.TYPES[t][1] * 8}_{suffix}"
+
+
+def build(ds: dsm.Datasheet) -> ET.ElementTree:
+    """The XTCE document of a datasheet (deterministic: same datasheet, same bytes)."""
+    root = ET.Element(
+        _q("SpaceSystem"),
+        {"name": SPACE_SYSTEM, "shortDescription": f"{ds.board['name']} mission database"},
+    )
+    _el(root, "Header", version=ds.board["version"], validationStatus="Working")
+
+    # ---- telemetry -----------------------------------------------------------------------
+    tm = _el(root, "TelemetryMetaData")
+    ptypes = _el(tm, "ParameterTypeSet")
+    params = _el(tm, "ParameterSet")
+    containers = _el(tm, "ContainerSet")
+    made: set[str] = set()
+
+    def bits_type(bits: int) -> str:
+        name = f"uint{bits}_t"
+        if name not in made:
+            made.add(name)
+            t = _el(ptypes, "IntegerParameterType", name=name, signed="false", sizeInBits=bits)
+            _int_encoding(t, bits, False)
+        return name
+
+    def field_type(f_type: str, enum: str | None) -> str:
+        bits = dsm.TYPES[f_type][1] * 8
+        if enum is not None:
+            name = f"{enum}_{f_type}_t"
+            if name not in made:
+                made.add(name)
+                t = _el(ptypes, "EnumeratedParameterType", name=name)
+                _int_encoding(t, bits, f_type.startswith("i"))
+                lst = _el(t, "EnumerationList")
+                for label, value in ds.enums[enum].items():
+                    _el(lst, "Enumeration", value=value, label=label)
+            return name
+        name = _type_name(f_type)
+        if name not in made:
+            made.add(name)
+            if f_type.startswith("f"):
+                t = _el(ptypes, "FloatParameterType", name=name, sizeInBits=bits)
+                _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
+            else:
+                signed = f_type.startswith("i")
+                t = _el(ptypes, "IntegerParameterType", name=name,
+                        signed=str(signed).lower(), sizeInBits=bits)  # fmt: skip
+                _int_encoding(t, bits, signed)
+        return name
+
+    def parameter(name: str, type_ref: str, description: str = "", alias: str = "") -> None:
+        p = _el(params, "Parameter", **_describe({"name": name, "parameterTypeRef": type_ref},
+                                                  description))  # fmt: skip
+        if alias:
+            _el(_el(p, "AliasSet"), "Alias", nameSpace=ALIAS_NS, alias=alias)
+
+    def container(name, entries, *, abstract=False, base=None, criteria=(), description=""):
+        c = _el(containers, "SequenceContainer",
+                **_describe({"name": name, "abstract": str(abstract).lower()}, description))  # fmt: skip
+        el = _el(c, "EntryList")
+        for e in entries:
+            _el(el, "ParameterRefEntry", parameterRef=e)
+        if base is not None:
+            b = _el(_el(c, "BaseContainer", containerRef=base), "RestrictionCriteria")
+            if len(criteria) > 1:
+                b = _el(b, "ComparisonList")
+            for ref, value in criteria:
+                _el(b, "Comparison", parameterRef=ref, value=value, comparisonOperator="==",
+                    useCalibratedValue="false")  # fmt: skip
+
+    for name, bits in TM_PRIMARY:
+        parameter(name, bits_type(bits), "CCSDS primary header")
+    container(ROOT_CONTAINER, [n for n, _ in TM_PRIMARY], abstract=True,
+              description="CCSDS space packet primary header")  # fmt: skip
+    sec = []
+    for f in ds.raw["telemetry"]["secondary_header"]:
+        name = TM_SECONDARY_PREFIX + f["name"].upper()
+        parameter(name, field_type(f["type"], None), "cFS telemetry secondary header (MET)")
+        sec.append(name)
+    container(TM_CONTAINER, sec, abstract=True, base=ROOT_CONTAINER,
+              criteria=[("TYPE", 0), ("SEC_HDR_FLG", 1)],
+              description="cFS telemetry packet: time secondary header")  # fmt: skip
+    for p in ds.telemetry.values():
+        entries = []
+        for f in p.fields:
+            ref = field_type(f.type, f.enum)
+            for i in [None] if f.count == 1 else range(f.count):
+                name = parameter_name(p.name, f.name, i)
+                parameter(name, ref, f.description, api_name(p.name, f.name, i))
+                entries.append(name)
+        container(p.name, entries, base=TM_CONTAINER, criteria=[("PKT_APID", p.apid)],
+                  description=p.description)  # fmt: skip
+
+    # ---- telecommands --------------------------------------------------------------------
+    cm = _el(root, "CommandMetaData")
+    atypes = _el(cm, "ArgumentTypeSet")
+    commands = _el(cm, "MetaCommandSet")
+    amade: set[str] = set()
+
+    def int_arg_type(name: str, bits: int, signed: bool, lo: int, hi: int) -> str:
+        if name not in amade:
+            amade.add(name)
+            t = _el(atypes, "IntegerArgumentType", name=name, signed=str(signed).lower(),
+                    sizeInBits=bits)  # fmt: skip
+            _int_encoding(t, bits, signed)
+            _el(_el(t, "ValidRangeSet"), "ValidRange", minInclusive=lo, maxInclusive=hi)
+        return name
+
+    def arg_type(cmd: str, a: dsm.Field, spec: dict) -> str:
+        bits = dsm.TYPES[a.type][1] * 8
+        if a.count != 1:
+            raise dsm.DatasheetError(f"command {cmd}.{a.name}: array arguments not supported")
+        if a.enum is not None:
+            name = f"{a.enum}_{a.type}_arg_t"
+            if name not in amade:
+                amade.add(name)
+                t = _el(atypes, "EnumeratedArgumentType", name=name)
+                _int_encoding(t, bits, a.type.startswith("i"))
+                lst = _el(t, "EnumerationList")
+                for label, value in ds.enums[a.enum].items():
+                    _el(lst, "Enumeration", value=value, label=label)
+            return name
+        if a.type.startswith("f"):
+            name = f"{cmd}_{a.name}_arg_t"
+            t = _el(atypes, "FloatArgumentType", name=name, sizeInBits=bits)
+            _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
+            if "min" in spec or "max" in spec:
+                _el(_el(t, "ValidRangeSet"), "ValidRange",
+                    **{k: spec[s] for k, s in (("minInclusive", "min"), ("maxInclusive", "max"))
+                       if s in spec})  # fmt: skip
+            return name
+        lo, hi = _INT_RANGE[a.type]
+        lo, hi = spec.get("min", lo), spec.get("max", hi)
+        plain = (lo, hi) == _INT_RANGE[a.type]
+        name = _type_name(a.type, "arg_t") if plain else f"{cmd}_{a.name}_arg_t"
+        return int_arg_type(name, bits, a.type.startswith("i"), lo, hi)
+
+    sec_tc = ds.raw["telecommand"]["secondary_header"]
+    if [(f["name"], f["type"]) for f in sec_tc] != [("function_code", "u8"), ("checksum", "u8")]:
+        raise dsm.DatasheetError("telecommand.secondary_header: expected function_code, checksum")
+    base = _el(commands, "MetaCommand", name=TC_BASE, abstract="true",
+               shortDescription="CCSDS telecommand with the cFS command secondary header")  # fmt: skip
+    al = _el(base, "ArgumentList")
+    _el(al, "Argument", name="ccsds_apid", argumentTypeRef=int_arg_type("apid_arg_t", 11, False,
+                                                                        0, 0x7FF))  # fmt: skip
+    _el(al, "Argument", name="function_code",
+        argumentTypeRef=int_arg_type("function_code_arg_t", 8, False, 0, 127))  # fmt: skip
+    cc = _el(base, "CommandContainer", name=TC_BASE)
+    el = _el(cc, "EntryList")
+    for name, bits, value in TC_PRIMARY:
+        if value is None:
+            _el(el, "ArgumentRefEntry", argumentRef=name)
+        else:
+            _el(el, "FixedValueEntry", name=name, binaryValue=_hex(value, bits), sizeInBits=bits)
+    _el(el, "ArgumentRefEntry", argumentRef="function_code")
+    _el(el, "FixedValueEntry", name="checksum", binaryValue="00", sizeInBits=8)
+
+    specs = {c["name"]: c for c in ds.raw["telecommand"]["commands"]}
+    for cmd in ds.commands.values():
+        m = _el(commands, "MetaCommand", **_describe({"name": cmd.name}, cmd.description))
+        asl = _el(_el(m, "BaseMetaCommand", metaCommandRef=TC_BASE), "ArgumentAssignmentList")
+        _el(asl, "ArgumentAssignment", argumentName="ccsds_apid", argumentValue=ds.tc_apid)
+        _el(asl, "ArgumentAssignment", argumentName="function_code", argumentValue=cmd.code)
+        arg_specs = {a["name"]: a for a in specs[cmd.name]["args"]}
+        if cmd.args:
+            al = _el(m, "ArgumentList")
+            for a in cmd.args:
+                _el(al, "Argument", **_describe(
+                    {"name": a.name, "argumentTypeRef": arg_type(cmd.name, a, arg_specs[a.name])},
+                    a.description))  # fmt: skip
+        cc = _el(m, "CommandContainer", name=cmd.name)
+        el = _el(cc, "EntryList")
+        for a in cmd.args:
+            _el(el, "ArgumentRefEntry", argumentRef=a.name)
+        _el(cc, "BaseContainer", containerRef=TC_BASE)
+    return ET.ElementTree(root)
+
+
+def _hex(value: int, bits: int) -> str:
+    return f"{value:0{2 * ((bits + 7) // 8)}X}"
+
+
+def datasheet_digest(ds: dsm.Datasheet) -> str:
+    return hashlib.sha256(Path(ds.path).read_bytes()).hexdigest()
+
+
+def render(ds: dsm.Datasheet) -> bytes:
+    """The file's bytes: banner (with the datasheet's sha256, so a stale file is detected),
+    then the document."""
+    ET.register_namespace("", NS)
+    tree = build(ds)
+    ET.indent(tree, "  ")
+    body = ET.tostring(tree.getroot(), encoding="unicode")
+    head = (
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        f"<!-- {BANNER} -->\n"
+        f"<!-- datasheet sha256 {datasheet_digest(ds)} -->\n"
+    )
+    return (head + body + "\n").encode()
+
+
+def write(out: str | Path = DEFAULT_OUT, ds: dsm.Datasheet | None = None) -> Path:
+    """Write the XTCE file (atomically; unchanged bytes are only touched, for make)."""
+    ds = ds or dsm.load()
+    out = Path(out)
+    data = render(ds)
+    if out.exists() and out.read_bytes() == data:
+        out.touch()
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_bytes(data)
+    tmp.replace(out)
+    return out
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) > 1 or (argv and argv[0].startswith("-")):
+        print("usage: python -m blacklion.ground.xtce [OUT]  (default ground/mdb/blacklion.xml)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    print(write(argv[0] if argv else DEFAULT_OUT))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
