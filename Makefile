@@ -21,9 +21,9 @@ APT_PACKAGES += chromium
 CPP_BUILD := build/cpp
 CPP_SOURCES = $(shell find cpp -name '*.hpp' -o -name '*.cpp')
 
-.PHONY: setup deps venv proto cpp cpp-format cpp-format-check fsw test demo bench lint clean
+.PHONY: setup deps venv proto mdb cpp cpp-format cpp-format-check fsw test demo bench lint clean
 
-setup: deps venv proto
+setup: deps venv proto mdb
 
 deps:
 	@python3 -c 'import sys, venv; assert sys.version_info >= (3, 11), sys.version' || \
@@ -51,6 +51,12 @@ $(PROTO_STAMP): $(PROTOS) $(VENV)/.installed
 	-find $(GENERATED) -name '*_pb2.py' -o -name '*_pb2.pyi' 2>/dev/null | xargs -r rm -f
 	$(PY) -m grpc_tools.protoc -Iproto --python_out=$(PROTO_OUT) --pyi_out=$(PROTO_OUT) $(PROTOS)
 	touch $@
+
+# The ground's XTCE mission database, generated from the FSW datasheet (never committed).
+mdb: ground/mdb/blacklion.xml
+
+ground/mdb/blacklion.xml: fsw/datasheet.toml src/blacklion/ground/xtce.py $(VENV)/.installed
+	$(PY) -m blacklion.ground.xtce $@
 
 # C++ library, null node, test nodes and GoogleTest tests in build/cpp (incremental), then ctest
 # (unit tests and the install + find_package consumer test). The generated protobuf code comes
