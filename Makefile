@@ -76,7 +76,19 @@ cpp-format-check: deps
 fsw: deps venv
 	$(MAKE) -C fsw PYTHON=$(abspath $(PY))
 
-test: setup cpp fsw
+# Yamcs (ground/yamcs/pom.xml): yamcs-core and yamcs-web with their dependencies from Maven
+# Central into build/yamcs/lib, the classpath the yamcs node starts Yamcs with; again only when
+# the pom changes.
+YAMCS_LIB := build/yamcs/lib
+yamcs: $(YAMCS_LIB)/.stamp
+
+$(YAMCS_LIB)/.stamp: ground/yamcs/pom.xml | deps
+	rm -rf $(YAMCS_LIB)
+	mvn -q -B -Dstyle.color=never -f ground/yamcs/pom.xml dependency:copy-dependencies -DincludeScope=runtime \
+	  -DoutputDirectory=$(abspath $(YAMCS_LIB))
+	touch $@
+
+test: setup cpp fsw yamcs
 	$(PY) -m ruff check src tests bench examples
 	$(PY) -m ruff format --check src tests bench examples
 	$(PY) -m pytest -q
