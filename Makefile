@@ -21,7 +21,7 @@ APT_PACKAGES += chromium
 CPP_BUILD := build/cpp
 CPP_SOURCES = $(shell find cpp -name '*.hpp' -o -name '*.cpp')
 
-.PHONY: setup deps venv proto mdb cpp cpp-format cpp-format-check fsw test demo bench lint clean
+.PHONY: setup deps venv proto mdb cpp cpp-format cpp-format-check fsw yamcs test demo bench lint clean
 
 setup: deps venv proto mdb
 
