@@ -59,6 +59,13 @@ class CommandRefused(ProcedureError):
         self.argument = argument
 
 
+class UnknownParameter(ProcedureError, KeyError):
+    """``value``/``wait_for`` asked for a telemetry parameter the mission database lacks."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
 class Ground(abc.ABC):
     """What a procedure sees of the ground system. ``wait`` and ``wait_for`` are built on
     ``wait_until`` and ``value`` (polling once per ``poll_s`` of sim time); a backend may
@@ -83,8 +90,8 @@ class Ground(abc.ABC):
 
     @abc.abstractmethod
     def value(self, parameter: str) -> Any:
-        """The latest value of a telemetry parameter, None before any; KeyError names an
-        unknown parameter."""
+        """The latest value of a telemetry parameter, None before any; UnknownParameter (a
+        KeyError) names an unknown parameter."""
 
     @abc.abstractmethod
     def log(self, text: str) -> None:
