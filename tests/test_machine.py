@@ -71,6 +71,7 @@ def test_finish_is_possible_wherever_the_controller_holds_the_turn():
         "error",
         "finish",
         "heartbeat",
+        "inspect",
         "match_request",
         "tick",
     ]

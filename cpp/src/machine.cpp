@@ -11,7 +11,7 @@ const std::vector<State>& all_states() {
         State::Idle,        State::Registering, State::Registered, State::Initializing,
         State::Initialized, State::Naming,      State::Named,      State::Matching,
         State::Matched,     State::Readying,    State::Ready,      State::Ticking,
-        State::Finishing,   State::Closed,
+        State::Inspecting,  State::Finishing,  State::Closed,
     };
     return states;
 }
@@ -42,6 +42,8 @@ std::string_view to_string(State s) {
             return "ready";
         case State::Ticking:
             return "ticking";
+        case State::Inspecting:
+            return "inspecting";
         case State::Finishing:
             return "finishing";
         case State::Closed:
@@ -73,6 +75,9 @@ const std::vector<Transition>& transitions() {
             // A node joins at a tick boundary: everybody is matched and readied again.
             {State::Ready, C, "match_request", State::Matching},
             {State::Ticking, N, "tock", State::Ready},
+            // A halted run: read or write a node's variable at the tick boundary.
+            {State::Ready, C, "inspect", State::Inspecting},
+            {State::Inspecting, N, "inspect_reply", State::Ready},
         };
         // Finish is allowed wherever the controller holds the turn (a run may end in any phase).
         for (State s :

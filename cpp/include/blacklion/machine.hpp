@@ -26,6 +26,7 @@ enum class State {
     Readying,      // controller sent ReadyCheck
     Ready,         // node sent ReadyDone or Tock: waiting for the next Tick or Finish
     Ticking,       // controller sent Tick
+    Inspecting,    // controller sent Inspect (halted run: peek/poke a variable)
     Finishing,     // controller sent Finish
     Closed,        // FinishDone or Error
 };

@@ -18,6 +18,7 @@ The phases, in order (the paper's five requests plus registration and a readines
     controller: ReadyCheck    ->  node: ReadyDone           (both data paths proven live)
     controller: Tick(k)       ->  node: Tock(k)             (repeated)
     controller: Finish        ->  node: FinishDone
+    controller: Inspect       ->  node: InspectReply        (halted: peek/poke, in READY)
 
 When a node joins a run in progress, the controller sends every node in READY a new
 MatchRequest (and then ReadyCheck) at a tick boundary; the joiner goes through every phase.
@@ -45,6 +46,7 @@ class State(enum.Enum):
     READYING = "readying"  # controller sent ReadyCheck
     READY = "ready"  # node sent ReadyDone or Tock: waiting for the next Tick or Finish
     TICKING = "ticking"  # controller sent Tick
+    INSPECTING = "inspecting"  # controller sent Inspect (halted run: peek/poke a variable)
     FINISHING = "finishing"  # controller sent Finish
     CLOSED = "closed"  # FinishDone or Error
 
@@ -72,6 +74,9 @@ TRANSITIONS: dict[tuple[State, Role, str], State] = {
     # A node joins at a tick boundary: everybody is matched and readied again.
     (State.READY, C, "match_request"): State.MATCHING,
     (State.TICKING, N, "tock"): State.READY,
+    # A halted run: read or write a node's variable at the tick boundary (docs/debugging.md).
+    (State.READY, C, "inspect"): State.INSPECTING,
+    (State.INSPECTING, N, "inspect_reply"): State.READY,
     # Finish is allowed wherever the controller holds the turn (a run may end in any phase).
     **{
         (s, C, "finish"): State.FINISHING
