@@ -11,7 +11,7 @@ const std::vector<State>& all_states() {
         State::Idle,        State::Registering, State::Registered, State::Initializing,
         State::Initialized, State::Naming,      State::Named,      State::Matching,
         State::Matched,     State::Readying,    State::Ready,      State::Ticking,
-        State::Inspecting,  State::Finishing,  State::Closed,
+        State::Inspecting,  State::Finishing,   State::Closed,
     };
     return states;
 }
