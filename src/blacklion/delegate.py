@@ -22,7 +22,7 @@ from google.protobuf import descriptor_pool as _pool
 
 from blacklion.protocol import node as core_mod
 from blacklion.protocol.node import NodeCore, NodeProtocolError
-from blacklion.router import NodeContext, Router
+from blacklion.router import NodeContext, Router, VariableError
 from blacklion.v1 import control_pb2
 
 log = logging.getLogger("blacklion.delegate")
@@ -220,6 +220,8 @@ class Delegate:
                 ev = self._control(self._dealer.recv())
                 if ev is not None:
                     return ev
+                if self._hb_interval:  # a heartbeat: the controller is alive (e.g. halted)
+                    deadline = time.monotonic() + timeout_s
             self._keepalive()
 
     def _control(self, data: bytes):
@@ -291,11 +293,36 @@ class Delegate:
                     return self._listener_loop()
             elif isinstance(ev, core_mod.TickStarted):
                 self._tick(ev)
+            elif isinstance(ev, core_mod.InspectRequested):
+                self._inspect(ev)
             elif isinstance(ev, core_mod.FinishRequested):
                 self._finish_called = True
                 self._call(r.finish, ev.reason)
                 self._send(core.finish_done())
                 return EXIT_OK
+
+    def _inspect(self, ev) -> None:
+        """The run is halted: list, peek or poke a Router variable. A bad request (unknown
+        variable, bad value) is answered with its reason; the node goes on."""
+        r = self.router
+        try:
+            if ev.op == "list":
+                reply = {"variables": r.list_variables()}
+            elif ev.op == "peek":
+                t, v = r.peek(ev.variable)
+                reply = {"variable": (ev.variable, t, v, False)}
+            elif ev.op == "poke":
+                t, v = r.poke(ev.variable, ev.value)
+                reply = {"variable": (ev.variable, t, v, True)}
+            else:
+                raise VariableError(f"unknown inspect operation {ev.op!r}")
+        except VariableError as exc:
+            self._send(self.core.inspect_reply(ev.id, False, str(exc.args[0] if exc.args else exc)))
+            return
+        except Exception as exc:  # noqa: BLE001 - the router's getter/setter failed: say so
+            self._send(self.core.inspect_reply(ev.id, False, f"{type(exc).__name__}: {exc}"))
+            return
+        self._send(self.core.inspect_reply(ev.id, True, **reply))
 
     def _match(self, ev) -> None:
         matched = self._call(self.router.match, ev.names)
@@ -461,6 +488,8 @@ class Delegate:
                 elif isinstance(ev, core_mod.ReadyCheckRequested):
                     self._ready_check()
                     self._send(core.ready_done())
+                elif isinstance(ev, core_mod.InspectRequested):
+                    self._inspect(ev)
                 elif isinstance(ev, core_mod.FinishRequested):
                     self._finish_called = True
                     self._call(r.finish, ev.reason)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import numbers
 import queue
 import threading
 from collections.abc import Iterable, Mapping
@@ -48,6 +49,59 @@ class NodeContext:
     seed: int
     run_id: str = ""
     first_tick: int = 0  # > 0 for a node that joined a run in progress (start_time_ns is its time)
+
+
+class VariableError(LookupError):
+    """A peek or poke that cannot be done: unknown variable, read-only, or a bad value. The
+    message goes back to whoever asked (``blacklion ctl``); the run goes on."""
+
+
+def variable_type(value) -> str:
+    """The type name a variable reports, from its current value."""
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, numbers.Integral):
+        return "int64"
+    if isinstance(value, numbers.Real):
+        return "float64"
+    if isinstance(value, str):
+        return "string"
+    return type(value).__name__
+
+
+def variable_text(value) -> str:
+    """A value as text: exact for floats (``repr`` round-trips), true/false for bools."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, numbers.Integral):
+        return str(int(value))
+    if isinstance(value, numbers.Real):
+        return repr(float(value))
+    return str(value)
+
+
+def parse_value(text: str, type_name: str, name: str = "?"):
+    """Text -> a value of ``type_name`` (see ``variable_type``); VariableError if it is not."""
+    t = text.strip()
+    try:
+        if type_name == "bool":
+            low = t.lower()
+            if low in ("true", "1", "yes", "on"):
+                return True
+            if low in ("false", "0", "no", "off"):
+                return False
+            raise ValueError(t)
+        if type_name == "int64":
+            return int(t, 0)
+        if type_name == "float64":
+            return float(t)
+        if type_name == "string":
+            return text
+    except ValueError:
+        raise VariableError(
+            f"bad value type: variable {name!r} is {type_name}, {text!r} is not a {type_name}"
+        ) from None
+    raise VariableError(f"variable {name!r} has type {type_name}, which cannot be poked")
 
 
 class Router:
@@ -90,6 +144,44 @@ class Router:
 
     def finish(self, reason: str) -> None:
         """The run ended ("completed") or was aborted (the reason)."""
+
+    # --- live debugger: named variables (docs/debugging.md) --------------------------------
+
+    def variables(self) -> Mapping[str, tuple]:
+        """Variables ``blacklion ctl peek/poke`` may read and write while the run is halted:
+        name -> (getter, setter) (setter None: read-only). The type is that of the getter's
+        value: bool, int (int64), float (float64) or str. Default: none."""
+        return {}
+
+    def _variable(self, name: str):
+        vs = self.variables()
+        if name not in vs:
+            known = ", ".join(sorted(vs)) or "none"
+            raise VariableError(f"no variable {name!r} (variables: {known})")
+        get, set_ = vs[name]
+        return get, set_
+
+    def peek(self, name: str) -> tuple[str, str]:
+        """(type, value as text) of a variable. Override for names made on the fly."""
+        get, _ = self._variable(name)
+        v = get()
+        return variable_type(v), variable_text(v)
+
+    def poke(self, name: str, text: str) -> tuple[str, str]:
+        """Write a variable from text, parsed by its type; returns peek() after the write."""
+        get, set_ = self._variable(name)
+        if set_ is None:
+            raise VariableError(f"variable {name!r} is read-only")
+        set_(parse_value(text, variable_type(get()), name))
+        return self.peek(name)
+
+    def list_variables(self) -> list[tuple[str, str, str, bool]]:
+        """(name, type, value, writable) of every variable, sorted by name."""
+        out = []
+        for n, (get, set_) in sorted(self.variables().items()):
+            v = get()
+            out.append((n, variable_type(v), variable_text(v), set_ is not None))
+        return out
 
 
 class AsyncRouter(Router):

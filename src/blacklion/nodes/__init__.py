@@ -76,4 +76,7 @@ REGISTRY: dict[str, NodeType] = {
         "sync",
         "blacklion.nodes.tc_script.config",
     ),
+    "yamcs": NodeType(
+        "blacklion.nodes.yamcs.router:YamcsRouter", "async", "blacklion.nodes.yamcs.config"
+    ),
 }

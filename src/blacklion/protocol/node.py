@@ -91,6 +91,23 @@ class TickStarted:
 
 
 @dataclasses.dataclass
+class InspectRequested:
+    """The run is halted: list, peek or poke one of this node's variables, answer at once."""
+
+    id: int
+    op: str  # "list" | "peek" | "poke"
+    variable: str
+    value: str  # poke: the new value as text
+
+
+INSPECT_OPS = {
+    control_pb2.INSPECT_OP_LIST: "list",
+    control_pb2.INSPECT_OP_PEEK: "peek",
+    control_pb2.INSPECT_OP_POKE: "poke",
+}
+
+
+@dataclasses.dataclass
 class FinishRequested:
     reason: str
 
@@ -217,6 +234,18 @@ class NodeCore:
     def finish_done(self) -> bytes:
         return self._send("finish_done", control_pb2.FinishDone())
 
+    def inspect_reply(
+        self, id: int, ok: bool, error: str = "", variable=None, variables=()
+    ) -> bytes:
+        """Answer an Inspect; ``variable``/``variables``: (name, type, value, writable)."""
+        reply = control_pb2.InspectReply(id=id, ok=ok, error=error)
+        if variable is not None:
+            n, t, v, w = variable
+            reply.variable.CopyFrom(control_pb2.VariableInfo(name=n, type=t, value=v, writable=w))
+        for n, t, v, w in variables:
+            reply.variables.add(name=n, type=t, value=v, writable=w)
+        return self._send("inspect_reply", reply)
+
     def error(self, code: int, message: str) -> bytes:
         self.link.sent("error")
         return wire.error_bytes(code, message)
@@ -281,6 +310,8 @@ class NodeCore:
             return TickStarted(msg.tick, msg.sim_time_ns, msg.dt_ns, msg.hold)
         if field == "finish":
             return FinishRequested(msg.reason)
+        if field == "inspect":
+            return InspectRequested(msg.id, INSPECT_OPS.get(msg.op, ""), msg.variable, msg.value)
         if field == "error":
             raise NodeProtocolError(msg.code, msg.message, from_controller=True)
         raise NodeProtocolError(

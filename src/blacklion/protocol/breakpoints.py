@@ -1,0 +1,149 @@
+"""Breakpoints of a run, without I/O: when the controller halts by itself.
+
+Two kinds, from the scenario's ``[[breakpoints]]`` (docs/debugging.md):
+
+- at a sim time: ``at = 2.5`` halts at the tick boundary at that time, before the Tick whose
+  ``sim_time_ns`` is the first one >= it (ticks 0 .. k-1 done, sim time k * dt);
+- on a condition over a recorded value: ``message``, ``field``, ``op``, ``value``, e.g.
+  ``message = "m1.state", field = "position_m", op = "<", value = 0.0``: evaluated on the
+  decoded messages of each tick at its barrier; when it becomes true (it was false, or it is
+  the first tick with the message), the run halts before the next Tick. A condition that stays
+  true does not halt again until it has been false once.
+
+The condition language is deliberately small: one field path (``a.b``, ``v[2]``), one of
+``< <= > >= == !=``, one constant (a number, a bool or a string).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import operator
+import re
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from blacklion.v1 import data_pb2
+
+OPS = {
+    "<": operator.lt,
+    "<=": operator.le,
+    ">": operator.gt,
+    ">=": operator.ge,
+    "==": operator.eq,
+    "!=": operator.ne,
+}
+FIELD_RE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?(\.[A-Za-z_][A-Za-z0-9_]*(\[\d+\])?)*")
+_PART_RE = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?")
+
+
+@dataclasses.dataclass
+class Breakpoint:
+    at_ns: int | None = None  # sim time, or None for a condition
+    message: str | None = None
+    field: str | None = None
+    op: str | None = None
+    value: float | int | bool | str | None = None
+
+    def describe(self) -> str:
+        if self.at_ns is not None:
+            return f"breakpoint at t = {self.at_ns / 1e9:g} s"
+        return f"breakpoint {self.message}.{self.field} {self.op} {self.value!r}"
+
+
+def field_value(msg, path: str):
+    """The value at ``path`` (``a.b``, ``v[2]``) of a decoded protobuf message."""
+    v = msg
+    for part in path.split("."):
+        m = _PART_RE.fullmatch(part)
+        name, index = m.group(1), m.group(2)
+        if name not in v.DESCRIPTOR.fields_by_name:
+            raise KeyError(f"{v.DESCRIPTOR.full_name} has no field {name!r}")
+        v = getattr(v, name)
+        if index is not None:
+            i = int(index)
+            if i >= len(v):
+                return None  # not there in this message: the condition does not hold
+            v = v[i]
+    return v
+
+
+def holds(bp: Breakpoint, msg) -> bool:
+    try:
+        v = field_value(msg, bp.field)
+    except KeyError:
+        return False
+    if v is None:
+        return False
+    try:
+        return bool(OPS[bp.op](v, bp.value))
+    except TypeError:
+        return False
+
+
+class Breakpoints:
+    """The run's breakpoints and what each has seen (for the rising edge)."""
+
+    def __init__(self, bps: list[Breakpoint], start_time_ns: int, dt_ns: int):
+        self.bps = list(bps)
+        self.start_ns, self.dt_ns = start_time_ns, dt_ns
+        # a time breakpoint -> the tick it halts before
+        self.at_tick = {
+            i: max(0, -(-(b.at_ns - start_time_ns) // dt_ns))
+            for i, b in enumerate(self.bps)
+            if b.at_ns is not None
+        }
+        self.conditions = [i for i, b in enumerate(self.bps) if b.message is not None]
+        self.names = {self.bps[i].message for i in self.conditions}
+        self._was = dict.fromkeys(self.conditions, False)
+        self._classes: dict[str, type | None] = {}
+        self._pool = None
+
+    def time_hit(self, tick: int) -> str | None:
+        """Why the run halts before Tick(tick), if a time breakpoint says so."""
+        for i, k in self.at_tick.items():
+            if k == tick:
+                return self.bps[i].describe()
+        return None
+
+    def set_schema(self, fds: descriptor_pb2.FileDescriptorSet) -> None:
+        """The run's payload types (after matching; again after a rematch)."""
+        pool = descriptor_pool.DescriptorPool()
+        for fd in fds.file:
+            pool.Add(fd)
+        self._pool, self._classes = pool, {}
+
+    def _class(self, type_name: str):
+        if type_name not in self._classes:
+            try:
+                self._classes[type_name] = message_factory.GetMessageClass(
+                    self._pool.FindMessageTypeByName(type_name)
+                )
+            except (KeyError, AttributeError):
+                self._classes[type_name] = None
+        return self._classes[type_name]
+
+    def on_tick(self, envelopes: list[bytes]) -> str | None:
+        """Evaluate the conditions on one tick's recorded envelopes (in recording order);
+        the reason to halt before the next Tick, if one became true."""
+        if not self.conditions:
+            return None
+        now = dict.fromkeys(self.conditions, None)  # None: no such message this tick
+        for raw in envelopes:
+            env = data_pb2.DataEnvelope.FromString(raw)
+            if env.name not in self.names:
+                continue
+            cls = self._class(env.type)
+            if cls is None:
+                continue
+            msg = cls.FromString(env.payload)
+            for i in self.conditions:
+                if self.bps[i].message == env.name:
+                    now[i] = bool(now[i]) or holds(self.bps[i], msg)
+        hit = None
+        for i in self.conditions:
+            if now[i] is None:
+                continue  # the message did not come this tick: nothing changes
+            if now[i] and not self._was[i] and hit is None:
+                hit = self.bps[i].describe()
+            self._was[i] = now[i]
+        return hit
