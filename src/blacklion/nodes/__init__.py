@@ -76,6 +76,9 @@ REGISTRY: dict[str, NodeType] = {
         "sync",
         "blacklion.nodes.tc_script.config",
     ),
+    "viz": NodeType(
+        "blacklion.nodes.viz.router:VizRouter", "listener", "blacklion.nodes.viz.config"
+    ),
     "yamcs": NodeType(
         "blacklion.nodes.yamcs.router:YamcsRouter", "async", "blacklion.nodes.yamcs.config"
     ),
