@@ -84,6 +84,21 @@ class Decoded:
     raw: dict[str, int | float]
 
 
+def stale(path: str | Path, datasheet: str | Path | bool = True, text: str | None = None) -> str:
+    """Why the XTCE file at ``path`` is not the one generated from ``datasheet`` as it is now
+    (True: the default datasheet), or "" if it is."""
+    path = Path(path)
+    ds = dsm.load() if datasheet is True else dsm.load(datasheet)
+    text = path.read_text() if text is None else text
+    m = re.search(r"datasheet sha256 ([0-9a-f]{64})", text)
+    if m is None or m.group(1) != xtce.datasheet_digest(ds):
+        return (
+            f"{path}: not generated from {ds.path} as it is now (stale or edited): "
+            "regenerate it with make mdb"
+        )
+    return ""
+
+
 def _local(tag: str) -> str:
     return tag.rsplit("}", 1)[-1]
 
@@ -128,14 +143,9 @@ class MissionDatabase:
         except ET.ParseError as exc:
             raise MdbError(f"{path}: not XML: {exc}") from None
         if datasheet is not False:
-            ds_path = Path(dsm.DEFAULT_PATH if datasheet is True else datasheet)
-            m = re.search(r"datasheet sha256 ([0-9a-f]{64})", text)
-            want = xtce.datasheet_digest(dsm.load(ds_path))
-            if m is None or m.group(1) != want:
-                raise MdbError(
-                    f"{path}: not generated from {ds_path} as it is now (stale or edited): "
-                    "regenerate it with make mdb"
-                )
+            why = stale(path, datasheet, text)
+            if why:
+                raise MdbError(why)
         try:
             return cls(path, root)
         except (KeyError, ValueError, TypeError) as exc:

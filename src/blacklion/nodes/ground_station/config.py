@@ -1,0 +1,121 @@
+"""Config of the ground station node: ``CONFIG`` and ``validate`` (errors name file and field).
+
+Paths (``procedure``, ``mdb``) are absolute, or relative to the scenario file's folder if the
+file is there, else to the repository root; ``validate`` resolves them (repository-relative when
+inside the repository, so a scenario's recorded config does not depend on where it ran).
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+from pathlib import Path
+
+from blacklion.nodes import validate_config
+from blacklion.nodes.basilisk.config import Fields
+
+ROOT = Path(__file__).resolve().parents[4]
+DEFAULT_MDB = "ground/mdb/blacklion.xml"
+
+CONFIG = {
+    # the procedure file (defines `def procedure(ground, **params)`); "" = none: only decode
+    "procedure": (str, ""),
+    "params": (dict, {}),  # keyword arguments of the procedure
+    "uplink": (str, ""),  # CcsdsPackets telecommands are published here; "" = "<node>.uplink"
+    "downlink": (list, ["sbc.tm"]),  # CcsdsPackets names to decode
+    "mdb": (str, DEFAULT_MDB),  # the XTCE mission database (make mdb)
+    # a failed procedure (exception, timeout, refused command it did not catch) fails the node,
+    # so the run aborts (per the node's policy); false: logged, the station keeps decoding
+    "abort_on_failure": (bool, True),
+}
+
+
+@dataclasses.dataclass
+class StationConfig:
+    procedure: Path | None
+    params: dict
+    uplink: str
+    downlink: list[str]
+    mdb: Path
+    abort_on_failure: bool
+
+
+def resolve(value: str, source: str) -> Path:
+    """Where a configured path points (see the module docstring)."""
+    p = Path(value)
+    if p.is_absolute():
+        return p
+    src = Path(source)
+    if src.is_file() and (src.resolve().parent / p).exists():
+        return src.resolve().parent / p
+    return ROOT / p
+
+
+def _shown(p: Path) -> str:
+    try:
+        return str(p.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(p.resolve())
+
+
+def _procedure_parameters(path: Path, f: Fields) -> tuple[set[str], bool]:
+    """The keyword parameters of the file's ``procedure`` (and whether it takes **params)."""
+    try:
+        tree = ast.parse(path.read_text(), str(path))
+    except (OSError, SyntaxError, ValueError) as exc:
+        raise f.error(f"{path}: cannot read the procedure: {exc}") from None
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and node.name == "procedure":
+            a = node.args
+            names = [x.arg for x in a.posonlyargs + a.args + a.kwonlyargs]
+            if not names and not a.vararg:
+                raise f.error(f"{path}: procedure() must take the ground as first argument")
+            return set(names[1:]), a.kwarg is not None
+    raise f.error(f"{path}: defines no `def procedure(ground, **params)`")
+
+
+def parse(config: dict, source: str = "config", field: str = "config") -> StationConfig:
+    c = validate_config(CONFIG, config, source, field)
+    f = Fields(source, field)
+    procedure = None
+    if c["procedure"]:
+        procedure = resolve(c["procedure"], source)
+        if not procedure.is_file():
+            raise f.at("procedure").error(f"{c['procedure']!r}: no such file ({procedure})")
+        names, any_kw = _procedure_parameters(procedure, f.at("procedure"))
+        for k in c["params"]:
+            if k not in names and not any_kw:
+                raise (
+                    f.at("params")
+                    .at(k)
+                    .error(
+                        f"{procedure.name}'s procedure() has no parameter {k!r} "
+                        f"(parameters: {', '.join(sorted(names)) or 'none'})"
+                    )
+                )
+    elif c["params"]:
+        raise f.at("params").error("given without a procedure")
+    for i, n in enumerate(c["downlink"]):
+        if not isinstance(n, str) or not n:
+            raise f.at("downlink").at(i).error(f"must be a message name (got {n!r})")
+    mdb = resolve(c["mdb"], source)
+    if not mdb.is_file():
+        hint = " (make mdb generates it)" if c["mdb"] == DEFAULT_MDB else ""
+        raise f.at("mdb").error(f"{c['mdb']!r}: no such file ({mdb}){hint}")
+    from blacklion.ground.mdb import stale
+
+    why = stale(mdb)
+    if why:
+        raise f.at("mdb").error(why)
+    return StationConfig(
+        procedure, dict(c["params"]), c["uplink"], list(c["downlink"]), mdb, c["abort_on_failure"]
+    )
+
+
+def validate(config: dict, source: str, field: str) -> dict:
+    p = parse(config, source, field)
+    out = validate_config(CONFIG, config, source, field)
+    if p.procedure is not None:
+        out["procedure"] = _shown(p.procedure)
+    out["mdb"] = _shown(p.mdb)
+    return out

@@ -1,0 +1,188 @@
+"""The headless ground station: an asynchronous, lock-step node that runs a mission procedure
+(``ground/procedures/*.py``) through the procedure API on the XTCE mission database.
+
+- Downlink: every CcsdsPackets message named in ``downlink`` is decoded on arrival (in
+  route_in, on the Delegate thread) with space-packet-parser; the latest values feed the
+  procedure, and ``<node>.telemetry`` (GroundTelemetry) publishes, the next tick, what was
+  decoded, the packets that were not (raw, with the reason) and the running counts.
+- Uplink: ``ground.send`` validates and encodes with the MDB (refused commands never leave) and
+  the packets go out the next tick as one CcsdsPackets on ``uplink``.
+- Time: the procedure waits in sim time (AsyncRouter.wait_until); lock-step makes it act at the
+  same tick on every run.
+- ``<node>.procedure`` (ProcedureLog) carries the procedure's log lines and state. A failed
+  procedure is published as FAILED, then (``abort_on_failure``, the default) fails the node with
+  the procedure's error, the tick after.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+from blacklion.ground.headless import HeadlessGround, TelemetryStore
+from blacklion.ground.mdb import MissionDatabase
+from blacklion.ground.procedure import ProcedureError, load_procedure
+from blacklion.nodes.ground_station.config import parse
+from blacklion.router import AsyncRouter, NodeContext
+from blacklion.sim.v1.ground_pb2 import (
+    GroundParameter,
+    GroundTelemetry,
+    ProcedureLog,
+    UndecodedPacket,
+)
+from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
+
+_log = logging.getLogger("blacklion.ground_station")
+
+
+class GroundStationRouter(AsyncRouter):
+    lockstep = True
+
+    def initialize(self, ctx: NodeContext) -> None:
+        self.cfg = parse(ctx.config, f"node {ctx.name}", "config")
+        self.name = ctx.name
+        self.start_ns, self.dt_ns = ctx.start_time_ns, ctx.dt_ns
+        self.mdb = MissionDatabase.load(self.cfg.mdb)
+        self.telemetry = TelemetryStore(self.mdb)
+        self.uplink_name = self.cfg.uplink or f"{ctx.name}.uplink"
+        self.tm_name = f"{ctx.name}.telemetry"
+        self.log_name = f"{ctx.name}.procedure"
+        self.wants = {n: CcsdsPackets for n in self.cfg.downlink}
+        self.provides = {
+            self.uplink_name: CcsdsPackets,
+            self.tm_name: GroundTelemetry,
+            self.log_name: ProcedureLog,
+        }
+        self.procedure = load_procedure(self.cfg.procedure) if self.cfg.procedure else None
+        self._lock = threading.Lock()
+        self._uplink: list[bytes] = []
+        self._lines: list[str] = []
+        self._state = ProcedureLog.RUNNING if self.procedure else ProcedureLog.STATE_UNSPECIFIED
+        self._state_sent = ProcedureLog.STATE_UNSPECIFIED
+        self._error = ""
+        self._failed: str | None = None
+        self._tm_time_ns = 0
+        self._first_out_done = False
+        self._failed_at_ns = 1 << 62
+        self.ground = HeadlessGround(
+            self.mdb,
+            self.telemetry,
+            self,
+            self._queue_uplink,
+            self._queue_line,
+            poll_s=ctx.dt_ns / 1e9,
+        )
+
+    # ---- the clock and the link the HeadlessGround uses ----------------------------------
+    def now_s(self) -> float:
+        return (self.sim_time_ns - self.start_ns) / 1e9
+
+    def wait_until_s(self, t_s: float) -> bool:
+        # sim time moves in ticks: wake at the first tick boundary at or after t_s
+        k = -(-round(t_s * 1e9) // self.dt_ns)
+        return self.wait_until(self.start_ns + max(k, 0) * self.dt_ns)
+
+    def _queue_uplink(self, packet: bytes) -> None:
+        with self._lock:
+            self._uplink.append(packet)
+
+    def _queue_line(self, line: str) -> None:
+        with self._lock:
+            self._lines.append(line)
+
+    # ---- the application -----------------------------------------------------------------
+    def main(self) -> None:
+        if self.procedure is None:
+            return
+        where = self.cfg.procedure
+        self.ground.log(f"procedure {where.name} started, params {self.cfg.params}")
+        try:
+            self.procedure(self.ground, **self.cfg.params)
+        except Exception as exc:  # noqa: BLE001 - reported as the procedure's failure
+            if self.finished is not None and isinstance(exc, ProcedureError):
+                _log.warning("procedure %s stopped: %s", where.name, exc)
+                return  # the run ended under it: not the procedure's fault
+            error = f"{type(exc).__name__}: {exc}"
+            self.ground.log(f"procedure {where.name} FAILED: {error}")
+            _log.error("procedure %s failed", where, exc_info=True)
+            with self._lock:
+                self._state, self._error = ProcedureLog.FAILED, error
+                if self.cfg.abort_on_failure:
+                    self._failed = (
+                        f"procedure {where.name} failed at t = {self.now_s():.3f} s: {error}"
+                    )
+            return
+        self.ground.log(f"procedure {where.name} completed")
+        with self._lock:
+            self._state = ProcedureLog.COMPLETED
+
+    # ---- the node's callbacks ------------------------------------------------------------
+    def route_out(self, t_ns: int):
+        if not self._first_out_done:
+            # lock-step from the first tick: what the procedure does before its first wait
+            # (log, send) goes out at tick 0 on every run, not whenever its thread gets there
+            self._first_out_done = True
+            with self._cv:
+                self._cv.wait_for(self._idle, self.idle_wait_s)
+        out = list(super().route_out(t_ns))  # (nothing: send() is not used; checks main())
+        with self._lock:
+            uplink, self._uplink = self._uplink, []
+            lines, self._lines = self._lines, []
+            state, error = self._state, self._error
+            sent, refused = self.ground.sent, self.ground.refused
+        if uplink:
+            out.append((self.uplink_name, CcsdsPackets(time_tag_ns=t_ns, packet=uplink)))
+        if lines or state != self._state_sent:
+            if state == ProcedureLog.FAILED and self._state_sent != state:
+                self._failed_at_ns = t_ns
+            self._state_sent = state
+            out.append(
+                (
+                    self.log_name,
+                    ProcedureLog(
+                        state=state,
+                        line=lines,
+                        commands_sent=sent,
+                        commands_refused=refused,
+                        error=error,
+                    ),
+                )
+            )
+        new, bad = self.telemetry.take()
+        if new or bad:
+            out.append((self.tm_name, self._telemetry_message(new, bad)))
+        return out
+
+    def _telemetry_message(self, new, bad) -> GroundTelemetry:
+        msg = GroundTelemetry(
+            time_tag_ns=self._tm_time_ns,
+            decoded_total=self.telemetry.decoded_total,
+            undecoded_total=self.telemetry.undecoded_total,
+        )
+        for d in new:
+            p = msg.packet.add(
+                name=d.name, apid=d.apid, seq=d.seq, seconds=d.seconds, subseconds=d.subseconds
+            )
+            for k, v in d.values.items():
+                if isinstance(v, str):
+                    p.parameter.append(GroundParameter(name=k, value=d.raw[k], label=v))
+                else:
+                    p.parameter.append(GroundParameter(name=k, value=v))
+        for u in bad:
+            msg.undecoded.append(UndecodedPacket(packet=u.packet, reason=u.reason, source=u.source))
+        return msg
+
+    def route_in(self, name, msg, meta) -> None:
+        if name not in self.wants:
+            return
+        self._tm_time_ns = msg.time_tag_ns
+        for packet in msg.packet:
+            self.telemetry.ingest(packet, name)
+
+    def step(self, t_ns: int, dt_ns: int) -> None:
+        super().step(t_ns, dt_ns)
+        with self._lock:
+            # fail the tick after the FAILED log went out, so the recording holds it
+            failed = self._failed if t_ns > self._failed_at_ns else None
+        if failed:
+            raise RuntimeError(f"node {self.name}: {failed}")
