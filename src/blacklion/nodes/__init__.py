@@ -76,6 +76,11 @@ REGISTRY: dict[str, NodeType] = {
         "sync",
         "blacklion.nodes.tc_script.config",
     ),
+    "ground_station": NodeType(
+        "blacklion.nodes.ground_station.router:GroundStationRouter",
+        "async",
+        "blacklion.nodes.ground_station.config",
+    ),
     "viz": NodeType(
         "blacklion.nodes.viz.router:VizRouter", "listener", "blacklion.nodes.viz.config"
     ),
