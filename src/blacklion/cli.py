@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 1, 2, 130
+EXIT_CHECKS = 3  # the run completed, but a [[checks]] check failed (summary.json "checks")
 
 
 def _load_scenario(args):
@@ -42,7 +43,14 @@ def _run(args, launch: bool) -> int:
     except ScenarioError as exc:
         print(f"blacklion: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    summary = runner.run(s, Path(args.out) if args.out else None, launch=launch, quiet=args.quiet)
+    out = Path(args.out) if args.out else runner.default_run_dir(s)
+    summary = runner.run(s, out, launch=launch, quiet=args.quiet)
+    from blacklion.report.cli import after_run  # [report]: figures and report.md
+
+    if after_run(s, out, summary):
+        return EXIT_FAILED
+    if summary["status"] == "completed" and summary.get("checks_failed"):
+        return EXIT_CHECKS
     return {"completed": 0, "aborted": EXIT_ABORTED}.get(summary["status"], EXIT_FAILED)
 
 
@@ -210,6 +218,15 @@ def main(argv=None) -> int:
     q = sub.add_parser("keys", help="create CURVE key pairs (NAME.key public, NAME.key_secret)")
     q.add_argument("dir", help="directory to write the keys into")
     q.add_argument("names", nargs="+", help="one key pair per name, e.g. controller ground sbc")
+    q = sub.add_parser("report", help="figures and report.md from a run directory")
+    from blacklion.report.cli import add_arguments as report_args
+
+    report_args(q)
+    q = sub.add_parser(
+        "timeline", help="telecommands, their acceptance and the telemetry that followed"
+    )
+    q.add_argument("run_dir")
+    q.add_argument("--json", action="store_true")
     q = sub.add_parser("inspect", help="summarize a run directory")
     q.add_argument("run_dir")
     q.add_argument("--json", action="store_true")
@@ -222,6 +239,14 @@ def main(argv=None) -> int:
         return _node(args)
     if args.cmd == "keys":
         return _keys(args)
+    if args.cmd == "report":
+        from blacklion.report.cli import run as _report
+
+        return _report(args)
+    if args.cmd == "timeline":
+        from blacklion import timeline
+
+        return timeline.main([args.run_dir] + (["--json"] if args.json else []))
     return _inspect(args)
 
 

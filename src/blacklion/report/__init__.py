@@ -1,3 +1,37 @@
 """The run report: figures and report.md from a run directory (``blacklion report RUN_DIR``).
 
-See README.md in this folder and docs/flatsat.md."""
+Written at the end of ``blacklion run`` for a scenario with a ``[report]`` table; see
+README.md in this folder and docs/flatsat.md."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from blacklion.report.data import ReportError, read
+
+__all__ = ["ReportError", "generate"]
+
+FILES = ("attitude.png", "messages.png", "errors.png", "wheels.png", "report.md", "report.json")
+
+
+def generate(run_dir, config: dict | None = None) -> Path:
+    """Write the figures, report.json and report.md into ``run_dir``; returns report.md's path.
+
+    ``config`` is a [report] table (defaults filled in); None = the run's own (scenario.json)."""
+    from blacklion.report import figures, markdown, metrics
+
+    run_dir = Path(run_dir)
+    run = read(run_dir, config)
+    m = metrics.compute(run)
+    figs = {
+        "attitude": figures.attitude(run, m, run_dir / "attitude.png"),
+        "messages": figures.messages(run, run_dir / "messages.png"),
+        "errors": figures.errors(run, m, run_dir / "errors.png"),
+        "wheels": figures.wheels(run, m, run_dir / "wheels.png"),
+    }
+    m["figures"] = {k: v.name for k, v in figs.items() if v is not None}
+    (run_dir / "report.json").write_text(json.dumps(m, indent=2, default=float) + "\n")
+    path = run_dir / "report.md"
+    path.write_text(markdown.render(m))
+    return path

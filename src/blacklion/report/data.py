@@ -1,0 +1,217 @@
+"""What the report reads from a run directory: truth, telemetry, telecommands, run statistics.
+
+Everything comes from the run directory alone: ``recording.blr`` through
+``blacklion.recording.load`` (payloads decoded with ``schema.binpb``), the CCSDS packets
+through the flight computer's datasheet (``blacklion.fsw.datasheet``), ``summary.json`` and
+``topology.json``. No node code is imported."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+
+from blacklion import recording
+from blacklion.fsw.datasheet import TC_HEADER_BYTES, TYPES, Datasheet, checksum, load
+from blacklion.report.config import CONFIG
+
+CCSDS_TYPE = "blacklion.sim.v1.CcsdsPackets"
+
+
+class ReportError(Exception):
+    """The run directory lacks what the report needs (names the file or message)."""
+
+
+@dataclasses.dataclass
+class Telecommand:
+    t_s: float  # sim time of the tick it was sent in
+    message: str  # the uplink message name
+    publisher: str
+    name: str  # command name from the datasheet, or "?" if the packet is not one
+    args: dict
+    valid: bool  # APID, length and checksum as the datasheet says
+
+
+@dataclasses.dataclass
+class FlatsatRun:
+    run_dir: Path
+    config: dict  # the [report] table, defaults filled in
+    summary: dict
+    topology: dict
+    counts: dict  # message name -> count, publisher, type, subscribers (recording.summary)
+    start_s: float
+    dt_s: float
+    ticks: int
+    t_s: np.ndarray  # truth times
+    sigma_bn: np.ndarray  # (N, 3)
+    omega_bn_b: np.ndarray  # (N, 3) rad/s
+    sun_t_s: np.ndarray
+    sun_b: np.ndarray  # (N, 3) unit
+    rw_t_s: np.ndarray | None
+    rw_speed_rad_s: np.ndarray | None  # (N, wheels)
+    hk: list[dict]  # decoded ADCS_HK packets, each with t_s (MET) and rx_t_s (envelope time)
+    undecoded_tm: int  # telemetry packets of an unknown APID
+    commands: list[Telecommand]
+
+    @property
+    def sun_axis_b(self) -> np.ndarray:
+        a = np.asarray(self.config["sun_axis_b"], dtype=float)
+        return a / np.linalg.norm(a)
+
+    def sun_error_deg(self) -> np.ndarray:
+        """True sun-pointing error: angle between the body sun axis and the sun direction."""
+        c = self.sun_b @ self.sun_axis_b / np.linalg.norm(self.sun_b, axis=1)
+        return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def _need(data: dict, name: str, run_dir: Path):
+    if name not in data:
+        raise ReportError(
+            f"{run_dir}/recording.blr: no {name!r} messages (add it to [recording] names)"
+        )
+    return data[name]
+
+
+def _vec(df, prefix: str) -> np.ndarray:
+    return np.column_stack([df[f"{prefix}.{c}"].to_numpy(dtype=float) for c in "xyz"])
+
+
+def decode_telecommand(ds: Datasheet, packet: bytes) -> tuple[str, dict, bool]:
+    """(command name, args, valid) of one uplink packet, the FSW's checks in the datasheet's
+    words: primary header, APID, length and checksum."""
+    if len(packet) < TC_HEADER_BYTES:
+        return "?", {}, False
+    w0, _, ln = struct.unpack_from(">HHH", packet, 0)
+    code = packet[6] & 0x7F
+    cmd = next((c for c in ds.commands.values() if c.code == code), None)
+    if cmd is None:
+        return "?", {}, False
+    valid = (
+        (w0 >> 12) & 1 == 1
+        and w0 & 0x7FF == ds.tc_apid
+        and ln + 7 == len(packet)
+        and len(packet) == cmd.length
+        and checksum(packet) == packet[7]
+    )
+    args = {}
+    if len(packet) >= cmd.length:
+        for a in cmd.args:
+            (v,) = struct.unpack_from(">" + TYPES[a.type][0], packet, a.offset)
+            if a.enum:
+                names = {n: k for k, n in ds.enums[a.enum].items()}
+                v = names.get(v, v)
+            args[a.name] = v
+    return cmd.name, args, valid
+
+
+def config_for(run_dir: Path) -> dict:
+    """The run's [report] table (scenario.json), defaults filled in; defaults if it has none."""
+    p = run_dir / "scenario.json"
+    table = None
+    if p.exists():
+        table = json.loads(p.read_text()).get("report")
+    c = {k: default for k, (_, default) in CONFIG.items()}
+    c.update(table or {})
+    return c
+
+
+def read(run_dir, config: dict | None = None) -> FlatsatRun:
+    run_dir = Path(run_dir)
+    if not (run_dir / "recording.blr").exists():
+        raise ReportError(f"{run_dir}: no recording.blr (not a run directory?)")
+    c = config_for(run_dir) if config is None else config
+    summary = _json(run_dir / "summary.json")
+    topology = _json(run_dir / "topology.json")
+    scen = _json(run_dir / "scenario.json")
+    data = recording.load(run_dir)
+    sc = c["spacecraft"]
+    truth = _need(data, f"{sc}.truth", run_dir)
+    sun = _need(data, f"{sc}.sun", run_dir)
+    rw = data.get(f"{sc}.rw")
+    tm = _need(data, c["telemetry"], run_dir)
+    ds = load()
+
+    hk, unknown = [], 0
+    modes = {v: k for k, v in ds.enums["adcs_mode"].items()}
+    for t_ns, packets in zip(tm["sim_time_ns"], tm["packet"], strict=True):
+        for p in ds.decode_packets(b"".join(packets)):
+            if p.get("name") != "ADCS_HK":
+                unknown += "name" not in p
+                continue
+            p["t_s"] = p["seconds"] + p["subseconds"] / 65536.0
+            p["rx_t_s"] = t_ns / 1e9
+            p["mode_name"] = modes.get(p["mode"], str(p["mode"]))
+            hk.append(p)
+
+    uplink = list(c["uplink"])
+    if not uplink:
+        fsw = topology.get("messages", {}).get(c["telemetry"], {}).get("publisher")
+        uplink = sorted(
+            n
+            for n, m in topology.get("messages", {}).items()
+            if m.get("type") == CCSDS_TYPE and fsw in m.get("subscribers", [])
+        )
+    commands = []
+    for name in uplink:
+        df = data.get(name)
+        if df is None:
+            continue
+        for t_ns, pub, packets in zip(
+            df["sim_time_ns"], df["publisher"], df["packet"], strict=True
+        ):
+            for pk in packets:
+                cmd, args, valid = decode_telecommand(ds, pk)
+                commands.append(Telecommand(t_ns / 1e9, name, pub, cmd, args, valid))
+    commands.sort(key=lambda x: x.t_s)
+
+    return FlatsatRun(
+        run_dir=run_dir,
+        config=c,
+        summary=summary,
+        topology=topology,
+        counts=recording.summary(run_dir),
+        start_s=scen.get("start_time_ns", 0) / 1e9,
+        dt_s=scen.get("dt_ns", summary.get("dt_ns", 0)) / 1e9,
+        ticks=summary.get("ticks", int(truth["tick"].max()) + 1),
+        t_s=truth["sim_time_ns"].to_numpy() / 1e9,
+        sigma_bn=_vec(truth, "sigma_bn"),
+        omega_bn_b=_vec(truth, "omega_bn_b_rad_s"),
+        sun_t_s=sun["sim_time_ns"].to_numpy() / 1e9,
+        sun_b=_vec(sun, "sun_b"),
+        rw_t_s=None if rw is None else rw["sim_time_ns"].to_numpy() / 1e9,
+        rw_speed_rad_s=None if rw is None else np.array(rw["speed_rad_s"].tolist(), dtype=float),
+        hk=hk,
+        undecoded_tm=unknown,
+        commands=commands,
+    )
+
+
+def _json(p: Path) -> dict:
+    if not p.exists():
+        return {}
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ReportError(f"{p}: not JSON ({exc})") from None
+
+
+# ---- attitude ----------------------------------------------------------------------------
+def mrp_to_quat(s: np.ndarray) -> np.ndarray:
+    """(N, 3) MRPs -> (N, 4) quaternions [w, x, y, z]."""
+    s = np.atleast_2d(s)
+    n2 = np.sum(s * s, axis=1, keepdims=True)
+    return np.hstack([(1 - n2), 2 * s]) / (1 + n2)
+
+
+def attitude_angle_deg(sigma_a: np.ndarray, sigma_b: np.ndarray) -> np.ndarray:
+    """Principal rotation angle between two attitudes given as MRPs, degrees (0..180)."""
+    qa, qb = mrp_to_quat(sigma_a), mrp_to_quat(sigma_b)
+    w = np.abs(np.sum(qa * qb, axis=1))
+    # |vector part of qa^-1 qb| = sqrt(1 - w^2), computed without cancellation
+    wa, va = qa[:, :1], qa[:, 1:]
+    wb, vb = qb[:, :1], qb[:, 1:]
+    v = wa * vb - wb * va - np.cross(va, vb)
+    return np.degrees(2 * np.arctan2(np.linalg.norm(v, axis=1), w))

@@ -1,0 +1,128 @@
+"""report.md from the numbers of ``metrics.compute``."""
+
+from __future__ import annotations
+
+
+def _f(v, fmt: str = ".2f", unit: str = "") -> str:
+    if v is None:
+        return "—"
+    return f"{v:{fmt}}{unit}"
+
+
+def render(m: dict) -> str:
+    lines = [f"# Run report: {m['scenario']}", ""]
+    status = m["status"] or "unknown"
+    lines.append(
+        f"Run directory `{m['run_dir']}` — status **{status}**"
+        + (f" ({m['error']})" if m.get("error") else "")
+        + f"; {m['ticks']}/{m['ticks_planned']} ticks, {m['sim_time_s']:g} s of sim time, "
+        f"pace {m['pace']}, transport {m['transport']}."
+    )
+    lines += ["", "## Key figures", "", "| | |", "|---|---|"]
+    if m["lock_s"] is None:
+        lock = "no attitude lock reported"
+    else:
+        lock = (
+            f'**{_f(m["time_to_lock_s"])} s** after "monitoring only" '
+            f"(sent at {_f(m['monitor_sent_s'], 'g')} s; first ADCS_HK with att_lock = 1 "
+            f"time-tagged {_f(m['lock_s'])} s; lock {'kept' if m['lock_kept'] else 'LOST later'})"
+        )
+    lines.append(f"| time to attitude lock | {lock} |")
+    lines.append(
+        "| attitude-knowledge error | at lock "
+        f"{_f(m['knowledge_error_at_lock_deg'], '.4f')}°, largest after lock "
+        f"{_f(m['knowledge_error_max_after_lock_deg'], '.4f')}°, final "
+        f"{_f(m['knowledge_error_final_deg'], '.4f')}° |"
+    )
+    if m["sun_pointed_s"] is None:
+        pointed = "never within 1° to the end of the run"
+    else:
+        pointed = (
+            f"within 1° from {_f(m['sun_pointed_s'], '.1f')} s on, "
+            f'{_f(m["time_to_sun_point_s"], ".1f")} s after "sun pointing maneuver" '
+            f"(sent at {_f(m['sun_point_sent_s'], 'g')} s)"
+        )
+    lines.append(f"| sun pointing | {pointed} |")
+    lines.append(
+        f"| final sun-pointing error | **{_f(m['sun_error_final_deg'], '.4f')}°** true "
+        f"(from {_f(m['sun_error_initial_deg'], '.1f')}° at the start); "
+        f"{_f(m['fsw_sun_error_final_deg'], '.4f')}° reported by the FSW |"
+    )
+    rej = ", ".join(f"{k} {v}" for k, v in m["rejections"].items())
+    lines.append(
+        f"| telecommands | sent {m['telecommands_sent']} ({m['telecommands_sent_valid']} valid "
+        f"packets) · accepted **{_f(m['telecommands_accepted'], 'd')}** · rejected "
+        f"**{_f(m['telecommands_rejected'], 'd')}**{f' ({rej})' if rej else ''} "
+        "(FSW counters in the last ADCS_HK) |"
+    )
+    lines.append(
+        f"| telemetry | {m['telemetry_packets']} packets, "
+        f"{m['telemetry_packets'] - m['telemetry_undecoded']} ADCS_HK decoded, "
+        f"{m['telemetry_undecoded']} of unknown APID; final mode {m['final_mode']} |"
+    )
+    lines.append(
+        f"| speed | {_f(m['ticks_per_s'], '.0f')} ticks/s, real-time factor "
+        f"**{_f(m['real_time_factor'], '.1f')}×** (ticking {_f(m['tick_wall_s'])} s, "
+        f"whole run {_f(m['wall_s'])} s wall) |"
+    )
+    lines.append(f"| messages recorded | {m['messages_recorded']} |")
+
+    lines += ["", "## Ground commands", ""]
+    if m["commands"]:
+        lines += [
+            "| sent at (s) | message | from | command | args | packet |",
+            "|---:|---|---|---|---|---|",
+        ]
+        for c in m["commands"]:
+            args = ", ".join(f"{k} = {v}" for k, v in c["args"].items())
+            lines.append(
+                f"| {c['t_s']:g} | `{c['message']}` | {c['publisher']} | {c['command']} | "
+                f"{args} | {'valid' if c['valid'] else 'BAD'} |"
+            )
+    else:
+        lines.append("No telecommands were sent.")
+
+    figs = m.get("figures", {})
+    captions = {
+        "attitude": "True MRP set and angular rates (Basilisk); ground commands in green, the FSW "
+        "monitoring period in pink (the paper's Figure 14).",
+        "messages": "Which node sent which message to which, with counts from recording.blr "
+        "(the paper's Figure 13; also topology.json).",
+        "errors": "Attitude-knowledge error (FSW estimate vs truth) and sun-pointing error "
+        "(truth, and the FSW's own sun_error_rad).",
+        "wheels": "Reaction wheel speeds and the FSW's voltage commands.",
+    }
+    lines += ["", "## Figures", ""]
+    for k, name in figs.items():
+        lines += [f"![{k}]({name})", "", f"*{captions.get(k, '')}*", ""]
+
+    lines += [
+        "## Nodes",
+        "",
+        "| node | kind | language | status | ticks | mean step (µs) | max step (µs) |",
+        "|---|---|---|---|---:|---:|---:|",
+    ]
+    for n, v in m["nodes"].items():
+        lines.append(
+            f"| {n} | {v['kind'] or ''} | {v['language'] or ''} | {v['status'] or ''} | "
+            f"{v['ticks'] if v['ticks'] is not None else ''} | {_f(v['mean_step_us'], '.1f')} | "
+            f"{_f(v['max_step_us'], '.1f')} |"
+        )
+    lines += [
+        "",
+        "Step time: the node's Tick-to-Tock time as it reports it (`Tock.step_ns`), from "
+        "summary.json.",
+        "",
+        "## Messages",
+        "",
+        "| message | publisher | subscribers | type | count |",
+        "|---|---|---|---|---:|",
+    ]
+    for n, v in m["messages"].items():
+        subs = ", ".join(v["subscribers"]) or "(recorded only)"
+        lines.append(
+            f"| `{n}` | {v['publisher']} | {subs} | `{v['type'].rsplit('.', 1)[-1]}` | "
+            f"{v['count']} |"
+        )
+    lines += ["", "Generated by `blacklion report` (src/blacklion/report) from this directory.", ""]
+    return "\n".join(lines)

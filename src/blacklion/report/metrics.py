@@ -1,0 +1,149 @@
+"""The report's numbers, computed from a ``FlatsatRun`` (written as report.json and report.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from blacklion.report.data import FlatsatRun, attitude_angle_deg
+
+POINTED_DEG = 1.0  # "points at the sun": the true sun-pointing error below this
+
+
+def hk_times(run: FlatsatRun) -> np.ndarray:
+    return np.array([p["t_s"] for p in run.hk])
+
+
+def truth_index(run: FlatsatRun, t_s: np.ndarray) -> np.ndarray:
+    """Index of the truth sample nearest each time (telemetry is time-tagged with the MET of
+    the FSW cycle, i.e. the sim time of the sensor data it used)."""
+    if not len(run.t_s):
+        return np.zeros(0, dtype=int)
+    dt = run.dt_s or 1.0
+    i = np.round((np.asarray(t_s) - run.t_s[0]) / dt).astype(int)
+    return np.clip(i, 0, len(run.t_s) - 1)
+
+
+def knowledge_error_deg(run: FlatsatRun) -> np.ndarray:
+    """Angle between the FSW's estimate sigma_est (ADCS_HK) and the true attitude."""
+    if not run.hk:
+        return np.zeros(0)
+    est = np.array([p["sigma_est"] for p in run.hk], dtype=float)
+    true = run.sigma_bn[truth_index(run, hk_times(run))]
+    return attitude_angle_deg(est, true)
+
+
+def fsw_sun_error_deg(run: FlatsatRun) -> np.ndarray:
+    """The FSW's own sun_error_rad in degrees; NaN where it says "not estimated" (< 0)."""
+    e = np.array([p["sun_error_rad"] for p in run.hk], dtype=float)
+    return np.where(e < 0, np.nan, np.degrees(e))
+
+
+def _first_command(run: FlatsatRun, mode: str) -> float | None:
+    return next(
+        (
+            c.t_s
+            for c in run.commands
+            if c.valid and c.name == "SET_MODE" and c.args.get("mode") == mode
+        ),
+        None,
+    )
+
+
+def compute(run: FlatsatRun) -> dict:
+    monitor_s = _first_command(run, "MONITOR")
+    sun_point_s = _first_command(run, "SUN_POINT")
+    lock = next((p for p in run.hk if p["att_lock"]), None)
+    lock_s = None if lock is None else lock["t_s"]
+    lock_kept = lock is not None and all(p["att_lock"] for p in run.hk if p["t_s"] >= lock_s)
+    kerr = knowledge_error_deg(run)
+    ht = hk_times(run)
+
+    sun_err = run.sun_error_deg()
+    settle_s = None
+    if sun_point_s is not None and len(sun_err):
+        above = np.nonzero(sun_err >= POINTED_DEG)[0]
+        if not len(above):
+            settle_s = run.sun_t_s[0]
+        elif above[-1] + 1 < len(sun_err):
+            settle_s = float(run.sun_t_s[above[-1] + 1])
+    fsw_sun = fsw_sun_error_deg(run)
+    last = run.hk[-1] if run.hk else {}
+    rejections = {
+        k[4:]: int(v) for k, v in last.items() if k.startswith("rej_") and isinstance(v, int) and v
+    }
+    s = run.summary
+    nodes = {
+        n: {
+            "kind": v.get("kind"),
+            "language": v.get("language"),
+            "status": v.get("status"),
+            "ticks": v.get("ticks"),
+            "mean_step_us": v.get("mean_step_us"),
+            "max_step_us": v.get("max_step_us"),
+        }
+        for n, v in s.get("nodes", {}).items()
+    }
+    return {
+        "run_dir": str(run.run_dir),
+        "scenario": s.get("scenario"),
+        "status": s.get("status"),
+        "error": s.get("error", ""),
+        "ticks": s.get("ticks"),
+        "ticks_planned": s.get("ticks_planned"),
+        "sim_time_s": s.get("sim_time_ns", 0) / 1e9,
+        "wall_s": s.get("wall_s"),
+        "tick_wall_s": s.get("tick_wall_s"),
+        "ticks_per_s": s.get("ticks_per_s"),
+        "real_time_factor": s.get("real_time_factor"),
+        "pace": s.get("pace"),
+        "transport": s.get("transport"),
+        "messages_recorded": s.get("messages_recorded"),
+        "commands": [
+            {
+                "t_s": c.t_s,
+                "message": c.message,
+                "publisher": c.publisher,
+                "command": c.name,
+                "args": c.args,
+                "valid": c.valid,
+            }
+            for c in run.commands
+        ],
+        "monitor_sent_s": monitor_s,
+        "sun_point_sent_s": sun_point_s,
+        "lock_s": lock_s,
+        "time_to_lock_s": None if lock_s is None or monitor_s is None else lock_s - monitor_s,
+        "lock_kept": lock_kept,
+        "knowledge_error_at_lock_deg": (None if lock is None else float(kerr[run.hk.index(lock)])),
+        "knowledge_error_final_deg": float(kerr[-1]) if len(kerr) else None,
+        "knowledge_error_max_after_lock_deg": (
+            None if lock is None else float(kerr[ht >= lock_s].max())
+        ),
+        "sun_error_initial_deg": float(sun_err[0]) if len(sun_err) else None,
+        "sun_error_final_deg": float(sun_err[-1]) if len(sun_err) else None,
+        "fsw_sun_error_final_deg": (
+            None if not len(fsw_sun) or np.isnan(fsw_sun[-1]) else float(fsw_sun[-1])
+        ),
+        "sun_pointed_s": settle_s,
+        "time_to_sun_point_s": (
+            None if settle_s is None or sun_point_s is None else settle_s - sun_point_s
+        ),
+        "telecommands_sent": len(run.commands),
+        "telecommands_sent_valid": sum(c.valid for c in run.commands),
+        "telecommands_accepted": last.get("cmd_accept"),
+        "telecommands_rejected": last.get("cmd_reject"),
+        "rejections": rejections,
+        "telemetry_packets": len(run.hk) + run.undecoded_tm,
+        "telemetry_undecoded": run.undecoded_tm,
+        "final_mode": last.get("mode_name"),
+        "nodes": nodes,
+        "messages": {
+            n: {
+                "publisher": c["publisher"],
+                "subscribers": c["subscribers"],
+                "type": c["type"],
+                "count": c["count"],
+            }
+            for n, c in run.counts.items()
+        },
+    }
