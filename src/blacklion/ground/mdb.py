@@ -50,7 +50,15 @@ class ArgType:
     def allowed(self) -> str:
         if self.kind == "enumerated":
             return ", ".join(f"{k}={v}" for k, v in self.enum.items())
-        return f"[{self.lo:g}, {self.hi:g}]" if self.lo is not None else f"any {self.kind}"
+        if self.lo is None and self.hi is None:
+            return f"any {self.kind}"
+        return f"[{_num(self.lo, '-inf')}, {_num(self.hi, 'inf')}]"
+
+
+def _num(v, missing: str) -> str:
+    if v is None:
+        return missing
+    return str(v) if isinstance(v, int) else f"{v:g}"
 
 
 @dataclass(frozen=True)
