@@ -157,6 +157,8 @@ def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
         max_control_rate=c.max_control_rate,
         max_data_rate=c.max_data_rate,
         record_names=scenario.record_names,
+        faults=scenario.faults,
+        source=scenario.source,
         run_id=run_id,
     )
 
@@ -285,6 +287,20 @@ def run(
         ctl.stop_reason = f"interrupted by {signal.Signals(signum).name}"
 
     restarts: dict[str, int] = {}
+    checker = None
+    if scenario.checks:  # evaluated live on the recording stream, as each tick is written
+        from blacklion.checks import Checker
+
+        def decided(r):
+            say(f"check {r['status'].upper()}: {r['name']}: {r['detail']}")
+
+        checker = Checker(
+            scenario.checks,
+            start_time_ns=scenario.start_time_ns,
+            run_dir=run_dir,
+            base_dir=scenario.base_dir,
+            on_decided=decided,
+        )
 
     def write_pids() -> None:
         pids = {"controller": os.getpid(), "nodes": {n: p.pid for n, p in procs.items()}}
@@ -389,6 +405,8 @@ def run(
             live.maybe_write(ctl.core, now)
 
         ctl.on_poll = on_poll
+        if checker is not None:
+            ctl.on_record = checker.feed
         if not quiet:
             ctl.on_progress = Progress(scenario)
         if threading_main():
@@ -413,12 +431,24 @@ def run(
             pass
     summary = build_summary(scenario, run_dir, run_id, ctl, core, status, error, exit_codes, procs)
     summary["restarts"] = restarts
+    if core is not None:
+        summary["faults"] = core.faults.list()
+    if checker is not None:
+        end = ctl.core.ticks_done * scenario.dt_ns if ctl.core else 0
+        summary["checks"] = checker.finish(end)
+        summary["checks_failed"] = sum(1 for c in summary["checks"] if not c["passed"])
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(
         f"[blacklion] {summary['status']}: {summary['ticks']} ticks, sim {summary['sim_time_ns'] / 1e9:g} s in "
         f"{summary['wall_s']:.2f} s wall ({summary['ticks_per_s']:.0f} ticks/s), "
         f"{summary['messages_recorded']} messages recorded -> {run_dir}"
-        + (f"\n[blacklion] error: {error}" if error else ""),
+        + (f"\n[blacklion] error: {error}" if error else "")
+        + (
+            f"\n[blacklion] checks: {len(summary['checks']) - summary['checks_failed']} passed, "
+            f"{summary['checks_failed']} failed"
+            if "checks" in summary
+            else ""
+        ),
         file=sys.stderr,
         flush=True,
     )

@@ -93,6 +93,8 @@ class Scenario:
     record_names: list[str] = dataclasses.field(default_factory=list)
     security: SecuritySpec = dataclasses.field(default_factory=SecuritySpec)
     report: dict | None = None  # [report]: write the run's report at the end (blacklion.report)
+    faults: list[dict] = dataclasses.field(default_factory=list)  # [[faults]] (docs/faults.md)
+    checks: list = dataclasses.field(default_factory=list)  # [[checks]]: checks.CheckSpec
     source: str = "<scenario>"
     base_dir: Path = dataclasses.field(default_factory=Path.cwd)
 
@@ -351,6 +353,8 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         report = validate_report(top.get("report", dict), source, "report")
     top.used.add("report")
 
+    faults = _faults(top.get("faults", list, default=[]), source)
+    checks = _checks(top.get("checks", list, default=[]), source, base_dir)
     raw_nodes = top.get("nodes", list, required=True)
     top.done()
     if not raw_nodes:
@@ -463,9 +467,44 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         record_names=record_names,
         security=sec,
         report=report,
+        faults=faults,
+        checks=checks,
         source=source,
         base_dir=base_dir or Path.cwd(),
     )
+
+
+def _faults(raw: list, source: str) -> list[dict]:
+    """``[[faults]]``: checked by blacklion.protocol.faults (the same rules as a live add)."""
+    from blacklion.protocol.faults import FaultSpecError, parse_spec
+
+    for i, spec in enumerate(raw):
+        try:
+            parse_spec(spec)
+        except FaultSpecError as exc:
+            raise ScenarioError(
+                source, f"faults[{i}]" + (f".{exc.field}" if exc.field else ""), exc.message
+            ) from None
+    return [dict(s) for s in raw]
+
+
+def _checks(raw: list, source: str, base_dir: Path | None) -> list:
+    """``[[checks]]``: parsed by blacklion.checks."""
+    from blacklion.checks import CheckSpecError, parse_check
+
+    out, names = [], set()
+    for i, spec in enumerate(raw):
+        try:
+            c = parse_check(spec, base_dir)
+        except CheckSpecError as exc:
+            raise ScenarioError(
+                source, f"checks[{i}]" + (f".{exc.field}" if exc.field else ""), exc.message
+            ) from None
+        if c.name in names:
+            raise ScenarioError(source, f"checks[{i}].name", f"duplicate check name {c.name!r}")
+        names.add(c.name)
+        out.append(c)
+    return out
 
 
 def load(path) -> Scenario:

@@ -112,6 +112,7 @@ class Controller:
         self.recorder: RecordingWriter | None = None
         self.on_poll = None  # callable(now) run about every 100 ms (the runner's process watch)
         self.on_progress = None  # callable(core, now) after each tick
+        self.on_record = None  # callable(tick, envelopes) after each recorded tick (live checks)
         self.stop_reason: str | None = None  # set (e.g. from a signal handler) to abort the run
         self.wall_s = 0.0
         self.tick_wall_s = 0.0  # from the first Tick to the end
@@ -240,6 +241,8 @@ class Controller:
                         pass
             elif t is cc.Record:
                 self.recorder.write_tick(a.envelopes)
+                if self.on_record is not None:
+                    self.on_record(a.tick, a.envelopes)
             elif t is cc.TickDone:
                 if self.on_progress:
                     self.on_progress(core, time.monotonic())

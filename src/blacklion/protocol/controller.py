@@ -17,6 +17,8 @@ from collections import deque
 from google.protobuf import descriptor_pb2
 
 from blacklion.protocol import wire
+from blacklion.protocol.faults import RECORD_PUBLISHER as FAULT_RECORD_PUBLISHER
+from blacklion.protocol.faults import FaultInjector
 from blacklion.protocol.machine import Link, ProtocolError, Role, State
 from blacklion.v1 import control_pb2, data_pb2
 
@@ -58,6 +60,8 @@ class RunPlan:
     heartbeat_interval_s: float = 1.0
     heartbeat_timeout_s: float = 5.0
     record_names: list[str] = dataclasses.field(default_factory=list)
+    faults: list[dict] = dataclasses.field(default_factory=list)  # [[faults]] specs (faults.py)
+    source: str = ""  # the scenario file, for errors
     run_id: str = ""
     frontend: str = ""  # filled in by the I/O loop once bound
     backend: str = ""
@@ -207,6 +211,16 @@ class ControllerCore:
         self.ticking_ended_at: float | None = None
         self.ticks_done = 0
         self._descriptors = descriptor_pb2.FileDescriptorSet()
+        # always there, so that faults can also be added live (blacklion ctl fault)
+        self.faults = FaultInjector(
+            plan.faults,
+            seed=plan.seed,
+            start_time_ns=plan.start_time_ns,
+            dt_ns=plan.dt_ns,
+            ticks=plan.ticks,
+            source=plan.source or "<scenario>",
+            log=self._log,
+        )
         self._maybe_start(now)
 
     # --- helpers ------------------------------------------------------------------------
@@ -689,7 +703,14 @@ class ControllerCore:
             self._log(f"warning: nobody publishes {n!r} (wanted by {', '.join(who)})")
         self.publishers = sorted({p for p, _ in self.providers.values()})
         self._pub_names = {p: sorted(self.sessions[p].provides) for p in self.publishers}
-        self.actions.append(Schema(self._descriptors.SerializeToString(deterministic=True), topo))
+        fd = self.faults.record_descriptor()  # the fault records decode like any message
+        if fd.name not in {f.name for f in self._descriptors.file}:
+            self._descriptors.file.add().CopyFrom(fd)
+        schema = self._descriptors.SerializeToString(deterministic=True)
+        errors = self.faults.bind(self.providers, schema)
+        if errors:
+            return self.abort("bad fault: " + "; ".join(errors))
+        self.actions.append(Schema(schema, topo))
 
         def check(s: Session):
             rc = control_pb2.ReadyCheck(publish=sorted(s.provides))
@@ -799,7 +820,14 @@ class ControllerCore:
             exp = self._expect.setdefault(msg.tick, {}).setdefault(msg.publisher, {})
             for c in msg.counts:
                 exp[c.name] = c.count
-            self.actions.append(Forward(frames, to_listeners=False))
+            if msg.publisher in self.faults.eot_publishers:
+                self._faulted(
+                    msg.tick,
+                    msg.publisher,
+                    *self.faults.on_eot(msg, frames, exp, self._pub_names[msg.publisher]),
+                )
+            else:
+                self.actions.append(Forward(frames, to_listeners=False))
             if msg.tick == self.tick:
                 self._maybe_tick_done(now)
             return
@@ -827,10 +855,32 @@ class ControllerCore:
         self._expect.setdefault(msg.tick, {}).setdefault(msg.publisher, {}).setdefault(
             msg.name, msg.count
         )
-        self._batches.setdefault(msg.tick, []).append((msg.publisher, msg.seq, frames[1]))
-        self.actions.append(Forward(frames))
+        fi = self.faults
+        if msg.name in fi.names or msg.publisher in fi.watch:
+            self._faulted(
+                msg.tick,
+                msg.publisher,
+                *fi.on_envelope(
+                    msg,
+                    frames,
+                    self._expect[msg.tick][msg.publisher],
+                    got,
+                    self._pub_names[msg.publisher],
+                ),
+            )
+        else:
+            self._batches.setdefault(msg.tick, []).append((msg.publisher, msg.seq, frames[1]))
+            self.actions.append(Forward(frames))
         if msg.tick == self.tick:
             self._maybe_tick_done(now)
+
+    def _faulted(self, tick: int, pub: str, record, forward) -> None:
+        """What the fault injector made of a frame: record and forward that instead."""
+        batch = self._batches.setdefault(tick, [])
+        for seq, body in record:
+            batch.append((pub, seq, body))
+        for frames, to_listeners in forward:
+            self.actions.append(Forward(frames, to_listeners=to_listeners))
 
     def _incomplete(self) -> list[str]:
         """Publishers whose tick data has not all arrived."""
@@ -860,6 +910,7 @@ class ControllerCore:
         self._next_tick_at = None
         self.sim_time_ns = self.plan.start_time_ns + self.tick * self.plan.dt_ns
         self._hold_sent = bool(self._joining)
+        self.faults.tick = self.tick
         t = control_pb2.Tick(
             tick=self.tick,
             sim_time_ns=self.sim_time_ns,
@@ -914,7 +965,11 @@ class ControllerCore:
         if not self._tick_sent or self._pending_tock or self._incomplete():
             return
         self._tick_sent = False
-        batch = sorted(self._batches.pop(self.tick, ()), key=lambda r: (r[0], r[1]))
+        batch = self._batches.pop(self.tick, [])
+        rec = self.faults.take_record(self.tick)
+        if rec is not None:  # what the faults changed in this tick, beside what they changed
+            batch.append((FAULT_RECORD_PUBLISHER, 0, rec))
+        batch = sorted(batch, key=lambda r: (r[0], r[1]))
         self._expect.pop(self.tick, None)
         self._got.pop(self.tick, None)
         self._seqs.pop(self.tick, None)

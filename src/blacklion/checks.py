@@ -1,0 +1,648 @@
+"""Command and telemetry checks (``[[checks]]`` in a scenario; docs/checks.md).
+
+A check is an expression over recorded values, ``{MESSAGE:FIELD}`` in braces, e.g.
+``"{sbc.tm:ADCS_HK.att_lock} == 1"`` (a telemetry packet field of a CcsdsPackets message,
+decoded with the FSW datasheet) or ``"degrees(acos({sc.sun:sun_b.x})) < 1"`` (a protobuf field),
+that must hold ``always`` (the default), ``eventually`` or ``never`` in a window: ``from`` /
+``until`` (sim seconds from the run's start) or ``after = "command:SET_MODE(mode=MONITOR)"``
+(from the first such telecommand on any uplink) with ``within`` seconds. A ``callback =
+"module:function"`` (or a class) sees every recorded message for anything else.
+
+``Checker`` is fed each tick's recorded envelopes as the controller writes them (live, in the
+controller process), so a check is decided the moment its outcome is known; ``finish`` decides
+the rest at the end. Sans-I/O apart from reading ``schema.binpb`` of the run.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+import importlib
+import math
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+from blacklion.protocol.faults import CCSDS_TYPE, FaultSpecError, parse_path
+from blacklion.v1 import data_pb2
+
+MODES = ("always", "eventually", "never")
+KEYS = {"name", "expect", "mode", "from", "until", "after", "within", "callback", "config"}
+_REF = re.compile(r"\{([^{}:]+):([^{}]+)\}")
+_AFTER = re.compile(r"command:([A-Za-z_][A-Za-z0-9_]*)(?:\((.*)\))?")
+
+
+@functools.lru_cache(maxsize=1)
+def _datasheet():
+    from blacklion.fsw.datasheet import load
+
+    return load()
+
+
+def _clip(f):
+    return lambda x: f(max(-1.0, min(1.0, x)))
+
+
+FUNCTIONS = {
+    "abs": abs,
+    "min": min,
+    "max": max,
+    "sqrt": math.sqrt,
+    "hypot": math.hypot,
+    "sin": math.sin,
+    "cos": math.cos,
+    "tan": math.tan,
+    "asin": _clip(math.asin),  # clipped to [-1, 1]: rounding must not raise
+    "acos": _clip(math.acos),
+    "atan": math.atan,
+    "atan2": math.atan2,
+    "degrees": math.degrees,
+    "radians": math.radians,
+}
+CONSTANTS = {"pi": math.pi, "true": True, "false": False}
+_NODES = (
+    ast.Expression,
+    ast.BoolOp,
+    ast.And,
+    ast.Or,
+    ast.UnaryOp,
+    ast.Not,
+    ast.USub,
+    ast.UAdd,
+    ast.BinOp,
+    ast.Add,
+    ast.Sub,
+    ast.Mult,
+    ast.Div,
+    ast.Pow,
+    ast.Mod,
+    ast.FloorDiv,
+    ast.BitAnd,
+    ast.BitOr,
+    ast.Compare,
+    ast.Eq,
+    ast.NotEq,
+    ast.Lt,
+    ast.LtE,
+    ast.Gt,
+    ast.GtE,
+    ast.Call,
+    ast.Name,
+    ast.Load,
+    ast.Constant,
+)
+
+
+class CheckSpecError(ValueError):
+    def __init__(self, field: str, message: str):
+        self.field, self.message = field, message
+        super().__init__(f"{field}: {message}" if field else message)
+
+
+@dataclasses.dataclass(frozen=True)
+class Ref:
+    """One ``{MESSAGE:FIELD}``: a protobuf field path, or ``PACKET.field`` of telemetry."""
+
+    message: str
+    path: str
+    packet: str | None  # telemetry packet name (datasheet) if the path starts with one
+    steps: tuple  # the field path after the packet name
+
+    @property
+    def text(self) -> str:
+        return f"{self.message}:{self.path}"
+
+
+@dataclasses.dataclass
+class CheckSpec:
+    name: str
+    expect: str | None = None
+    mode: str = "always"
+    from_ns: int = 0
+    until_ns: int | None = None
+    after: tuple[str, dict] | None = None  # (command name, {arg: value})
+    within_ns: int | None = None
+    callback: str | None = None
+    config: dict = dataclasses.field(default_factory=dict)
+    refs: list[Ref] = dataclasses.field(default_factory=list)
+    code: Any = dataclasses.field(default=None, repr=False)
+
+
+def _seconds(spec, key) -> int | None:
+    if key not in spec:
+        return None
+    v = spec[key]
+    if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
+        raise CheckSpecError(key, f"must be a number of seconds >= 0 (got {v!r})")
+    return int(round(v * 1e9))
+
+
+def _ref(message: str, path: str, where: str) -> Ref:
+    message, path = message.strip(), path.strip()
+    try:
+        steps = parse_path(path)
+    except FaultSpecError:
+        raise CheckSpecError(
+            where, f"{{{message}:{path}}}: {path!r} is not a field path like 'sun_b.x'"
+        ) from None
+    ds = _datasheet()
+    first = steps[0][0]
+    if first in ds.telemetry and steps[0][1] is None:
+        if len(steps) != 2:
+            raise CheckSpecError(
+                where, f"{{{message}:{path}}}: give PACKET.field, e.g. ADCS_HK.mode"
+            )
+        name, idx = steps[1]
+        fields = {f.name: f for f in ds.telemetry[first].fields}
+        if name not in fields:
+            raise CheckSpecError(
+                where,
+                f"{{{message}:{path}}}: packet {first} has no field {name!r} "
+                f"(fields: {', '.join(fields)})",
+            )
+        f = fields[name]
+        if (f.count > 1) != (idx is not None) or (idx is not None and idx >= f.count):
+            raise CheckSpecError(
+                where,
+                f"{{{message}:{path}}}: {first}.{name} has {f.count} value(s)"
+                + (": give an index [0..]" if f.count > 1 else ": no index"),
+            )
+        return Ref(message, path, first, tuple(steps[1:]))
+    return Ref(message, path, None, tuple(steps))
+
+
+def compile_expect(text: str, where: str = "expect") -> tuple[list[Ref], Any]:
+    """``"{a:b} < 1"`` -> the references and a code object over ``_r0, _r1, ...``."""
+    refs: list[Ref] = []
+
+    def sub(m):
+        r = _ref(m.group(1), m.group(2), where)
+        if r not in refs:
+            refs.append(r)
+        return f"_r{refs.index(r)}"
+
+    py = _REF.sub(sub, text)
+    if not refs:
+        raise CheckSpecError(where, f"{text!r} refers to no value: write {{MESSAGE:FIELD}}")
+    try:
+        tree = ast.parse(py, mode="eval")
+    except SyntaxError as exc:
+        raise CheckSpecError(where, f"{text!r} is not an expression: {exc.msg}") from None
+    for node in ast.walk(tree):
+        if not isinstance(node, _NODES):
+            raise CheckSpecError(where, f"{text!r}: {type(node).__name__} is not allowed")
+        if isinstance(node, ast.Name) and not (
+            node.id in FUNCTIONS or node.id in CONSTANTS or re.fullmatch(r"_r\d+", node.id)
+        ):
+            raise CheckSpecError(
+                where,
+                f"{text!r}: unknown name {node.id!r} (values go in braces: {{MESSAGE:FIELD}}; "
+                f"functions: {', '.join(FUNCTIONS)})",
+            )
+        if isinstance(node, ast.Call) and not (
+            isinstance(node.func, ast.Name) and node.func.id in FUNCTIONS and not node.keywords
+        ):
+            raise CheckSpecError(where, f"{text!r}: only the functions {', '.join(FUNCTIONS)}")
+        if isinstance(node, ast.Constant) and not isinstance(node.value, int | float):
+            raise CheckSpecError(where, f"{text!r}: only numbers as constants")
+    return refs, compile(tree, "<check>", "eval")
+
+
+def _parse_after(text: Any) -> tuple[str, dict]:
+    if not isinstance(text, str) or not (m := _AFTER.fullmatch(text.strip())):
+        raise CheckSpecError(
+            "after", f"must be 'command:NAME' or 'command:NAME(arg=VALUE)' (got {text!r})"
+        )
+    ds = _datasheet()
+    name = m.group(1)
+    if name not in ds.commands:
+        raise CheckSpecError("after", f"unknown command {name!r} (known: {', '.join(ds.commands)})")
+    cmd = ds.commands[name]
+    args: dict = {}
+    for part in filter(None, (p.strip() for p in (m.group(2) or "").split(","))):
+        k, eq, v = part.partition("=")
+        k, v = k.strip(), v.strip()
+        a = next((x for x in cmd.args if x.name == k), None)
+        if not eq or a is None:
+            raise CheckSpecError(
+                "after",
+                f"{name} has no argument {k!r} (arguments: {', '.join(x.name for x in cmd.args) or 'none'})",
+            )
+        if a.enum and v in ds.enums[a.enum]:
+            args[k] = ds.enums[a.enum][v]
+        else:
+            try:
+                args[k] = int(v, 0)
+            except ValueError:
+                known = f" (one of {', '.join(ds.enums[a.enum])})" if a.enum else ""
+                raise CheckSpecError("after", f"{name}.{k}: bad value {v!r}{known}") from None
+    return name, args
+
+
+def resolve_callback(text: str, base_dir: Path | None = None):
+    mod, _, attr = text.partition(":")
+    if not mod or not attr:
+        raise CheckSpecError("callback", f"must be 'module:function' (got {text!r})")
+    if base_dir is not None and str(base_dir) not in sys.path:
+        sys.path.insert(0, str(base_dir))
+    try:
+        return getattr(importlib.import_module(mod), attr)
+    except (ImportError, AttributeError) as exc:
+        raise CheckSpecError("callback", f"cannot load {text!r}: {exc}") from None
+
+
+def parse_check(spec: Any, base_dir: Path | None = None) -> CheckSpec:
+    if not isinstance(spec, dict):
+        raise CheckSpecError("", f"must be a table (got {type(spec).__name__})")
+    for k in spec:
+        if k not in KEYS:
+            raise CheckSpecError(k, f"unknown key (known: {', '.join(sorted(KEYS))})")
+    name = spec.get("name")
+    if not isinstance(name, str) or not name:
+        raise CheckSpecError("name", "is required (a string)")
+    if ("expect" in spec) == ("callback" in spec):
+        raise CheckSpecError("expect", "give expect (an expression) or callback, exactly one")
+    c = CheckSpec(name=name)
+    if "expect" in spec:
+        if not isinstance(spec["expect"], str):
+            raise CheckSpecError("expect", f"must be a string (got {spec['expect']!r})")
+        c.expect = spec["expect"]
+        c.refs, c.code = compile_expect(c.expect)
+        c.mode = spec.get("mode", "always")
+        if c.mode not in MODES:
+            raise CheckSpecError("mode", f"must be one of {', '.join(MODES)} (got {c.mode!r})")
+        if "config" in spec:
+            raise CheckSpecError("config", "only for a callback")
+    else:
+        if "mode" in spec:
+            raise CheckSpecError("mode", "not for a callback (it decides itself)")
+        if not isinstance(spec["callback"], str):
+            raise CheckSpecError("callback", f"must be a string (got {spec['callback']!r})")
+        c.callback = spec["callback"]
+        resolve_callback(c.callback, base_dir)
+        c.config = spec.get("config", {})
+        if not isinstance(c.config, dict):
+            raise CheckSpecError("config", f"must be a table (got {c.config!r})")
+    c.from_ns = _seconds(spec, "from") or 0
+    c.until_ns = _seconds(spec, "until")
+    c.within_ns = _seconds(spec, "within")
+    if "after" in spec:
+        if "from" in spec or "until" in spec:
+            raise CheckSpecError("after", "give after (+ within) or from/until, not both")
+        c.after = _parse_after(spec["after"])
+    if c.within_ns is not None and c.until_ns is not None:
+        raise CheckSpecError("within", "give within or until, not both")
+    if c.until_ns is not None and c.until_ns <= c.from_ns:
+        raise CheckSpecError("until", "must be after from")
+    return c
+
+
+# --- evaluation -----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Sample:
+    """One recorded message, as a callback sees it."""
+
+    name: str
+    publisher: str
+    tick: int
+    t_s: float  # sim seconds from the run's start
+    type: str
+    msg: Any  # the decoded protobuf message (None if its type is unknown)
+    _telemetry: list | None = None
+
+    @property
+    def telemetry(self) -> list[dict]:
+        """CcsdsPackets: each packet decoded with the FSW datasheet (undecodable ones left out)."""
+        if self._telemetry is None:
+            self._telemetry = decode_telemetry(self.msg) if self.type == CCSDS_TYPE else []
+        return self._telemetry
+
+
+def decode_telemetry(msg) -> list[dict]:
+    from blacklion.fsw.datasheet import DatasheetError
+
+    ds = _datasheet()
+    out = []
+    for p in msg.packet:
+        if len(p) < 6 or (p[0] >> 4) & 1:  # telecommands are not telemetry
+            continue
+        try:
+            out.extend(ds.decode_packets(bytes(p)))
+        except (DatasheetError, Exception):  # noqa: BLE001 - a corrupted packet is skipped
+            continue
+    return out
+
+
+def _value(obj, steps):
+    for name, idx in steps:
+        obj = getattr(obj, name) if not isinstance(obj, dict) else obj[name]
+        if idx is not None:
+            obj = obj[idx]
+    return obj
+
+
+class _State:
+    def __init__(self, spec: CheckSpec, base_dir):
+        self.spec = spec
+        self.status = "pending"
+        self.detail = ""
+        self.t_s: float | None = None
+        self.evaluated = 0
+        self.window: tuple[int, int | None] | None = None  # (start, end) ns, once known
+        self.cmd_t: int | None = None
+        if spec.after is None:
+            end = spec.until_ns
+            if spec.within_ns is not None:
+                end = spec.from_ns + spec.within_ns
+            self.window = (spec.from_ns, end)
+        self.cb = None
+        if spec.callback:
+            target = resolve_callback(spec.callback, base_dir)
+            self.cb = target(spec.config) if isinstance(target, type) else target
+
+    def decide(self, status: str, t_ns: int | None, detail: str) -> None:
+        self.status, self.detail = status, detail
+        self.t_s = None if t_ns is None else t_ns / 1e9
+
+
+class Checker:
+    """Live evaluation of a scenario's checks on the recording stream."""
+
+    def __init__(
+        self,
+        checks: list[CheckSpec],
+        *,
+        start_time_ns: int = 0,
+        run_dir: Path | None = None,
+        base_dir: Path | None = None,
+        on_decided=None,
+    ):
+        self.checks = [_State(c, base_dir) for c in checks]
+        self.start_time_ns = start_time_ns
+        self.run_dir = Path(run_dir) if run_dir else None
+        self.on_decided = on_decided  # callable(result dict) when a check passes or fails
+        self.values: dict[Ref, Any] = {}
+        self._by_message: dict[str, list[Ref]] = {}
+        for st in self.checks:
+            for r in st.spec.refs:
+                self._by_message.setdefault(r.message, [])
+                if r not in self._by_message[r.message]:
+                    self._by_message[r.message].append(r)
+        self._want_commands = any(st.spec.after for st in self.checks)
+        self._callbacks = [st for st in self.checks if st.cb is not None]
+        self._classes: dict[str, Any] = {}
+        self._pool = None
+        self.last_t_ns = 0
+
+    def _class(self, typ: str):
+        if typ not in self._classes:
+            cls = None
+            for _ in range(2):
+                if self._pool is not None:
+                    try:
+                        cls = message_factory.GetMessageClass(self._pool.FindMessageTypeByName(typ))
+                        break
+                    except KeyError:
+                        pass
+                self._load_schema()
+            self._classes[typ] = cls
+        return self._classes[typ]
+
+    def _load_schema(self) -> None:
+        self._pool = descriptor_pool.DescriptorPool()
+        p = self.run_dir / "schema.binpb" if self.run_dir else None
+        if p is not None and p.exists():
+            for fd in descriptor_pb2.FileDescriptorSet.FromString(p.read_bytes()).file:
+                try:
+                    self._pool.Add(fd)
+                except Exception:  # noqa: BLE001
+                    pass
+
+    def use_schema(self, descriptor_set: bytes) -> None:
+        """Give the payload types directly (instead of reading RUN_DIR/schema.binpb)."""
+        self._pool = descriptor_pool.DescriptorPool()
+        for fd in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
+            self._pool.Add(fd)
+        self._classes = {}
+
+    # --- feeding ----------------------------------------------------------------------------
+
+    def feed(self, tick: int, envelopes: list[bytes]) -> None:
+        """One recorded tick (serialized DataEnvelopes, as in the Record action)."""
+        for raw in envelopes:
+            env = data_pb2.DataEnvelope.FromString(raw)
+            self.feed_envelope(env)
+
+    def feed_envelope(self, env) -> None:
+        t = env.sim_time_ns - self.start_time_ns
+        self.last_t_ns = t
+        self._close_windows(t)
+        refs = self._by_message.get(env.name)
+        is_ccsds = env.type == CCSDS_TYPE
+        if not (refs or self._callbacks or (self._want_commands and is_ccsds)):
+            return
+        cls = self._class(env.type)
+        msg = cls.FromString(env.payload) if cls is not None else None
+        if msg is None:
+            return
+        if self._want_commands and is_ccsds:
+            self._commands(msg, t)
+        if refs:
+            if is_ccsds and any(r.packet for r in refs):
+                for pkt in decode_telemetry(msg):
+                    touched = [r for r in refs if r.packet == pkt.get("name")]
+                    for r in touched:
+                        self.values[r] = _value(pkt, r.steps)
+                    if touched:
+                        self._evaluate(set(touched), t)
+            plain = [r for r in refs if r.packet is None]
+            if plain:
+                for r in plain:
+                    try:
+                        self.values[r] = _value(msg, r.steps)
+                    except (AttributeError, IndexError, KeyError):
+                        self.values.pop(r, None)
+                self._evaluate(set(plain), t)
+        if self._callbacks:
+            sample = Sample(env.name, env.publisher, env.tick, t / 1e9, env.type, msg)
+            for st in self._callbacks:
+                if st.status != "pending":
+                    continue
+                names = getattr(st.cb, "names", None)
+                if names is not None and env.name not in names:
+                    continue
+                fn = st.cb.on_message if hasattr(st.cb, "on_message") else st.cb
+                try:
+                    r = fn(sample)
+                except Exception as exc:  # noqa: BLE001 - a broken callback fails its check
+                    self._decide(st, "failed", t, f"callback raised {exc!r}")
+                    continue
+                if r is False or isinstance(r, str):
+                    self._decide(st, "failed", t, r if isinstance(r, str) else "callback said no")
+
+    def _commands(self, msg, t: int) -> None:
+        from blacklion.timeline import decode_telecommand
+
+        for p in msg.packet:
+            tc = decode_telecommand(bytes(p))
+            if tc is None or tc["command"] is None or tc["problem"] is not None:
+                continue  # a corrupted telecommand is not the command
+            for st in self.checks:
+                if st.spec.after is None or st.cmd_t is not None:
+                    continue
+                name, args = st.spec.after
+                if tc["command"] == name and all(tc["raw_args"].get(k) == v for k, v in args.items()):
+                    st.cmd_t = t
+                    end = t + st.spec.within_ns if st.spec.within_ns is not None else None
+                    st.window = (t, end)
+
+    def _close_windows(self, t: int) -> None:
+        """Data after a window's end: decide what the window decided."""
+        for st in self.checks:
+            if st.status != "pending" or st.window is None or st.cb is not None:
+                continue
+            end = st.window[1]
+            if end is not None and t > end:
+                self._finish_one(st, end)
+
+    def _evaluate(self, touched: set, t: int) -> None:
+        for st in self.checks:
+            spec = st.spec
+            if st.status != "pending" or spec.code is None or not touched & set(spec.refs):
+                continue
+            if st.window is None or t < st.window[0]:
+                continue
+            if st.window[1] is not None and t > st.window[1]:
+                continue
+            if any(r not in self.values for r in spec.refs):
+                continue
+            env = {f"_r{i}": self.values[r] for i, r in enumerate(spec.refs)}
+            try:
+                ok = bool(eval(spec.code, {"__builtins__": {}, **FUNCTIONS, **CONSTANTS}, env))  # noqa: S307 - checked AST
+            except Exception as exc:  # noqa: BLE001
+                self._decide(st, "failed", t, f"{spec.expect}: {exc!r} with {self._show(spec)}")
+                continue
+            st.evaluated += 1
+            if spec.mode == "eventually" and ok:
+                self._decide(
+                    st,
+                    "passed",
+                    t,
+                    f"true at t = {t / 1e9:g} s{self._rel(st, t)}: {self._show(spec)}",
+                )
+            elif spec.mode == "always" and not ok:
+                self._decide(
+                    st,
+                    "failed",
+                    t,
+                    f"false at t = {t / 1e9:g} s{self._rel(st, t)}: {self._show(spec)}",
+                )
+            elif spec.mode == "never" and ok:
+                self._decide(
+                    st,
+                    "failed",
+                    t,
+                    f"true at t = {t / 1e9:g} s{self._rel(st, t)}: {self._show(spec)}",
+                )
+
+    def _show(self, spec: CheckSpec) -> str:
+        return ", ".join(f"{r.text} = {self.values.get(r)!r}" for r in spec.refs)
+
+    def _rel(self, st: _State, t: int) -> str:
+        if st.cmd_t is None:
+            return ""
+        return f" ({(t - st.cmd_t) / 1e9:g} s after {st.spec.after[0]} at {st.cmd_t / 1e9:g} s)"
+
+    def _decide(self, st: _State, status: str, t: int | None, detail: str) -> None:
+        st.decide(status, t, detail)
+        if self.on_decided:
+            self.on_decided(self._result(st))
+
+    def _finish_one(self, st: _State, t_end: int | None) -> None:
+        spec = st.spec
+        if st.cb is not None:
+            fin = getattr(st.cb, "finish", None)
+            try:
+                r = fin() if fin else None
+            except Exception as exc:  # noqa: BLE001
+                return self._decide(st, "failed", t_end, f"callback finish raised {exc!r}")
+            if r is False or isinstance(r, str):
+                return self._decide(
+                    st, "failed", t_end, r if isinstance(r, str) else "callback said no"
+                )
+            if isinstance(r, tuple):
+                return self._decide(st, "passed" if r[0] else "failed", t_end, str(r[1]))
+            return self._decide(st, "passed", t_end, "callback raised no objection")
+        if st.window is None:
+            return self._decide(
+                st,
+                "failed",
+                t_end,
+                f"{spec.after[0]} {spec.after[1] or ''} was never sent".replace(" {}", ""),
+            )
+        if spec.mode == "eventually":
+            span = self._span(st)
+            return self._decide(
+                st,
+                "failed",
+                t_end,
+                f"never true {span}"
+                + (f"; last: {self._show(spec)}" if st.evaluated else "; no data"),
+            )
+        if st.evaluated == 0:
+            return self._decide(
+                st,
+                "failed",
+                t_end,
+                f"no data {self._span(st)}: {', '.join(r.text for r in spec.refs)}",
+            )
+        return self._decide(
+            st, "passed", t_end, f"held for {st.evaluated} samples {self._span(st)}"
+        )
+
+    def _span(self, st: _State) -> str:
+        a, b = st.window
+        end = f"{b / 1e9:g} s" if b is not None else "the end"
+        return f"from t = {a / 1e9:g} s to {end}"
+
+    def finish(self, t_end_ns: int | None = None) -> list[dict]:
+        """The run is over: decide every pending check; returns every check's result."""
+        t = self.last_t_ns if t_end_ns is None else t_end_ns
+        for st in self.checks:
+            if st.status == "pending":
+                self._finish_one(st, t)
+        return self.results()
+
+    def _result(self, st: _State) -> dict:
+        s = st.spec
+        return {
+            "name": s.name,
+            "status": st.status,
+            "passed": st.status == "passed",
+            "detail": st.detail,
+            "t_s": st.t_s,
+            "expect": s.expect,
+            "mode": s.mode if s.expect else None,
+            "callback": s.callback,
+        }
+
+    def results(self) -> list[dict]:
+        return [self._result(st) for st in self.checks]
+
+
+def check_recording(
+    run_dir, checks: list[CheckSpec], start_time_ns: int = 0, base_dir=None
+) -> list[dict]:
+    """Evaluate checks afterwards on a finished run's recording (same rules as live)."""
+    from blacklion.recording import iter_envelopes
+
+    c = Checker(checks, start_time_ns=start_time_ns, run_dir=run_dir, base_dir=base_dir)
+    for env in iter_envelopes(Path(run_dir) / "recording.blr"):
+        c.feed_envelope(env)
+    return c.finish()
