@@ -45,8 +45,8 @@ def resolve(value: str, source: str) -> Path:
     p = Path(value)
     if p.is_absolute():
         return p
-    src = Path(source)
-    if src.is_file() and (src.resolve().parent / p).exists():
+    src = Path(source)  # the scenario file ("node gs" in the node itself: paths resolved)
+    if src.suffix == ".toml" and (src.resolve().parent / p).exists():
         return src.resolve().parent / p
     return ROOT / p
 
