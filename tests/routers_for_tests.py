@@ -119,3 +119,41 @@ class BrokenGround(Ground):
     def main(self):
         self.wait_until(int(0.3e9), timeout=60)
         raise ValueError("ground script bug")
+
+
+class Counter(Router):
+    """For the debugger tests: publishes ``<name>.x`` = MassState(position_m = x,
+    velocity_m_s = n) every tick, then steps x += rate (and n += 1). Exposes the variables x
+    (float), rate (float), n (int), enabled (bool: False freezes x), label (str) and ticks
+    (read-only)."""
+
+    def initialize(self, ctx):
+        self.name = ctx.name
+        self.provides = {f"{ctx.name}.x": MassState}
+        self.x, self.rate, self.n = 0.0, float(ctx.config.get("rate", 1.0)), 0
+        self.enabled, self.label, self.ticks = True, "counter", 0
+
+    def route_out(self, t_ns):
+        return {f"{self.name}.x": MassState(position_m=self.x, velocity_m_s=float(self.n))}
+
+    def step(self, t_ns, dt_ns):
+        if self.enabled:
+            self.x += self.rate
+        self.n += 1
+        self.ticks += 1
+
+    def variables(self):
+        def attr(a, writable=True):
+            return (
+                lambda: getattr(self, a),
+                (lambda v: setattr(self, a, v)) if writable else None,
+            )
+
+        return {
+            "x": attr("x"),
+            "rate": attr("rate"),
+            "n": attr("n"),
+            "enabled": attr("enabled"),
+            "label": attr("label"),
+            "ticks": attr("ticks", writable=False),
+        }

@@ -227,6 +227,12 @@ def main(argv=None) -> int:
     )
     q.add_argument("run_dir")
     q.add_argument("--json", action="store_true")
+    q = sub.add_parser(
+        "ctl", help="live control of a running controller: halt, step, resume, peek, poke, fault"
+    )
+    from blacklion.controller.ctl import add_arguments as ctl_args
+
+    ctl_args(q)
     q = sub.add_parser("inspect", help="summarize a run directory")
     q.add_argument("run_dir")
     q.add_argument("--json", action="store_true")
@@ -239,6 +245,10 @@ def main(argv=None) -> int:
         return _node(args)
     if args.cmd == "keys":
         return _keys(args)
+    if args.cmd == "ctl":
+        from blacklion.controller.ctl import main as _ctl
+
+        return _ctl(args)
     if args.cmd == "report":
         from blacklion.report.cli import run as _report
 

@@ -157,6 +157,7 @@ def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
         max_control_rate=c.max_control_rate,
         max_data_rate=c.max_data_rate,
         record_names=scenario.record_names,
+        breakpoints=scenario.breakpoints,
         faults=scenario.faults,
         source=scenario.source,
         run_id=run_id,

@@ -93,6 +93,7 @@ class Scenario:
     record_names: list[str] = dataclasses.field(default_factory=list)
     security: SecuritySpec = dataclasses.field(default_factory=SecuritySpec)
     report: dict | None = None  # [report]: write the run's report at the end (blacklion.report)
+    breakpoints: list = dataclasses.field(default_factory=list)  # [[breakpoints]] (debugging.md)
     faults: list[dict] = dataclasses.field(default_factory=list)  # [[faults]] (docs/faults.md)
     checks: list = dataclasses.field(default_factory=list)  # [[checks]]: checks.CheckSpec
     source: str = "<scenario>"
@@ -355,6 +356,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
 
     faults = _faults(top.get("faults", list, default=[]), source)
     checks = _checks(top.get("checks", list, default=[]), source, base_dir)
+    breakpoints = _breakpoints(top.get("breakpoints", list, default=[]), source)
     raw_nodes = top.get("nodes", list, required=True)
     top.done()
     if not raw_nodes:
@@ -467,6 +469,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         record_names=record_names,
         security=sec,
         report=report,
+        breakpoints=breakpoints,
         faults=faults,
         checks=checks,
         source=source,
@@ -518,3 +521,50 @@ def load(path) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), "", f"invalid TOML: {exc}") from None
     return from_dict(data, str(path), path.resolve().parent)
+
+
+def _breakpoints(raw: list, source: str) -> list:
+    """``[[breakpoints]]``: ``at`` (sim seconds), or ``message`` + ``field`` + ``op`` + ``value``
+    (docs/debugging.md)."""
+    from blacklion.protocol.breakpoints import FIELD_RE, OPS, Breakpoint
+
+    out = []
+    for i, item in enumerate(raw):
+        t = _Table(item, source, f"breakpoints[{i}]")
+        at = t.get("at", (int, float, str))
+        message = t.get("message", str)
+        field = t.get("field", str)
+        op = t.get("op", str)
+        value = t.get("value", (int, float, bool, str))
+        t.done()
+        if (at is None) == (message is None):
+            raise ScenarioError(
+                source,
+                f"breakpoints[{i}]",
+                "give either at (a sim time) or message + field + op + value",
+            )
+        if at is not None:
+            ns = seconds_to_ns(at, source, t.f("at"))
+            if ns < 0:
+                raise ScenarioError(source, t.f("at"), f"must be >= 0 (got {at!r})")
+            out.append(Breakpoint(at_ns=ns))
+            continue
+        try:
+            check_name(message, "message name")
+        except ValueError as exc:
+            raise ScenarioError(source, t.f("message"), str(exc)) from None
+        for key, v in (("field", field), ("op", op), ("value", value)):
+            if v is None:
+                raise ScenarioError(source, t.f(key), "is required with message")
+        if not FIELD_RE.fullmatch(field):
+            raise ScenarioError(
+                source, t.f("field"), f"must be a field path like a.b or v[2] (got {field!r})"
+            )
+        if op not in OPS:
+            raise ScenarioError(source, t.f("op"), f"must be one of {' '.join(OPS)} (got {op!r})")
+        if isinstance(value, str) and op not in ("==", "!="):
+            raise ScenarioError(
+                source, t.f("value"), f"a string compares only with == or != (op {op!r})"
+            )
+        out.append(Breakpoint(message=message, field=field, op=op, value=value))
+    return out

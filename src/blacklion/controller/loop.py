@@ -66,16 +66,17 @@ class Endpoints:
                 "frontend": f"tcp://{self.host}:*",
                 "backend": f"tcp://{self.host}:*",
                 "listeners": f"tcp://{self.host}:*",
+                "ctl": f"tcp://{self.host}:*",
             }
         if self.ipc_dir is None:
             self.ipc_dir = tempfile.mkdtemp(prefix="blacklion-")
             self._own_dir = True
         d = self.ipc_dir
-        return {k: f"ipc://{d}/{k}" for k in ("control", "frontend", "backend", "listeners")}
+        return {k: f"ipc://{d}/{k}" for k in ("control", "frontend", "backend", "listeners", "ctl")}
 
     def cleanup(self) -> None:
         if self.transport == "ipc" and self.ipc_dir:
-            for k in ("control", "frontend", "backend", "listeners"):
+            for k in ("control", "frontend", "backend", "listeners", "ctl"):
                 try:
                     os.unlink(os.path.join(self.ipc_dir, k))
                 except FileNotFoundError:
@@ -117,6 +118,7 @@ class Controller:
         self.wall_s = 0.0
         self.tick_wall_s = 0.0  # from the first Tick to the end
         self.log_lines: list[str] = []
+        self.ctl = None  # ctl.CtlServer: the live control channel (blacklion ctl), once bound
 
     def bind(self) -> dict[str, str]:
         addr = self.endpoints.addresses()
@@ -144,6 +146,10 @@ class Controller:
             "backend": _bind(self.backend, addr["backend"]),
             "listeners": _bind(self.listeners, addr["listeners"]),
         }
+        from blacklion.controller.ctl import CtlServer
+
+        self.ctl = CtlServer(self)
+        self.bound["ctl"] = self.ctl.bind(addr["ctl"])
         self.plan.frontend = self._advertised(self.bound["frontend"])
         self.plan.backend = self._advertised(self.bound["backend"])
         self.plan.listener_backend = self._advertised(self.bound["listeners"])
@@ -176,6 +182,8 @@ class Controller:
         poller = zmq.Poller()
         poller.register(self.control, zmq.POLLIN)
         poller.register(self.frontend, zmq.POLLIN)
+        poller.register(self.ctl.sock, zmq.POLLIN)
+        ctl_sock = self.ctl.sock
         control = self.control
         secure = self.curve is not None
         next_poll = t_start
@@ -188,6 +196,9 @@ class Controller:
                 events = poller.poll(timeout)
                 now = time.monotonic()
                 for sock, _ in events:
+                    if sock is ctl_sock:
+                        self.ctl.drain(core, now)
+                        continue
                     if sock is control:
                         on, limit = core.on_control, 1000
                     else:
@@ -253,12 +264,16 @@ class Controller:
                 )
             elif t is cc.Log:
                 self._log(a.text)
+            elif t is cc.CtlReply:
+                self.ctl.reply(a.token, a.reply)
             elif t is cc.Done:
                 pass
 
     def close(self) -> None:
         for s in (self.control, self.frontend, self.backend, self.listeners):
             s.close(linger=500)
+        if self.ctl is not None:
+            self.ctl.close()
         if self.gatekeeper is not None:
             self.gatekeeper.stop()
         self.endpoints.cleanup()

@@ -17,10 +17,11 @@ from collections import deque
 from google.protobuf import descriptor_pb2
 
 from blacklion.protocol import wire
+from blacklion.protocol.breakpoints import Breakpoints
 from blacklion.protocol.faults import RECORD_PUBLISHER as FAULT_RECORD_PUBLISHER
 from blacklion.protocol.faults import FaultInjector
 from blacklion.protocol.machine import Link, ProtocolError, Role, State
-from blacklion.v1 import control_pb2, data_pb2
+from blacklion.v1 import control_pb2, data_pb2, debug_pb2
 
 E = control_pb2  # error codes
 
@@ -60,6 +61,7 @@ class RunPlan:
     heartbeat_interval_s: float = 1.0
     heartbeat_timeout_s: float = 5.0
     record_names: list[str] = dataclasses.field(default_factory=list)
+    breakpoints: list = dataclasses.field(default_factory=list)  # breakpoints.Breakpoint
     faults: list[dict] = dataclasses.field(default_factory=list)  # [[faults]] specs (faults.py)
     source: str = ""  # the scenario file, for errors
     run_id: str = ""
@@ -107,6 +109,18 @@ class TickDone:
 @dataclasses.dataclass
 class Log:
     text: str
+
+
+POKE_RECORD_NAME = "controller.pokes"  # reserved: the poke records' message name
+POKE_RECORD_PUBLISHER = "controller"
+
+
+@dataclasses.dataclass
+class CtlReply:
+    """Answer a live-control request (``blacklion ctl``); ``token`` names the requester."""
+
+    token: object
+    reply: dict
 
 
 @dataclasses.dataclass
@@ -221,6 +235,18 @@ class ControllerCore:
             source=plan.source or "<scenario>",
             log=self._log,
         )
+        # live debugger (docs/debugging.md): halt at a tick boundary, step, peek and poke
+        self.halted = False
+        self.halt_reason = ""
+        self._halt_request: str | None = None
+        self._run_until: int | None = None  # step N: halt again before this tick
+        self._halted_since: float | None = None
+        self._resumed_at: int | None = None
+        self._bps = Breakpoints(plan.breakpoints, plan.start_time_ns, plan.dt_ns)
+        self._inspects: dict[int, tuple] = {}  # id -> (token, node, op, variable, value)
+        self._inspect_seq = 0
+        self._inspect_deadline: float | None = None
+        self.pokes = 0
         self._maybe_start(now)
 
     # --- helpers ------------------------------------------------------------------------
@@ -268,7 +294,13 @@ class ControllerCore:
         """Earliest wall time at which ``on_timer`` has something to do."""
         ds = [
             d
-            for d in (self.phase_deadline, self._tick_deadline, self._next_tick_at, self._hb_due)
+            for d in (
+                self.phase_deadline,
+                self._tick_deadline,
+                self._next_tick_at,
+                self._hb_due,
+                self._inspect_deadline,
+            )
             if d is not None
         ]
         return min(ds) if ds else None
@@ -293,6 +325,7 @@ class ControllerCore:
     def _enter_done(self) -> None:
         self.phase = "done"
         self.phase_deadline = self._tick_deadline = self._next_tick_at = self._hb_due = None
+        self._end_debugger()
         self.actions.append(Done(self.status, self.error))
 
     def _fail_node(self, s: Session, why: str, code: int = E.ERROR_CODE_RUN_ABORTED) -> None:
@@ -706,6 +739,8 @@ class ControllerCore:
         fd = self.faults.record_descriptor()  # the fault records decode like any message
         if fd.name not in {f.name for f in self._descriptors.file}:
             self._descriptors.file.add().CopyFrom(fd)
+        if debug_pb2.DESCRIPTOR.name not in {f.name for f in self._descriptors.file}:
+            debug_pb2.DESCRIPTOR.CopyToProto(self._descriptors.file.add())  # poke records
         schema = self._descriptors.SerializeToString(deterministic=True)
         errors = self.faults.bind(self.providers, schema)
         if errors:
@@ -723,6 +758,7 @@ class ControllerCore:
                 rc.upstream.extend(sorted(ups))
             return rc
 
+        self._bps.set_schema(self._descriptors)
         phase = "join_ready" if self.phase.startswith("join") else "ready"
         live = [s for s in self.participants() if s.state is State.MATCHED]
         self._enter(phase, now, "ready_check", check, live)
@@ -904,6 +940,8 @@ class ControllerCore:
             f"ticking: {len(self.sessions)} nodes, {len(self.providers)} message names, "
             f"{self.plan.ticks} ticks of {self.plan.dt_ns} ns"
         )
+        if self._halt_here():
+            return self._halt(now)
         self._send_tick(now)
 
     def _send_tick(self, now):
@@ -976,6 +1014,8 @@ class ControllerCore:
         self._eot_seen.pop(self.tick, None)
         self.actions.append(Record(self.tick, [r[2] for r in batch]))
         self.stats["messages_recorded"] += len(batch)
+        if self._bps.conditions:
+            self._check_conditions([r[2] for r in batch])
         self.actions.append(TickDone(self.tick))
         self.ticks_done = self.tick + 1
         self.tick += 1
@@ -989,6 +1029,8 @@ class ControllerCore:
         self._next_tick(now)
 
     def _next_tick(self, now):
+        if self._halt_here():
+            return self._halt(now)
         if self.plan.pace:
             due = self.ticking_started_at + (self.tick * self.plan.dt_ns / 1e9) / self.plan.pace
             if due > now:
@@ -1040,6 +1082,10 @@ class ControllerCore:
         if self.done:
             return
         self.now = now
+        if self._inspect_deadline is not None and now >= self._inspect_deadline:
+            self._inspect_timeout(now)
+            if self.done:
+                return
         if self._hb_due is not None and now >= self._hb_due:
             self._heartbeats(now)
             if self.done:
@@ -1126,3 +1172,205 @@ class ControllerCore:
                 "subscribes": s.wants,
             }
         return out
+
+    # --- live debugger: halt, step, resume, peek, poke (docs/debugging.md) -----------------
+
+    def _halt_here(self) -> bool:
+        """At a tick boundary (every node tocked, Tick(self.tick) not sent): stop here?"""
+        if self._halt_request is not None:
+            return True
+        if self._run_until is not None and self.tick >= self._run_until:
+            self._halt_request = f"stepped to tick {self.tick}"
+            return True
+        why = self._bps.time_hit(self.tick) if self.tick != self._resumed_at else None
+        if why:
+            self._halt_request = why
+            return True
+        return False
+
+    def _halt(self, now: float) -> None:
+        self.halted = True
+        self.halt_reason, self._halt_request = self._halt_request or "halted", None
+        self._run_until = None
+        self._next_tick_at = None
+        self._halted_since = now
+        self._log(
+            f"halted at tick {self.tick} (t = {self.sim_time_ns / 1e9:g} s): {self.halt_reason}"
+        )
+
+    def _resume(self, now: float) -> None:
+        self.halted = False
+        self._resumed_at = self.tick  # its time breakpoint has fired: do not halt there again
+        if self._halted_since is not None and self.ticking_started_at is not None:
+            self.ticking_started_at += now - self._halted_since  # pacing restarts from here
+        self._halted_since = None
+        self._log(f"resumed at tick {self.tick}")
+        if self._joining:
+            self._send_tick(now)  # a node registered while halted: its hold tick goes now
+        else:
+            self._next_tick(now)
+
+    def _check_conditions(self, envelopes: list[bytes]) -> None:
+        why = self._bps.on_tick(envelopes)
+        if why and self._halt_request is None:
+            self._halt_request = f"{why} (in tick {self.tick})"
+
+    def _end_debugger(self) -> None:
+        self.halted = False
+        for token, *_ in self._inspects.values():
+            self.actions.append(
+                CtlReply(token, {"ok": False, "error": f"the run ended ({self.status})"})
+            )
+        self._inspects.clear()
+        self._inspect_deadline = None
+
+    def ctl_status(self) -> dict:
+        return {
+            "ok": True,
+            "phase": self.phase,
+            "status": self.status or ("running" if not self.done else ""),
+            "halted": self.halted,
+            "reason": self.halt_reason if self.halted else "",
+            "tick": self.tick,
+            "ticks_done": self.ticks_done,
+            "ticks_planned": self.plan.ticks,
+            "sim_time_ns": self.sim_time_ns,
+            "stepping_to": self._run_until,
+            "pokes": self.pokes,
+            "nodes": {s.name: s.state.value for s in self.participants()},
+        }
+
+    def _not_ticking(self) -> dict | None:
+        if self.phase != "ticking":
+            return {"ok": False, "error": f"the run is not ticking (phase {self.phase!r})"}
+        return None
+
+    def ctl_halt(self, now: float) -> dict:
+        """Halt at the next tick boundary (at once if no Tick is out)."""
+        self.now = now
+        if self.halted:
+            return {"ok": True, "halted": True, "tick": self.tick, "note": "already halted"}
+        err = self._not_ticking()
+        if err:
+            return err
+        self._halt_request = "halted by blacklion ctl"
+        if not self._tick_sent:  # between ticks (a paced wait): this is the boundary
+            self._halt(now)
+        return {"ok": True, "halted": self.halted, "tick": self.tick}
+
+    def ctl_resume(self, now: float) -> dict:
+        self.now = now
+        if not self.halted:
+            return {"ok": False, "error": "not halted"}
+        if self._inspects:
+            return {"ok": False, "error": "a peek or poke is still waiting for its node"}
+        self._run_until = None
+        self._resume(now)
+        return {"ok": True, "tick": self.tick}
+
+    def ctl_step(self, n: int, now: float) -> dict:
+        """Run exactly ``n`` ticks, then halt again."""
+        self.now = now
+        if not self.halted:
+            return {"ok": False, "error": "not halted: halt first (blacklion ctl halt)"}
+        if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+            return {"ok": False, "error": f"step needs a whole number of ticks >= 1 (got {n!r})"}
+        if self._inspects:
+            return {"ok": False, "error": "a peek or poke is still waiting for its node"}
+        start = self.tick
+        self._run_until = start + n
+        self._resume(now)
+        return {"ok": True, "from_tick": start, "to_tick": min(start + n, self.plan.ticks)}
+
+    def ctl_inspect(
+        self, token, node: str, op: str, variable: str, value: str, now: float
+    ) -> dict | None:
+        """Send Inspect to ``node``; its answer comes later as CtlReply(token, ...). Returns
+        an error reply now if the request cannot be sent."""
+        self.now = now
+        if op not in ("list", "peek", "poke"):
+            return {"ok": False, "error": f"unknown operation {op!r}"}
+        if not self.halted:
+            return {"ok": False, "error": "not halted: peek and poke need a halted run"}
+        s = self.sessions.get(node)
+        if s is None:
+            known = ", ".join(sorted(self.sessions))
+            return {"ok": False, "error": f"unknown node {node!r} (nodes: {known})"}
+        if s.state is not State.READY:
+            return {"ok": False, "error": f"node {node!r} is {s.state.value}, not ready"}
+        if op != "list" and not variable:
+            return {"ok": False, "error": "give a variable name"}
+        self._inspect_seq += 1
+        rid = self._inspect_seq
+        pb_op = {
+            "list": control_pb2.INSPECT_OP_LIST,
+            "peek": control_pb2.INSPECT_OP_PEEK,
+            "poke": control_pb2.INSPECT_OP_POKE,
+        }[op]
+        self._inspects[rid] = (token, node, op, variable, value)
+        self._send(
+            s,
+            "inspect",
+            control_pb2.Inspect(id=rid, op=pb_op, variable=variable, value=str(value)),
+        )
+        if self._inspect_deadline is None:
+            self._inspect_deadline = now + self.plan.phase_timeout_s
+        return None
+
+    def _on_inspect_reply(self, s: Session, msg, now: float) -> None:
+        pending = self._inspects.pop(msg.id, None)
+        if not self._inspects:
+            self._inspect_deadline = None
+        if pending is None:
+            return  # an answer nobody waits for (the requester gave up): nothing to do
+        token, node, op, variable, value = pending
+        v = msg.variable
+        reply = {"ok": msg.ok, "node": node, "op": op}
+        if msg.ok and op == "list":
+            reply["variables"] = [
+                {"name": x.name, "type": x.type, "value": x.value, "writable": x.writable}
+                for x in msg.variables
+            ]
+        elif msg.ok:
+            reply.update(variable=v.name or variable, type=v.type, value=v.value)
+        else:
+            reply["error"] = msg.error
+        if op == "poke":
+            self._record_poke(node, variable, value, msg)
+        self.actions.append(CtlReply(token, reply))
+
+    def _record_poke(self, node: str, variable: str, value: str, msg) -> None:
+        """A poke is an input to the run: record it (message ``controller.pokes``) in the tick
+        it takes effect in, before that tick's messages."""
+        rec = debug_pb2.PokeRecord(
+            node=node,
+            variable=variable,
+            value=str(value),
+            ok=msg.ok,
+            type=msg.variable.type,
+            result=msg.variable.value if msg.ok else msg.error,
+        )
+        env = data_pb2.DataEnvelope(
+            name=POKE_RECORD_NAME,
+            publisher=POKE_RECORD_PUBLISHER,
+            tick=self.tick,
+            sim_time_ns=self.sim_time_ns,
+            seq=self.pokes,
+            type=rec.DESCRIPTOR.full_name,
+            payload=rec.SerializeToString(deterministic=True),
+            count=1,
+        )
+        self.pokes += 1
+        self.actions.append(Record(self.tick, [env.SerializeToString(deterministic=True)]))
+        self._log(f"poke {node}.{variable} = {value!r}: {'ok' if msg.ok else msg.error}")
+
+    def _inspect_timeout(self, now: float) -> None:
+        late = sorted({p[1] for p in self._inspects.values()})
+        self._inspect_deadline = None
+        for n in late:
+            self._fail_node(
+                self.sessions[n],
+                f"gave no InspectReply within {self.plan.phase_timeout_s:g} s (hung?)",
+            )
+            if self.done:
+                return
