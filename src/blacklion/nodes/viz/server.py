@@ -88,6 +88,7 @@ class Client:
 class VizServer(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
+    request_queue_size = 64  # a page opens several connections at once (modules, stream)
 
     def __init__(self, host: str, port: int, state, hello: dict, max_fps: float):
         self.state, self.hello, self.period_s = state, hello, 1.0 / max_fps
