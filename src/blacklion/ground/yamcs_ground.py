@@ -1,0 +1,145 @@
+"""``YamcsGround``: the procedure API (``blacklion.ground.procedure.Ground``) on ``yamcs-client``.
+
+A procedure sends telecommands with the realtime processor's ``issue_command`` (Yamcs encodes
+them from the XTCE, its cFS post-processor adds length, sequence count and checksum) and reads
+telemetry as Yamcs decoded it, through a parameter subscription. Time is Yamcs's mission time,
+which the yamcs node keeps equal to sim time (``epoch_utc`` + seconds since the run started).
+
+Two ways to use it:
+
+- inside the yamcs node (``procedure = "..."`` in its config): ``node`` is the node's
+  AsyncRouter, so waits are the node's ``wait_until`` (lock-step: the procedure acts at the same
+  sim time on every run), and ``send`` returns once the node holds the telecommand, so it goes up
+  in the next tick;
+- from outside a run (a person's script against a running Yamcs): ``YamcsGround.connect(path)``
+  with the node's ``yamcs.json``; waits poll Yamcs's mission time.
+
+Commands are checked against the same mission database as the headless station
+(``blacklion.ground.mdb``) before Yamcs sees them, so both refuse the same commands with the same
+message.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from blacklion.ground import xtce
+from blacklion.ground.procedure import CommandRefused, Ground, ProcedureError
+
+INSTANCE = "blacklion"
+PROCESSOR = "realtime"
+
+
+def parse_utc(text: str) -> dt.datetime:
+    return dt.datetime.fromisoformat(text.replace("Z", "+00:00")).astimezone(dt.UTC)
+
+
+def qualified(name: str) -> str:
+    """An XTCE name in the BlackLion space system (``ADCS_HK_cycle`` -> ``/BlackLion/...``)."""
+    return f"/{xtce.SPACE_SYSTEM}/{name}"
+
+
+class YamcsGround(Ground):
+    def __init__(
+        self,
+        address: str,
+        epoch_utc: str,
+        *,
+        instance: str = INSTANCE,
+        processor: str = PROCESSOR,
+        node=None,
+        start_ns: int = 0,
+        mdb_path: str | Path | None = None,
+        poll_s: float = 0.1,
+        out=None,
+    ):
+        from yamcs.client import YamcsClient
+
+        from blacklion.fsw.datasheet import load as load_datasheet
+        from blacklion.ground.mdb import MissionDatabase
+
+        self.client = YamcsClient(address)
+        self.instance = instance
+        self.processor = self.client.get_processor(instance, processor)
+        self.epoch = parse_utc(epoch_utc)
+        self.node = node
+        self.start_ns = start_ns
+        self.poll_s = poll_s
+        self.out = out or sys.stderr
+        self.mdb = MissionDatabase.load(mdb_path)
+        self.names = {a: qualified(x) for a, x in xtce.telemetry_names(load_datasheet()).items()}
+        self._values: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self._sub = self.processor.create_parameter_subscription(
+            sorted(set(self.names.values())), on_data=self._on_data, abort_on_invalid=True
+        )
+
+    @classmethod
+    def connect(cls, info: str | Path, **kw) -> YamcsGround:
+        """From the node's ``yamcs.json`` (written in its work directory at start)."""
+        d = json.loads(Path(info).read_text())
+        return cls(d["address"], d["epoch_utc"], instance=d["instance"], **kw)
+
+    def close(self) -> None:
+        try:
+            self._sub.cancel()
+        except Exception:  # noqa: BLE001 - Yamcs may already be gone at the end of a run
+            pass
+        self.client.close()
+
+    def _on_data(self, data) -> None:
+        with self._lock:
+            for pv in data.parameters:
+                self._values[pv.name] = pv.eng_value
+
+    # ---- the procedure API ---------------------------------------------------------------
+    def now_s(self) -> float:
+        if self.node is not None:
+            return (self.node.sim_time_ns - self.start_ns) / 1e9
+        return (self.client.get_time(self.instance) - self.epoch).total_seconds()
+
+    def wait_until(self, t_s: float) -> None:
+        if self.node is not None:
+            if not self.node.wait_until(self.start_ns + round(t_s * 1e9)):
+                raise ProcedureError(f"the run ended before t = {t_s:.3f} s")
+            return
+        while self.now_s() < t_s - 1e-9:  # Yamcs's mission time, polled
+            time.sleep(0.02)
+
+    def send(self, command: str, **args) -> None:
+        self.mdb.check(command, args)  # CommandRefused before anything is sent
+        yargs = {}
+        for a, t in self.mdb.arguments(command).items():
+            v = args[a]
+            if t.kind == "enumerated" and not isinstance(v, str):  # Yamcs takes the label
+                v = next(k for k, n in t.enum.items() if n == v)
+            yargs[a] = v
+        before = self.node.tc_received if self.node is not None else 0
+        try:
+            self.processor.issue_command(qualified(command), args=yargs)
+        except Exception as exc:  # noqa: BLE001 - Yamcs's refusal, with its text
+            raise CommandRefused(f"telecommand {command} refused by Yamcs: {exc}", command) from exc
+        if self.node is not None and not self.node.wait_tc(before, 5.0):
+            raise ProcedureError(
+                f"telecommand {command}: issued to Yamcs, but its TC link sent nothing in 5 s"
+            )
+        self.log(f"sent {command} {yargs or ''}".rstrip())
+
+    def value(self, parameter: str) -> Any:
+        try:
+            name = self.names[parameter]
+        except KeyError:
+            raise KeyError(
+                f"unknown telemetry parameter {parameter!r} (e.g. {next(iter(self.names))})"
+            ) from None
+        with self._lock:
+            return self._values.get(name)
+
+    def log(self, text: str) -> None:
+        print(f"[procedure t={self.now_s():9.3f} s] {text}", file=self.out, flush=True)

@@ -1,0 +1,1 @@
+"""The yamcs node: Yamcs mission control as a Black Lion ground node (see README.md)."""

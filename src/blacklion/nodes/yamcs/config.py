@@ -1,0 +1,63 @@
+"""Config of the yamcs node: ``CONFIG`` and ``validate`` (fields named on error)."""
+
+from __future__ import annotations
+
+import datetime as _dt
+
+from blacklion.nodes import validate_config
+from blacklion.nodes.basilisk.config import NUM
+
+CONFIG = {
+    # message names of the flight computer's downlink (blacklion.sim.v1.CcsdsPackets) to forward
+    # to Yamcs's telemetry link; the C++ SBC node publishes "<node>.tm"
+    "telemetry": (list, ["sbc.tm"]),
+    # message name the telecommands from Yamcs are published on; "" = "<node>.uplink". The SBC
+    # node's `uplink` list must include it.
+    "uplink": (str, ""),
+    # loopback ports; 0 = pick a free one at start (never fixed ports in CI). Give http_port a
+    # number (e.g. 8090) to open the web interface at a known address.
+    "http_port": (int, 0),
+    "tm_port": (int, 0),  # Yamcs's UDP telemetry link listens here
+    "tc_port": (int, 0),  # the node listens here for Yamcs's UDP telecommand link
+    # mission time of the run's start (sim time start_time): Yamcs's mission time and the
+    # generation time of every packet (MET from the cFS secondary header) count from it
+    "epoch_utc": (str, "2026-01-01T00:00:00Z"),
+    # the XTCE mission database; "" = ground/mdb/blacklion.xml (`make mdb`)
+    "mdb": (str, ""),
+    # Yamcs's jars; "" = build/yamcs/lib (`make yamcs`)
+    "yamcs_lib": (str, ""),
+    "java": (str, "java"),
+    "start_timeout_s": (NUM, 60.0),
+    # where Yamcs's etc/, data/, displays/ and yamcs.log go; "" = RUN_DIR/<node>/ (the run
+    # directory, BLACKLION_RUN_DIR), or a temporary directory removed at the end when the node
+    # runs outside `blacklion run`
+    "work_dir": (str, ""),
+    # a mission procedure (ground/procedures/*.py, `def procedure(ground, **params)`), run on
+    # yamcs-client in the node's own thread; "" = none (command from the web interface)
+    "procedure": (str, ""),
+    "params": (dict, {}),
+}
+
+
+def validate(config: dict, source: str, field: str) -> dict:
+    from blacklion.scenario import ScenarioError
+
+    c = validate_config(CONFIG, config, source, field)
+    for k in ("http_port", "tm_port", "tc_port"):
+        if not 0 <= c[k] <= 65535:
+            raise ScenarioError(source, f"{field}.{k}", f"must be a port 0..65535 (got {c[k]})")
+    if not c["telemetry"] or not all(isinstance(n, str) and n for n in c["telemetry"]):
+        raise ScenarioError(source, f"{field}.telemetry", "must be a list of message names")
+    try:
+        t = _dt.datetime.fromisoformat(c["epoch_utc"].replace("Z", "+00:00"))
+    except ValueError:
+        t = None
+    if t is None or t.tzinfo is None:
+        raise ScenarioError(
+            source,
+            f"{field}.epoch_utc",
+            f"must be an ISO 8601 UTC time like 2026-01-01T00:00:00Z (got {c['epoch_utc']!r})",
+        )
+    if c["start_timeout_s"] <= 0:
+        raise ScenarioError(source, f"{field}.start_timeout_s", "must be > 0")
+    return c

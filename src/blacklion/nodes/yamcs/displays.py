@@ -1,0 +1,60 @@
+"""The web interface's ADCS housekeeping views, made at start from the mission database Yamcs
+loaded (so they always match the datasheet): one parameter table display per telemetry packet
+(``displays/<PACKET>.par`` in the filesystem bucket ``displays``, under Telemetry > Displays)
+and one parameter list per packet (Telemetry > Parameter lists)."""
+
+from __future__ import annotations
+
+import json
+
+from blacklion.ground import xtce
+
+PAR_SCHEMA = "https://yamcs.org/schema/parameter-table.schema.json"
+
+
+def packet_parameters(client, instance: str) -> dict[str, list[str]]:
+    """Packet -> qualified names of its fields' parameters, in packet order."""
+    from blacklion.fsw.datasheet import load
+
+    ds = load()
+    names = xtce.telemetry_names(ds)  # API name -> XTCE name, in datasheet order
+    known = {p.qualified_name for p in client.get_mdb(instance).list_parameters()}
+    out: dict[str, list[str]] = {}
+    for api, x in names.items():
+        packet = api.split(".", 1)[0]
+        q = f"/{xtce.SPACE_SYSTEM}/{x}"
+        if q in known and x.startswith(packet + "_"):
+            out.setdefault(packet, []).append(q)
+    return out
+
+
+def install(server) -> dict[str, str]:
+    """Write the displays and create the parameter lists; returns packet -> web path of its
+    display."""
+    import requests
+    from yamcs.client import YamcsClient
+
+    from blacklion.nodes.yamcs.server import INSTANCE
+
+    client = YamcsClient(server.address)
+    try:
+        packets = packet_parameters(client, INSTANCE)
+    finally:
+        client.close()
+    out = {}
+    with requests.Session() as s:
+        for packet, params in packets.items():
+            par = {"$schema": PAR_SCHEMA, "scroll": False, "parameters": params}
+            (server.displays_dir / f"{packet}.par").write_text(json.dumps(par, indent=2) + "\n")
+            r = s.post(
+                f"{server.url}/api/parameter-lists/{INSTANCE}/lists",
+                json={
+                    "name": packet,
+                    "description": f"{packet} telemetry (generated from fsw/datasheet.toml)",
+                    "patterns": params,
+                },
+                timeout=10,
+            )
+            r.raise_for_status()
+            out[packet] = f"/{INSTANCE}/telemetry/displays/files/{packet}.par"
+    return out

@@ -1,0 +1,280 @@
+"""The yamcs node: Yamcs mission control bridged to the simulation (see README.md).
+
+An asynchronous node. At initialize it starts Yamcs (server.py) with the run's free loopback
+ports; then:
+
+- downlink: every CCSDS packet of the telemetry messages (``sbc.tm``) goes to Yamcs's UDP
+  telemetry link as one datagram, as it arrives; Yamcs's cFS pre-processor stamps it with the
+  packet's MET from the epoch, i.e. sim time;
+- uplink: a thread receives the datagrams of Yamcs's UDP telecommand link; each tick's are
+  published together as one ``CcsdsPackets`` on ``uplink``;
+- time: after each step a thread sets Yamcs's mission time (SimulationTimeService, REST
+  ``:setTime``) to epoch + sim time since the start, latest value first, so a slow HTTP call
+  never holds up a tick;
+- ``main()`` runs the configured procedure on ``YamcsGround`` (yamcs-client), or nothing.
+
+Yamcs is stopped in ``finish`` (every way the run ends), and by the kernel (PR_SET_PDEATHSIG)
+if the node dies without it.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import logging
+import os
+import shutil
+import socket
+import tempfile
+import threading
+from pathlib import Path
+
+from blacklion.nodes.yamcs.config import validate
+from blacklion.nodes.yamcs.server import DEFAULT_LIB, DEFAULT_MDB, INSTANCE, ROOT, YamcsServer
+from blacklion.router import AsyncRouter, NodeContext
+from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
+
+_log = logging.getLogger("blacklion.nodes.yamcs")
+
+
+class _TimePump(threading.Thread):
+    """Sets Yamcs's mission time to the latest value it was given; skips stale ones."""
+
+    def __init__(self, url: str):
+        super().__init__(name="yamcs-time", daemon=True)
+        import requests
+
+        self.session = requests.Session()
+        self.url = f"{url}/api/instances/{INSTANCE}:setTime"
+        self.cv = threading.Condition()
+        self.target_ms: int | None = None
+        self.set_ms: int | None = None
+        self.stopped = False
+        self.errors = 0
+
+    def put(self, elapsed_ms: int) -> None:
+        with self.cv:
+            self.target_ms = elapsed_ms
+            self.cv.notify()
+
+    def set_now(self, elapsed_ms: int) -> None:
+        """Synchronously (before the first tick)."""
+        self.session.post(self.url, json={"elapsedTime": elapsed_ms}, timeout=5).raise_for_status()
+        self.set_ms = elapsed_ms
+
+    def run(self) -> None:
+        while True:
+            with self.cv:
+                self.cv.wait_for(lambda: self.stopped or self.target_ms != self.set_ms)
+                if self.stopped:
+                    return
+                ms = self.target_ms
+            try:
+                self.session.post(self.url, json={"elapsedTime": ms}, timeout=5)
+            except Exception:  # noqa: BLE001 - Yamcs going away at the end; counted
+                self.errors += 1
+            with self.cv:
+                self.set_ms = ms
+                self.cv.notify_all()
+
+    def stop(self) -> None:
+        with self.cv:
+            self.stopped = True
+            self.cv.notify_all()
+
+
+class YamcsRouter(AsyncRouter):
+    def __init__(self) -> None:
+        super().__init__()
+        self.server: YamcsServer | None = None
+        self.tc_received = 0  # telecommand datagrams received from Yamcs
+        self.tm_sent = 0
+        self._tc_pending: list[bytes] = []
+        self._tc_cv = threading.Condition()
+        self._stop = threading.Event()
+        self._tmp_dir: str | None = None
+        self._threads: list[threading.Thread] = []
+        self._time: _TimePump | None = None
+
+    # ---- set-up --------------------------------------------------------------------------
+    def initialize(self, ctx: NodeContext) -> None:
+        self.cfg = c = validate(ctx.config, f"node {ctx.name}", "config")
+        self.name = ctx.name
+        self.start_ns, self.dt_ns = ctx.start_time_ns, ctx.dt_ns
+        self.uplink = c["uplink"] or f"{ctx.name}.uplink"
+        self.telemetry = list(c["telemetry"])
+        self.provides = {self.uplink: CcsdsPackets}
+        self.wants = {n: CcsdsPackets for n in self.telemetry}
+
+        if c["work_dir"]:
+            work = Path(c["work_dir"])
+        elif os.environ.get("BLACKLION_RUN_DIR"):
+            work = Path(os.environ["BLACKLION_RUN_DIR"]) / ctx.name
+        else:
+            self._tmp_dir = tempfile.mkdtemp(prefix=f"blacklion-{ctx.name}-")
+            work = Path(self._tmp_dir)
+        work.mkdir(parents=True, exist_ok=True)
+
+        self.tc_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.tc_sock.bind(("127.0.0.1", c["tc_port"]))
+        self.tc_sock.settimeout(0.2)
+        self.tm_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+        self.server = YamcsServer(
+            work_dir=work,
+            tc_port=self.tc_sock.getsockname()[1],
+            tm_port=c["tm_port"],
+            http_port=c["http_port"],
+            epoch_utc=c["epoch_utc"],
+            mdb=Path(c["mdb"]) if c["mdb"] else DEFAULT_MDB,
+            lib=Path(c["yamcs_lib"]) if c["yamcs_lib"] else DEFAULT_LIB,
+            java=c["java"],
+            start_timeout_s=float(c["start_timeout_s"]),
+        )
+        atexit.register(self._shutdown)  # also when the process exits another way
+        _log.warning("starting Yamcs in %s (log %s)", work, self.server.log_path)
+        self.server.start()
+        self.tm_addr = ("127.0.0.1", self.server.tm_port)
+
+        self._time = _TimePump(self.server.url)
+        self._time.set_now(0)
+        self._time.start()
+        self._threads.append(self._time)
+        t = threading.Thread(target=self._receive_tc, name="yamcs-tc", daemon=True)
+        t.start()
+        self._threads.append(t)
+
+        from blacklion.nodes.yamcs.displays import install
+
+        install(self.server)
+        self.info = {
+            "url": self.server.url,
+            "address": self.server.address,
+            "instance": INSTANCE,
+            "web": f"{self.server.url}/{INSTANCE}",
+            "http_port": self.server.http_port,
+            "tm_port": self.server.tm_port,
+            "tc_port": self.server.tc_port,
+            "epoch_utc": c["epoch_utc"],
+            "log": str(self.server.log_path),
+            "pid": self.server.proc.pid if self.server.proc else None,
+        }
+        info = work / "yamcs.json"
+        tmp = work / "yamcs.json.tmp"
+        tmp.write_text(json.dumps(self.info, indent=2) + "\n")
+        os.replace(tmp, info)
+        _log.warning(
+            "Yamcs is up: web interface %s/ (instance %s); telemetry UDP %d, telecommands UDP %d",
+            self.server.url,
+            INSTANCE,
+            self.server.tm_port,
+            self.server.tc_port,
+        )
+
+    def _receive_tc(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, _ = self.tc_sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            with self._tc_cv:
+                self._tc_pending.append(data)
+                self.tc_received += 1
+                self._tc_cv.notify_all()
+
+    def wait_tc(self, before: int, timeout_s: float) -> bool:
+        """Until more than ``before`` telecommand datagrams have arrived (YamcsGround.send)."""
+        with self._tc_cv:
+            return self._tc_cv.wait_for(lambda: self.tc_received > before, timeout_s)
+
+    # ---- ticks ---------------------------------------------------------------------------
+    def route_out(self, t_ns: int):
+        out = list(super().route_out(t_ns))
+        with self._tc_cv:
+            packets, self._tc_pending = self._tc_pending, []
+        if packets:
+            out.append((self.uplink, CcsdsPackets(time_tag_ns=t_ns, packet=packets)))
+        return out
+
+    def route_in(self, name, msg, meta) -> None:
+        if name in self.wants:
+            for p in msg.packet:
+                self.tm_sock.sendto(p, self.tm_addr)
+                self.tm_sent += 1
+        else:
+            super().route_in(name, msg, meta)
+
+    def step(self, t_ns: int, dt_ns: int) -> None:
+        if self._time is not None:
+            self._time.put((t_ns + dt_ns - self.start_ns) // 1_000_000)
+        super().step(t_ns, dt_ns)
+
+    # ---- the application -----------------------------------------------------------------
+    def main(self) -> None:
+        if not self.cfg["procedure"]:
+            return
+        from blacklion.ground.procedure import load_procedure
+        from blacklion.ground.yamcs_ground import YamcsGround
+
+        path = Path(self.cfg["procedure"])
+        if not path.is_absolute() and not path.exists():
+            path = ROOT / path
+        fn = load_procedure(path)
+        ground = YamcsGround(
+            self.server.address,
+            self.cfg["epoch_utc"],
+            node=self,
+            start_ns=self.start_ns,
+            mdb_path=self.server.mdb,
+            poll_s=self.dt_ns / 1e9,
+        )
+        try:
+            ground.log(f"procedure {path} starts")
+            fn(ground, **self.cfg["params"])
+            ground.log(f"procedure {path} done")
+        finally:
+            ground.close()
+
+    # ---- the end -------------------------------------------------------------------------
+    def finish(self, reason: str) -> None:
+        super().finish(reason)
+        self._shutdown()
+
+    def _shutdown(self) -> None:
+        self._stop.set()
+        if self._time is not None:
+            self._time.stop()
+        if self.server is not None and self.server.proc is not None:
+            if self.server.proc.poll() is None:
+                self._log_counts()
+            code = self.server.stop()
+            _log.warning("Yamcs stopped (exit %s); log %s", code, self.server.log_path)
+            self.server.proc = None
+        for s in ("tc_sock", "tm_sock"):
+            if hasattr(self, s):
+                getattr(self, s).close()
+        if self._tmp_dir is not None:
+            shutil.rmtree(self._tmp_dir, ignore_errors=True)
+            self._tmp_dir = None
+
+    def _log_counts(self) -> None:
+        """What went through the links, from both ends (a loss shows as a difference)."""
+        try:
+            from yamcs.client import YamcsClient
+
+            client = YamcsClient(self.server.address)
+            links = {
+                link.name: (link.in_count, link.out_count)
+                for link in client.list_links(INSTANCE)
+            }
+            client.close()
+        except Exception as exc:  # noqa: BLE001 - only a report
+            links = {"error": repr(exc)}
+        _log.warning(
+            "telemetry packets sent to Yamcs %d, telecommands from Yamcs %d; Yamcs links %s",
+            self.tm_sent,
+            self.tc_received,
+            links,
+        )
