@@ -21,9 +21,20 @@ APT_PACKAGES += chromium
 CPP_BUILD := build/cpp
 CPP_SOURCES = $(shell find cpp -name '*.hpp' -o -name '*.cpp')
 
-.PHONY: setup deps venv proto mdb cpp cpp-format cpp-format-check fsw yamcs test demo bench lint clean
+.PHONY: setup deps venv proto mdb web cpp cpp-format cpp-format-check fsw yamcs test demo bench lint clean
 
-setup: deps venv proto mdb
+setup: deps venv proto mdb web
+
+# the visualization page's JavaScript libraries (three.js, uPlot) from npm, by the lock file;
+# again only when package-lock.json is newer than the installed node_modules
+VIZ_WEB := src/blacklion/nodes/viz/web
+web: $(VIZ_WEB)/node_modules/.installed
+
+$(VIZ_WEB)/node_modules/.installed: $(VIZ_WEB)/package-lock.json $(VIZ_WEB)/package.json
+	@command -v npm >/dev/null || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm; }
+	cd $(VIZ_WEB) && npm ci --no-audit --no-fund
+	touch $@
 
 deps:
 	@python3 -c 'import sys, venv; assert sys.version_info >= (3, 11), sys.version' || \
