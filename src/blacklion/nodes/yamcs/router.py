@@ -266,8 +266,7 @@ class YamcsRouter(AsyncRouter):
 
             client = YamcsClient(self.server.address)
             links = {
-                link.name: (link.in_count, link.out_count)
-                for link in client.list_links(INSTANCE)
+                link.name: (link.in_count, link.out_count) for link in client.list_links(INSTANCE)
             }
             client.close()
         except Exception as exc:  # noqa: BLE001 - only a report
