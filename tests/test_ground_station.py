@@ -228,9 +228,8 @@ def test_two_runs_give_the_same_recording(runs):
     assert len(a) > 100_000 and a == b
 
 
-def test_a_failed_procedure_fails_the_node_by_name(tmp_path):
-    """An uncaught refusal ends the procedure: FAILED is recorded, then the node fails (the run
-    with it), named, with the procedure's error."""
+def _failing_run(tmp_path, **config):
+    (tmp_path / "s.toml").write_text("")  # the scenario's folder: where bad.py is found
     (tmp_path / "bad.py").write_text(
         "def procedure(ground):\n    ground.wait_until(0.5)\n    ground.send('SET_MODE', mode='UP')\n"
     )
@@ -245,7 +244,7 @@ def test_a_failed_procedure_fails_the_node_by_name(tmp_path):
                 {
                     "name": "gs",
                     "type": "ground_station",
-                    "config": {"procedure": "bad.py", "downlink": []},
+                    "config": {"procedure": "bad.py", "downlink": [], **config},
                 },
             ],
         },
@@ -253,14 +252,28 @@ def test_a_failed_procedure_fails_the_node_by_name(tmp_path):
         tmp_path,
     )
     summary = runner.run(s, tmp_path / "run", quiet=True)
+    return summary, recording.load(tmp_path / "run")["gs.procedure"]
+
+
+def test_a_failed_procedure_fails_the_node_by_name(tmp_path):
+    """An uncaught refusal ends the procedure: FAILED is recorded, then the node fails (the run
+    with it), named, with the procedure's error."""
+    summary, log = _failing_run(tmp_path)
     assert summary["status"] == "failed"
     assert "node 'gs' failed" in summary["error"]
     assert (
         "procedure bad.py failed at t = 0.500 s: CommandRefused: telecommand SET_MODE refused"
-        in (summary["error"])
+        in summary["error"]
     )
-    log = recording.load(tmp_path / "run")["gs.procedure"]
+    assert summary["ticks"] < 10
     assert log["state"].iloc[-1] == "FAILED" and "mode = 'UP'" in log["error"].iloc[-1]
+
+
+def test_a_failed_procedure_can_leave_the_run_going(tmp_path):
+    summary, log = _failing_run(tmp_path, abort_on_failure=False)
+    assert summary["status"] == "completed" and summary["ticks"] == 30
+    assert list(log["state"]) == ["RUNNING", "FAILED"]
+    assert summary["nodes"]["gs"]["status"] == "finished"
 
 
 def test_config_errors_name_the_file_and_field(tmp_path):
