@@ -19,6 +19,8 @@ from blacklion.fsw.datasheet import TC_HEADER_BYTES, TYPES, Datasheet, checksum,
 from blacklion.report.config import CONFIG
 
 CCSDS_TYPE = "blacklion.sim.v1.CcsdsPackets"
+GROUND_TM_TYPE = "blacklion.sim.v1.GroundTelemetry"  # a ground station's decoded telemetry
+PROCEDURE_TYPE = "blacklion.sim.v1.ProcedureLog"
 
 
 class ReportError(Exception):
@@ -55,6 +57,8 @@ class FlatsatRun:
     hk: list[dict]  # decoded ADCS_HK packets, each with t_s (MET) and rx_t_s (envelope time)
     undecoded_tm: int  # telemetry packets of an unknown APID
     commands: list[Telecommand]
+    ground: list[dict]  # per GroundTelemetry name: what the ground decoded (see _ground)
+    procedures: list[dict]  # per ProcedureLog name: state, log lines, command counts
 
     @property
     def sun_axis_b(self) -> np.ndarray:
@@ -166,6 +170,9 @@ def read(run_dir, config: dict | None = None) -> FlatsatRun:
                 cmd, args, valid = decode_telecommand(ds, pk)
                 commands.append(Telecommand(t_ns / 1e9, name, pub, cmd, args, valid))
     commands.sort(key=lambda x: x.t_s)
+    by_type = lambda t: sorted(  # noqa: E731
+        n for n, m in topology.get("messages", {}).items() if m.get("type") == t and n in data
+    )
 
     return FlatsatRun(
         run_dir=run_dir,
@@ -186,7 +193,44 @@ def read(run_dir, config: dict | None = None) -> FlatsatRun:
         hk=hk,
         undecoded_tm=unknown,
         commands=commands,
+        ground=[_ground(n, data[n]) for n in by_type(GROUND_TM_TYPE)],
+        procedures=[_procedure(n, data[n]) for n in by_type(PROCEDURE_TYPE)],
     )
+
+
+def _ground(name: str, df) -> dict:
+    """A ground station's GroundTelemetry: totals, and when it first saw attitude lock."""
+    last = df.iloc[-1]
+    lock_s, packets = None, 0
+    for pkts in df["packet"]:
+        for p in pkts:
+            packets += 1
+            if lock_s is None and p["name"] == "ADCS_HK":
+                v = {x["name"]: x["value"] for x in p["parameter"]}
+                if v.get("ADCS_HK.att_lock") == 1:
+                    lock_s = p["seconds"] + p["subseconds"] / 65536.0
+    return {
+        "name": name,
+        "publisher": last["publisher"],
+        "messages": len(df),
+        "packets": packets,
+        "decoded_total": int(last["decoded_total"]),
+        "undecoded_total": int(last["undecoded_total"]),
+        "lock_s": lock_s,
+    }
+
+
+def _procedure(name: str, df) -> dict:
+    last = df.iloc[-1]
+    return {
+        "name": name,
+        "publisher": last["publisher"],
+        "state": last["state"],
+        "error": last["error"],
+        "commands_sent": int(last["commands_sent"]),
+        "commands_refused": int(last["commands_refused"]),
+        "lines": [x for lines in df["line"] for x in lines],
+    }
 
 
 def _json(p: Path) -> dict:

@@ -283,7 +283,8 @@ def messages(run: FlatsatRun, path: Path) -> Path:
     ax.text(
         span / 2,
         rec_y,
-        "central controller: broker of every message above, and recording.blr",
+        "central controller: broker of every message above, and recording.blr "
+        "(arrows down: names recorded that no node subscribed to)",
         ha="center",
         va="center",
         fontsize=9,

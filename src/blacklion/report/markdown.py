@@ -65,6 +65,17 @@ def render(m: dict) -> str:
         f"**{_f(m['real_time_factor'], '.1f')}×** (ticking {_f(m['tick_wall_s'])} s, "
         f"whole run {_f(m['wall_s'])} s wall) |"
     )
+    for g in m.get("ground", []):
+        lock = "" if g["lock_s"] is None else f"; attitude lock first seen at {g['lock_s']:.2f} s"
+        lines.append(
+            f"| ground ({g['publisher']}) | decoded {g['decoded_total']} packets with the XTCE "
+            f"database, {g['undecoded_total']} did not decode (`{g['name']}`){lock} |"
+        )
+    for p in m.get("procedures", []):
+        lines.append(
+            f"| procedure ({p['publisher']}) | {p['state']}; {p['commands_sent']} commands sent, "
+            f"{p['commands_refused']} refused before sending{': ' + p['error'] if p['error'] else ''} |"
+        )
     lines.append(f"| messages recorded | {m['messages_recorded']} |")
 
     lines += ["", "## Ground commands", ""]
@@ -81,6 +92,9 @@ def render(m: dict) -> str:
             )
     else:
         lines.append("No telecommands were sent.")
+
+    for p in m.get("procedures", []):
+        lines += ["", f"Procedure log (`{p['name']}`):", "", "```", *p["lines"], "```"]
 
     figs = m.get("figures", {})
     captions = {

@@ -136,6 +136,8 @@ def compute(run: FlatsatRun) -> dict:
         "telemetry_packets": len(run.hk) + run.undecoded_tm,
         "telemetry_undecoded": run.undecoded_tm,
         "final_mode": last.get("mode_name"),
+        "ground": run.ground,
+        "procedures": run.procedures,
         "nodes": nodes,
         "messages": {
             n: {
