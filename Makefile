@@ -21,7 +21,7 @@ APT_PACKAGES += chromium
 CPP_BUILD := build/cpp
 CPP_SOURCES = $(shell find cpp -name '*.hpp' -o -name '*.cpp')
 
-.PHONY: setup deps venv proto mdb web cpp cpp-format cpp-format-check fsw yamcs test demo bench lint clean
+.PHONY: setup deps venv proto mdb web cpp cpp-format cpp-format-check fsw yamcs test demo demo-oscillators bench lint clean
 
 setup: deps venv proto mdb web
 
@@ -104,12 +104,19 @@ test: setup cpp fsw yamcs
 	$(PY) -m ruff format --check src tests bench examples
 	$(PY) -m pytest -q
 
-demo: setup
+# The paper's flat-sat (scenarios/flatsat.toml, docs/flatsat.md) at maximum pace, headless.
+demo: setup cpp fsw
 	rm -rf runs/demo
-	$(VENV)/bin/blacklion run examples/oscillators/scenario.toml --out runs/demo
+	$(VENV)/bin/blacklion run scenarios/flatsat.toml --out runs/demo --pace max
 	$(VENV)/bin/blacklion inspect runs/demo
-	$(PY) examples/oscillators/check.py runs/demo
-	@echo "results: runs/demo (summary.json, recording.blr, logs/)"
+	@echo "results: runs/demo/report.md (figures attitude.png, messages.png, errors.png, wheels.png; recording.blr, summary.json, logs/)"
+
+demo-oscillators: setup
+	rm -rf runs/demo-oscillators
+	$(VENV)/bin/blacklion run examples/oscillators/scenario.toml --out runs/demo-oscillators
+	$(VENV)/bin/blacklion inspect runs/demo-oscillators
+	$(PY) examples/oscillators/check.py runs/demo-oscillators
+	@echo "results: runs/demo-oscillators (summary.json, recording.blr, logs/)"
 
 
 bench: setup cpp fsw
