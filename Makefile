@@ -21,9 +21,20 @@ APT_PACKAGES += chromium
 CPP_BUILD := build/cpp
 CPP_SOURCES = $(shell find cpp -name '*.hpp' -o -name '*.cpp')
 
-.PHONY: setup deps venv proto cpp cpp-format cpp-format-check fsw test demo bench lint clean
+.PHONY: setup deps venv proto mdb web cpp cpp-format cpp-format-check fsw yamcs test demo demo-oscillators bench lint clean
 
-setup: deps venv proto
+setup: deps venv proto mdb web
+
+# the visualization page's JavaScript libraries (three.js, uPlot) from npm, by the lock file;
+# again only when package-lock.json is newer than the installed node_modules
+VIZ_WEB := src/blacklion/nodes/viz/web
+web: $(VIZ_WEB)/node_modules/.installed
+
+$(VIZ_WEB)/node_modules/.installed: $(VIZ_WEB)/package-lock.json $(VIZ_WEB)/package.json
+	@command -v npm >/dev/null || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm; }
+	cd $(VIZ_WEB) && npm ci --no-audit --no-fund
+	touch $@
 
 deps:
 	@python3 -c 'import sys, venv; assert sys.version_info >= (3, 11), sys.version' || \
@@ -52,6 +63,12 @@ $(PROTO_STAMP): $(PROTOS) $(VENV)/.installed
 	$(PY) -m grpc_tools.protoc -Iproto --python_out=$(PROTO_OUT) --pyi_out=$(PROTO_OUT) $(PROTOS)
 	touch $@
 
+# The ground's XTCE mission database, generated from the FSW datasheet (never committed).
+mdb: ground/mdb/blacklion.xml
+
+ground/mdb/blacklion.xml: fsw/datasheet.toml src/blacklion/ground/xtce.py $(VENV)/.installed
+	$(PY) -m blacklion.ground.xtce $@
+
 # C++ library, null node, test nodes and GoogleTest tests in build/cpp (incremental), then ctest
 # (unit tests and the install + find_package consumer test). The generated protobuf code comes
 # from proto/ at build time, into build/cpp/gen.
@@ -70,17 +87,36 @@ cpp-format-check: deps
 fsw: deps venv
 	$(MAKE) -C fsw PYTHON=$(abspath $(PY))
 
-test: setup cpp fsw
+# Yamcs (ground/yamcs/pom.xml): yamcs-core and yamcs-web with their dependencies from Maven
+# Central into build/yamcs/lib, the classpath the yamcs node starts Yamcs with; again only when
+# the pom changes.
+YAMCS_LIB := build/yamcs/lib
+yamcs: $(YAMCS_LIB)/.stamp
+
+$(YAMCS_LIB)/.stamp: ground/yamcs/pom.xml | deps
+	rm -rf $(YAMCS_LIB)
+	mvn -q -B -Dstyle.color=never -f ground/yamcs/pom.xml dependency:copy-dependencies -DincludeScope=runtime \
+	  -DoutputDirectory=$(abspath $(YAMCS_LIB))
+	touch $@
+
+test: setup cpp fsw yamcs
 	$(PY) -m ruff check src tests bench examples
 	$(PY) -m ruff format --check src tests bench examples
 	$(PY) -m pytest -q
 
-demo: setup
+# The paper's flat-sat (scenarios/flatsat.toml, docs/flatsat.md) at maximum pace, headless.
+demo: setup cpp fsw
 	rm -rf runs/demo
-	$(VENV)/bin/blacklion run examples/oscillators/scenario.toml --out runs/demo
+	$(VENV)/bin/blacklion run scenarios/flatsat.toml --out runs/demo --pace max
 	$(VENV)/bin/blacklion inspect runs/demo
-	$(PY) examples/oscillators/check.py runs/demo
-	@echo "results: runs/demo (summary.json, recording.blr, logs/)"
+	@echo "results: runs/demo/report.md (figures attitude.png, messages.png, errors.png, wheels.png; recording.blr, summary.json, logs/)"
+
+demo-oscillators: setup
+	rm -rf runs/demo-oscillators
+	$(VENV)/bin/blacklion run examples/oscillators/scenario.toml --out runs/demo-oscillators
+	$(VENV)/bin/blacklion inspect runs/demo-oscillators
+	$(PY) examples/oscillators/check.py runs/demo-oscillators
+	@echo "results: runs/demo-oscillators (summary.json, recording.blr, logs/)"
 
 
 bench: setup cpp fsw

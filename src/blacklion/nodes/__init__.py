@@ -76,4 +76,15 @@ REGISTRY: dict[str, NodeType] = {
         "sync",
         "blacklion.nodes.tc_script.config",
     ),
+    "ground_station": NodeType(
+        "blacklion.nodes.ground_station.router:GroundStationRouter",
+        "async",
+        "blacklion.nodes.ground_station.config",
+    ),
+    "viz": NodeType(
+        "blacklion.nodes.viz.router:VizRouter", "listener", "blacklion.nodes.viz.config"
+    ),
+    "yamcs": NodeType(
+        "blacklion.nodes.yamcs.router:YamcsRouter", "async", "blacklion.nodes.yamcs.config"
+    ),
 }
