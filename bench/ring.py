@@ -7,7 +7,8 @@ All in one run on one machine, so the ratios compare like with like:
 
 - the floor: raw ZeroMQ REQ/REP round trip (64 bytes, echo in a child process), tcp and ipc;
 - ring: N nodes, each publishing one 64-byte value per step to its neighbour, lock-stepped:
-  Black Lion (null nodes, tcp and ipc), HELICS (zmq and ipc cores; Python federates in
+  Black Lion (null nodes, tcp and ipc, batched ticks; "plain ipc" is the protocol without
+  batched ticks, BLACKLION_BATCHED=0, for the before/after), HELICS (zmq and ipc cores; Python federates in
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
@@ -48,7 +49,7 @@ def fan_in(n: int) -> list[tuple[int, int]]:
     return [(i, 0) for i in range(1, n)]
 
 
-def blacklion_us_per_step(n: int, edges, transport: str, steps: int) -> float:
+def blacklion_us_per_step(n: int, edges, transport: str, steps: int, batched=True) -> float:
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
     nodes = [
         {
@@ -58,11 +59,22 @@ def blacklion_us_per_step(n: int, edges, transport: str, steps: int) -> float:
         }
         for i in range(n)
     ]
-    summary = run_nodes(f"bench{n}", nodes, steps, transport)
+    old = os.environ.get("BLACKLION_BATCHED")
+    os.environ["BLACKLION_BATCHED"] = "1" if batched else "0"  # the nodes inherit it
+    try:
+        summary = run_nodes(f"bench{n}", nodes, steps, transport)
+    finally:
+        if old is None:
+            del os.environ["BLACKLION_BATCHED"]
+        else:
+            os.environ["BLACKLION_BATCHED"] = old
+    if batched != (summary["stats"]["tock_frames"] > 0 or not edges or steps < 2):
+        raise SystemExit(f"bench{n}: batched={batched} but tock_frames={summary['stats']}")
     return summary["tick_wall_s"] / steps * 1e6
 
 
 FRAMEWORKS = {
+    "Black Lion plain ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s, batched=False),
     "Black Lion tcp": lambda n, e, s: blacklion_us_per_step(n, e, "tcp", s),
     "Black Lion ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s),
     "HELICS zmq": lambda n, e, s: helics_us_per_step(n, e, "zmq", s),

@@ -349,6 +349,33 @@ def test_injected_delays_change_nothing_in_a_mixed_ring(cpp, tmp_path):
     assert _reports(tmp_path, "pa", "cr", "ground") == plain
 
 
+def test_batched_plain_and_mixed_rings_record_the_same_bytes(cpp, tmp_path):
+    """Batched ticks (the default of both Delegates) and the plain protocol, and C++ nodes
+    plain among batched Python ones: the same recording, the same deliveries."""
+    base, base_dir = run(tmp_path, "ipc", ring(tmp_path), name="batched")
+    assert base["status"] == "completed", base["error"]
+    assert base["stats"]["tock_frames"] > 0
+    want = _reports(tmp_path, "pa", "cr", "ground")
+    plain_cpp = [
+        n + 'env = { BLACKLION_BATCHED = "0" }\n' if "command =" in n else n for n in ring(tmp_path)
+    ]
+    assert sum("BLACKLION_BATCHED" in n for n in plain_cpp) == 4
+    mixed, mixed_dir = run(tmp_path, "ipc", plain_cpp, name="mixed")
+    assert mixed["status"] == "completed", mixed["error"]
+    assert 0 < mixed["stats"]["tock_frames"] < base["stats"]["tock_frames"]
+    assert (mixed_dir / "recording.blr").read_bytes() == (base_dir / "recording.blr").read_bytes()
+    assert _reports(tmp_path, "pa", "cr", "ground") == want
+    os.environ["BLACKLION_BATCHED"] = "0"
+    try:
+        plain, plain_dir = run(tmp_path, "ipc", ring(tmp_path), name="plain")
+    finally:
+        del os.environ["BLACKLION_BATCHED"]
+    assert plain["status"] == "completed", plain["error"]
+    assert plain["stats"]["tock_frames"] == 0
+    assert (plain_dir / "recording.blr").read_bytes() == (base_dir / "recording.blr").read_bytes()
+    assert _reports(tmp_path, "pa", "cr", "ground") == want
+
+
 def test_mixed_ring_over_curve(cpp, tmp_path):
     nodes = [
         py_node("pa", subscribe=["cr.x"], report=str(tmp_path / "pa.json")),

@@ -689,3 +689,121 @@ def test_data_frames_are_rate_limited_per_curve_key():
         core.on_data([b"junk"], 0.0, "key:ROGUE")
     assert core.stats["rate_limited"] == 200 and core.stats["rejected_data"] == 100
     assert bus.run().status == "completed"
+
+
+# --- batched ticks: data inside Tock and Tick (docs/protocol.md, "Batched ticks") ----------
+
+
+def mixed_ring(n, batched, early=True):
+    """A ring whose node i is batched if ``batched(i)``; plus a listener of every name."""
+    nodes = [
+        MemoryNode(
+            f"n{i}",
+            wants=[f"n{(i - 1) % n}.out"],
+            provides={f"n{i}.out": T},
+            early_publish=early,
+            batched=batched(i),
+        )
+        for i in range(n)
+    ]
+    return nodes + [MemoryNode("viz", "listener", wants=[f"n{i}.out" for i in range(n)])]
+
+
+def test_batched_ticks_give_the_same_run_as_plain_ones_whatever_the_order():
+    def once(batched, seed):
+        nodes = mixed_ring(4, batched)
+        bus = MemoryBus(plan(nodes, ticks=8), nodes, seed=seed)
+        sent = {"tick_frames": 0, "tock_frames": 0}
+        orig_ctl, orig_up = bus._node_control, bus._send_up
+
+        def control(node, data):
+            field, msg = wire.decode_control(data)
+            if field == "tick":
+                sent["tick_frames"] += len(msg.frames)
+            orig_ctl(node, data)
+
+        def up(node, data):
+            field, msg = wire.decode_control(data)
+            if field == "tock":
+                sent["tock_frames"] += len(msg.frames)
+            orig_up(node, data)
+
+        bus._node_control, bus._send_up = control, up
+        assert bus.run().status == "completed", bus.done
+        got = [[(m.publisher, m.tick, m.payload) for m in n.received] for n in nodes[:4]]
+        return bus.recording(), got, sent
+
+    plain = once(lambda i: False, None)
+    assert plain[2] == {"tick_frames": 0, "tock_frames": 0}
+    for seed in (None, 1, 2, 3, 4, 5):
+        for batched in (lambda i: True, lambda i: i != 1):  # n1 plain: every pairing
+            rec, got, sent = once(batched, seed)
+            assert (rec, got) == plain[:2]
+            assert sent["tock_frames"] > 0 and sent["tick_frames"] > 0
+    # all batched: every early message (ticks 1..7 of 4 nodes) rode in a Tock and a Tick
+    assert once(lambda i: True, None)[2] == {"tick_frames": 28, "tock_frames": 28}
+
+
+def test_batched_node_joins_mid_run():
+    nodes = [
+        MemoryNode(
+            "a", wants=["late.out"], provides={"a.out": T}, early_publish=True, batched=True
+        ),
+        MemoryNode("b", wants=["a.out"], provides={"b.out": T}, early_publish=True, batched=True),
+    ]
+    late = MemoryNode(
+        "late", wants=["b.out"], provides={"late.out": T}, early_publish=True, batched=True
+    )
+    p = plan(nodes + [late], ticks=10)
+    p.nodes[2].required = p.nodes[2].wait = False
+    bus = MemoryBus(p, nodes + [late])
+    bus._controller_actions()
+    for n in nodes:
+        bus._send_up(n, n.core.register())
+    while bus.step() and nodes[0].ticks_done[-1:] != [3]:
+        pass
+    bus._send_up(late, late.core.register())
+    while bus.step():
+        pass
+    assert bus.done.status == "completed", bus.done
+    first = late.ticks_done[0]
+    assert [m.tick for m in nodes[0].received] == list(range(first, 10))
+    assert [m.tick for m in late.received] == list(range(first, 10))
+    assert [m.tick for m in nodes[1].received] == list(range(10))
+
+
+def test_tock_frames_of_another_publisher_or_tick_are_rejected():
+    nodes = mixed_ring(2, lambda i: True)[:2]
+    bus = start(MemoryBus(plan(nodes, ticks=4), nodes))
+    while bus.step() and nodes[0].ticks_done[-1:] != [0]:
+        pass
+    c = bus.controller
+    forged = data_pb2.DataEnvelope(
+        name="n1.out", publisher="n1", tick=c.tick + 1, seq=0, type=T, payload=b"x", count=1
+    )
+    wrong_tick = data_pb2.DataEnvelope(
+        name="n0.out", publisher="n0", tick=c.tick, seq=5, type=T, payload=b"x", count=1
+    )
+    before = c.stats["rejected_data"]
+    tock = control_pb2.Tock(tick=c.tick)
+    for env in (forged, wrong_tick):
+        tock.frames.add(topic=wire.data_topic(env.name), body=env.SerializeToString())
+    # n0 (batched) answers its Tick with frames it may not send
+    nodes[0].pending_tick = None
+    c.on_control(bus.identity["n0"], [wire.encode_control(tock=tock)], bus.now)
+    assert c.stats["rejected_data"] == before + 2
+
+
+def test_tock_frames_from_a_plain_node_fail_it():
+    nodes = mixed_ring(2, lambda i: False)[:2]
+    bus = start(MemoryBus(plan(nodes, ticks=4), nodes))
+    while bus.step() and nodes[0].ticks_done[-1:] != [0]:
+        pass
+    c = bus.controller
+    tock = control_pb2.Tock(tick=c.tick)
+    tock.frames.add(topic=b"x", body=b"y")
+    nodes[0].pending_tick = None
+    c.on_control(bus.identity["n0"], [wire.encode_control(tock=tock)], bus.now)
+    bus._controller_actions()
+    assert bus.done is not None and bus.done.status == "failed"
+    assert "n0" in bus.done.error and "batched" in bus.done.error

@@ -131,6 +131,15 @@ def test_recordings_are_bit_identical_across_repeats_transports_and_injected_del
     assert oscillators(tmp_path, "tcp", name="tcp2")[0] == base
     assert oscillators(tmp_path, "ipc", name="ipc")[0] == base
     assert oscillators(tmp_path, "ipc", delay_ms=3, name="delayed")[0] == base
+    # batched ticks (the default) and the plain protocol record the same bytes
+    os.environ["BLACKLION_BATCHED"] = "0"
+    try:
+        plain, plain_dir = oscillators(tmp_path, "ipc", name="plain")
+    finally:
+        del os.environ["BLACKLION_BATCHED"]
+    assert plain == base
+    stats = lambda d: json.loads((d / "summary.json").read_text())["stats"]  # noqa: E731
+    assert stats(plain_dir)["tock_frames"] == 0 and stats(run_dir)["tock_frames"] > 0
     # and the distributed answer equals the single-process one
     sys.path.insert(0, str(ROOT / "examples/oscillators"))
     import check

@@ -58,6 +58,12 @@ std::string seconds(milliseconds ms) {
     return s.str();
 }
 
+// Batched ticks unless BLACKLION_BATCHED=0 (as the Python Delegate; benchmarks compare both).
+bool env_batched() {
+    const char* v = std::getenv("BLACKLION_BATCHED");
+    return !(v && std::string(v) == "0");
+}
+
 double env_ms(const char* var) {
     const char* v = std::getenv(var);
     if (!v || !*v) return 0.0;
@@ -134,7 +140,8 @@ struct Delegate::Impl {
           kind(o.kind.value_or(r.kind())),
           name(std::move(n)),
           controller(std::move(c)),
-          core(name, kind, LANGUAGE, host_name(), static_cast<std::uint32_t>(getpid()), true),
+          core(name, kind, LANGUAGE, host_name(), static_cast<std::uint32_t>(getpid()), true,
+               env_batched()),
           curve(std::move(o.curve)),
           connect_timeout(o.connect_timeout),
           exit_grace(o.exit_grace),
@@ -510,7 +517,8 @@ struct Delegate::Impl {
         }
     }
 
-    void publish(std::int64_t t_ns, std::uint64_t k) {
+    // One tick's data on the PUB socket, or (send = false) its frames for a batched Tock.
+    std::vector<Frames> publish(std::int64_t t_ns, std::uint64_t k, bool send = true) {
         auto out = call("route_out", [&] { return router.route_out(t_ns); });
         for (const auto& p : out) {
             auto it = matched.find(p.name);
@@ -519,8 +527,11 @@ struct Delegate::Impl {
                                                      ", matched as " + it->second->full_name());
             }
         }
-        for (const auto& frames : core.publish_tick(out, k))
-            send_frames(frames);
+        auto frames = core.publish_tick(out, k);
+        if (!send) return frames;
+        for (const auto& f : frames)
+            send_frames(f);
+        return {};
     }
 
     void tick(const TickStarted& ev) {
@@ -538,12 +549,14 @@ struct Delegate::Impl {
             call("route_in", [&] { router.route_in(m.name, m); });
         }
         call("step", [&] { router.step(ev.sim_time_ns, ev.dt_ns); });
+        std::vector<Frames> early;
         if (early_publish && !ev.hold && !core.publish_names().empty() && ev.tick + 1 < ticks) {
             // the state after this step is what the next Tick would publish: send it now
-            publish(ev.sim_time_ns + ev.dt_ns, ev.tick + 1);
+            // (batched: inside the Tock, one message instead of data + Tock)
+            early = publish(ev.sim_time_ns + ev.dt_ns, ev.tick + 1, !core.batched());
         }
         auto step_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(Clock::now() - t0);
-        send(core.tock(static_cast<std::uint64_t>(step_ns.count())));
+        send(core.tock(static_cast<std::uint64_t>(step_ns.count()), early));
     }
 
     std::vector<Message> wait_tick_data() {

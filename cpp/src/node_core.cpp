@@ -5,13 +5,14 @@
 namespace blacklion {
 
 NodeCore::NodeCore(std::string name, NodeKind kind, std::string language, std::string host,
-                   std::uint32_t pid, bool heartbeats)
+                   std::uint32_t pid, bool heartbeats, bool batched)
     : name_(check_name(name, "node name")),
       kind_(kind),
       language_(std::move(language)),
       host_(std::move(host)),
       pid_(pid),
-      heartbeats_(heartbeats) {}
+      heartbeats_(heartbeats),
+      want_batched_(batched && kind != NodeKind::Listener) {}
 
 // --- control link: outgoing -------------------------------------------------------------
 
@@ -31,6 +32,7 @@ Bytes NodeCore::register_node() {
     r.set_host(host_);
     r.set_pid(pid_);
     r.set_heartbeats(heartbeats_);
+    r.set_batched(want_batched_);
     return send(r);
 }
 
@@ -71,11 +73,17 @@ Bytes NodeCore::ready_done() {
     return send(v1::ReadyDone());
 }
 
-Bytes NodeCore::tock(std::uint64_t step_ns) {
+Bytes NodeCore::tock(std::uint64_t step_ns, const std::vector<Frames>& frames) {
     v1::Tock t;
     t.set_tick(tick_.value_or(0));
     t.set_published(published_);
     t.set_step_ns(step_ns);
+    if (!frames.empty() && !batched_) throw ProtocolError("data in a Tock needs Welcome.batched");
+    for (const auto& f : frames) {
+        auto* df = t.add_frames();
+        df->set_topic(f.at(0));
+        df->set_body(f.at(1));
+    }
     published_ = 0;
     return send(t);
 }
@@ -113,6 +121,7 @@ Event NodeCore::receive_control(std::string_view data) {
                     "controller speaks protocol version " + std::to_string(w.protocol_version()) +
                         ", this node speaks " + std::to_string(PROTOCOL_VERSION));
             }
+            batched_ = want_batched_ && w.batched();
             return Welcomed{w.run_id(), w.idle_timeout_ms(), w.heartbeat_interval_ms(),
                             w.heartbeat_timeout_ms()};
         }
@@ -156,6 +165,12 @@ Event NodeCore::receive_control(std::string_view data) {
             tick_ = t.tick();
             sim_time_ns_ = t.sim_time_ns();
             dt_ns_ = t.dt_ns();
+            if (t.frames_size() > 0 && !batched_) {
+                throw NodeProtocolError(v1::ERROR_CODE_BAD_MESSAGE,
+                                        "data in a Tick without Welcome.batched");
+            }
+            for (const auto& f : t.frames())
+                receive_data(Frames{f.topic(), f.body()});
             return TickStarted{t.tick(), t.sim_time_ns(), t.dt_ns(), t.hold()};
         }
         case v1::Control::kFinish:

@@ -54,11 +54,13 @@ inline blacklion::NodeCore ticking_core(const std::string& name, blacklion::Node
                                         const std::map<std::string, std::string>& subscribe,
                                         const std::vector<std::string>& upstream,
                                         std::uint64_t k = 0, std::int64_t t_ns = 0,
-                                        std::int64_t dt = 100) {
+                                        std::int64_t dt = 100, bool batched = false) {
     using namespace blacklion;
-    NodeCore n(name, kind);
+    NodeCore n(name, kind, "c++17", "", 0, false, batched);
     n.register_node();
-    n.receive_control(control(welcome()));
+    auto w = welcome();
+    w.set_batched(batched);
+    n.receive_control(control(w));
     v1::Initialize init;
     init.set_dt_ns(dt);
     init.set_ticks(k + 5);

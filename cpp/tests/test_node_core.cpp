@@ -361,3 +361,47 @@ TEST(NodeCore, TickHoldAndFirstTickAreHandedOut) {
     EXPECT_EQ(i.first_tick, 42u);
     EXPECT_EQ(i.start_time_ns, 4200);
 }
+
+TEST(NodeCore, BatchedTicksCarryDataInTheTickAndTheTock) {
+    NodeCore n =
+        ticking_core("n1", NodeKind::Sync, {"n1.out"}, {{"a.x", "a"}}, {"a"}, 0, 0, 100, true);
+    EXPECT_TRUE(n.batched());
+    n.receive_data(envelope("a.x", "a", 0, 0, 1));  // tick 0: on the SUB as always
+    ASSERT_TRUE(n.tick_data().has_value());
+    std::vector<Publication> one{{"n1.out", "t", "x"}};
+    auto early = n.publish_tick(one, 1);
+    auto tock = decode_control(n.tock(5, early));
+    ASSERT_EQ(tock.msg.tock().frames_size(), 1);
+    EXPECT_EQ(tock.msg.tock().frames(0).topic(), early[0][0]);
+    EXPECT_EQ(tock.msg.tock().frames(0).body(), early[0][1]);
+    // tick 1 brings a's data inside the Tick: complete without anything on the SUB
+    auto t = tick_msg(1, 100, 100);
+    auto f = envelope("a.x", "a", 1, 0, 1);
+    auto* df = t.add_frames();
+    df->set_topic(f[0]);
+    df->set_body(f[1]);
+    n.receive_control(control(t));
+    auto got = n.tick_data();
+    ASSERT_TRUE(got.has_value());
+    ASSERT_EQ(got->size(), 1u);
+    EXPECT_EQ((*got)[0].tick, 1u);
+    EXPECT_EQ(n.receive_data(f).index(), 0u);  // the same frame on the SUB too: ignored
+}
+
+TEST(NodeCore, WithoutWelcomeBatchedNoDataRidesOnTheControlLink) {
+    NodeCore n("n1", NodeKind::Sync, "c++17", "", 0, false, true);
+    EXPECT_TRUE(decode_control(n.register_node()).msg.register_().batched());
+    n.receive_control(control(welcome()));  // the controller said no
+    EXPECT_FALSE(n.batched());
+    NodeCore p = ticking_core("p", NodeKind::Sync, {"p.out"}, {}, {});
+    EXPECT_FALSE(p.batched());
+    auto early = p.publish_tick({{"p.out", "t", "x"}}, 1);
+    EXPECT_THROW(p.tock(0, early), ProtocolError);
+    NodeCore q = ticking_core("q", NodeKind::Sync, {}, {{"a.x", "a"}}, {"a"});
+    auto t = tick_msg(1, 100, 100);
+    t.add_frames()->set_topic("x");
+    q.tock(0);
+    EXPECT_THROW(q.receive_control(control(t)), NodeProtocolError);
+    NodeCore l("viz", NodeKind::Listener, "c++17", "", 0, false, true);
+    EXPECT_FALSE(decode_control(l.register_node()).msg.register_().batched());
+}

@@ -98,6 +98,9 @@ class Delegate:
             host=socket.gethostname(),
             pid=os.getpid(),
             heartbeats=True,
+            # batched ticks (docs/protocol.md): BLACKLION_BATCHED=0 falls back to the plain
+            # protocol (benchmarks compare the two)
+            batched=os.environ.get("BLACKLION_BATCHED", "1") != "0",
         )
         self.name = name
         self.ctx = context or zmq.Context.instance()
@@ -405,7 +408,8 @@ class Delegate:
         if self._delay_ms:
             time.sleep(self._rng.uniform(0, self._delay_ms) / 1000)
 
-    def _publish(self, t_ns: int, tick: int) -> None:
+    def _publish(self, t_ns: int, tick: int, send: bool = True) -> list[list[bytes]]:
+        """Publish one tick's data on the PUB socket, or (``send=False``) return its frames."""
         out = self._call(self.router.route_out, t_ns)
         items = out.items() if hasattr(out, "items") else (out or ())
         names = self.core._publish_set
@@ -414,8 +418,12 @@ class Delegate:
             for n, m in items
             if n in names
         ]
-        for frames in self.core.publish_tick(batch, tick):
-            self._pub.send_multipart(frames)
+        frames = self.core.publish_tick(batch, tick)
+        if not send:
+            return frames
+        for f in frames:
+            self._pub.send_multipart(f)
+        return []
 
     def _tick(self, ev: core_mod.TickStarted) -> None:
         core, r = self.core, self.router
@@ -433,10 +441,12 @@ class Delegate:
         for m in msgs:
             self._call(r.route_in, m.name, self._decode(m), m)
         self._call(r.step, ev.sim_time_ns, ev.dt_ns)
+        early = ()
         if self.early_publish and not ev.hold and core.publish_names and ev.tick + 1 < self.ticks:
             # the state after this step is what the next Tick would publish: send it now
-            self._publish(ev.sim_time_ns + ev.dt_ns, ev.tick + 1)
-        self._send(core.tock(time.perf_counter_ns() - t0))
+            # (batched: inside the Tock, one message instead of data + Tock)
+            early = self._publish(ev.sim_time_ns + ev.dt_ns, ev.tick + 1, send=not core.batched)
+        self._send(core.tock(time.perf_counter_ns() - t0, early))
 
     def _wait_tick_data(self):
         core, sub, dealer = self.core, self._sub, self._dealer

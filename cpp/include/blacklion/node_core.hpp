@@ -142,8 +142,10 @@ class NodeCore {
   public:
     // `heartbeats`: ask for heartbeats at registration (the Delegate does; Welcome then says
     // how often to send them).
+    // `batched`: ask for batched ticks (docs/protocol.md, "Batched ticks"); `batched()` is
+    // true once Welcome accepted it: Tick then may carry data, tock() may carry early data.
     NodeCore(std::string name, NodeKind kind, std::string language = "c++17", std::string host = "",
-             std::uint32_t pid = 0, bool heartbeats = false);
+             std::uint32_t pid = 0, bool heartbeats = false, bool batched = false);
 
     const std::string& name() const { return name_; }
     NodeKind kind() const { return kind_; }
@@ -173,7 +175,9 @@ class NodeCore {
                       const Bytes& descriptor_set = {});
     // Throws ProtocolError before the readiness probe came back.
     Bytes ready_done();
-    Bytes tock(std::uint64_t step_ns = 0);
+    // `frames`: the next tick's data from publish_tick(), only if batched().
+    Bytes tock(std::uint64_t step_ns = 0, const std::vector<Frames>& frames = {});
+    bool batched() const { return batched_; }
     Bytes finish_done();
     Bytes error(v1::ErrorCode code, const std::string& message);
 
@@ -210,6 +214,8 @@ class NodeCore {
     std::string language_, host_;
     std::uint32_t pid_;
     bool heartbeats_;
+    bool want_batched_;
+    bool batched_ = false;
     Link link_{Role::Node};
     std::vector<std::string> publish_names_;
     std::set<std::string> publish_set_;

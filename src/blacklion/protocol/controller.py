@@ -146,6 +146,7 @@ class Session:
     step_ns_max: int = 0
     status: str = "registered"
     heartbeats: bool = False
+    batched: bool = False  # Register.batched accepted: Tick/Tock carry data (docs/protocol.md)
     last_sent: float = 0.0
     last_heard: float = 0.0
 
@@ -200,6 +201,7 @@ class ControllerCore:
             "refused_registrations": 0,
             "messages_recorded": 0,
             "protocol_frames": 0,
+            "tock_frames": 0,  # data frames that came inside Tocks (batched ticks)
             "rate_limited": 0,
         }
         self._buckets: dict[bytes, list[float]] = {}  # identity -> [tokens, last refill]
@@ -219,6 +221,10 @@ class ControllerCore:
         self._batches: dict[int, list[tuple[str, int, bytes]]] = {}
         self._seqs: dict[int, set[tuple[str, int]]] = {}
         self._eot_seen: dict[int, set[str]] = {}
+        # batched ticks: frames that came inside Tocks, held for the next Tick of each batched
+        # subscriber; topic -> ([batched subscribers], any plain subscriber?)
+        self._held: dict[str, list[list[bytes]]] = {}
+        self._topics: dict[bytes, list] | None = None
         self._pub_names: dict[str, list[str]] = {}
         self._listener_busy: set[str] = set()
         self.ticking_started_at: float | None = None
@@ -274,6 +280,12 @@ class ControllerCore:
         s.link.sent(field)
         s.last_sent = self.now
         self.actions.append(Send(s.identity, wire.encode_control(**{field: msg})))
+
+    def _send_bytes(self, s: Session, field: str, data: bytes) -> None:
+        """Like ``_send`` with the message already encoded (one Tick for many nodes)."""
+        s.link.sent(field)
+        s.last_sent = self.now
+        self.actions.append(Send(s.identity, data))
 
     def _refuse(self, identity: bytes, code: int, text: str) -> None:
         self.stats["refused_registrations"] += 1
@@ -500,6 +512,7 @@ class ControllerCore:
             )
         s = Session(msg.name, identity, kind, msg.language, msg.host, msg.pid)
         s.heartbeats, s.last_heard = msg.heartbeats, now
+        s.batched = msg.batched and kind != "listener"
         s.link.received("register")
         self.sessions[s.name] = s
         self.by_identity[identity] = s.name
@@ -520,6 +533,7 @@ class ControllerCore:
                 heartbeat_timeout_ms=int(1000 * self.plan.heartbeat_timeout_s)
                 if s.heartbeats
                 else 0,
+                batched=s.batched,
             ),
         )
         if s.heartbeats and self._hb_due is None:
@@ -731,6 +745,7 @@ class ControllerCore:
         }
 
     def _start_ready(self, now):
+        self._topics = None  # the wiring may change (a rematch): batched routing follows
         topo = self.topology()
         for n, who in topo["unmatched"].items():
             self._log(f"warning: nobody publishes {n!r} (wanted by {', '.join(who)})")
@@ -805,8 +820,12 @@ class ControllerCore:
 
     # --- data plane ---------------------------------------------------------------------
 
-    def on_data(self, frames: list[bytes], now: float, peer: str | None = None) -> None:
-        """One message from the frontend SUB (``peer``: its CURVE User-Id, if any)."""
+    def on_data(
+        self, frames: list[bytes], now: float, peer: str | None = None, sender: str | None = None
+    ) -> None:
+        """One message from the frontend SUB (``peer``: its CURVE User-Id, if any), or
+        (``sender``) one frame that node's Tock carried: then only its own data or EndOfTick
+        of the next tick is accepted."""
         self.now = now
         if peer is not None and not self._rate_ok(
             b"data:" + peer.encode(), now, self.plan.max_data_rate
@@ -823,6 +842,11 @@ class ControllerCore:
             if who != peer:  # the key is bound to another node: a forgery
                 self.stats["rejected_data"] += 1
                 return
+        if sender is not None and (
+            kind not in ("data", "eot") or msg.publisher != sender or msg.tick != self.tick + 1
+        ):
+            self.stats["rejected_data"] += 1
+            return
         if kind == "hello":
             s = self.sessions.get(msg.node)
             if s is None or s.state is not State.READYING:
@@ -958,15 +982,26 @@ class ControllerCore:
         self._pending_tock = set()
         for pub in sorted(self._stale):
             self._stale_eot(pub, self.tick)
+        plain = wire.encode_control(tick=t)  # the same bytes for every node without held data
+        held, self._held = self._held, {}
         for s in self.participants():
             if s.state is State.CLOSED or s.name in self._joining:
                 continue  # dropped, or waiting for the boundary to join
             if s.kind == "listener":
                 if s.state is State.READY:  # a busy listener skips ticks; it never slows the run
-                    self._send(s, "tick", t)
+                    self._send_bytes(s, "tick", plain)
                 continue
             self._pending_tock.add(s.name)
-            self._send(s, "tick", t)
+            frames = held.get(s.name)
+            if frames:
+                tb = control_pb2.Tick()
+                tb.CopyFrom(t)
+                add = tb.frames.add
+                for topic, body in frames:
+                    add(topic=topic, body=body)
+                self._send(s, "tick", tb)
+            else:
+                self._send_bytes(s, "tick", plain)
         self._tick_sent_at = now
         self._tick_deadline = self._next_tock_deadline()
         self._tick_sent = True
@@ -992,12 +1027,55 @@ class ControllerCore:
             return
         if msg.tick != self.tick:
             return self._fail_node(s, f"answered Tock({msg.tick}) to Tick({self.tick})")
+        if msg.frames:
+            if not s.batched:
+                self.stats["rejected_control"] += 1
+                return self._fail_node(s, "sent data in a Tock without Welcome.batched")
+            start = len(self.actions)
+            self.stats["tock_frames"] += len(msg.frames)
+            for f in msg.frames:
+                self.on_data([f.topic, f.body], now, self._peer, sender=s.name)
+            self._hold_forwards(start)
         s.ticks += 1
         s.step_ns_last = msg.step_ns
         s.step_ns_total += msg.step_ns
         s.step_ns_max = max(s.step_ns_max, msg.step_ns)
         self._pending_tock.discard(s.name)
         self._maybe_tick_done(now)
+
+    def _topic_map(self) -> dict[bytes, list]:
+        """Data topic -> [batched subscribers, whether a plain (backend) subscriber exists]."""
+        if self._topics is None:
+            m: dict[bytes, list] = {}
+            for s in self.sessions.values():
+                if s.kind == "listener" or s.state is State.CLOSED:
+                    continue
+                topics = set()
+                for n in s.wants:
+                    p = self.providers.get(n)
+                    if p is not None:
+                        topics.add(wire.data_topic(n))
+                        topics.add(wire.eot_topic(p[0]))
+                for t in topics:
+                    e = m.setdefault(t, [[], False])
+                    if s.batched:
+                        e[0].append(s.name)
+                    else:
+                        e[1] = True
+            self._topics = m
+        return self._topics
+
+    def _hold_forwards(self, start: int) -> None:
+        """Forwards queued since ``start`` (frames a Tock carried): batched subscribers get
+        them in their next Tick; the backend only carries them for plain subscribers."""
+        acts, topics = self.actions, self._topic_map()
+        for i in range(start, len(acts)):
+            a = acts[i]
+            if type(a) is Forward and a.to_nodes:
+                batched, plain = topics.get(a.frames[0], ((), False))
+                for name in batched:
+                    self._held.setdefault(name, []).append(a.frames)
+                a.to_nodes = plain
 
     def _maybe_tick_done(self, now):
         if not self._tick_sent or self._pending_tock or self._incomplete():

@@ -148,6 +148,7 @@ class NodeCore:
         host: str = "",
         pid: int = 0,
         heartbeats: bool = False,
+        batched: bool = False,
     ):
         self.name = wire.check_name(name, "node name")
         if kind not in wire.KIND_TO_PB:
@@ -155,6 +156,10 @@ class NodeCore:
         self.kind = kind
         self.language, self.host, self.pid = language, host, pid
         self.heartbeats = heartbeats
+        # batched ticks (docs/protocol.md): asked for in Register; ``self.batched`` is True
+        # once the controller's Welcome accepted it (listeners never ask)
+        self.want_batched = batched and kind != "listener"
+        self.batched = False
         self.link = Link(Role.NODE)
         self.publish_names: list[str] = []
         self.subscribe: dict[str, str] = {}
@@ -196,6 +201,7 @@ class NodeCore:
                 host=self.host,
                 pid=self.pid,
                 heartbeats=self.heartbeats,
+                batched=self.want_batched,
             ),
         )
 
@@ -225,11 +231,17 @@ class NodeCore:
             raise ProtocolError("ReadyDone before the readiness probe came back")
         return self._send("ready_done", control_pb2.ReadyDone())
 
-    def tock(self, step_ns: int = 0) -> bytes:
+    def tock(self, step_ns: int = 0, frames=()) -> bytes:
+        """``frames``: the next tick's data frames (from ``publish_tick``), batched nodes only."""
         published, self.published = self.published, 0
-        return self._send(
-            "tock", control_pb2.Tock(tick=self.tick or 0, published=published, step_ns=step_ns)
-        )
+        t = control_pb2.Tock(tick=self.tick or 0, published=published, step_ns=step_ns)
+        if frames:
+            if not self.batched:
+                raise ProtocolError("data in a Tock needs Welcome.batched")
+            add = t.frames.add
+            for topic, body in frames:
+                add(topic=topic, body=body)
+        return self._send("tock", t)
 
     def finish_done(self) -> bytes:
         return self._send("finish_done", control_pb2.FinishDone())
@@ -271,6 +283,7 @@ class NodeCore:
                     f"controller speaks protocol version {msg.protocol_version}, "
                     f"this node speaks {wire.PROTOCOL_VERSION}",
                 )
+            self.batched = self.want_batched and msg.batched
             return Welcomed(
                 msg.run_id, msg.idle_timeout_ms, msg.heartbeat_interval_ms, msg.heartbeat_timeout_ms
             )
@@ -307,6 +320,13 @@ class NodeCore:
             self.tick = msg.tick
             self.sim_time_ns = msg.sim_time_ns
             self.dt_ns = msg.dt_ns
+            if msg.frames:
+                if not self.batched:
+                    raise NodeProtocolError(
+                        control_pb2.ERROR_CODE_BAD_MESSAGE, "data in a Tick without Welcome.batched"
+                    )
+                for f in msg.frames:
+                    self.receive_data([f.topic, f.body])
             return TickStarted(msg.tick, msg.sim_time_ns, msg.dt_ns, msg.hold)
         if field == "finish":
             return FinishRequested(msg.reason)

@@ -27,8 +27,9 @@ class MemoryNode:
         outputs: Callable[[int], list] | None = None,
         early_publish: bool = False,
         protocol_version: int | None = None,
+        batched: bool = False,
     ):
-        self.core = nc.NodeCore(name, kind, language="memory")
+        self.core = nc.NodeCore(name, kind, language="memory", batched=batched)
         self.name, self.kind = name, kind
         self.wants = wants or []
         self.provides = provides or {}
@@ -157,9 +158,13 @@ class MemoryBus:
         node.received.extend(msgs)
         node.ticks_done.append(ev.tick)
         node.pending_tick = None
+        early = []
         if node.early_publish and not ev.hold and ev.tick + 1 < node.ticks:
-            self.frontend.extend(node.core.publish_tick(node.outputs(ev.tick + 1), ev.tick + 1))
-        self._send_up(node, node.core.tock(0))
+            early = node.core.publish_tick(node.outputs(ev.tick + 1), ev.tick + 1)
+            if not node.core.batched:
+                self.frontend.extend(early)
+                early = []
+        self._send_up(node, node.core.tock(0, early))
         return True
 
     # --- driving ------------------------------------------------------------------------
