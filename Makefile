@@ -122,6 +122,7 @@ demo-oscillators: setup
 bench: setup cpp fsw
 	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) bench/null_nodes.py --record docs/benchmarks.md
+	$(PY) bench/ring.py --record docs/benchmarks.md
 	$(PY) bench/basilisk_node.py --record docs/benchmarks.md
 	$(PY) bench/fsw_sbc.py --record docs/benchmarks.md
 
