@@ -559,10 +559,13 @@ class FaultInjector:
         return record, forward
 
     def take_record(self, tick: int) -> bytes | None:
-        """The ``controller.faults`` envelope of a finished tick, or None."""
+        """The ``controller.faults`` envelope of a finished tick, or None. Events in
+        (publisher, seq) order, as the recording, whatever order the envelopes came in."""
         events = self._events.pop(tick, None)
         if not events:
             return None
+        # publishers' envelopes arrive in any order; each one's events in a fixed order
+        events.sort(key=lambda e: (e.publisher, e.seq))
         rec = faults_pb2.FaultRecord(events=events)
         env = data_pb2.DataEnvelope(
             name=RECORD_NAME,
