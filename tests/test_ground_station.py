@@ -24,10 +24,6 @@ PAPER = ROOT / "ground" / "procedures" / "paper_sequence.py"
 DURATION_S = 30.0
 JUNK_TICK = 5
 
-pytestmark = pytest.mark.skipif(
-    not (SBC.exists() and ELF.exists() and shutil.which("qemu-ppc")),
-    reason="needs make cpp, make fsw and qemu-ppc",
-)
 
 PROCEDURE = """
 from blacklion.ground.procedure import CommandRefused, load_procedure
@@ -110,6 +106,9 @@ def _scenario(tmp_path, name: str):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
+    # required, not skipped: `make test` builds them first
+    assert SBC.exists() and ELF.exists(), "build the SBC node and the FSW: make cpp fsw"
+    assert shutil.which("qemu-ppc"), "qemu-ppc missing: make deps"
     tmp = tmp_path_factory.mktemp("ground_station")
     out = []
     for i in range(2):
