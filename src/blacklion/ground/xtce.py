@@ -119,8 +119,12 @@ def _describe(attrib: dict, text: str) -> dict:
 
 
 def _int_encoding(parent, bits: int, signed: bool) -> None:
-    _el(parent, "IntegerDataEncoding", sizeInBits=bits,
-        encoding="twosComplement" if signed else "unsigned")  # fmt: skip
+    _el(
+        parent,
+        "IntegerDataEncoding",
+        sizeInBits=bits,
+        encoding="twosComplement" if signed else "unsigned",
+    )
 
 
 def _type_name(t: str, suffix: str = "t") -> str:
@@ -172,20 +176,31 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
                 _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
             else:
                 signed = f_type.startswith("i")
-                t = _el(ptypes, "IntegerParameterType", name=name,
-                        signed=str(signed).lower(), sizeInBits=bits)  # fmt: skip
+                t = _el(
+                    ptypes,
+                    "IntegerParameterType",
+                    name=name,
+                    signed=str(signed).lower(),
+                    sizeInBits=bits,
+                )
                 _int_encoding(t, bits, signed)
         return name
 
     def parameter(name: str, type_ref: str, description: str = "", alias: str = "") -> None:
-        p = _el(params, "Parameter", **_describe({"name": name, "parameterTypeRef": type_ref},
-                                                  description))  # fmt: skip
+        p = _el(
+            params,
+            "Parameter",
+            **_describe({"name": name, "parameterTypeRef": type_ref}, description),
+        )
         if alias:
             _el(_el(p, "AliasSet"), "Alias", nameSpace=ALIAS_NS, alias=alias)
 
     def container(name, entries, *, abstract=False, base=None, criteria=(), description=""):
-        c = _el(containers, "SequenceContainer",
-                **_describe({"name": name, "abstract": str(abstract).lower()}, description))  # fmt: skip
+        c = _el(
+            containers,
+            "SequenceContainer",
+            **_describe({"name": name, "abstract": str(abstract).lower()}, description),
+        )
         el = _el(c, "EntryList")
         for e in entries:
             _el(el, "ParameterRefEntry", parameterRef=e)
@@ -194,21 +209,36 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
             if len(criteria) > 1:
                 b = _el(b, "ComparisonList")
             for ref, value in criteria:
-                _el(b, "Comparison", parameterRef=ref, value=value, comparisonOperator="==",
-                    useCalibratedValue="false")  # fmt: skip
+                _el(
+                    b,
+                    "Comparison",
+                    parameterRef=ref,
+                    value=value,
+                    comparisonOperator="==",
+                    useCalibratedValue="false",
+                )
 
     for name, bits in TM_PRIMARY:
         parameter(name, bits_type(bits), "CCSDS primary header")
-    container(ROOT_CONTAINER, [n for n, _ in TM_PRIMARY], abstract=True,
-              description="CCSDS space packet primary header")  # fmt: skip
+    container(
+        ROOT_CONTAINER,
+        [n for n, _ in TM_PRIMARY],
+        abstract=True,
+        description="CCSDS space packet primary header",
+    )
     sec = []
     for f in ds.raw["telemetry"]["secondary_header"]:
         name = TM_SECONDARY_PREFIX + f["name"].upper()
         parameter(name, field_type(f["type"], None), "cFS telemetry secondary header (MET)")
         sec.append(name)
-    container(TM_CONTAINER, sec, abstract=True, base=ROOT_CONTAINER,
-              criteria=[("TYPE", 0), ("SEC_HDR_FLG", 1)],
-              description="cFS telemetry packet: time secondary header")  # fmt: skip
+    container(
+        TM_CONTAINER,
+        sec,
+        abstract=True,
+        base=ROOT_CONTAINER,
+        criteria=[("TYPE", 0), ("SEC_HDR_FLG", 1)],
+        description="cFS telemetry packet: time secondary header",
+    )
     for p in ds.telemetry.values():
         entries = []
         for f in p.fields:
@@ -217,8 +247,13 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
                 name = parameter_name(p.name, f.name, i)
                 parameter(name, ref, f.description, api_name(p.name, f.name, i))
                 entries.append(name)
-        container(p.name, entries, base=TM_CONTAINER, criteria=[("PKT_APID", p.apid)],
-                  description=p.description)  # fmt: skip
+        container(
+            p.name,
+            entries,
+            base=TM_CONTAINER,
+            criteria=[("PKT_APID", p.apid)],
+            description=p.description,
+        )
 
     # ---- telecommands --------------------------------------------------------------------
     cm = _el(root, "CommandMetaData")
@@ -229,8 +264,13 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
     def int_arg_type(name: str, bits: int, signed: bool, lo: int, hi: int) -> str:
         if name not in amade:
             amade.add(name)
-            t = _el(atypes, "IntegerArgumentType", name=name, signed=str(signed).lower(),
-                    sizeInBits=bits)  # fmt: skip
+            t = _el(
+                atypes,
+                "IntegerArgumentType",
+                name=name,
+                signed=str(signed).lower(),
+                sizeInBits=bits,
+            )
             _int_encoding(t, bits, signed)
             _el(_el(t, "ValidRangeSet"), "ValidRange", minInclusive=lo, maxInclusive=hi)
         return name
@@ -254,9 +294,15 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
             t = _el(atypes, "FloatArgumentType", name=name, sizeInBits=bits)
             _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
             if "min" in spec or "max" in spec:
-                _el(_el(t, "ValidRangeSet"), "ValidRange",
-                    **{k: spec[s] for k, s in (("minInclusive", "min"), ("maxInclusive", "max"))
-                       if s in spec})  # fmt: skip
+                _el(
+                    _el(t, "ValidRangeSet"),
+                    "ValidRange",
+                    **{
+                        k: spec[s]
+                        for k, s in (("minInclusive", "min"), ("maxInclusive", "max"))
+                        if s in spec
+                    },
+                )
             return name
         lo, hi = _INT_RANGE[a.type]
         lo, hi = spec.get("min", lo), spec.get("max", hi)
@@ -267,13 +313,26 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
     sec_tc = ds.raw["telecommand"]["secondary_header"]
     if [(f["name"], f["type"]) for f in sec_tc] != [("function_code", "u8"), ("checksum", "u8")]:
         raise dsm.DatasheetError("telecommand.secondary_header: expected function_code, checksum")
-    base = _el(commands, "MetaCommand", name=TC_BASE, abstract="true",
-               shortDescription="CCSDS telecommand with the cFS command secondary header")  # fmt: skip
+    base = _el(
+        commands,
+        "MetaCommand",
+        name=TC_BASE,
+        abstract="true",
+        shortDescription="CCSDS telecommand with the cFS command secondary header",
+    )
     al = _el(base, "ArgumentList")
-    _el(al, "Argument", name="ccsds_apid", argumentTypeRef=int_arg_type("apid_arg_t", 11, False,
-                                                                        0, 0x7FF))  # fmt: skip
-    _el(al, "Argument", name="function_code",
-        argumentTypeRef=int_arg_type("function_code_arg_t", 8, False, 0, 127))  # fmt: skip
+    _el(
+        al,
+        "Argument",
+        name="ccsds_apid",
+        argumentTypeRef=int_arg_type("apid_arg_t", 11, False, 0, 0x7FF),
+    )
+    _el(
+        al,
+        "Argument",
+        name="function_code",
+        argumentTypeRef=int_arg_type("function_code_arg_t", 8, False, 0, 127),
+    )
     cc = _el(base, "CommandContainer", name=TC_BASE)
     el = _el(cc, "EntryList")
     for name, bits, value in TC_PRIMARY:
@@ -294,9 +353,17 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
         if cmd.args:
             al = _el(m, "ArgumentList")
             for a in cmd.args:
-                _el(al, "Argument", **_describe(
-                    {"name": a.name, "argumentTypeRef": arg_type(cmd.name, a, arg_specs[a.name])},
-                    a.description))  # fmt: skip
+                _el(
+                    al,
+                    "Argument",
+                    **_describe(
+                        {
+                            "name": a.name,
+                            "argumentTypeRef": arg_type(cmd.name, a, arg_specs[a.name]),
+                        },
+                        a.description,
+                    ),
+                )
         cc = _el(m, "CommandContainer", name=cmd.name)
         el = _el(cc, "EntryList")
         for a in cmd.args:
@@ -345,8 +412,10 @@ def write(out: str | Path = DEFAULT_OUT, ds: dsm.Datasheet | None = None) -> Pat
 
 def main(argv: list[str]) -> int:
     if len(argv) > 1 or (argv and argv[0].startswith("-")):
-        print("usage: python -m blacklion.ground.xtce [OUT]  (default ground/mdb/blacklion.xml)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "usage: python -m blacklion.ground.xtce [OUT]  (default ground/mdb/blacklion.xml)",
+            file=sys.stderr,
+        )
         return 2
     print(write(argv[0] if argv else DEFAULT_OUT))
     return 0
