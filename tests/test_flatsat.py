@@ -1,0 +1,145 @@
+"""The paper's flat-sat end to end, scenarios/flatsat.toml as shipped (10 min of sim time), twice:
+the Basilisk spacecraft node, the C++ SBC node running the PowerPC flight software under
+qemu-ppc, and the headless ground station running ground/procedures/paper_sequence.py.
+Everything is checked from the run directory: the recording decoded with the FSW's datasheet."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from blacklion import recording, runner, scenario
+from blacklion.fsw.datasheet import load
+
+SCENARIO = ROOT / "scenarios" / "flatsat.toml"
+SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
+ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
+MDB = ROOT / "ground" / "mdb" / "blacklion.xml"
+
+pytestmark = [
+    pytest.mark.skipif(
+        not (SBC.exists() and ELF.exists() and MDB.exists() and shutil.which("qemu-ppc")),
+        reason="needs make cpp, make fsw, make mdb and qemu-ppc",
+    ),
+    pytest.mark.timeout(400),  # two 10-minute runs at maximum pace on a shared machine
+]
+
+
+def decode_hk(data) -> list[dict]:
+    ds = load()
+    hk = []
+    for packets in data["sbc.tm"]["packet"]:
+        for p in ds.decode_packets(b"".join(packets)):
+            assert p.get("name") == "ADCS_HK", p
+            p["t_s"] = p["seconds"] + p["subseconds"] / 65536
+            hk.append(p)
+    return hk
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = []
+    for i in range(2):
+        d = tmp_path_factory.mktemp(f"flatsat{i}") / "run"
+        s = scenario.load(SCENARIO)
+        summary = runner.run(s, d, quiet=True)
+        assert summary["status"] == "completed", summary["error"]
+        out.append((d, summary))
+    data = recording.load(out[0][0])
+    return out, data, decode_hk(data)
+
+
+def test_the_scenario_is_the_papers():
+    s = scenario.load(SCENARIO)
+    assert (s.dt_ns, s.ticks) == (100_000_000, 6000)  # dt = 0.1 s, 10 minutes
+    sc = s.node("sc").config
+    assert sc["sigma_bn"] == [0.4, 0.2, 0.1] and sc["omega_bn_b_rad_s"] == [0.0, 0.0, 0.0]
+    assert len(sc["wheels"]["initial_speed_rpm"]) == 4 and sc["wheels"]["layout"] == "pyramid"
+    assert [h["name"] for h in sc["star_trackers"]] == ["st1", "st2"]  # dual-head
+    sbc = s.node("sbc").config
+    assert sbc["emulator"] == ["qemu-ppc"] and sbc["rate"] == "sc.imu"  # the MIRU
+    gs = s.node("gs")
+    assert gs.type == "ground_station" and gs.kind == "async"
+    assert gs.config["procedure"] == "ground/procedures/paper_sequence.py"
+    assert sbc["uplink"] == [gs.config["uplink"]] and gs.config["downlink"] == ["sbc.tm"]
+    assert s.report is not None
+
+
+def test_ground_commands_monitoring_only_then_sun_pointing(runs):
+    _, data, _ = runs
+    ds = load()
+    up = data["gs.uplink"]
+    assert up["tick"].tolist() == [200, 900]  # 20 s and 90 s
+    sent = [p for packets in up["packet"] for p in packets]
+    assert sent == [
+        ds.encode_command("SET_MODE", 0, mode="MONITOR"),
+        ds.encode_command("SET_MODE", 1, mode="SUN_POINT"),
+    ]
+
+
+def test_lock_reported_after_monitoring_only(runs):
+    _, data, hk = runs
+    before = [p for p in hk if p["t_s"] < 20.0]
+    assert before and all(p["mode"] == 0 and not p["att_lock"] for p in before)  # STANDBY
+    lock = next(p for p in hk if p["att_lock"])
+    assert 20.0 < lock["t_s"] < 90.0 and lock["mode"] == 1  # in MONITOR, before SUN_POINT
+    assert all(p["att_lock"] for p in hk if p["t_s"] >= lock["t_s"])  # kept to the end
+    # the estimate at lock is the true attitude (MET = the sim time of the sensor data)
+    truth = data["sc.truth"]
+    i = int(np.searchsorted(truth["sim_time_ns"], round(lock["t_s"] * 10) * 100_000_000))
+    true_sigma = [truth[f"sigma_bn.{c}"].iloc[i] for c in "xyz"]
+    assert np.allclose(lock["sigma_est"], true_sigma, atol=1e-3)
+    # the ground saw it too: its procedure logged the lock and went on to SUN_POINT
+    lines = [x for ln in data["gs.procedure"]["line"] for x in ln]
+    assert any("attitude lock reported" in x for x in lines), lines
+    assert data["gs.procedure"]["state"].iloc[-1] == "COMPLETED"
+
+
+def test_final_sun_pointing_error_below_one_degree(runs):
+    _, data, hk = runs
+    sun = data["sc.sun"]
+    t = sun["sim_time_ns"].to_numpy() / 1e9
+    err = np.degrees(np.arccos(np.clip(sun["sun_b.x"].to_numpy(), -1, 1)))  # body +x to sun
+    assert err[t < 90.0].min() > 30.0  # nothing moves before the maneuver
+    assert err[-1] < 1.0, err[-1]
+    assert np.degrees(hk[-1]["sun_error_rad"]) < 1.0
+    assert hk[-1]["mode"] == 2  # SUN_POINT
+    assert max(abs(v) for p in hk if p["t_s"] >= 90.0 for v in p["wheel_voltage_v"]) > 1.0
+
+
+def test_commands_accepted(runs):
+    _, data, hk = runs
+    last = hk[-1]
+    assert (last["cmd_accept"], last["cmd_reject"]) == (2, 0)
+    at_30 = next(p for p in hk if p["t_s"] >= 30.0)
+    assert at_30["cmd_accept"] == 1 and at_30["last_function_code"] == 2  # SET_MODE
+    assert data["gs.procedure"]["commands_sent"].iloc[-1] == 2
+
+
+def test_recording_complete(runs):
+    (_, summary), _ = runs[0]
+    _, data, _ = runs
+    s = scenario.load(SCENARIO)
+    ticks = summary["ticks"]
+    assert ticks == s.ticks
+    # every tick of every name published each tick: the spacecraft from tick 0, the FSW's
+    # answers from tick 1 (to tick 0's data), the ground's decode of them from tick 2
+    starts = {"sc": 0, "sbc": 1}
+    for name in [*s.record_names, "sc.imu", "sc.st1", "sc.st2"]:
+        if name == "gs.procedure":
+            continue  # published when the procedure logs, not every tick
+        start = 2 if name == "gs.telemetry" else starts[name.split(".")[0]]
+        assert data[name]["tick"].tolist() == list(range(start, ticks)), name
+    assert summary["messages_recorded"] == sum(len(df) for df in data.values())
+    tm = data["gs.telemetry"]
+    assert tm["decoded_total"].iloc[-1] == ticks - 2 and tm["undecoded_total"].iloc[-1] == 0
+    assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
+
+
+def test_two_runs_bit_identical(runs):
+    (a, _), (b, _) = runs[0]
+    assert (a / "recording.blr").read_bytes() == (b / "recording.blr").read_bytes()
+    assert (a / "schema.binpb").read_bytes() == (b / "schema.binpb").read_bytes()
