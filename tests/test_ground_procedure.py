@@ -156,8 +156,8 @@ def test_undecodable_packets_are_counted_and_kept(ds, mdb):
             "unknown packet: APID 0x11",
         ),
         (ds.encode_command("NOOP", 0), "unknown packet: APID 0x1a0, type 1"),
-        (bytes(short), "ADCS_HK: Tried to read beyond"),
-        (bytes(long), "ADCS_HK: Number of bits parsed"),
+        (bytes(short), "ADCS_HK: 76 bytes, the XTCE says 80"),
+        (bytes(long), "ADCS_HK: 82 bytes, the XTCE says 80"),
     ]
     store = TelemetryStore(mdb)
     store.ingest(good, "sbc.tm")

@@ -8,7 +8,7 @@ datasheet says. A command the database does not know, or an argument that is unk
 out of range or not in its enumeration is refused (``CommandRefused``) before anything is sent.
 
 The telemetry side is LASP's space-packet-parser on the same file. A packet that does not decode
-(unknown APID, length field disagreeing with the bytes, too short or too long for its container)
+(unknown APID, length field disagreeing with the bytes, a size other than its container's)
 raises ``DecodeError`` with the reason; callers count it and keep the raw bytes.
 """
 
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import re
 import struct
-import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -235,11 +234,32 @@ class MissionDatabase:
             for a in aliases if aliases is not None else []:
                 if a.get("nameSpace") == xtce.ALIAS_NS:
                     self.api_names[p.get("name")] = a.get("alias")
+        bits = {}  # parameter type -> size in bits
+        for t in _child(tm, "ParameterTypeSet"):
+            enc = _child(t, "IntegerDataEncoding")
+            enc = enc if enc is not None else _child(t, "FloatDataEncoding")
+            if enc is None:
+                raise MdbError(f"{self.path}: parameter type {t.get('name')} unsupported")
+            bits[t.get("name")] = int(enc.get("sizeInBits"))
+        param_bits = {
+            p.get("name"): bits[p.get("parameterTypeRef")] for p in _child(tm, "ParameterSet")
+        }
+        containers = {
+            c.get("name"): c for c in _children(_child(tm, "ContainerSet"), "SequenceContainer")
+        }
+
+        def size(c) -> int:
+            bc = _child(c, "BaseContainer")
+            own = sum(param_bits[e.get("parameterRef")] for e in _child(c, "EntryList"))
+            return own + (size(containers[bc.get("containerRef")]) if bc is not None else 0)
+
         self.packets: dict[int, str] = {}  # APID -> concrete container
         self.packet_parameters: dict[str, list[str]] = {}
-        for c in _children(_child(tm, "ContainerSet"), "SequenceContainer"):
+        self.packet_bytes: dict[str, int] = {}
+        for c in containers.values():
             if c.get("abstract") == "true":
                 continue
+            self.packet_bytes[c.get("name")] = size(c) // 8
             bc = _child(c, "BaseContainer")
             for cmp in bc.iter() if bc is not None else []:
                 if _local(cmp.tag) == "Comparison" and cmp.get("parameterRef") == "PKT_APID":
@@ -389,11 +409,13 @@ class MissionDatabase:
         if ptype != 0 or apid not in self.packets:
             raise DecodeError(f"unknown packet: APID {apid:#x}, type {ptype}")
         name = self.packets[apid]
+        if len(packet) != self.packet_bytes[name]:
+            raise DecodeError(
+                f"{name}: {len(packet)} bytes, the XTCE says {self.packet_bytes[name]}"
+            )
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("error")
-                p = self.definition.parse_bytes(bytes(packet))
-        except (UnrecognizedPacketTypeError, UserWarning, ValueError) as exc:
+            p = self.definition.parse_bytes(bytes(packet))
+        except (UnrecognizedPacketTypeError, ValueError) as exc:
             raise DecodeError(f"{name}: {exc}") from None
         values, raw = {}, {}
         for k in self.packet_parameters[name]:
