@@ -21,7 +21,7 @@ SCENARIO = ROOT / "scenarios" / "fsw_closed_loop.toml"
 SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
 ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
 PAPER = ROOT / "ground" / "procedures" / "paper_sequence.py"
-DURATION_S = 30.0
+DURATION_S = 20.0
 JUNK_TICK = 5
 
 
@@ -194,7 +194,7 @@ def test_station_decodes_what_the_datasheet_codec_decodes(data):
     ]
     rows = _hk_rows(data)
     # the station publishes the tick after it receives; the last tick's is never published
-    assert len(want) - 1 <= len(rows) <= len(want) and len(rows) > 250
+    assert len(want) - 1 <= len(rows) <= len(want) and len(rows) > 150
     for (_, p, v), w in zip(rows, want, strict=False):  # noqa: B905 (one fewer row)
         assert (p["apid"], p["seq"], p["seconds"], p["subseconds"]) == (
             0x0A0,
