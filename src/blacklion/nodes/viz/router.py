@@ -38,14 +38,21 @@ class VizRouter(Router):
     def initialize(self, ctx: NodeContext) -> None:
         self.cfg = cfg = validate(ctx.config, f"node {ctx.name}", "config")
         self.name = ctx.name
-        self.wants = {cfg["truth"]: pb.SpacecraftTruth, cfg["sun"]: pb.SunVector, cfg["rw"]: pb.WheelState}
+        self.wants = {
+            cfg["truth"]: pb.SpacecraftTruth,
+            cfg["sun"]: pb.SunVector,
+            cfg["rw"]: pb.WheelState,
+        }
         self.handlers = {
             cfg["truth"]: self._truth,
             cfg["sun"]: self._sun,
             cfg["rw"]: self._rw,
         }
         self.state = LiveState(
-            dt_ns=ctx.dt_ns, start_time_ns=ctx.start_time_ns, ticks=ctx.ticks, history=cfg["history"]
+            dt_ns=ctx.dt_ns,
+            start_time_ns=ctx.start_time_ns,
+            ticks=ctx.ticks,
+            history=cfg["history"],
         )
         d = os.environ.get("BLACKLION_RUN_DIR")
         self.run_dir = Path(d) if d else None

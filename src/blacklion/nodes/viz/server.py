@@ -29,7 +29,12 @@ WEB = Path(__file__).parent / "web"
 NODE_MODULES = WEB / "node_modules"
 #: what the page may load from node_modules (nothing else there is served)
 LIBRARY_DIRS = ("three/build/", "three/examples/jsm/", "uplot/dist/")
-STATIC = {"/": "index.html", "/index.html": "index.html", "/app.js": "app.js", "/style.css": "style.css"}
+STATIC = {
+    "/": "index.html",
+    "/index.html": "index.html",
+    "/app.js": "app.js",
+    "/style.css": "style.css",
+}
 TYPES = {
     ".html": "text/html; charset=utf-8",
     ".js": "text/javascript; charset=utf-8",
@@ -37,6 +42,9 @@ TYPES = {
     ".json": "application/json",
 }
 WRITE_TIMEOUT_S = 20.0  # a browser that reads nothing for this long is dropped
+#: kernel send buffer per stream (Linux doubles it): small, so a browser that falls behind
+#: gets the newest state instead of seconds of queued old frames, and a stalled one is seen
+STREAM_SNDBUF = 32 * 1024
 KEEPALIVE_S = 10.0  # comment line on an idle stream, so proxies and browsers keep it open
 
 MISSING_LIBS = """<!doctype html><meta charset="utf-8"><title>Black Lion viz</title>
@@ -186,6 +194,7 @@ class Handler(BaseHTTPRequestHandler):
 
     def _events(self) -> None:
         srv, state = self.server, self.server.state
+        self.connection.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, STREAM_SNDBUF)
         client = Client(self.address_string(), self.connection)
         with srv.clients_lock:
             srv.clients.append(client)

@@ -28,6 +28,12 @@ export function bodyToInertial(sigma) {
   return new THREE.Quaternion(b[1], b[2], b[3], b[0]);
 }
 
+/** [NB] as rows, from the very quaternion the view renders with (for tests and users). */
+export function dcmBodyToInertial(sigma) {
+  const m = new THREE.Matrix4().makeRotationFromQuaternion(bodyToInertial(sigma)).elements;
+  return [[m[0], m[4], m[8]], [m[1], m[5], m[9]], [m[2], m[6], m[10]]]; // elements: column-major
+}
+
 // ---------------------------------------------------------------------------------------
 // 3D view
 
@@ -153,7 +159,7 @@ class AttitudeView {
     this.scene.background = new THREE.Color(0x060910);
     this.camera = new THREE.PerspectiveCamera(38, 1, 0.1, 2000);
     this.camera.up.set(0, 0, 1); // N3 up
-    this.camera.position.set(7.5, -8.5, 5.0);
+    this.camera.position.set(8.2, -9.3, 5.4);
     this.controls = new OrbitControls(this.camera, canvas);
     this.controls.enableDamping = true;
     this.controls.minDistance = 4;
@@ -176,7 +182,7 @@ class AttitudeView {
     this.sc = makeSpacecraft();
     this.scene.add(this.sc);
     // the sun: an arrow from the spacecraft and a glowing disc far along it
-    this.sunArrow = new THREE.ArrowHelper(new THREE.Vector3(1, 0, 0), new THREE.Vector3(), 4.2, 0xffd54a, 0.35, 0.2);
+    this.sunArrow = new THREE.ArrowHelper(new THREE.Vector3(1, 0, 0), new THREE.Vector3(), 3.8, 0xffd54a, 0.35, 0.2);
     this.scene.add(this.sunArrow);
     this.sunGlow = new THREE.Sprite(new THREE.SpriteMaterial({ map: glowTexture(), transparent: true, depthWrite: false }));
     this.sunGlow.scale.set(9, 9, 1);
@@ -200,6 +206,8 @@ class AttitudeView {
     if (!w || !h) return;
     this.renderer.setSize(w, h, false);
     this.camera.aspect = w / h;
+    // draw the scene a little right of and below the centre: the readouts sit top left
+    this.camera.setViewOffset(w, h, -0.04 * w, -0.05 * h, w, h);
     this.camera.updateProjectionMatrix();
   }
 
@@ -211,7 +219,7 @@ class AttitudeView {
     const d = sunN.clone().normalize();
     this.sunArrow.setDirection(d);
     this.sunGlow.position.copy(d.clone().multiplyScalar(60));
-    this.sunLabel.position.copy(d.clone().multiplyScalar(4.75));
+    this.sunLabel.position.copy(d.clone().multiplyScalar(4.3));
     this.sunLight.position.copy(d.clone().multiplyScalar(20));
   }
 }
@@ -363,7 +371,9 @@ function renderNodes(run, lastSeen, me) {
 // ---------------------------------------------------------------------------------------
 // the stream
 
-const viz = (window.blViz = { frames: 0, last: null, hello: null, mrpToEp, bodyToInertial, view: null });
+const viz = (window.blViz = {
+  frames: 0, last: null, hello: null, view: null, mrpToEp, bodyToInertial, dcmBodyToInertial,
+});
 
 function main() {
   let view = null;
