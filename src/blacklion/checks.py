@@ -354,17 +354,24 @@ class _State:
         self.detail = ""
         self.t_s: float | None = None
         self.evaluated = 0
-        self.window: tuple[int, int | None] | None = None  # (start, end) ns, once known
+        # (start, end) ns once known; `until` ends before its time, `within` includes it
+        self.window: tuple[int, int | None] | None = None
+        self.inclusive = spec.within_ns is not None
         self.cmd_t: int | None = None
         if spec.after is None:
             end = spec.until_ns
             if spec.within_ns is not None:
                 end = spec.from_ns + spec.within_ns
             self.window = (spec.from_ns, end)
+
         self.cb = None
         if spec.callback:
             target = resolve_callback(spec.callback, base_dir)
             self.cb = target(spec.config) if isinstance(target, type) else target
+
+    def after_end(self, t: int) -> bool:
+        end = self.window[1]
+        return end is not None and (t > end or (t == end and not self.inclusive))
 
     def decide(self, status: str, t_ns: int | None, detail: str) -> None:
         self.status, self.detail = status, detail
@@ -507,9 +514,8 @@ class Checker:
         for st in self.checks:
             if st.status != "pending" or st.window is None or st.cb is not None:
                 continue
-            end = st.window[1]
-            if end is not None and t > end:
-                self._finish_one(st, end)
+            if st.after_end(t):
+                self._finish_one(st, st.window[1])
 
     def _evaluate(self, touched: set, t: int) -> None:
         for st in self.checks:
@@ -518,7 +524,7 @@ class Checker:
                 continue
             if st.window is None or t < st.window[0]:
                 continue
-            if st.window[1] is not None and t > st.window[1]:
+            if st.after_end(t):
                 continue
             if any(r not in self.values for r in spec.refs):
                 continue

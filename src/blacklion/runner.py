@@ -156,12 +156,22 @@ def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
         finish_timeout_s=c.finish_timeout_s,
         max_control_rate=c.max_control_rate,
         max_data_rate=c.max_data_rate,
-        record_names=scenario.record_names,
+        record_names=_record_names(scenario),
         breakpoints=scenario.breakpoints,
         faults=scenario.faults,
         source=scenario.source,
         run_id=run_id,
     )
+
+
+def _record_names(scenario: Scenario) -> list[str]:
+    """recording.names plus the messages the checks read: they must be published."""
+    names = list(scenario.record_names)
+    for c in scenario.checks:
+        for r in c.refs:
+            if r.message not in names:
+                names.append(r.message)
+    return names
 
 
 class LiveSummary:
