@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import datetime as _dt
+from pathlib import Path
 
 from blacklion.nodes import validate_config
 from blacklion.nodes.basilisk.config import NUM
+from blacklion.nodes.ground_station.config import resolve
 
 CONFIG = {
     # message names of the flight computer's downlink (blacklion.sim.v1.CcsdsPackets) to forward
     # to Yamcs's telemetry link; the C++ SBC node publishes "<node>.tm"
-    "telemetry": (list, ["sbc.tm"]),
+    "downlink": (list, ["sbc.tm"]),
     # message name the telecommands from Yamcs are published on; "" = "<node>.uplink". The SBC
     # node's `uplink` list must include it.
     "uplink": (str, ""),
@@ -35,8 +37,12 @@ CONFIG = {
     # a mission procedure (ground/procedures/*.py, `def procedure(ground, **params)`), run on
     # yamcs-client in the node's own thread; "" = none (command from the web interface)
     "procedure": (str, ""),
-    "params": (dict, {}),
+    "params": (dict, {}),  # keyword arguments of the procedure
+    # a failed procedure (exception, timeout, refused command) fails the node, so the run aborts
+    # (per the node's policy); false: logged, Yamcs and the bridge go on
+    "abort_on_failure": (bool, True),
 }
+PATHS = ("mdb", "yamcs_lib", "procedure")  # work_dir: as given (never the repository)
 
 
 def validate(config: dict, source: str, field: str) -> dict:
@@ -46,8 +52,8 @@ def validate(config: dict, source: str, field: str) -> dict:
     for k in ("http_port", "tm_port", "tc_port"):
         if not 0 <= c[k] <= 65535:
             raise ScenarioError(source, f"{field}.{k}", f"must be a port 0..65535 (got {c[k]})")
-    if not c["telemetry"] or not all(isinstance(n, str) and n for n in c["telemetry"]):
-        raise ScenarioError(source, f"{field}.telemetry", "must be a list of message names")
+    if not c["downlink"] or not all(isinstance(n, str) and n for n in c["downlink"]):
+        raise ScenarioError(source, f"{field}.downlink", "must be a list of message names")
     try:
         t = _dt.datetime.fromisoformat(c["epoch_utc"].replace("Z", "+00:00"))
     except ValueError:
@@ -60,4 +66,11 @@ def validate(config: dict, source: str, field: str) -> dict:
         )
     if c["start_timeout_s"] <= 0:
         raise ScenarioError(source, f"{field}.start_timeout_s", "must be > 0")
+    # paths: absolute, or relative to the scenario file's folder if the file is there, else to
+    # the repository root (as for the ground_station node)
+    for k in PATHS:
+        if c[k]:
+            c[k] = str(resolve(c[k], source))
+    if c["procedure"] and not Path(c["procedure"]).is_file():
+        raise ScenarioError(source, f"{field}.procedure", f"{c['procedure']}: no such file")
     return c

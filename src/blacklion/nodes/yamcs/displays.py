@@ -29,8 +29,8 @@ def packet_parameters(client, instance: str) -> dict[str, list[str]]:
 
 
 def install(server) -> dict[str, str]:
-    """Write the displays and create the parameter lists; returns packet -> web path of its
-    display."""
+    """Write the displays and create the parameter lists; returns packet -> the path of its
+    display in the web interface."""
     import requests
     from yamcs.client import YamcsClient
 
@@ -56,5 +56,5 @@ def install(server) -> dict[str, str]:
                 timeout=10,
             )
             r.raise_for_status()
-            out[packet] = f"/{INSTANCE}/telemetry/displays/files/{packet}.par"
+            out[packet] = f"/telemetry/displays/files/{packet}.par?c={INSTANCE}__realtime"
     return out

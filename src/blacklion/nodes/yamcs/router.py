@@ -30,7 +30,7 @@ import threading
 from pathlib import Path
 
 from blacklion.nodes.yamcs.config import validate
-from blacklion.nodes.yamcs.server import DEFAULT_LIB, DEFAULT_MDB, INSTANCE, ROOT, YamcsServer
+from blacklion.nodes.yamcs.server import DEFAULT_LIB, DEFAULT_MDB, INSTANCE, YamcsServer
 from blacklion.router import AsyncRouter, NodeContext
 from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
 
@@ -102,9 +102,8 @@ class YamcsRouter(AsyncRouter):
         self.name = ctx.name
         self.start_ns, self.dt_ns = ctx.start_time_ns, ctx.dt_ns
         self.uplink = c["uplink"] or f"{ctx.name}.uplink"
-        self.telemetry = list(c["telemetry"])
         self.provides = {self.uplink: CcsdsPackets}
-        self.wants = {n: CcsdsPackets for n in self.telemetry}
+        self.wants = {n: CcsdsPackets for n in c["downlink"]}
 
         if c["work_dir"]:
             work = Path(c["work_dir"])
@@ -146,12 +145,13 @@ class YamcsRouter(AsyncRouter):
 
         from blacklion.nodes.yamcs.displays import install
 
-        install(self.server)
+        shown = install(self.server)
         self.info = {
             "url": self.server.url,
             "address": self.server.address,
             "instance": INSTANCE,
-            "web": f"{self.server.url}/{INSTANCE}",
+            "web": f"{self.server.url}/?c={INSTANCE}__realtime",
+            "displays": {k: self.server.url + v for k, v in shown.items()},
             "http_port": self.server.http_port,
             "tm_port": self.server.tm_port,
             "tc_port": self.server.tc_port,
@@ -164,9 +164,10 @@ class YamcsRouter(AsyncRouter):
         tmp.write_text(json.dumps(self.info, indent=2) + "\n")
         os.replace(tmp, info)
         _log.warning(
-            "Yamcs is up: web interface %s/ (instance %s); telemetry UDP %d, telecommands UDP %d",
-            self.server.url,
-            INSTANCE,
+            "Yamcs is up: web interface %s (ADCS housekeeping: %s); telemetry UDP %d, "
+            "telecommands UDP %d",
+            self.info["web"],
+            ", ".join(self.info["displays"].values()),
             self.server.tm_port,
             self.server.tc_port,
         )
@@ -218,9 +219,7 @@ class YamcsRouter(AsyncRouter):
         from blacklion.ground.procedure import load_procedure
         from blacklion.ground.yamcs_ground import YamcsGround
 
-        path = Path(self.cfg["procedure"])
-        if not path.is_absolute() and not path.exists():
-            path = ROOT / path
+        path = Path(self.cfg["procedure"])  # resolved by validate
         fn = load_procedure(path)
         ground = YamcsGround(
             self.server.address,
@@ -231,9 +230,16 @@ class YamcsRouter(AsyncRouter):
             poll_s=self.dt_ns / 1e9,
         )
         try:
-            ground.log(f"procedure {path} starts")
+            ground.log(f"procedure {path.name} starts")
             fn(ground, **self.cfg["params"])
-            ground.log(f"procedure {path} done")
+            ground.log(f"procedure {path.name} done")
+        except Exception as exc:
+            if self.finished is not None:  # the run ended under it: not the procedure's fault
+                ground.log(f"procedure {path.name} stopped: the run ended ({self.finished})")
+                return
+            ground.log(f"procedure {path.name} failed: {exc!r}")
+            if self.cfg["abort_on_failure"]:
+                raise
         finally:
             ground.close()
 

@@ -1,0 +1,330 @@
+"""Yamcs in the loop, for real: scenarios/fsw_yamcs.toml shortened — the Basilisk spacecraft,
+the C++ SBC node running the PowerPC flight software under qemu-ppc, and the yamcs node
+starting Yamcs 5.13 (`make yamcs`), paced to real time. While the run goes, the node runs the
+paper's sequence (compressed) as a procedure on YamcsGround, and this test commands through
+yamcs-client, sends a corrupted telecommand into Yamcs's TC path, and opens the web interface
+in headless Chromium. After the run, the recording is decoded by the headless station's
+mission database (space-packet-parser) and compared with what Yamcs decoded."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+
+from blacklion import recording, runner, scenario
+
+SCENARIO = ROOT / "scenarios" / "fsw_yamcs.toml"
+SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
+ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
+LIB = ROOT / "build" / "yamcs" / "lib"
+MDB = ROOT / "ground" / "mdb" / "blacklion.xml"
+ARTIFACT = ROOT / "build" / "test-artifacts" / "yamcs.png"
+DURATION_S = 50.0  # sim seconds at pace 1: the live checks below must fit in it
+PARAMS = {"monitor_at_s": 2.0, "lock_timeout_s": 30.0, "sun_point_at_s": 12.0, "sun_timeout_s": 0}
+Q = "/BlackLion/ADCS_HK_"
+
+needs_all = pytest.mark.skipif(
+    not (
+        SBC.exists()
+        and ELF.exists()
+        and shutil.which("qemu-ppc")
+        and shutil.which("java")
+        and any(LIB.glob("yamcs-core-*.jar"))
+        and MDB.exists()
+    ),
+    reason="needs make cpp fsw mdb yamcs, qemu-ppc and Java",
+)
+
+
+def wait(cond, timeout_s: float, what: str, live=None):
+    """Poll ``cond`` until it returns something truthy (deadline, no fixed sleeps)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        v = cond()
+        if v:
+            return v
+        if live is not None and not live.thread.is_alive():
+            pytest.fail(f"the run ended while waiting for {what}: {live.summary}")
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what}: not within {timeout_s:g} s")
+        time.sleep(0.05)
+
+
+class Live:
+    """The run in a background thread, Yamcs reachable through yamcs-client."""
+
+    def __init__(self, run_dir: Path):
+        self.run_dir = run_dir
+        self.summary: dict | None = None
+        self.error: BaseException | None = None
+        self.thread: threading.Thread
+        self.info: dict = {}
+        self.values: dict[int, dict] = {}  # ADCS_HK cycle -> Yamcs's values of that packet
+        self.gen_time: dict[int, object] = {}  # cycle -> Yamcs generation time
+
+    def on_data(self, data) -> None:
+        by_time: dict = {}
+        for pv in data.parameters:
+            by_time.setdefault(pv.generation_time, {})[pv.name] = pv.eng_value
+        for t, vals in by_time.items():
+            cycle = vals.get(Q + "cycle")
+            if cycle is not None:
+                self.values.setdefault(cycle, {}).update(vals)
+                self.gen_time[cycle] = t
+
+    def value(self, field: str):
+        v = self.processor.get_parameter_value(Q + field)
+        return None if v is None else v.eng_value
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    from yamcs.client import YamcsClient
+
+    run_dir = tmp_path_factory.mktemp("yamcs") / "run"
+    s = scenario.load(SCENARIO)
+    s.ticks = int(round(DURATION_S * 1e9 / s.dt_ns))
+    s.pace = 1.0
+    g = s.node("ground").config
+    g["http_port"] = 0  # never a fixed port in a test
+    g["params"] = PARAMS
+    s.node("sbc").config["regfile"] = str(run_dir.parent / "sbc.regs")
+    lv = Live(run_dir)
+
+    def go():
+        try:
+            lv.summary = runner.run(s, run_dir, quiet=True)
+        except BaseException as exc:  # noqa: BLE001 - reported by the tests
+            lv.error = exc
+
+    lv.thread = threading.Thread(target=go, name="run", daemon=True)
+    lv.thread.start()
+    info = run_dir / "ground" / "yamcs.json"
+    wait(lambda: info.exists() or not lv.thread.is_alive(), 150, "Yamcs to start")
+    assert info.exists(), (lv.summary, lv.error)
+    lv.info = json.loads(info.read_text())
+    lv.client = YamcsClient(lv.info["address"])
+    lv.processor = lv.client.get_processor("blacklion", "realtime")
+    names = [p.qualified_name for p in lv.client.get_mdb("blacklion").list_parameters()]
+    sub = lv.processor.create_parameter_subscription(
+        [n for n in names if n.startswith(Q)], on_data=lv.on_data
+    )
+    yield lv
+    lv.thread.join(DURATION_S + 120)
+    try:
+        sub.cancel()
+        lv.client.close()
+    except Exception:  # noqa: BLE001 - Yamcs is gone by now
+        pass
+
+
+@pytest.fixture(scope="module")
+def ended(live):
+    """The run finished: summary, the recording's ADCS_HK packets decoded by the headless
+    station's mission database, and the raw bytes of each."""
+    from blacklion.ground.mdb import MissionDatabase
+
+    live.thread.join(DURATION_S + 120)
+    assert not live.thread.is_alive(), "the run did not end"
+    assert live.error is None, repr(live.error)
+    mdb = MissionDatabase.load(MDB)
+    data = recording.load(live.run_dir)
+    hk, raw = {}, {}
+    for t_ns, packets in zip(data["sbc.tm"]["sim_time_ns"], data["sbc.tm"]["packet"], strict=True):
+        for p in packets:
+            d = mdb.decode(p)
+            hk[d.values["ADCS_HK.cycle"]] = {"t_s": t_ns / 1e9, **d.values}
+            raw[d.values["ADCS_HK.cycle"]] = p
+    return live.summary, data, hk, raw
+
+
+# ---- without Yamcs -----------------------------------------------------------------------
+def test_config_errors_name_the_field():
+    from blacklion.nodes.yamcs.config import validate
+
+    with pytest.raises(scenario.ScenarioError, match=r"config\.epoch_utc"):
+        validate({"epoch_utc": "new year"}, "s.toml", "config")
+    with pytest.raises(scenario.ScenarioError, match=r"config\.tm_port"):
+        validate({"tm_port": 70000}, "s.toml", "config")
+    with pytest.raises(scenario.ScenarioError, match=r"config\.procedure"):
+        validate({"procedure": "ground/procedures/none.py"}, "s.toml", "config")
+    with pytest.raises(scenario.ScenarioError, match=r"config\.sbc_tm"):
+        validate({"sbc_tm": "x"}, "s.toml", "config")
+
+
+def test_template_placeholders_are_all_filled():
+    from blacklion.nodes.yamcs.server import ETC_TEMPLATE, PLACEHOLDER, YamcsError, render
+
+    values = dict.fromkeys(
+        ["HTTP_PORT", "TM_PORT", "TC_PORT", "EPOCH_UTC", "MDB_FILE", "DATA_DIR", "DISPLAYS_DIR"],
+        "1",
+    )
+    for f in ETC_TEMPLATE.iterdir():
+        assert PLACEHOLDER.search(render(f.read_text(), values, str(f))) is None, f
+    with pytest.raises(YamcsError, match="@TC_PORT@"):
+        render("port: @TC_PORT@", {}, "x.yaml")
+
+
+def test_yamcs_missing_jars_is_a_clear_error(tmp_path):
+    from blacklion.nodes.yamcs.server import YamcsError, YamcsServer
+
+    with pytest.raises(YamcsError, match="make yamcs"):
+        YamcsServer(work_dir=tmp_path, tc_port=1, lib=tmp_path / "nolib").start()
+
+
+# ---- live: while the run goes --------------------------------------------------------------
+@needs_all
+def test_procedure_on_yamcs_ground_commands_the_paper_sequence(live):
+    """The node's procedure (paper_sequence.py on YamcsGround) brings the FSW to SUN_POINT."""
+    wait(lambda: live.value("mode") == "SUN_POINT", 60, "SUN_POINT from the procedure", live)
+    assert live.value("att_lock") == 1  # SUN_POINT is accepted only with attitude lock
+    assert live.value("cmd_accept") == 2 and live.value("cmd_reject") == 0
+
+
+@needs_all
+def test_command_issued_through_yamcs_client_reaches_the_fsw(live):
+    wait(lambda: live.value("mode") == "SUN_POINT", 60, "the procedure's commands", live)
+    before = live.value("cmd_accept")
+    live.processor.issue_command("/BlackLion/NOOP")
+    wait(lambda: live.value("cmd_accept") == before + 1, 10, "cmd_accept + 1", live)
+    assert live.value("last_function_code") == 0  # NOOP's
+    assert live.value("cmd_reject") == 0
+
+
+@needs_all
+def test_corrupted_telecommand_is_rejected_by_the_fsw_and_counted(live):
+    from blacklion.fsw.datasheet import load
+
+    wait(lambda: live.value("cmd_accept") == 3, 20, "the NOOP before", live)
+    bad = bytearray(load().encode_command("NOOP", 7))
+    bad[7] ^= 0xFF  # checksum wrong
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # into Yamcs's TC path
+        s.sendto(bytes(bad), ("127.0.0.1", live.info["tc_port"]))
+    wait(lambda: live.value("rej_checksum") == 1, 10, "rej_checksum + 1", live)
+    assert live.value("cmd_reject") == 1
+    assert live.value("cmd_accept") == 3  # nothing accepted
+    assert live.value("mode") == "SUN_POINT"  # and nothing changed
+
+
+@needs_all
+def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
+    from playwright.sync_api import sync_playwright
+
+    url = live.info["displays"]["ADCS_HK"]
+    assert url.endswith("/telemetry/displays/files/ADCS_HK.par?c=blacklion__realtime")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(
+            executable_path="/usr/bin/chromium",
+            args=[
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+            ],
+        )
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.goto(url, timeout=60_000)
+            # the parameter table fills in with live values: wait for the mode's label
+            page.get_by_text("SUN_POINT").first.wait_for(timeout=60_000)
+            page.get_by_text("ADCS_HK_cmd_accept").first.wait_for(timeout=10_000)
+            text = page.inner_text("body")
+            shot = tmp_path / "yamcs.png"
+            page.screenshot(path=str(shot), full_page=True)
+        finally:
+            browser.close()
+    ARTIFACT.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(shot, ARTIFACT)
+    print(f"\nYamcs web interface screenshot: {ARTIFACT} (and {shot})")
+    for name in ("ADCS_HK_cycle", "ADCS_HK_att_lock", "ADCS_HK_sigma_est_0", "ADCS_HK_mode"):
+        assert name in text, name
+    assert shot.stat().st_size > 10_000
+
+
+# ---- after the run -------------------------------------------------------------------------
+@needs_all
+def test_run_completed_and_nothing_left_behind(ended, live):
+    summary, *_ = ended
+    assert summary["status"] == "completed", summary.get("error")
+    work = str(live.run_dir / "ground")
+    left = []
+    for p in Path("/proc").glob("[0-9]*"):
+        try:
+            if work in p.joinpath("cmdline").read_bytes().decode(errors="replace"):
+                left.append(p.name)
+        except OSError:
+            pass
+    assert not left, left  # Yamcs ended with the node
+    assert (
+        os.path.exists(live.info["log"]) and "Yamcs started" in Path(live.info["log"]).read_text()
+    )
+
+
+@needs_all
+def test_recorded_uplink_is_what_yamcs_sent(ended):
+    from blacklion.fsw.datasheet import load
+
+    _, data, hk, _ = ended
+    ds = load()
+    up = [p for packets in data["ground.uplink"]["packet"] for p in packets]
+    # the procedure's two SET_MODEs, this test's NOOP (Yamcs's cFS post-processor numbered them
+    # and set the checksum), then the corrupted packet as sent
+    assert up[0] == ds.encode_command("SET_MODE", 0, mode="MONITOR")
+    assert up[1] == ds.encode_command("SET_MODE", 1, mode="SUN_POINT")
+    assert up[2] == ds.encode_command("NOOP", 2)
+    assert up[3][7] != ds.encode_command("NOOP", 7)[7] and len(up) == 4
+    last = hk[max(hk)]
+    assert (last["ADCS_HK.cmd_accept"], last["ADCS_HK.rej_checksum"]) == (3, 1)
+    first_monitor = min(c for c, v in hk.items() if v["ADCS_HK.mode"] == "MONITOR")
+    assert 2.0 <= hk[first_monitor]["t_s"] < 2.5  # the procedure's MONITOR at 2 s of sim time
+
+
+@needs_all
+def test_headless_station_and_yamcs_decode_the_same_values(ended, live):
+    """Every ADCS_HK packet of the run: decoded by space-packet-parser from the recording, and
+    by Yamcs from the same bytes; every field equal, and Yamcs's generation time is the
+    packet's MET from the epoch (sim time)."""
+    from blacklion.ground import xtce
+    from blacklion.ground.yamcs_ground import parse_utc, qualified
+
+    _, _, hk, _ = ended
+    names = {a: qualified(x) for a, x in xtce.telemetry_names(load_ds()).items()}
+    epoch = parse_utc(live.info["epoch_utc"])
+    common = sorted(set(hk) & set(live.values))
+    assert len(common) > 0.9 * len(hk) and len(hk) > 400, (len(common), len(hk))
+    compared = 0
+    for cycle in common:
+        ours, theirs = hk[cycle], live.values[cycle]
+        for api, value in ours.items():
+            q = names.get(api)
+            if q is None or q not in theirs or not api.startswith("ADCS_HK."):
+                continue
+            y = theirs[q]
+            if isinstance(value, float):
+                assert y == value or (math.isnan(y) and math.isnan(value)), (cycle, api, y, value)
+            else:
+                assert y == value, (cycle, api, y, value)
+            compared += 1
+        met = ours["ADCS_HK.seconds"] + ours["ADCS_HK.subseconds"] / 65536
+        gen = (live.gen_time[cycle] - epoch).total_seconds()
+        assert abs(gen - met) <= 0.001, (cycle, gen, met)
+        assert abs(met - ours["t_s"]) <= 0.2  # drained in the tick after the cycle
+    assert compared >= 20 * len(common)
+
+
+def load_ds():
+    from blacklion.fsw.datasheet import load
+
+    return load()
