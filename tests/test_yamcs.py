@@ -181,6 +181,52 @@ def test_yamcs_missing_jars_is_a_clear_error(tmp_path):
         YamcsServer(work_dir=tmp_path, tc_port=1, lib=tmp_path / "nolib").start()
 
 
+KILLED_PARENT = """
+import sys, threading
+from pathlib import Path
+from blacklion.nodes.yamcs.server import YamcsServer
+
+s = YamcsServer(work_dir=Path(sys.argv[1]), tc_port=9)
+s.start()
+print(s.proc.pid, flush=True)
+threading.Event().wait()  # until killed
+"""
+
+
+@needs_all
+def test_yamcs_dies_with_the_process_that_started_it(tmp_path):
+    """SIGKILL to the node's process (no finish, no atexit): the kernel ends Yamcs too."""
+    import signal
+    import subprocess
+    import sys
+
+    p = subprocess.Popen(
+        [sys.executable, "-c", KILLED_PARENT, str(tmp_path)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        java = int(p.stdout.readline())
+        os.kill(java, 0)  # Yamcs is running
+    finally:
+        p.kill()
+        p.wait()
+
+    def gone():
+        try:
+            os.kill(java, 0)
+        except ProcessLookupError:
+            return True
+        try:  # a zombie not yet reaped by init counts as gone
+            return Path(f"/proc/{java}/stat").read_text().split()[2] == "Z"
+        except OSError:
+            return True
+
+    try:
+        wait(gone, 10, f"Yamcs (pid {java}) to die with its parent")
+    finally:
+        if not gone():  # never leave it behind, even when the test fails
+            os.killpg(java, signal.SIGKILL)
+
+
 # ---- live: while the run goes --------------------------------------------------------------
 @needs_all
 def test_procedure_on_yamcs_ground_commands_the_paper_sequence(live):
