@@ -267,7 +267,7 @@ struct Delegate::Impl {
 
     // The next control event (heartbeats absorbed), waiting at most `timeout`.
     Event next_event(milliseconds timeout) {
-        const auto deadline = Clock::now() + timeout;
+        auto deadline = Clock::now() + timeout;
         while (true) {
             auto left = deadline - Clock::now();
             if (left.count() <= 0) {
@@ -276,6 +276,8 @@ struct Delegate::Impl {
             }
             if (wait(false, heartbeat_slice(left)).dealer) {
                 if (auto ev = control(recv_raw())) return *ev;
+                // a heartbeat: the controller is alive (e.g. halted); wait on
+                if (hb_interval.count()) deadline = Clock::now() + timeout;
             }
             keepalive();
         }
@@ -427,12 +429,36 @@ struct Delegate::Impl {
                 if (kind == NodeKind::Listener) return listener_loop();
             } else if (auto* t = std::get_if<TickStarted>(&ev)) {
                 tick(*t);
+            } else if (auto* in = std::get_if<InspectRequested>(&ev)) {
+                inspect(*in);
             } else if (auto* f = std::get_if<FinishRequested>(&ev)) {
                 finish_called = true;
                 call("finish", [&] { router.finish(f->reason); });
                 send(core.finish_done());
                 return EXIT_OK;
             }
+        }
+    }
+
+    // The run is halted: list, peek or poke a Router variable. A bad request (unknown variable,
+    // bad value) or a failing getter/setter is answered with its reason; the node goes on.
+    void inspect(const InspectRequested& in) {
+        try {
+            if (in.op == "list") {
+                send(core.inspect_reply(in.id, true, "", std::nullopt, router.list_variables()));
+            } else if (in.op == "peek" || in.op == "poke") {
+                auto tv =
+                    in.op == "peek" ? router.peek(in.variable) : router.poke(in.variable, in.value);
+                send(core.inspect_reply(
+                    in.id, true, "",
+                    VariableInfo{in.variable, tv.first, tv.second, in.op == "poke"}));
+            } else {
+                send(core.inspect_reply(in.id, false, "unknown inspect operation"));
+            }
+        } catch (const VariableError& e) {
+            send(core.inspect_reply(in.id, false, e.what()));
+        } catch (const std::exception& e) {
+            send(core.inspect_reply(in.id, false, detail::describe(e)));
         }
     }
 
@@ -599,6 +625,8 @@ struct Delegate::Impl {
                 } else if (std::holds_alternative<ReadyCheckRequested>(ev)) {
                     ready_check();
                     send(core.ready_done());
+                } else if (auto* in = std::get_if<InspectRequested>(&ev)) {
+                    inspect(*in);
                 } else if (auto* f = std::get_if<FinishRequested>(&ev)) {
                     finish_called = true;
                     call("finish", [&] { router.finish(f->reason); });

@@ -84,6 +84,25 @@ Bytes NodeCore::finish_done() {
     return send(v1::FinishDone());
 }
 
+Bytes NodeCore::inspect_reply(std::uint64_t id, bool ok, const std::string& error,
+                              const std::optional<VariableInfo>& variable,
+                              const std::vector<VariableInfo>& variables) {
+    v1::InspectReply r;
+    r.set_id(id);
+    r.set_ok(ok);
+    r.set_error(error);
+    auto fill = [](v1::VariableInfo* out, const VariableInfo& v) {
+        out->set_name(v.name);
+        out->set_type(v.type);
+        out->set_value(v.value);
+        out->set_writable(v.writable);
+    };
+    if (variable) fill(r.mutable_variable(), *variable);
+    for (const auto& v : variables)
+        fill(r.add_variables(), v);
+    return send(r);
+}
+
 Bytes NodeCore::error(v1::ErrorCode code, const std::string& message) {
     link_.sent("error");
     return error_bytes(code, message);
@@ -160,6 +179,14 @@ Event NodeCore::receive_control(std::string_view data) {
         }
         case v1::Control::kFinish:
             return FinishRequested{c.finish().reason()};
+        case v1::Control::kInspect: {
+            const auto& i = c.inspect();
+            const char* op = i.op() == v1::INSPECT_OP_LIST   ? "list"
+                             : i.op() == v1::INSPECT_OP_PEEK ? "peek"
+                             : i.op() == v1::INSPECT_OP_POKE ? "poke"
+                                                             : "";
+            return InspectRequested{i.id(), op, i.variable(), i.value()};
+        }
         case v1::Control::kError:
             throw NodeProtocolError(c.error().code(), c.error().message(), true);
         default:  // a node's own message from the controller: the table already refused it

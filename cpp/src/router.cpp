@@ -1,4 +1,8 @@
 #include <algorithm>
+#include <cctype>
+#include <cerrno>
+#include <charconv>
+#include <cstdlib>
 #include <exception>
 #include <iostream>
 #include <set>
@@ -37,6 +41,103 @@ void Router::stale(const std::vector<std::string>& names, const std::string& pub
         list += (list.empty() ? "" : ", ") + n;
     detail::log("WARNING",
                 "messages [" + list + "] from '" + publisher + "' are stale: the node was dropped");
+}
+
+// --- live debugger: variables ---------------------------------------------------------------
+
+std::string variable_text(double v) {
+    char buf[64];
+    auto r = std::to_chars(buf, buf + sizeof buf, v);  // shortest text that reads back exactly
+    return std::string(buf, r.ptr);
+}
+
+namespace {
+std::string trimmed(const std::string& s) {
+    auto b = s.find_first_not_of(" \t\n");
+    auto e = s.find_last_not_of(" \t\n");
+    return b == std::string::npos ? std::string() : s.substr(b, e - b + 1);
+}
+}  // namespace
+
+double parse_double(const std::string& text) {
+    const std::string t = trimmed(text);
+    char* end = nullptr;
+    errno = 0;
+    const double v = std::strtod(t.c_str(), &end);
+    if (t.empty() || end != t.c_str() + t.size()) throw BadValue(text);
+    return v;
+}
+
+long long parse_int(const std::string& text) {
+    const std::string t = trimmed(text);
+    char* end = nullptr;
+    errno = 0;
+    const long long v = std::strtoll(t.c_str(), &end, 0);
+    if (t.empty() || end != t.c_str() + t.size() || errno == ERANGE) throw BadValue(text);
+    return v;
+}
+
+unsigned long long parse_uint(const std::string& text) {
+    const std::string t = trimmed(text);
+    char* end = nullptr;
+    errno = 0;
+    if (!t.empty() && t[0] == '-') throw BadValue(text);
+    const unsigned long long v = std::strtoull(t.c_str(), &end, 0);
+    if (t.empty() || end != t.c_str() + t.size() || errno == ERANGE) throw BadValue(text);
+    return v;
+}
+
+bool parse_bool(const std::string& text) {
+    std::string t = trimmed(text);
+    std::transform(t.begin(), t.end(), t.begin(), [](unsigned char c) { return std::tolower(c); });
+    if (t == "true" || t == "1" || t == "yes" || t == "on") return true;
+    if (t == "false" || t == "0" || t == "no" || t == "off") return false;
+    throw BadValue(text);
+}
+
+std::string bad_value_message(const std::string& name, const std::string& type,
+                              const std::string& text) {
+    return "bad value type: variable '" + name + "' is " + type + ", '" + text + "' is not a " +
+           type;
+}
+
+namespace {
+Variable find_variable(Router& r, const std::string& name) {
+    auto vs = r.variables();
+    auto it = vs.find(name);
+    if (it == vs.end()) {
+        std::string known;
+        for (const auto& [n, _] : vs)
+            known += (known.empty() ? "" : ", ") + n;
+        throw VariableError("no variable '" + name +
+                            "' (variables: " + (known.empty() ? "none" : known) + ")");
+    }
+    return it->second;
+}
+}  // namespace
+
+std::pair<std::string, std::string> Router::peek(const std::string& name) {
+    Variable v = find_variable(*this, name);
+    return {v.type, v.get()};
+}
+
+std::pair<std::string, std::string> Router::poke(const std::string& name,
+                                                 const std::string& value) {
+    Variable v = find_variable(*this, name);
+    if (!v.set) throw VariableError("variable '" + name + "' is read-only");
+    try {
+        v.set(value);
+    } catch (const BadValue&) {
+        throw VariableError(bad_value_message(name, v.type, value));
+    }
+    return {v.type, v.get()};
+}
+
+std::vector<VariableInfo> Router::list_variables() {
+    std::vector<VariableInfo> out;
+    for (const auto& [n, v] : variables())  // std::map: sorted
+        out.push_back({n, v.type, v.get(), static_cast<bool>(v.set)});
+    return out;
 }
 
 // --- AsyncRouter -------------------------------------------------------------------------

@@ -10,6 +10,9 @@
 //   ground         async: sends `ground.cmd` (config.publish) = MassState(i, sim time) at each
 //                  config.at_s from its own thread; writes {"reason", "seen", "sent_at_ns"}
 //   broken-ground  async: its application throws at 0.3 s
+//   counter        sync: routers_for_tests:Counter for the debugger: publishes `<name>.x` =
+//                  MassState(x, n), steps x += rate (if enabled), n += 1; exposes the variables
+//                  x, rate, n, enabled, label and ticks (read-only) to blacklion ctl
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
@@ -142,6 +145,39 @@ class Ground : public blacklion::AsyncRouter {
     std::string out_;
 };
 
+class Counter : public blacklion::Router {
+  public:
+    void initialize(const NodeContext& ctx) override {
+        out_ = ctx.name + ".x";
+        provide<MassState>(out_);
+        rate_ = json::parse(ctx.config_json).value("rate", 1.0);
+    }
+    std::vector<Publication> route_out(std::int64_t) override {
+        MassState m;
+        m.set_position_m(x_);
+        m.set_velocity_m_s(static_cast<double>(n_));
+        return {Publication::of(out_, m)};
+    }
+    void step(std::int64_t, std::int64_t) override {
+        if (enabled_) x_ += rate_;
+        ++n_;
+        ++ticks_;
+    }
+    std::map<std::string, blacklion::Variable> variables() override {
+        using V = blacklion::Variable;
+        return {{"x", V::of(x_)},         {"rate", V::of(rate_)},
+                {"n", V::of(n_)},         {"enabled", V::of(enabled_)},
+                {"label", V::of(label_)}, {"ticks", V::of(ticks_, false)}};
+    }
+
+  private:
+    std::string out_, label_ = "counter";
+    double x_ = 0.0, rate_ = 1.0;
+    long long n_ = 0;
+    std::int64_t ticks_ = 0;
+    bool enabled_ = true;
+};
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -151,6 +187,10 @@ int main(int argc, char** argv) {
     }
     if (role == "reporter") {
         Reporter r;
+        return blacklion::run_node(r, argc, argv);
+    }
+    if (role == "counter") {
+        Counter r;
         return blacklion::run_node(r, argc, argv);
     }
     if (role == "viz") {

@@ -84,8 +84,25 @@ struct FinishRequested {
     std::string reason;
 };
 
+// The run is halted: list, peek or poke one of this node's variables; answer at once with
+// NodeCore::inspect_reply (docs/debugging.md).
+struct InspectRequested {
+    std::uint64_t id = 0;
+    std::string op;  // "list" | "peek" | "poke" ("" for an op this version does not know)
+    std::string variable;
+    std::string value;  // poke: the new value as text
+};
+
 using Event = std::variant<Welcomed, Heartbeat, InitializeRequested, NamesRequested, MatchRequested,
-                           ReadyCheckRequested, TickStarted, FinishRequested>;
+                           ReadyCheckRequested, TickStarted, FinishRequested, InspectRequested>;
+
+// One variable in an InspectReply.
+struct VariableInfo {
+    std::string name;
+    std::string type;
+    std::string value;
+    bool writable = false;
+};
 
 // Our probe came back through the broker: both data paths are live.
 struct ReadyConfirmed {};
@@ -175,6 +192,10 @@ class NodeCore {
     Bytes ready_done();
     Bytes tock(std::uint64_t step_ns = 0);
     Bytes finish_done();
+    // The answer to an InspectRequested: `variable` for peek/poke, `variables` for list.
+    Bytes inspect_reply(std::uint64_t id, bool ok, const std::string& error = "",
+                        const std::optional<VariableInfo>& variable = std::nullopt,
+                        const std::vector<VariableInfo>& variables = {});
     Bytes error(v1::ErrorCode code, const std::string& message);
 
     // --- control link: incoming ------------------------------------------------------------

@@ -26,6 +26,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <map>
 #include <mutex>
 #include <optional>
@@ -39,6 +40,43 @@
 namespace blacklion {
 
 class Delegate;
+
+// A peek or poke that cannot be done: unknown variable, read-only, or a bad value. The message
+// goes back to whoever asked (blacklion ctl); the run goes on.
+class VariableError : public std::runtime_error {
+  public:
+    using std::runtime_error::runtime_error;
+};
+
+// A named variable blacklion ctl may read and write while the run is halted (docs/debugging.md).
+// `get` returns the value as text; `set` parses text (throwing VariableError for a bad value)
+// and writes it; an empty `set` makes the variable read-only.
+struct Variable {
+    std::string type;  // "float64", "int64", "bool", "string", or e.g. "u32", "f32"
+    std::function<std::string()> get;
+    std::function<void(const std::string&)> set;
+
+    // A variable bound to `ref` (double, float, integers, bool or std::string), which must
+    // outlive the run.
+    template <class T>
+    static Variable of(T& ref, bool writable = true);
+};
+
+// Text <-> values, the same rules as the Python Router (router.py: parse_value, variable_text):
+// doubles round-trip exactly, integers accept 0x.., bools true/false/1/0/yes/no/on/off. The
+// parse_* functions throw BadValue when the text is not a value of the type; Router::poke turns
+// it into "bad value type: variable 'n' is int64, '1.5' is not a int64".
+class BadValue : public std::invalid_argument {
+  public:
+    using std::invalid_argument::invalid_argument;
+};
+std::string variable_text(double v);
+double parse_double(const std::string& text);
+long long parse_int(const std::string& text);
+unsigned long long parse_uint(const std::string& text);
+bool parse_bool(const std::string& text);
+std::string bad_value_message(const std::string& name, const std::string& type,
+                              const std::string& text);
 
 // What the controller told the node at Initialize.
 struct NodeContext {
@@ -97,6 +135,18 @@ class Router {
 
     // Called by the Delegate right after initialize() returned (AsyncRouter uses it).
     virtual void after_initialize(const NodeContext& ctx) { (void)ctx; }
+
+    // --- live debugger: named variables (docs/debugging.md) ------------------------------
+    // name -> Variable; called while the run is halted. Default: none.
+    virtual std::map<std::string, Variable> variables() { return {}; }
+    // (type, value as text) of a variable; VariableError if there is none. Override both for
+    // names made on the fly (the SBC node: registers, flight-software memory).
+    virtual std::pair<std::string, std::string> peek(const std::string& name);
+    // Write from text, parsed by the variable's type; returns peek() after the write.
+    virtual std::pair<std::string, std::string> poke(const std::string& name,
+                                                     const std::string& value);
+    // Every variable, sorted by name.
+    virtual std::vector<VariableInfo> list_variables();
 
     // name -> type for names this node receives / can publish.
     TypeMap wants;
@@ -175,5 +225,36 @@ class AsyncRouter : public Router {
 // FileDescriptorSet (with dependencies, each file once, dependencies first) of the given
 // message types, serialized deterministically: MatchReply.descriptor_set.
 Bytes descriptor_set_for(const std::vector<const google::protobuf::Descriptor*>& types);
+
+template <class T>
+Variable Variable::of(T& ref, bool writable) {
+    Variable v;
+    T* p = &ref;
+    if constexpr (std::is_same_v<T, bool>) {
+        v.type = "bool";
+        v.get = [p] { return std::string(*p ? "true" : "false"); };
+        if (writable) v.set = [p](const std::string& s) { *p = parse_bool(s); };
+    } else if constexpr (std::is_floating_point_v<T>) {
+        v.type = "float64";
+        v.get = [p] { return variable_text(static_cast<double>(*p)); };
+        if (writable) v.set = [p](const std::string& s) { *p = static_cast<T>(parse_double(s)); };
+    } else if constexpr (std::is_integral_v<T> && std::is_signed_v<T>) {
+        v.type = "int64";
+        v.get = [p] { return std::to_string(static_cast<long long>(*p)); };
+        if (writable) v.set = [p](const std::string& s) { *p = static_cast<T>(parse_int(s)); };
+    } else if constexpr (std::is_integral_v<T>) {
+        v.type = "uint64";
+        v.get = [p] { return std::to_string(static_cast<unsigned long long>(*p)); };
+        if (writable) {
+            v.set = [p](const std::string& s) { *p = static_cast<T>(parse_uint(s)); };
+        }
+    } else {
+        static_assert(std::is_same_v<T, std::string>, "Variable::of: a number, bool or string");
+        v.type = "string";
+        v.get = [p] { return *p; };
+        if (writable) v.set = [p](const std::string& s) { *p = s; };
+    }
+    return v;
+}
 
 }  // namespace blacklion
