@@ -123,7 +123,7 @@ class VizServer(ThreadingHTTPServer):
             _log.warning("%s is missing: run `make web`; the page cannot draw", NODE_MODULES)
         self.thread.start()
 
-    def stop(self, grace_s: float = 1.0) -> None:
+    def stop(self, grace_s: float = 0.5) -> None:
         """Let each stream send its last frame (at most ``grace_s``; not waiting for a browser
         already stuck in a write), then close every connection and the listening socket."""
         deadline = time.monotonic() + grace_s
