@@ -299,7 +299,8 @@ def test_delay_moves_packets_into_a_later_tick_even_one_without_message():
     assert list(m.packet) == []  # the message goes out empty
     [ev] = events(fi, 5)
     assert ev.detail == "delayed to tick 7"
-    assert "tc" in fi.eot_publishers
+    assert fi.clear() == 1  # removing the fault does not lose the packet under way
+    assert fi.armed and "tc" in fi.eot_publishers
     # tick 7: the script sends nothing; its EndOfTick says tc.uplink 0
     eot = data_pb2.EndOfTick(publisher="tc", tick=7)
     eot.counts.add(name="tc.uplink", count=0)

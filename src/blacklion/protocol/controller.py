@@ -856,7 +856,7 @@ class ControllerCore:
             exp = self._expect.setdefault(msg.tick, {}).setdefault(msg.publisher, {})
             for c in msg.counts:
                 exp[c.name] = c.count
-            if msg.publisher in self.faults.eot_publishers:
+            if self.faults.armed and msg.publisher in self.faults.eot_publishers:
                 self._faulted(
                     msg.tick,
                     msg.publisher,
@@ -892,7 +892,7 @@ class ControllerCore:
             msg.name, msg.count
         )
         fi = self.faults
-        if msg.name in fi.names or msg.publisher in fi.watch:
+        if fi.armed and (msg.name in fi.names or msg.publisher in fi.watch):
             self._faulted(
                 msg.tick,
                 msg.publisher,

@@ -303,6 +303,7 @@ class FaultInjector:
         self.names: set[str] = set()  # message names some fault targets (the hot-path check)
         self.eot_publishers: set[str] = set()  # their publishers: EndOfTick may need rewriting
         self.watch: set[str] = set()  # publishers with an EndOfTick to rewrite in flight
+        self.armed = False  # anything to do at all: the controller's hot path tests only this
         self.tick = 0  # the controller's current tick (set by ControllerCore)
         self.providers: dict[str, tuple[str, str]] = {}
         self._classes: dict[str, Any] = {}
@@ -381,9 +382,12 @@ class FaultInjector:
 
     def _reindex(self) -> None:
         self.names = {f.name for f in self.faults.values()}
-        self.eot_publishers = {self.providers[n][0] for n in self.names if n in self.providers} | {
-            pub for pub, _ in self._delayed
+        # publishers of faulted names, and of names with delayed packets still to deliver
+        pending = {n for n, _ in self._delayed}
+        self.eot_publishers = {
+            self.providers[n][0] for n in self.names | pending if n in self.providers
         }
+        self.armed = bool(self.names or self.watch or self._delayed)
 
     def bind(self, providers: dict[str, tuple[str, str]], descriptor_set: bytes) -> list[str]:
         """The run's wiring and payload types are known (ready phase): check every fault's
@@ -486,7 +490,7 @@ class FaultInjector:
             record.append((env.seq, body))
             forward.append(([frames[0], body] if body is not frames[1] else frames, True))
         self._maybe_send_eot(env.publisher, env.tick, exp, got, names, forward)
-        if delayed is not None:
+        if delayed is not None or not self.names:
             self._reindex()
         return record, forward
 
@@ -552,10 +556,10 @@ class FaultInjector:
         if (pub, tick) in self._eot_fix:
             # the marker came after everything the publisher sent: the counts are complete
             self._maybe_send_eot(pub, tick, exp, {n: exp.get(n, 0) for n in names}, names, forward)
-            if j:
-                self._reindex()
         else:
             forward.append((frames, False))
+        if j:
+            self._reindex()
         return record, forward
 
     def take_record(self, tick: int) -> bytes | None:
