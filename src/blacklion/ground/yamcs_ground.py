@@ -86,12 +86,22 @@ class YamcsGround(Ground):
         d = json.loads(Path(info).read_text())
         return cls(d["address"], d["epoch_utc"], instance=d["instance"], **kw)
 
-    def close(self) -> None:
-        try:
-            self._sub.cancel()
-        except Exception:  # noqa: BLE001 - Yamcs may already be gone at the end of a run
-            pass
-        self.client.close()
+    def close(self, wait: bool = False) -> None:
+        """End the subscription and the session. Closing yamcs-client's websocket can take
+        seconds (it joins its consumer thread), so by default it happens on a daemon thread: in
+        a lock-step node the procedure must not look busy after it returned."""
+
+        def close():
+            try:
+                self._sub.cancel()
+                self.client.close()
+            except Exception:  # noqa: BLE001 - Yamcs may already be gone at the end of a run
+                pass
+
+        if wait:
+            close()
+        else:
+            threading.Thread(target=close, name="yamcs-ground-close", daemon=True).start()
 
     def _on_data(self, data) -> None:
         with self._lock:
