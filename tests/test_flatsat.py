@@ -5,7 +5,7 @@ Everything is checked from the run directory: the recording decoded with the FSW
 
 from __future__ import annotations
 
-import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,17 +15,9 @@ from blacklion import recording, runner, scenario
 from blacklion.fsw.datasheet import load
 
 SCENARIO = ROOT / "scenarios" / "flatsat.toml"
-SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
-ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
-MDB = ROOT / "ground" / "mdb" / "blacklion.xml"
 
-pytestmark = [
-    pytest.mark.skipif(
-        not (SBC.exists() and ELF.exists() and MDB.exists() and shutil.which("qemu-ppc")),
-        reason="needs make cpp, make fsw, make mdb and qemu-ppc",
-    ),
-    pytest.mark.timeout(400),  # two 10-minute runs at maximum pace on a shared machine
-]
+# the SBC node, the FSW, qemu-ppc, the XTCE and Yamcs are required (make test builds them)
+pytestmark = pytest.mark.timeout(400)  # two 10-minute runs at maximum pace, a shared machine
 
 
 def decode_hk(data) -> list[dict]:
@@ -143,3 +135,39 @@ def test_two_runs_bit_identical(runs):
     (a, _), (b, _) = runs[0]
     assert (a / "recording.blr").read_bytes() == (b / "recording.blr").read_bytes()
     assert (a / "schema.binpb").read_bytes() == (b / "schema.binpb").read_bytes()
+
+
+YAMCS_SCENARIO = ROOT / "scenarios" / "flatsat_yamcs.toml"
+
+
+def test_the_yamcs_variant_differs_only_in_the_ground():
+    a, b = scenario.load(SCENARIO), scenario.load(YAMCS_SCENARIO)
+    assert (b.name, b.pace) == ("flatsat_yamcs", 1.0)  # real time, for a person at the GUI
+    assert [n.name for n in a.nodes] == [n.name for n in b.nodes]
+    for x, y in zip(a.nodes, b.nodes, strict=True):
+        if x.name != "gs":
+            assert x == y, x.name
+    gs = b.node("gs")
+    assert gs.type == "yamcs"
+    for k in ("params", "uplink", "downlink"):
+        assert gs.config[k] == a.node("gs").config[k], k
+    procedure = ROOT / "ground" / "procedures" / "paper_sequence.py"
+    assert Path(gs.config["procedure"]).resolve() == procedure
+    assert (ROOT / a.node("gs").config["procedure"]).resolve() == procedure
+    assert (a.dt_ns, a.ticks, a.seed, a.report) == (b.dt_ns, b.ticks, b.seed, b.report)
+    assert set(b.record_names) <= set(a.record_names)
+
+
+def test_the_yamcs_variant_runs_the_sequence(tmp_path):
+    """Yamcs as the ground: its procedure (on yamcs-client) sends "monitoring only" through
+    Yamcs's telecommand link, the FSW accepts it and reports lock (25 s of sim, 5x real time)."""
+    s = scenario.load(YAMCS_SCENARIO)
+    s.ticks, s.pace = 250, 5.0
+    s.node("gs").config["http_port"] = 0  # any free port: never a fixed one in a test
+    summary = runner.run(s, tmp_path / "run", quiet=True)
+    assert summary["status"] == "completed", summary["error"]
+    data = recording.load(tmp_path / "run")
+    assert data["gs.uplink"]["tick"].tolist() == [200]
+    hk = decode_hk(data)
+    assert hk[-1]["cmd_accept"] == 1 and hk[-1]["mode"] == 1 and hk[-1]["att_lock"] == 1
+    assert (tmp_path / "run" / "gs" / "yamcs.log").exists()

@@ -19,15 +19,7 @@ from blacklion import recording, scenario
 from blacklion.fsw.datasheet import load
 
 SCENARIO = ROOT / "scenarios" / "flatsat.toml"
-SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
-ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
-MDB = ROOT / "ground" / "mdb" / "blacklion.xml"
 FIGURES = ("attitude.png", "messages.png", "errors.png", "wheels.png")
-
-needs_flatsat = pytest.mark.skipif(
-    not (SBC.exists() and ELF.exists() and MDB.exists() and shutil.which("qemu-ppc")),
-    reason="needs make cpp, make fsw, make mdb and qemu-ppc",
-)
 
 
 def blacklion(*args, **kw):
@@ -56,7 +48,6 @@ def hk_packets(d) -> list[dict]:
     ]
 
 
-@needs_flatsat
 def test_files_exist_and_are_pictures(run_dir):
     import matplotlib.image
 
@@ -71,7 +62,6 @@ def test_files_exist_and_are_pictures(run_dir):
     assert not list(run_dir.glob("*.tmp"))
 
 
-@needs_flatsat
 def test_time_to_lock_agrees_with_the_telemetry(run_dir):
     hk = hk_packets(run_dir)
     data = recording.load(run_dir)
@@ -88,7 +78,6 @@ def test_time_to_lock_agrees_with_the_telemetry(run_dir):
     )
 
 
-@needs_flatsat
 def test_sun_error_commands_and_speed_agree_with_the_run(run_dir):
     m = json.loads((run_dir / "report.json").read_text())
     data = recording.load(run_dir)
@@ -124,7 +113,6 @@ def test_sun_error_commands_and_speed_agree_with_the_run(run_dir):
     assert g["lock_s"] == m["lock_s"]
 
 
-@needs_flatsat
 def test_blacklion_report_rewrites_it_and_reads_a_truncated_recording(run_dir, tmp_path):
     d = tmp_path / "copy"
     shutil.copytree(run_dir, d)
@@ -147,7 +135,6 @@ def test_report_of_a_directory_without_a_recording_says_so(tmp_path):
     assert "no recording.blr" in r.stderr and str(tmp_path) in r.stderr
 
 
-@needs_flatsat
 def test_a_missing_message_is_named(run_dir):
     from blacklion.report import ReportError, generate
     from blacklion.report.data import config_for
