@@ -306,8 +306,8 @@ def test_a_stalled_browser_blocks_only_its_own_stream(server):
 def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_path):
     from playwright.sync_api import sync_playwright
 
-    # 16 s of sim time at twice real time: ~8 s for the browser to watch
-    path = write_scenario(open_loop(16, "2", "config = { max_fps = 20 }"))
+    # 20 s of sim time at twice real time: ~10 s for the browser to watch
+    path = write_scenario(open_loop(20, "2", "config = { max_fps = 20 }"))
     run = Run(path, tmp_path / "run")
     shot = tmp_path / "viz.png"
     try:
@@ -332,7 +332,7 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
                     timeout=30_000,
                 )
                 second = page.inner_text("#sigma"), page.inner_text("#tick")
-                assert second != first and "/ 160" in second[1]
+                assert second != first and "/ 200" in second[1]
                 # the 3D view is a live WebGL canvas, drawn with the spacecraft on it
                 assert page.evaluate(
                     "() => blViz.view !== null && blViz.view.renderer.getContext() !== null"
@@ -379,7 +379,7 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
     assert gold.sum() > 500, gold.sum()
     final = json.loads((run.out / "viz.json").read_text())
     assert final["status"] == "finished" and final["reason"] == "completed"
-    assert final["ticks_seen"] == 160 and final["clients"][0]["frames"] >= 2
+    assert final["ticks_seen"] == 200 and final["clients"][0]["frames"] >= 2
 
 
 def test_a_browser_that_never_reads_does_not_change_a_max_pace_run(write_scenario, tmp_path):
