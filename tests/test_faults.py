@@ -607,3 +607,74 @@ def test_a_field_the_type_does_not_have_fails_the_run_naming_it(tmp_path):
         in summary["error"]
     )
     assert summary["ticks"] == 0
+
+
+def test_live_fault_through_blacklion_ctl(tmp_path):
+    """A fault added while the run is halted (blacklion ctl's API) changes the ticks after it."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from blacklion.controller.ctl import Client
+
+    p = tmp_path / "live.toml"
+    p.write_text(
+        f"""name = "live"
+dt = 0.01
+ticks = 40
+[controller]
+port = 0
+[[breakpoints]]
+at = 0.2
+[[nodes]]
+name = "a"
+router = "routers_for_tests:Counter"
+env = {{ PYTHONPATH = "{TESTS}" }}
+[[nodes]]
+name = "b"
+router = "routers_for_tests:Reporter"
+config = {{ subscribe = ["a.x"] }}
+env = {{ PYTHONPATH = "{TESTS}" }}
+"""
+    )
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "blacklion", "run", str(p), "--out", str(out), "--quiet"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONPATH": str(TESTS)},
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "endpoints.json").exists():
+            assert proc.poll() is None and time.monotonic() < deadline, "no endpoints.json"
+            time.sleep(0.01)
+        c = Client(out, timeout_s=10.0)
+        assert c.wait_halted()["tick"] == 20
+        bad = c("fault_add", spec={"name": "a.x", "kind": "bias", "field": "pos", "value": 1})
+        assert (
+            not bad["ok"]
+            and "live fault 0.field: blacklion.examples.v1.MassState has no field 'pos'"
+            in bad["error"]
+        )
+        spec = {"name": "a.x", "kind": "bias", "field": "position_m", "value": 100.0, "stop": 0.3}
+        r = c("fault_add", spec=spec)
+        assert r["ok"] and r["id"] == 0
+        [row] = c("fault_list")["faults"]
+        assert row["source"] == "live" and row["spec"]["start"] == pytest.approx(0.21)
+        assert c("resume")["ok"]
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 0, err.decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    xs = {
+        env.tick: oscillator_pb2.MassState.FromString(env.payload).position_m
+        for env in recording.iter_envelopes(out / "recording.blr")
+        if env.name == "a.x"
+    }
+    assert xs == {k: k + (100.0 if 21 <= k < 30 else 0.0) for k in range(40)}
+    s = json.loads((out / "summary.json").read_text())
+    assert [(f["id"], f["source"], f["applied"]) for f in s["faults"]] == [(0, "live", 9)]
