@@ -345,6 +345,8 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
                     " && document.querySelector('#nodes').innerText.includes('sc')"
                 )
                 assert "RUNNING" in page.inner_text("#run-status")
+                # the screenshot once the plots have something to show (the run goes on)
+                page.wait_for_function("() => blViz.last.tick >= 120", timeout=60_000)
                 page.screenshot(path=str(shot))
                 # the rotation the view draws with is Basilisk's [NB] = [BN]^T
                 from Basilisk.utilities import RigidBodyKinematics as rbk

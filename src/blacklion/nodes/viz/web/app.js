@@ -219,7 +219,7 @@ class AttitudeView {
     const d = sunN.clone().normalize();
     this.sunArrow.setDirection(d);
     this.sunGlow.position.copy(d.clone().multiplyScalar(60));
-    this.sunLabel.position.copy(d.clone().multiplyScalar(4.3));
+    this.sunLabel.position.copy(d.clone().multiplyScalar(4.3)).add(new THREE.Vector3(0, 0, 0.45));
     this.sunLight.position.copy(d.clone().multiplyScalar(20));
   }
 }
@@ -240,6 +240,7 @@ function makePlot(el, labels, yLabel) {
         label,
         stroke: AXIS_COLORS[i],
         width: 1.6,
+        points: { show: false },
         value: (u, v) => (v == null ? "—" : v.toFixed(4)),
       })),
     ],
