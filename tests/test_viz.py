@@ -161,6 +161,43 @@ def test_history_thins_instead_of_dropping_the_start():
     assert h.since(newest, 10) == [] and h.since(newest - 1, 10) == h.samples[-1:]
 
 
+def test_node_status_comes_from_the_run_directory(tmp_path):
+    from blacklion.nodes.viz.status import read_run
+
+    assert read_run(tmp_path, "viz") == {"nodes": {}}  # nothing written yet: nothing known
+    (tmp_path / "scenario.json").write_text(
+        json.dumps({"name": "demo", "nodes": [{"name": "sc", "kind": "sync"}]})
+    )
+    assert read_run(tmp_path, "viz")["nodes"] == {"sc": {"kind": "sync", "process": "starting"}}
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    here = socket.gethostname()
+    nodes = {
+        "sc": {"kind": "sync", "host": here, "pid": os.getpid(), "language": "python"},
+        "gone": {"kind": "sync", "host": here, "pid": dead.pid},
+        "far": {"kind": "async", "host": "elsewhere", "pid": 1},
+        "viz": {"kind": "listener", "host": here, "pid": os.getpid()},
+    }
+    topo = {
+        "nodes": nodes,
+        "messages": {"sc.truth": {"publisher": "sc"}, "x": {"publisher": "far"}},
+    }
+    (tmp_path / "topology.json").write_text(json.dumps(topo))
+    (tmp_path / "summary.json").write_text('{"status": "running", "phase": "ticking", "ticks": 7')
+    run = read_run(tmp_path, "viz")  # a summary caught half-written is skipped, not an error
+    assert "status" not in run and run["scenario"] == "demo"
+    (tmp_path / "summary.json").write_text('{"status": "running", "phase": "ticking", "ticks": 7}')
+    run = read_run(tmp_path, "viz")
+    assert (run["status"], run["phase"], run["ticks"]) == ("running", "ticking", 7)
+    got = {n: (v["process"], v["publishes"], v["me"]) for n, v in run["nodes"].items()}
+    assert got == {
+        "sc": ("running", 1, False),
+        "gone": ("exited", 0, False),
+        "far": ("remote", 1, False),
+        "viz": ("running", 0, True),
+    }
+
+
 def meta(tick, publisher="sc"):
     return SimpleNamespace(publisher=publisher, tick=tick, sim_time_ns=tick * 100_000_000)
 
