@@ -313,6 +313,10 @@ def test_run_completed_and_nothing_left_behind(ended, live):
         except OSError:
             pass
     assert not left, left  # Yamcs ended with the node
+    log = (live.run_dir / "logs" / "ground.log").read_text()
+    assert "procedure paper_sequence.py done" in log
+    assert "lock-step lost" not in log  # the procedure never looked busy while it waited
+    assert "'tm': (" in log  # the link counters were read before Yamcs stopped
     assert (
         os.path.exists(live.info["log"]) and "Yamcs started" in Path(live.info["log"]).read_text()
     )

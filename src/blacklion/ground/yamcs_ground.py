@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from blacklion.ground import xtce
-from blacklion.ground.procedure import CommandRefused, Ground, ProcedureError
+from blacklion.ground.procedure import CommandRefused, Ground, ProcedureError, UnknownParameter
 
 INSTANCE = "blacklion"
 PROCESSOR = "realtime"
@@ -145,7 +145,7 @@ class YamcsGround(Ground):
         try:
             name = self.names[parameter]
         except KeyError:
-            raise KeyError(
+            raise UnknownParameter(
                 f"unknown telemetry parameter {parameter!r} (e.g. {next(iter(self.names))})"
             ) from None
         with self._lock:
