@@ -74,7 +74,7 @@ def test_every_check_of_the_demo_passes(demo):
     _, summary, _ = demo
     assert summary["checks_failed"] == 0, [c for c in summary["checks"] if not c["passed"]]
     assert len(summary["checks"]) == 6
-    assert {f["id"]: f["applied"] for f in summary["faults"]} == {0: 200, 1: 1}
+    assert {f["id"]: f["applied"] for f in summary["faults"]} == {0: 200, 1: 1, 2: 50}
 
 
 @needs_flatsat
@@ -152,3 +152,18 @@ def test_blacklion_timeline_command(demo, tmp_path):
     ]
     r = subprocess.run([*bl, str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "no recording.blr" in r.stderr
+
+
+@needs_flatsat
+def test_failed_wheel_gets_no_voltage_while_the_fsw_still_commands_it(demo):
+    run_dir, _, hk = demo
+    volts = {
+        env.tick: list(sim.WheelVoltageCommand.FromString(env.payload).voltage_v)
+        for env in recording.iter_envelopes(run_dir / "recording.blr")
+        if env.name == "sbc.rw_voltage"
+    }
+    assert all(v[0] == 0.0 for k, v in volts.items() if k >= 450)
+    assert all(abs(v[1]) > 1.0 for k, v in volts.items() if k >= 450)  # the others still driven
+    assert abs(volts[449][0]) > 1.0  # under SUN_POINT control before the failure
+    # what the FSW commanded (its own telemetry) is not what the spacecraft got
+    assert all(abs(p["wheel_voltage_v"][0]) > 1.0 for t, p in hk if t > 451)

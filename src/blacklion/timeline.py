@@ -165,7 +165,8 @@ def entries(run_dir) -> list[dict]:
                     "fault_kind": ev.kind,
                     "target": ev.target,
                     "field": ev.field,
-                    "detail": ev.detail,
+                    "detail": ev.detail
+                    or (f"first {_nums(ev.original)} -> {_nums(ev.value)}" if ev.field else ""),
                     "count": 1,
                 }
                 spans[ev.fault] = e
@@ -276,6 +277,10 @@ def _answer(pending, last, hk, tick, t_s, out, name) -> None:
         tc["verdict"], tc["counter"], tc["answered_t_s"] = verdict, counter, t_s
         if counter in hk:
             tc["counter"] = f"{counter} {last[counter]} -> {hk[counter]}"
+
+
+def _nums(vs) -> str:
+    return "[" + ", ".join(f"{v:.6g}" for v in vs) + "]"
 
 
 def _show(k, v):
