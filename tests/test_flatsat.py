@@ -5,6 +5,9 @@ Everything is checked from the run directory: the recording decoded with the FSW
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,15 +36,29 @@ def decode_hk(data) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    out = []
-    for i in range(2):
-        d = tmp_path_factory.mktemp(f"flatsat{i}") / "run"
-        s = scenario.load(SCENARIO)
-        summary = runner.run(s, d, quiet=True)
-        assert summary["status"] == "completed", summary["error"]
-        out.append((d, summary))
-    data = recording.load(out[0][0])
-    return out, data, decode_hk(data)
+    """Two runs side by side (one core each): `blacklion run` in a child process and
+    runner.run here; the second is also the determinism check under load."""
+    a = tmp_path_factory.mktemp("flatsat0") / "run"
+    b = tmp_path_factory.mktemp("flatsat1") / "run"
+    child = subprocess.Popen(
+        [sys.executable, "-m", "blacklion", "run", str(SCENARIO), "--out", str(b), "--quiet"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        summary = runner.run(scenario.load(SCENARIO), a, quiet=True)
+        _, err = child.communicate(timeout=300)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert summary["status"] == "completed", summary["error"]
+    assert child.returncode == 0, err
+    other = json.loads((b / "summary.json").read_text())
+    data = recording.load(a)
+    return [(a, summary), (b, other)], data, decode_hk(data)
 
 
 def test_the_scenario_is_the_papers():
