@@ -91,9 +91,20 @@ add_custom_command(
           "${CMAKE_CURRENT_SOURCE_DIR}/../src/blacklion/fsw/datasheet.py"
   COMMENT "gen_header.py: fsw/datasheet.toml -> gen/fsw/datasheet_gen.h"
   VERBATIM)
+# Every register by name (peek/poke by datasheet name): gen/fsw/registers_gen.h.
+set(BLACKLION_FSW_REGISTERS "${BLACKLION_GEN_DIR}/fsw/registers_gen.h")
+add_custom_command(
+  OUTPUT "${BLACKLION_FSW_REGISTERS}"
+  COMMAND Python3::Interpreter "${CMAKE_CURRENT_SOURCE_DIR}/tools/gen_registers.py"
+          --out "${BLACKLION_FSW_REGISTERS}"
+  DEPENDS "${BLACKLION_FSW_DIR}/datasheet.toml" "${CMAKE_CURRENT_SOURCE_DIR}/tools/gen_registers.py"
+          "${BLACKLION_FSW_DIR}/tools/gen_header.py"
+          "${CMAKE_CURRENT_SOURCE_DIR}/../src/blacklion/fsw/datasheet.py"
+  COMMENT "gen_registers.py: fsw/datasheet.toml -> gen/fsw/registers_gen.h"
+  VERBATIM)
 blacklion_protoc(BLACKLION_SIM_PROTO_SRCS blacklion/sim/v1/spacecraft.proto)
 add_executable(blacklion-sbc-node nodes/sbc_node.cpp ${BLACKLION_SIM_PROTO_SRCS}
-               "${BLACKLION_FSW_HEADER}")
+               "${BLACKLION_FSW_HEADER}" "${BLACKLION_FSW_REGISTERS}")
 target_include_directories(blacklion-sbc-node PRIVATE "${BLACKLION_GEN_DIR}")
 target_link_libraries(blacklion-sbc-node PRIVATE blacklion nlohmann_json::nlohmann_json)
 target_compile_options(blacklion-sbc-node PRIVATE -Wall -Wextra)

@@ -8,6 +8,8 @@ the recording (controller.pokes).
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
 
 import pytest
 from conftest import ROOT, TESTS
@@ -159,3 +161,103 @@ command = ["{CPP_TEST_NODE}", "--role", "counter"]
     x = positions(out)
     assert x[10] == 10.0 and x[11] == 101.0 and x[29] == 119.0
     assert len(recording.load(out)["controller.pokes"]) == 4
+
+
+SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
+PPC_FSW = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
+needs_sbc = pytest.mark.skipif(
+    not (SBC.exists() and PPC_FSW.exists() and shutil.which("qemu-ppc")),
+    reason="needs make cpp, make fsw and qemu-ppc",
+)
+
+
+def sbc_scenario(tmp_path, name: str, ticks: int = 20, extra_config: str = "", extra=""):
+    """The SBC node alone (no sensors, no uplink): the FSW cycles once per tick (dt = 0.1 s)."""
+    p = tmp_path / f"{name}.toml"
+    p.write_text(
+        f"""
+name = "{name}"
+dt = 0.1
+ticks = {ticks}
+[controller]
+port = 0
+{extra}
+[recording]
+names = ["sbc.tm"]
+[[nodes]]
+name = "sbc"
+command = ["{SBC}"]
+[nodes.config]
+fsw = "{PPC_FSW}"
+star_trackers = []
+rate = ""
+uplink = []
+{extra_config}
+"""
+    )
+    return p
+
+
+@needs_sbc
+def test_sbc_registers_by_name_and_fsw_memory_by_symbol(tmp_path, procs):
+    path = sbc_scenario(tmp_path, "sbc", extra="[[breakpoints]]\nat = 1.0\n")
+    out = tmp_path / "sbc-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 10  # 10 FSW cycles done; the FSW waits on its doorbell
+
+    def peek(var):
+        r = c("peek", node="sbc", variable=var)
+        assert r["ok"], r
+        return r["type"], r["value"]
+
+    assert peek("SBC.magic") == ("u32", str(0x424C5342))
+    assert peek("SBC.fsw_cycles") == ("u32", "10")
+    assert peek("SBC.cycle") == ("u32", "9")  # the board's number of the last cycle
+    assert peek("IOB1.wheel1_voltage") == ("f32", "0")
+    assert peek("SBC.up_queue[0]") == ("u8", "0")
+    t, v = peek("SBC.version")
+    assert t == "u16" and v == "1"
+    # flight-software memory: `static exec_state fsw` (fsw/src/main.c), first member cycle
+    assert peek("@fsw") == ("u32", "10")  # symbol of 0xe0 bytes: u32 by default
+    assert peek("@fsw:u32") == ("u32", "10")
+    nm = subprocess.run(
+        ["powerpc-linux-gnu-nm", str(PPC_FSW)], capture_output=True, text=True, check=True
+    ).stdout
+    addr = next(line.split()[0] for line in nm.splitlines() if line.endswith(" b fsw"))
+    assert peek(f"@0x{addr}:u32") == ("u32", "10")  # the same by address
+    assert peek(f"@0x{addr}+4:u16") == ("u16", "0")  # cmd_accept: no telecommand yet
+    assert peek("@fsw+4:u16") == ("u16", "0")
+    vs = {v["name"]: v for v in c("vars", node="sbc")["variables"]}
+    assert vs["SBC.fsw_cycles"]["value"] == "10" and vs["SBC.up_queue"]["type"] == "u8[1024]"
+    # poke the FSW's own cycle counter and a register the FSW counts up
+    assert c("poke", node="sbc", variable="@fsw", value="1000")["value"] == "1000"
+    assert c("poke", node="sbc", variable="IOB1.update_count", value="500")["value"] == "500"
+    # clear errors
+    e = c("poke", node="sbc", variable="SBC.cycle", value="-1")["error"]
+    assert e == "bad value type: variable 'SBC.cycle' is u32, '-1' is not a u32"
+    assert "no symbol 'nosuch'" in c("peek", node="sbc", variable="@nosuch")["error"]
+    assert "no variable 'SBC.nope'" in c("peek", node="sbc", variable="SBC.nope")["error"]
+    assert "unknown type 'u7'" in c("peek", node="sbc", variable="@fsw:u7")["error"]
+    assert "is an array" in c("poke", node="sbc", variable="SBC.up_queue", value="1")["error"]
+    assert c("step", n=1)["ok"]
+    assert c.wait_halted()["tick"] == 11
+    assert peek("SBC.fsw_cycles") == ("u32", "1001")  # the FSW went on from the poked count
+    assert peek("@fsw") == ("u32", "1001")
+    assert peek("IOB1.update_count") == ("u32", "501")
+    assert c("resume")["ok"]
+    assert finish(p)["rc"] == 0
+    from blacklion.fsw.datasheet import load
+
+    ds = load()
+    tm = recording.load(out)["sbc.tm"]
+    cycles = {}
+    for tick, packets in zip(tm["tick"], tm["packet"], strict=True):
+        for pk in ds.decode_packets(b"".join(packets)):
+            if pk.get("name") == "ADCS_HK":
+                cycles[tick] = pk["cycle"]
+    # sbc.tm of tick k carries the cycles of tick k - 1 (published after the step)
+    assert cycles[10] == 10 and cycles[11] == 1001 and cycles[19] == 1009
+    pokes = recording.load(out)["controller.pokes"]
+    assert list(pokes["variable"][:2]) == ["@fsw", "IOB1.update_count"]

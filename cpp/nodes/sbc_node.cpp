@@ -17,13 +17,31 @@
 // Config (Initialize.config_json), defaults:
 //   {"fsw": "fsw/build/ppc/blacklion-fsw", "emulator": ["qemu-ppc"], "cycle_hz": 10,
 //    "star_trackers": ["sc.st1", "sc.st2"], "rate": "sc.imu", "uplink": ["tc.uplink"],
-//    "regfile": ""}            ("" = a temporary file, removed at the end; emulator [] = native)
+//    "regfile": "", "gdb_port": 0, "gdb_socket": "", "guest_base": 1099511627776}
+//   ("" = a temporary file, removed at the end; emulator [] = native; gdb_port > 0 starts the
+//   emulator as `qemu-ppc -g PORT` (qemu listens on every interface; gdb_socket = "PATH" uses
+//   a Unix socket instead): the FSW waits for gdb before its first instruction;
+//   guest_base: qemu-ppc's -B, where guest memory lies in the emulator's address space)
+//
+// Debugger (docs/debugging.md): while the run is halted, `blacklion ctl peek|poke sbc NAME`
+// reads and writes registers by datasheet name (`SBC.cycle`, `IOB1.wheel1_voltage`,
+// `SBC.up_queue[3]`; table generated from fsw/datasheet.toml: gen/fsw/registers_gen.h) and
+// flight-software memory by symbol or address (`@fsw:u32`, `@fsw+4:u16`, `@0x100c1350:f64`),
+// read from the ELF's symbol table and accessed through /proc/<emulator>/mem at guest_base +
+// address, in the FSW's byte order (big-endian for the PowerPC build). The FSW is then blocked
+// on its doorbell, so nothing races.
 #include <cerrno>
+#include <charconv>
 #include <cstdint>
+#include <cstdio>
 #include <cstdlib>
 #include <cstring>
 #include <fcntl.h>
+#include <fstream>
+#include <map>
+#include <optional>
 #include <signal.h>
+#include <sstream>
 #include <stdexcept>
 #include <string>
 #include <sys/mman.h>
@@ -40,6 +58,7 @@
 
 #include "blacklion/sim/v1/spacecraft.pb.h"
 #include "fsw/datasheet_gen.h"
+#include "fsw/registers_gen.h"
 
 namespace {
 
@@ -113,6 +132,121 @@ class Registers {
     volatile std::uint8_t* base_ = nullptr;
 };
 
+// --- debugger helpers: typed values, the FSW's symbols ------------------------------------
+
+unsigned type_bytes(const std::string& t) {
+    if (t == "u8") return 1;
+    if (t == "u16") return 2;
+    if (t == "u32" || t == "i32" || t == "f32") return 4;
+    if (t == "u64" || t == "i64" || t == "f64") return 8;
+    return 0;
+}
+
+// Raw bits (already assembled from the bytes) -> text, by datasheet type.
+std::string bits_text(std::uint64_t bits, const std::string& t) {
+    if (t == "f32") {
+        const auto b = static_cast<std::uint32_t>(bits);
+        float f;
+        std::memcpy(&f, &b, 4);
+        char buf[32];
+        auto r = std::to_chars(buf, buf + sizeof buf, f);
+        return std::string(buf, r.ptr);
+    }
+    if (t == "f64") {
+        double d;
+        std::memcpy(&d, &bits, 8);
+        return blacklion::variable_text(d);
+    }
+    if (t == "i32") return std::to_string(static_cast<std::int32_t>(bits));
+    if (t == "i64") return std::to_string(static_cast<std::int64_t>(bits));
+    return std::to_string(bits);
+}
+
+// Text -> raw bits, by datasheet type; blacklion::BadValue if it is not one.
+std::uint64_t text_bits(const std::string& text, const std::string& t) {
+    if (t == "f32") {
+        const float f = static_cast<float>(blacklion::parse_double(text));
+        std::uint32_t b;
+        std::memcpy(&b, &f, 4);
+        return b;
+    }
+    if (t == "f64") {
+        const double d = blacklion::parse_double(text);
+        std::uint64_t b;
+        std::memcpy(&b, &d, 8);
+        return b;
+    }
+    const unsigned n = type_bytes(t);
+    if (t[0] == 'i') {
+        const long long v = blacklion::parse_int(text);
+        if (n == 4 && (v < INT32_MIN || v > INT32_MAX)) throw blacklion::BadValue(text);
+        return static_cast<std::uint64_t>(v) & (n == 8 ? ~0ull : 0xFFFFFFFFull);
+    }
+    const unsigned long long v = blacklion::parse_uint(text);
+    if (n < 8 && v >> (8 * n)) throw blacklion::BadValue(text);
+    return v;
+}
+
+// The flight software's ELF: byte order, position independence and the symbol table.
+struct Elf {
+    bool big_endian = true;
+    bool pie = false;
+    std::map<std::string, std::pair<std::uint64_t, std::uint64_t>> symbols;  // name -> addr, size
+
+    static Elf read(const std::string& path) {
+        std::ifstream f(path, std::ios::binary);
+        if (!f) throw std::runtime_error(path + ": cannot read the FSW's ELF");
+        const std::string b((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+        if (b.size() < 64 || b.compare(0, 4,
+                                       "\x7f"
+                                       "ELF") != 0) {
+            throw std::runtime_error(path + ": not an ELF file");
+        }
+        Elf e;
+        const bool is64 = b[4] == 2;
+        e.big_endian = b[5] == 2;
+        auto rd = [&](std::size_t off, unsigned n) -> std::uint64_t {
+            if (off + n > b.size()) throw std::runtime_error(path + ": truncated ELF");
+            std::uint64_t v = 0;
+            for (unsigned i = 0; i < n; ++i) {
+                const auto byte =
+                    static_cast<std::uint8_t>(b[off + (e.big_endian ? i : n - 1 - i)]);
+                v = (v << 8) | byte;
+            }
+            return v;
+        };
+        e.pie = rd(0x10, 2) == 3;  // ET_DYN
+        const std::uint64_t shoff = is64 ? rd(0x28, 8) : rd(0x20, 4);
+        const unsigned shentsize = static_cast<unsigned>(rd(is64 ? 0x3A : 0x2E, 2));
+        const unsigned shnum = static_cast<unsigned>(rd(is64 ? 0x3C : 0x30, 2));
+        auto sh = [&](unsigned i, unsigned field) -> std::uint64_t {  // 0 type 1 off 2 size 3 link
+            const std::size_t h = shoff + static_cast<std::size_t>(i) * shentsize;
+            static const unsigned off32[] = {0x04, 0x10, 0x14, 0x18};
+            static const unsigned off64[] = {0x04, 0x18, 0x20, 0x28};
+            const unsigned n = field == 0 || field == 3 || !is64 ? 4 : 8;
+            return rd(h + (is64 ? off64[field] : off32[field]), n);
+        };
+        for (unsigned i = 0; i < shnum; ++i) {
+            if (sh(i, 0) != 2) continue;  // SHT_SYMTAB
+            const std::uint64_t off = sh(i, 1), size = sh(i, 2);
+            const unsigned link = static_cast<unsigned>(sh(i, 3));
+            const std::uint64_t stroff = sh(link, 1);
+            const unsigned ent = is64 ? 24 : 16;
+            for (std::uint64_t p = off; p + ent <= off + size; p += ent) {
+                const std::uint64_t name = rd(p, 4);
+                const std::uint64_t value = is64 ? rd(p + 8, 8) : rd(p + 4, 4);
+                const std::uint64_t sz = is64 ? rd(p + 16, 8) : rd(p + 8, 4);
+                const unsigned type = static_cast<unsigned>(rd(p + (is64 ? 4 : 12), 1)) & 0xF;
+                if (type != 1 && type != 2) continue;  // STT_OBJECT, STT_FUNC
+                const char* nm = b.c_str() + stroff + name;
+                if (stroff + name >= b.size() || !*nm) continue;
+                e.symbols.emplace(nm, std::make_pair(value, sz));  // the first of a name wins
+            }
+        }
+        return e;
+    }
+};
+
 class SbcRouter : public blacklion::Router {
   public:
     ~SbcRouter() override { stop(); }
@@ -122,19 +256,48 @@ class SbcRouter : public blacklion::Router {
         const auto cfg = nlohmann::json::parse(ctx.config_json);
         if (!cfg.is_object()) throw std::invalid_argument("config must be a JSON object");
         static const std::vector<std::string> known = {
-            "fsw", "emulator", "cycle_hz", "star_trackers", "rate", "uplink", "regfile"};
+            "fsw",    "emulator", "cycle_hz", "star_trackers", "rate",
+            "uplink", "regfile",  "gdb_port", "gdb_socket",    "guest_base"};
         for (const auto& item : cfg.items()) {
             bool ok = false;
             for (const auto& k : known)
                 ok = ok || item.key() == k;
             if (!ok) {
                 throw std::invalid_argument("config." + item.key() +
-                                            ": unknown key (known: cycle_hz, emulator, fsw, rate, "
-                                            "regfile, star_trackers, uplink)");
+                                            ": unknown key (known: cycle_hz, emulator, fsw, "
+                                            "gdb_port, gdb_socket, guest_base, rate, regfile, "
+                                            "star_trackers, "
+                                            "uplink)");
             }
         }
         const std::string fsw = cfg.value("fsw", std::string("fsw/build/ppc/blacklion-fsw"));
-        const auto emulator = cfg.value("emulator", std::vector<std::string>{"qemu-ppc"});
+        auto emulator = cfg.value("emulator", std::vector<std::string>{"qemu-ppc"});
+        fsw_ = fsw;
+        emulated_ = !emulator.empty();
+        const long long gdb_port = cfg.value("gdb_port", 0LL);
+        if (gdb_port < 0 || gdb_port > 65535) {
+            throw std::invalid_argument("config.gdb_port must be 0 (off) or a TCP port");
+        }
+        const std::string gdb_socket = cfg.value("gdb_socket", std::string());
+        if (gdb_port && !gdb_socket.empty()) {
+            throw std::invalid_argument("config: give gdb_port or gdb_socket, not both");
+        }
+        guest_base_ = cfg.value("guest_base", 0x10000000000ULL);
+        if (guest_base_ % 65536) {
+            throw std::invalid_argument("config.guest_base must be a multiple of 65536");
+        }
+        if (emulated_) {                            // qemu-user options go before the program
+            if (gdb_port || !gdb_socket.empty()) {  // qemu's gdb stub: TCP port or Unix socket
+                emulator.push_back("-g");
+                emulator.push_back(gdb_port ? std::to_string(gdb_port) : gdb_socket);
+            }
+            std::ostringstream b;
+            b << "0x" << std::hex << guest_base_;
+            emulator.push_back("-B");
+            emulator.push_back(b.str());
+        } else if (gdb_port || !gdb_socket.empty()) {
+            throw std::invalid_argument("config.gdb_port needs the emulator (qemu-ppc -g)");
+        }
         hz_ = cfg.value("cycle_hz", static_cast<long long>(BL_CYCLE_HZ));
         if (hz_ <= 0) throw std::invalid_argument("config.cycle_hz must be > 0");
         heads_ = cfg.value("star_trackers", std::vector<std::string>{"sc.st1", "sc.st2"});
@@ -218,7 +381,211 @@ class SbcRouter : public blacklion::Router {
 
     void finish(const std::string&) override { stop(); }
 
+    // --- debugger: registers by datasheet name, FSW memory by symbol or address ------------
+
+    std::pair<std::string, std::string> peek(const std::string& name) override {
+        if (!name.empty() && name[0] == '@') {
+            const Mem m = memory(name);
+            return {m.type, bits_text(mem_get(m), m.type)};
+        }
+        const Reg r = reg(name);
+        if (r.whole) {
+            std::string hex;
+            static const char* digits = "0123456789abcdef";
+            for (unsigned char c : regs_.bytes_out(r.addr, r.bytes * r.count)) {
+                hex += digits[c >> 4];
+                hex += digits[c & 15];
+            }
+            return {std::string(r.type) + "[" + std::to_string(r.count) + "]", hex};
+        }
+        return {r.type, bits_text(regs_.get_be(r.addr, r.bytes), r.type)};
+    }
+
+    std::pair<std::string, std::string> poke(const std::string& name,
+                                             const std::string& value) override {
+        std::uint64_t bits;
+        std::string type;
+        try {
+            if (!name.empty() && name[0] == '@') {
+                const Mem m = memory(name);
+                type = m.type;
+                bits = text_bits(value, m.type);
+                mem_put(m, bits);
+            } else {
+                const Reg r = reg(name);
+                type = r.type;
+                if (r.whole) {
+                    throw blacklion::VariableError("register " + name + " is an array: poke " +
+                                                   name + "[i]");
+                }
+                bits = text_bits(value, r.type);
+                regs_.put_be(r.addr, bits, r.bytes);
+            }
+        } catch (const blacklion::BadValue&) {
+            throw blacklion::VariableError(blacklion::bad_value_message(name, type, value));
+        }
+        return peek(name);
+    }
+
+    std::vector<blacklion::VariableInfo> list_variables() override {
+        std::vector<blacklion::VariableInfo> out;
+        for (const auto& r : BL_REGISTERS) {
+            if (r.count == 1) {
+                const unsigned n = type_bytes(r.type);
+                out.push_back({r.name, r.type, bits_text(regs_.get_be(r.addr, n), r.type), true});
+            } else {
+                out.push_back({r.name, std::string(r.type) + "[" + std::to_string(r.count) + "]",
+                               "(peek " + std::string(r.name) + " or " + r.name + "[i])", true});
+            }
+        }
+        return out;
+    }
+
   private:
+    struct Reg {
+        std::uint32_t addr;
+        unsigned bytes;
+        const char* type;
+        std::uint32_t count;
+        bool whole;  // an array without [i]
+    };
+
+    // DEVICE.register or DEVICE.register[i] (an array element).
+    Reg reg(const std::string& name) const {
+        std::string base = name;
+        std::optional<unsigned long> index;
+        if (auto lb = name.find('['); lb != std::string::npos && name.back() == ']') {
+            base = name.substr(0, lb);
+            try {
+                index = std::stoul(name.substr(lb + 1, name.size() - lb - 2));
+            } catch (const std::exception&) {
+                throw blacklion::VariableError("bad index in '" + name + "'");
+            }
+        }
+        for (const auto& r : BL_REGISTERS) {
+            if (base != r.name) continue;
+            const unsigned n = type_bytes(r.type);
+            if (!index) return {r.addr, n, r.type, r.count, r.count > 1};
+            if (r.count == 1 || *index >= r.count) {
+                throw blacklion::VariableError("register " + base + " has " +
+                                               std::to_string(r.count) + " element(s)");
+            }
+            return {static_cast<std::uint32_t>(r.addr + *index * n), n, r.type, 1, false};
+        }
+        throw blacklion::VariableError(
+            "no variable '" + name +
+            "' (registers by datasheet name, e.g. SBC.cycle, IOB1.wheel1_voltage, "
+            "SBC.up_queue[0]; FSW memory as @symbol[+offset][:type] or @0xaddress[:type]; "
+            "blacklion ctl vars lists the registers)");
+    }
+
+    struct Mem {
+        std::uint64_t addr;  // in the FSW's address space
+        std::string type;
+    };
+
+    // @symbol[+offset][:type] or @address[:type]; type default: by the symbol's size, else u32.
+    Mem memory(const std::string& spec) {
+        std::string s = spec.substr(1), type;
+        if (auto c = s.rfind(':'); c != std::string::npos) {
+            type = s.substr(c + 1);
+            s = s.substr(0, c);
+            if (!type_bytes(type)) {
+                throw blacklion::VariableError("unknown type '" + type +
+                                               "' (u8 u16 u32 u64 i32 i64 f32 f64)");
+            }
+        }
+        std::uint64_t off = 0;
+        if (auto plus = s.find('+'); plus != std::string::npos) {
+            try {
+                off = blacklion::parse_uint(s.substr(plus + 1));
+            } catch (const blacklion::BadValue&) {
+                throw blacklion::VariableError("bad offset in '" + spec + "'");
+            }
+            s = s.substr(0, plus);
+        }
+        std::uint64_t addr = 0, size = 0;
+        if (!s.empty() && std::isdigit(static_cast<unsigned char>(s[0]))) {
+            try {
+                addr = blacklion::parse_uint(s);
+            } catch (const blacklion::BadValue&) {
+                throw blacklion::VariableError("bad address in '" + spec + "'");
+            }
+        } else {
+            if (!elf_) elf_ = Elf::read(fsw_);
+            auto it = elf_->symbols.find(s);
+            if (it == elf_->symbols.end()) {
+                throw blacklion::VariableError("no symbol '" + s + "' in " + fsw_);
+            }
+            addr = it->second.first;
+            size = it->second.second;
+        }
+        if (type.empty()) {
+            type = size == 1 ? "u8" : size == 2 ? "u16" : size == 8 ? "u64" : "u32";
+        }
+        return {addr + off, type};
+    }
+
+    int mem_fd() {
+        if (child_ <= 0) throw blacklion::VariableError("the FSW is not running");
+        if (mem_fd_ >= 0) return mem_fd_;
+        if (!elf_) elf_ = Elf::read(fsw_);
+        if (emulated_) {
+            mem_base_ = guest_base_;
+        } else if (elf_->pie) {  // native PIE: where the kernel put it
+            std::ifstream maps("/proc/" + std::to_string(child_) + "/maps");
+            std::string line;
+            while (std::getline(maps, line)) {
+                unsigned long long lo = 0, offset = 1;
+                char perms[8] = {0};
+                if (std::sscanf(line.c_str(), "%llx-%*x %7s %llx", &lo, perms, &offset) == 3 &&
+                    offset == 0 && line.find(fsw_name()) != std::string::npos) {
+                    mem_base_ = lo;
+                    break;
+                }
+            }
+        }
+        mem_fd_ = open(("/proc/" + std::to_string(child_) + "/mem").c_str(), O_RDWR | O_CLOEXEC);
+        if (mem_fd_ < 0) throw sys_error("open /proc/" + std::to_string(child_) + "/mem");
+        return mem_fd_;
+    }
+
+    std::string fsw_name() const {
+        auto slash = fsw_.rfind('/');
+        return slash == std::string::npos ? fsw_ : fsw_.substr(slash + 1);
+    }
+
+    std::uint64_t mem_get(const Mem& m) {
+        const unsigned n = type_bytes(m.type);
+        std::uint8_t buf[8];
+        const int fd = mem_fd();
+        if (pread(fd, buf, n, static_cast<off_t>(mem_base_ + m.addr)) != static_cast<ssize_t>(n)) {
+            throw blacklion::VariableError(mem_error("read", m.addr));
+        }
+        std::uint64_t v = 0;
+        for (unsigned i = 0; i < n; ++i)
+            v = (v << 8) | buf[elf_->big_endian ? i : n - 1 - i];
+        return v;
+    }
+
+    void mem_put(const Mem& m, std::uint64_t v) {
+        const unsigned n = type_bytes(m.type);
+        std::uint8_t buf[8];
+        for (unsigned i = 0; i < n; ++i)
+            buf[elf_->big_endian ? n - 1 - i : i] = static_cast<std::uint8_t>(v >> (8 * i));
+        const int fd = mem_fd();
+        if (pwrite(fd, buf, n, static_cast<off_t>(mem_base_ + m.addr)) != static_cast<ssize_t>(n)) {
+            throw blacklion::VariableError(mem_error("write", m.addr));
+        }
+    }
+
+    std::string mem_error(const char* what, std::uint64_t addr) const {
+        std::ostringstream o;
+        o << "cannot " << what << " FSW memory at 0x" << std::hex << addr << ": "
+          << std::strerror(errno);
+        return o.str();
+    }
+
     void launch(const std::vector<std::string>& emulator, const std::string& fsw) {
         int bell[2], ack[2];
         if (pipe2(bell, O_CLOEXEC) != 0 || pipe2(ack, O_CLOEXEC) != 0) throw sys_error("pipe");
@@ -335,6 +702,8 @@ class SbcRouter : public blacklion::Router {
     }
 
     void stop() {
+        if (mem_fd_ >= 0) close(mem_fd_);
+        mem_fd_ = -1;
         if (bell_ >= 0) close(bell_);
         bell_ = -1;
         if (child_ > 0) {
@@ -350,6 +719,11 @@ class SbcRouter : public blacklion::Router {
         remove_regfile_ = false;
     }
 
+    std::string fsw_;
+    bool emulated_ = true;
+    std::uint64_t guest_base_ = 0, mem_base_ = 0;
+    int mem_fd_ = -1;
+    std::optional<Elf> elf_;
     long long hz_ = BL_CYCLE_HZ;
     std::vector<std::string> heads_;
     std::string rate_, volts_name_, tm_name_, regfile_;

@@ -1,0 +1,129 @@
+"""The emulated flight software under a debugger: the SBC node with `gdb_port` starts
+`qemu-ppc -g PORT`; gdb-multiarch attaches in batch mode, breaks in the ADCS cycle function,
+continues, and sees the breakpoint hit; after it detaches the run completes.
+
+The FSW stops before its first instruction until gdb attaches, and while it sits at the
+breakpoint the SBC node waits in its step: the scenario gives the node a large tock_timeout.
+"""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import time
+
+import pytest
+from conftest import ROOT
+from test_ctl import connect, finish, start
+
+SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
+PPC_FSW = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
+
+pytestmark = pytest.mark.skipif(
+    not (
+        SBC.exists()
+        and PPC_FSW.exists()
+        and shutil.which("qemu-ppc")
+        and shutil.which("gdb-multiarch")
+    ),
+    reason="needs make cpp, make fsw, qemu-ppc and gdb-multiarch",
+)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def listening(port: int) -> bool:
+    """Is something listening on ``port``? Read from /proc/net/tcp: connecting to probe would
+    be taken by qemu's gdb stub as the debugger (and a disconnect lets the FSW run)."""
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = open(table).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if int(f[1].rsplit(":", 1)[1], 16) == port and f[3] == "0A":  # LISTEN
+                return True
+    return False
+
+
+@pytest.fixture
+def procs():
+    started = []
+    yield started
+    for p in started:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def test_gdb_breakpoint_in_the_adcs_cycle(tmp_path, procs):
+    port = free_port()
+    path = tmp_path / "gdb.toml"
+    path.write_text(
+        f"""
+name = "gdb"
+dt = 0.1
+ticks = 5
+[controller]
+port = 0
+[[nodes]]
+name = "sbc"
+command = ["{SBC}"]
+tock_timeout = 120   # the FSW may sit in gdb for a while
+[nodes.config]
+fsw = "{PPC_FSW}"
+star_trackers = []
+rate = ""
+uplink = []
+gdb_port = {port}
+"""
+    )
+    out = tmp_path / "gdb-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    deadline = time.monotonic() + 30
+    while not listening(port):  # qemu-ppc is up and waits for gdb
+        assert p.poll() is None, finish(p)["stderr"]
+        assert time.monotonic() < deadline, "qemu-ppc -g never listened"
+        time.sleep(0.01)
+    # the FSW has not run an instruction yet: the SBC node's step of tick 0 waits for it
+    st = c.wait(lambda st: st.get("nodes", {}).get("sbc") == "ticking", 30, "tick 0")
+    assert st["tick"] == 0 and st["ticks_done"] == 0
+    gdb = subprocess.run(
+        [
+            "gdb-multiarch",
+            "-batch",
+            "-nx",
+            "-ex",
+            f"target remote 127.0.0.1:{port}",
+            "-ex",
+            "break adcs_cycle",
+            "-ex",
+            "continue",
+            "-ex",
+            "x/1wx &fsw",
+            "-ex",
+            "delete",
+            "-ex",
+            "detach",
+            str(PPC_FSW),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    text = gdb.stdout + gdb.stderr
+    assert gdb.returncode == 0, text
+    assert "Breakpoint 1 at 0x" in text
+    assert "Breakpoint 1, 0x" in text and "in adcs_cycle ()" in text, text
+    # stopped in the first cycle, before exec_cycle counted it: fsw.cycle is still 0
+    assert "<fsw>:\t0x00000000" in text, text
+    res = finish(p)
+    assert res["rc"] == 0, res["stderr"]
