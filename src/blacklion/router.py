@@ -192,8 +192,9 @@ class AsyncRouter(Router):
     ``send(name, msg)`` whenever it likes (published at the next tick), reads ``inbox``
     (``(name, msg, meta)`` tuples), and blocks on ``wait_until(t_ns)`` to act at a sim time.
 
-    Lock-step (default): after each step the Delegate waits until the application is idle —
-    blocked in ``wait_until`` for a later time, or returned from ``main`` — before it Tocks. A
+    Lock-step (default): before the first publication and after each step the Delegate waits
+    until the application is idle — blocked in ``wait_until`` for a later time, or returned
+    from ``main`` — before it publishes or Tocks. A
     scripted application therefore sends at the same tick on every run (deterministic). Set
     ``lockstep = False`` for applications driven by a person or the wall clock.
     """
@@ -213,6 +214,7 @@ class AsyncRouter(Router):
         self._app_running = False
         self._app_error: Exception | None = None
         self._waiting_for: int | None = None
+        self._first_out_done = False
 
     def main(self) -> None:
         """The application. Default: nothing (the node only relays ``send``/``inbox``)."""
@@ -251,6 +253,12 @@ class AsyncRouter(Router):
         self.outbox.put((name, msg))
 
     def route_out(self, t_ns: int):
+        if self.lockstep and not self._first_out_done:
+            # lock-step from the first tick: what main() does before its first wait (send, log)
+            # goes out at tick 0 on every run, not whenever its thread happens to get there
+            self._first_out_done = True
+            with self._cv:
+                self._cv.wait_for(self._idle, self.idle_wait_s)
         if self._app_error is not None:
             raise RuntimeError(f"the application failed: {self._app_error!r}") from self._app_error
         out = []

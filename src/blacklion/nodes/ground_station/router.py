@@ -62,7 +62,6 @@ class GroundStationRouter(AsyncRouter):
         self._error = ""
         self._failed: str | None = None
         self._tm_time_ns = 0
-        self._first_out_done = False
         self._failed_at_ns = 1 << 62
         self.ground = HeadlessGround(
             self.mdb,
@@ -118,13 +117,7 @@ class GroundStationRouter(AsyncRouter):
 
     # ---- the node's callbacks ------------------------------------------------------------
     def route_out(self, t_ns: int):
-        if not self._first_out_done:
-            # lock-step from the first tick: what the procedure does before its first wait
-            # (log, send) goes out at tick 0 on every run, not whenever its thread gets there
-            self._first_out_done = True
-            with self._cv:
-                self._cv.wait_for(self._idle, self.idle_wait_s)
-        out = list(super().route_out(t_ns))  # (nothing: send() is not used; checks main())
+        out = list(super().route_out(t_ns))  # lock-step from tick 0: AsyncRouter waits  # (nothing: send() is not used; checks main())
         with self._lock:
             uplink, self._uplink = self._uplink, []
             lines, self._lines = self._lines, []
