@@ -28,7 +28,7 @@ ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
 LIB = ROOT / "build" / "yamcs" / "lib"
 MDB = ROOT / "ground" / "mdb" / "blacklion.xml"
 ARTIFACT = ROOT / "build" / "test-artifacts" / "yamcs.png"
-DURATION_S = 50.0  # sim seconds at pace 1: the live checks below must fit in it
+DURATION_S = 45.0  # sim seconds at pace 1: the live checks below must fit in it
 PARAMS = {"monitor_at_s": 2.0, "lock_timeout_s": 30.0, "sun_point_at_s": 12.0, "sun_timeout_s": 0}
 Q = "/BlackLion/ADCS_HK_"
 
@@ -262,6 +262,33 @@ def test_corrupted_telecommand_is_rejected_by_the_fsw_and_counted(live):
 
 
 @needs_all
+def test_yamcs_ground_from_outside_the_run(live):
+    """YamcsGround.connect(yamcs.json): the procedure API against the running Yamcs."""
+    from blacklion.ground.procedure import CommandRefused, UnknownParameter
+    from blacklion.ground.yamcs_ground import YamcsGround
+
+    ground = YamcsGround.connect(live.run_dir / "ground" / "yamcs.json")
+    try:
+        t0 = ground.now_s()  # Yamcs's mission time, which the node keeps at sim time
+        assert 10.0 < t0 < DURATION_S
+        ground.wait_until(t0 + 0.5)
+        assert ground.now_s() >= t0 + 0.5
+        assert ground.wait_for("ADCS_HK.mode", lambda m: m == "SUN_POINT", 5.0) == "SUN_POINT"
+        assert isinstance(ground.value("ADCS_HK.sigma_est[2]"), float)
+        with pytest.raises(UnknownParameter, match="ADCS_HK.nope"):
+            ground.value("ADCS_HK.nope")
+        sent = {link.name: link.out_count for link in live.client.list_links("blacklion")}["tc"]
+        with pytest.raises(CommandRefused, match="TUMBLE"):
+            ground.send("SET_MODE", mode="TUMBLE")
+        with pytest.raises(CommandRefused, match="LAUNCH"):
+            ground.send("LAUNCH")
+        links = {link.name: link.out_count for link in live.client.list_links("blacklion")}
+        assert links["tc"] == sent  # refused before Yamcs saw them
+    finally:
+        ground.close(wait=True)
+
+
+@needs_all
 def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
     from playwright.sync_api import sync_playwright
 
@@ -353,7 +380,7 @@ def test_headless_station_and_yamcs_decode_the_same_values(ended, live):
     names = {a: qualified(x) for a, x in xtce.telemetry_names(load_ds()).items()}
     epoch = parse_utc(live.info["epoch_utc"])
     common = sorted(set(hk) & set(live.values))
-    assert len(common) > 0.9 * len(hk) and len(hk) > 400, (len(common), len(hk))
+    assert len(common) > 0.9 * len(hk) and len(hk) > 10 * DURATION_S - 20, (len(common), len(hk))
     compared = 0
     for cycle in common:
         ours, theirs = hk[cycle], live.values[cycle]
