@@ -339,7 +339,9 @@ def test_live_add_list_remove():
     assert "sc.st1" in fi.names
     assert fi.remove(fid) and not fi.remove(fid)
     assert fi.names == set() and fi.list() == []
-    fi.add({"name": "sc.st1", "kind": "dropout"})
+    fi.tick = 123_456_787  # a start computed in float seconds still lands on its tick
+    fid = fi.add({"name": "sc.st1", "kind": "dropout"})
+    assert fi.faults[fid].start_ns == 123_456_789 * DT
     fi.add({"name": "sc.st2", "kind": "dropout"})
     assert fi.clear() == 2 and fi.names == set()
 

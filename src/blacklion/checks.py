@@ -504,7 +504,9 @@ class Checker:
                 if st.spec.after is None or st.cmd_t is not None:
                     continue
                 name, args = st.spec.after
-                if tc["command"] == name and all(tc["raw_args"].get(k) == v for k, v in args.items()):
+                if tc["command"] == name and all(
+                    tc["raw_args"].get(k) == v for k, v in args.items()
+                ):
                     st.cmd_t = t
                     end = t + st.spec.within_ns if st.spec.within_ns is not None else None
                     st.window = (t, end)

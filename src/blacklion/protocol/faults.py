@@ -109,9 +109,9 @@ def _seconds_ns(v: Any, key: str) -> int:
         ns = Decimal(str(v)) * 1_000_000_000
     except InvalidOperation:
         raise FaultSpecError(key, f"must be a number of seconds (got {v!r})") from None
-    if ns != ns.to_integral_value() or ns < 0:
-        raise FaultSpecError(key, f"must be >= 0 and a whole number of ns (got {v!r})")
-    return int(ns)
+    if ns < 0:
+        raise FaultSpecError(key, f"must be >= 0 (got {v!r})")
+    return int(ns.to_integral_value())  # to the nearest ns (a computed float may be 1e-15 off)
 
 
 def _number(spec: dict, key: str, required: bool = False, positive: bool = False, default=None):
@@ -483,6 +483,8 @@ class FaultInjector:
                 self._log(f"faults: could not apply to {env.name!r} tick {env.tick}: {exc!r}")
                 body = frames[1]
         if body is None:  # dropout: not delivered; subscribers learn it from our EndOfTick
+            if delayed:  # packets due now ride with the next message instead
+                self._delayed.setdefault((env.name, env.tick + 1), [])[:0] = delayed
             fix = self._eot_fix.setdefault((env.publisher, env.tick), {})
             fix[env.name] = fix.get(env.name, 0) - 1
             self.watch.add(env.publisher)
