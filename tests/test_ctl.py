@@ -259,3 +259,75 @@ def test_breakpoint_config_errors_name_the_field(table, field, text):
     with pytest.raises(ScenarioError) as e:
         from_dict(data, "x.toml")
     assert field in str(e.value) and text in str(e.value)
+
+
+def test_live_faults_through_ctl(tmp_path, procs):
+    """blacklion ctl fault add|list|clear: the controller's fault injector, live (faults.md)."""
+    report = tmp_path / "b.json"
+    path = scenario(tmp_path, "faults", extra="[[breakpoints]]\nat = 0.1\n", ticks=25)
+    path.write_text(
+        path.read_text().replace(
+            'config = { subscribe = ["a.x"] }',
+            f'config = {{ subscribe = ["a.x"], report = "{report}" }}',
+        )
+    )
+    out = tmp_path / "faults-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 10
+    spec = {"name": "a.x", "field": "position_m", "kind": "bias", "value": 1000.0}
+    r = c("fault_add", spec={**spec, "start": 0.15, "stop": 0.18})
+    assert r["ok"] and isinstance(r["id"], int)
+    other = c("fault_add", spec={"name": "a.x", "kind": "dropout", "start": 0.2})["id"]
+    assert "kind" in c("fault_add", spec={"name": "a.x", "kind": "melt"})["error"]
+    listed = {f["id"]: f for f in c("fault_list")["faults"]}
+    assert set(listed) == {r["id"], other} and listed[other]["source"] == "live"
+    assert c("fault_clear", id=other) == {"ok": True, "cleared": 1}
+    assert "no fault with id" in c("fault_clear", id=other)["error"]
+    # the same through the command line
+    cli = subprocess.run(
+        [sys.executable, "-m", "blacklion", "ctl", str(out), "fault", "list"],
+        capture_output=True,
+        text=True,
+    )
+    assert cli.returncode == 0 and f'"id": {r["id"]}' in cli.stdout, cli
+    assert c("resume")["ok"]
+    assert finish(p)["rc"] == 0
+    got = {tick: x for tick, name, pub, x in json.loads(report.read_text())["got"]}
+    assert got[14] == 14.0 and got[15] == 1015.0 and got[17] == 1017.0 and got[18] == 18.0
+    assert got[24] == 24.0  # the dropout was cleared before it started
+    from blacklion import recording
+
+    assert len(recording.load(out)["controller.faults"]) == 3  # ticks 15, 16, 17
+
+
+def test_breakpoints_round_up_to_a_tick_and_fire_on_the_rising_edge():
+    from google.protobuf import descriptor_pb2
+
+    from blacklion.delegate import descriptor_set_for
+    from blacklion.examples.v1.oscillator_pb2 import MassState
+    from blacklion.protocol.breakpoints import Breakpoint, Breakpoints
+    from blacklion.v1 import data_pb2
+
+    b = Breakpoints([Breakpoint(at_ns=25_000_000)], 0, DT_NS)  # 25 ms, dt 10 ms: tick 3
+    assert [k for k in range(6) if b.time_hit(k)] == [3]
+    bp = Breakpoint(message="a.x", field="position_m", op=">", value=1.5)
+    b = Breakpoints([bp], 0, DT_NS)
+    b.set_schema(descriptor_pb2.FileDescriptorSet.FromString(descriptor_set_for([MassState])))
+
+    def tick(*xs):
+        return [
+            data_pb2.DataEnvelope(
+                name="a.x",
+                type="blacklion.examples.v1.MassState",
+                payload=MassState(position_m=x).SerializeToString(),
+            ).SerializeToString()
+            for x in xs
+        ]
+
+    seen = [b.on_tick(tick(*xs)) for xs in [(1,), (2,), (3,), (), (1,), (0, 2)]]
+    # fires when it becomes true; a tick without the message changes nothing; any message
+    # of the tick may make it true
+    assert seen == [None, bp.describe(), None, None, None, bp.describe()]
+    assert bp.describe() == "breakpoint a.x.position_m > 1.5"
