@@ -119,11 +119,12 @@ demo-oscillators: setup
 	@echo "results: runs/demo-oscillators (summary.json, recording.blr, logs/)"
 
 
-bench: setup cpp fsw
+bench: setup cpp fsw yamcs
 	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) bench/null_nodes.py --record docs/benchmarks.md
 	$(PY) bench/basilisk_node.py --record docs/benchmarks.md
 	$(PY) bench/fsw_sbc.py --record docs/benchmarks.md
+	$(PY) bench/yamcs_node.py --record docs/benchmarks.md
 
 lint: setup
 	$(PY) -m ruff check src tests bench examples
