@@ -361,3 +361,27 @@ TEST(NodeCore, TickHoldAndFirstTickAreHandedOut) {
     EXPECT_EQ(i.first_tick, 42u);
     EXPECT_EQ(i.start_time_ns, 4200);
 }
+
+TEST(NodeCoreInspect, OnlyWhileReadyAndTheReplyGoesBackToReady) {
+    NodeCore n = ticking_core("n", NodeKind::Sync, {}, {}, {});
+    v1::Inspect in;
+    in.set_id(7);
+    in.set_op(v1::INSPECT_OP_POKE);
+    in.set_variable("x");
+    in.set_value("2.5");
+    EXPECT_THROW(n.receive_control(control(in)), NodeProtocolError);  // TICKING: not halted
+    NodeCore r = ticking_core("r", NodeKind::Sync, {}, {}, {});
+    r.tock();
+    auto ev = std::get<InspectRequested>(r.receive_control(control(in)));
+    EXPECT_EQ(ev.id, 7u);
+    EXPECT_EQ(ev.op, "poke");
+    EXPECT_EQ(ev.variable, "x");
+    EXPECT_EQ(ev.value, "2.5");
+    EXPECT_EQ(r.state(), State::Inspecting);
+    auto reply =
+        decode_control(r.inspect_reply(7, true, "", VariableInfo{"x", "float64", "2.5", true}));
+    EXPECT_EQ(reply.field, "inspect_reply");
+    EXPECT_EQ(reply.msg.inspect_reply().variable().value(), "2.5");
+    EXPECT_EQ(r.state(), State::Ready);
+    EXPECT_THROW(r.inspect_reply(8, false, "twice"), ProtocolError);  // nothing to answer
+}

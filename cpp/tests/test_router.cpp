@@ -150,3 +150,62 @@ TEST(Curve, KeysComeFromTheRunnersEnvironment) {
     unsetenv("BLACKLION_CURVE_SERVER_KEY");
     unsetenv("BLACKLION_CURVE_KEY");
 }
+
+// --- the debugger's variables (docs/debugging.md) ----------------------------------------
+
+namespace {
+class Vars : public Router {
+  public:
+    double x = 1.5;
+    long long n = 3;
+    bool on = true;
+    std::string label = "a";
+    std::uint32_t ro = 7;
+    std::map<std::string, Variable> variables() override {
+        return {{"x", Variable::of(x)},
+                {"n", Variable::of(n)},
+                {"on", Variable::of(on)},
+                {"label", Variable::of(label)},
+                {"ro", Variable::of(ro, false)}};
+    }
+};
+}  // namespace
+
+TEST(RouterVariables, PeekPokeAndListByType) {
+    Vars r;
+    EXPECT_EQ(r.peek("x"), (std::pair<std::string, std::string>{"float64", "1.5"}));
+    EXPECT_EQ(r.poke("x", "0.1").second, "0.1");  // shortest text that reads back exactly
+    EXPECT_EQ(r.x, 0.1);
+    EXPECT_EQ(r.poke("n", "0x10").second, "16");
+    EXPECT_EQ(r.poke("on", "off").second, "false");
+    EXPECT_FALSE(r.on);
+    EXPECT_EQ(r.poke("label", "b c").second, "b c");
+    auto list = r.list_variables();
+    ASSERT_EQ(list.size(), 5u);
+    EXPECT_EQ(list[0].name, "label");  // sorted
+    EXPECT_EQ(list[4].name, "x");
+    EXPECT_EQ(list[3].type, "uint64");
+    EXPECT_FALSE(list[3].writable);
+}
+
+TEST(RouterVariables, ClearErrors) {
+    Vars r;
+    auto what = [&](auto f) {
+        try {
+            f();
+        } catch (const VariableError& e) {
+            return std::string(e.what());
+        }
+        return std::string("no error");
+    };
+    EXPECT_EQ(what([&] { r.poke("n", "1.5"); }),
+              "bad value type: variable 'n' is int64, '1.5' is not a int64");
+    EXPECT_EQ(what([&] { r.poke("on", "maybe"); }),
+              "bad value type: variable 'on' is bool, 'maybe' is not a bool");
+    EXPECT_EQ(what([&] { r.poke("ro", "1"); }), "variable 'ro' is read-only");
+    EXPECT_EQ(what([&] { r.peek("y"); }), "no variable 'y' (variables: label, n, on, ro, x)");
+    EXPECT_EQ(what([&] { Router().peek("y"); }), "no variable 'y' (variables: none)");
+    EXPECT_THROW(parse_uint("-1"), BadValue);
+    EXPECT_THROW(parse_double(""), BadValue);
+    EXPECT_EQ(parse_int(" -12 "), -12);
+}
