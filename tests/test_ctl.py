@@ -331,3 +331,53 @@ def test_breakpoints_round_up_to_a_tick_and_fire_on_the_rising_edge():
     # of the tick may make it true
     assert seen == [None, bp.describe(), None, None, None, bp.describe()]
     assert bp.describe() == "breakpoint a.x.position_m > 1.5"
+
+
+def _bus(ticks=10, breakpoints=()):
+    from blacklion.protocol import controller as cc
+    from blacklion.protocol.pair import MemoryBus, MemoryNode
+
+    plan = cc.RunPlan(
+        nodes=[cc.NodePlan("a"), cc.NodePlan("b")],
+        dt_ns=DT_NS,
+        ticks=ticks,
+        breakpoints=list(breakpoints),
+    )
+    nodes = [
+        MemoryNode("a", provides={"a.x": "blacklion.examples.v1.MassState"}, early_publish=True),
+        MemoryNode("b", wants=["a.x"]),
+    ]
+    return MemoryBus(plan, nodes)
+
+
+def _drain(bus):
+    while bus.done is None and bus.step():
+        pass
+
+
+def test_core_halt_before_the_first_tick_step_and_resume_in_memory():
+    """The sans-I/O core: a halt asked for during set-up halts before Tick(0); step counts
+    exact ticks; resume runs to the end with the same recording as a run never halted."""
+    bus = _bus()
+    bus._controller_actions()
+    bus.register_all()
+    core = bus.controller
+    bus.step()  # registrations in
+    assert core.phase != "ticking"
+    r = core.ctl_halt(bus.now)
+    assert r["ok"] and r["note"] == "halts before the first Tick"
+    _drain(bus)
+    st = core.ctl_status()
+    assert st["halted"] and st["tick"] == 0 and st["phase"] == "ticking"
+    assert core.ctl_step(3, bus.now)["to_tick"] == 3
+    bus._controller_actions()
+    _drain(bus)
+    assert core.ctl_status()["tick"] == 3 and core.halted
+    assert core.ctl_resume(bus.now)["ok"]
+    bus._controller_actions()
+    _drain(bus)
+    assert bus.done is not None and bus.done.status == "completed"
+    plain = _bus()
+    plain.run()
+    assert plain.recording() == bus.recording()
+    assert core.ctl_halt(bus.now)["error"].startswith("the run is not ticking")

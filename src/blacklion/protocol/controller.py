@@ -1250,6 +1250,9 @@ class ControllerCore:
         self.now = now
         if self.halted:
             return {"ok": True, "halted": True, "tick": self.tick, "note": "already halted"}
+        if self.phase in PHASES[:5] and not self.done:  # still setting up: halt before Tick(0)
+            self._halt_request = "halted by blacklion ctl"
+            return {"ok": True, "halted": False, "tick": 0, "note": "halts before the first Tick"}
         err = self._not_ticking()
         if err:
             return err
