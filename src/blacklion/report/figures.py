@@ -303,8 +303,10 @@ def messages(run: FlatsatRun, path: Path) -> Path:
             side = -1 if x1 > x0 else 1  # (dy, -dx) rule of arc3: rightward arcs bend down
             if hops > 1:
                 side = -side
-            a = (x0 + np.sign(x1 - x0) * w / 2 * 0.6, y0 + side * h / 2)
-            b = (x1 - np.sign(x1 - x0) * w / 2 * 0.6, y0 + side * h / 2)
+            # neighbours meet near the box corners, longer arcs near the centres
+            inset = w / 2 * (0.6 if hops == 1 else 0.1)
+            a = (x0 + np.sign(x1 - x0) * inset, y0 + side * h / 2)
+            b = (x1 - np.sign(x1 - x0) * inset, y0 + side * h / 2)
         ax.add_patch(
             FancyArrowPatch(
                 a,

@@ -101,7 +101,8 @@ def render(m: dict) -> str:
         "attitude": "True MRP set and angular rates (Basilisk); ground commands in green, the FSW "
         "monitoring period in pink (the paper's Figure 14).",
         "messages": "Which node sent which message to which, with counts from recording.blr "
-        "(the paper's Figure 13; also topology.json).",
+        "(the paper's Figure 13; also topology.json). Counts are what was published and recorded; "
+        "a listener gets a lossy feed and may have seen fewer.",
         "errors": "Attitude-knowledge error (FSW estimate vs truth) and sun-pointing error "
         "(truth, and the FSW's own sun_error_rad).",
         "wheels": "Reaction wheel speeds and the FSW's voltage commands.",
