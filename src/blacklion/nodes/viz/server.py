@@ -45,7 +45,8 @@ WRITE_TIMEOUT_S = 20.0  # a browser that reads nothing for this long is dropped
 #: kernel send buffer per stream (Linux doubles it): small, so a browser that falls behind
 #: gets the newest state instead of seconds of queued old frames, and a stalled one is seen
 STREAM_SNDBUF = 32 * 1024
-KEEPALIVE_S = 10.0  # comment line on an idle stream, so proxies and browsers keep it open
+KEEPALIVE_S = 10.0
+MAX_CLIENTS_KEPT = 100  # streams whose counters are kept for viz.json  # comment line on an idle stream, so proxies and browsers keep it open
 
 MISSING_LIBS = """<!doctype html><meta charset="utf-8"><title>Black Lion viz</title>
 <body style="font:16px system-ui;margin:3em;background:#0d1117;color:#e6edf3">
@@ -102,7 +103,7 @@ class VizServer(ThreadingHTTPServer):
         self.state, self.hello, self.period_s = state, hello, 1.0 / max_fps
         self.stopping = threading.Event()
         self.clients_lock = threading.Lock()
-        self.clients: list[Client] = []  # every stream ever opened (for the counters)
+        self.clients: list[Client] = []  # the streams opened (for the counters)
         self.libs_ok = (NODE_MODULES / "three" / "build" / "three.module.js").is_file() and (
             NODE_MODULES / "uplot" / "dist" / "uPlot.esm.js"
         ).is_file()
@@ -198,6 +199,8 @@ class Handler(BaseHTTPRequestHandler):
         client = Client(self.address_string(), self.connection)
         with srv.clients_lock:
             srv.clients.append(client)
+            if len(srv.clients) > MAX_CLIENTS_KEPT:  # a page reconnecting all day: forget old ones
+                srv.clients = [c for c in srv.clients if not c.done.is_set()][-MAX_CLIENTS_KEPT:]
         try:
             self.send_response(HTTPStatus.OK)
             self.send_header("Content-Type", "text/event-stream")
