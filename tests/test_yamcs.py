@@ -316,11 +316,25 @@ def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
             text = page.inner_text("body")
             shot = tmp_path / "yamcs.png"
             page.screenshot(path=str(shot), full_page=True)
+            # manual commanding, as a person would: Commanding > Send a command > NOOP > Send
+            before = live.value("cmd_accept")
+            page.goto(
+                url.split("/telemetry/")[0]
+                + "/commanding/send/BlackLion/NOOP?c="
+                + url.split("?c=")[1]
+            )
+            page.get_by_role("button", name="Send").click()
+            page.get_by_text("Yamcs acknowledgments").first.wait_for(timeout=30_000)
+            wait(lambda: live.value("cmd_accept") == before + 1, 10, "the GUI's NOOP", live)
+            page.screenshot(path=str(tmp_path / "yamcs-command.png"), full_page=True)
         finally:
             browser.close()
     ARTIFACT.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(shot, ARTIFACT)
-    print(f"\nYamcs web interface screenshot: {ARTIFACT} (and {shot})")
+    shutil.copyfile(tmp_path / "yamcs-command.png", ARTIFACT.with_name("yamcs-command.png"))
+    print(
+        f"\nYamcs web interface screenshots: {ARTIFACT}, yamcs-command.png beside it (and {shot})"
+    )
     for name in ("ADCS_HK_cycle", "ADCS_HK_att_lock", "ADCS_HK_sigma_est_0", "ADCS_HK_mode"):
         assert name in text, name
     assert shot.stat().st_size > 10_000
@@ -356,14 +370,15 @@ def test_recorded_uplink_is_what_yamcs_sent(ended):
     _, data, hk, _ = ended
     ds = load()
     up = [p for packets in data["ground.uplink"]["packet"] for p in packets]
-    # the procedure's two SET_MODEs, this test's NOOP (Yamcs's cFS post-processor numbered them
-    # and set the checksum), then the corrupted packet as sent
+    # the procedure's two SET_MODEs, yamcs-client's NOOP (Yamcs's cFS post-processor numbered
+    # them and set the checksum), the corrupted packet as sent, the web interface's NOOP
     assert up[0] == ds.encode_command("SET_MODE", 0, mode="MONITOR")
     assert up[1] == ds.encode_command("SET_MODE", 1, mode="SUN_POINT")
     assert up[2] == ds.encode_command("NOOP", 2)
-    assert up[3][7] != ds.encode_command("NOOP", 7)[7] and len(up) == 4
+    assert up[3][7] != ds.encode_command("NOOP", 7)[7]
+    assert up[4] == ds.encode_command("NOOP", 3) and len(up) == 5
     last = hk[max(hk)]
-    assert (last["ADCS_HK.cmd_accept"], last["ADCS_HK.rej_checksum"]) == (3, 1)
+    assert (last["ADCS_HK.cmd_accept"], last["ADCS_HK.rej_checksum"]) == (4, 1)
     first_monitor = min(c for c, v in hk.items() if v["ADCS_HK.mode"] == "MONITOR")
     assert 2.0 <= hk[first_monitor]["t_s"] < 2.5  # the procedure's MONITOR at 2 s of sim time
 
