@@ -158,6 +158,9 @@ def test_long_halt_keeps_every_node_alive(tmp_path, procs):
     text = path.read_text().replace(
         "port = 0", "port = 0\ntock_timeout = 1\nphase_timeout = 1\nfinish_timeout = 1"
     )
+    cpp = TESTS.parent / "build" / "cpp" / "tests" / "blacklion-test-node"
+    if cpp.exists():  # the C++ Delegate too
+        text += f'[[nodes]]\nname = "c"\ncommand = ["{cpp}", "--role", "counter"]\n'
     path.write_text(text)
     out = tmp_path / "long-run"
     p = start(path, out)
@@ -167,6 +170,7 @@ def test_long_halt_keeps_every_node_alive(tmp_path, procs):
     time.sleep(8.0)  # the halt itself is what is tested: longer than every idle timeout
     st = c("status")
     assert st["halted"] and set(st["nodes"].values()) == {"ready"}
+    assert len(st["nodes"]) == (3 if cpp.exists() else 2)
     assert c("resume")["ok"]
     res = finish(p)
     assert res["rc"] == 0, res["stderr"]
