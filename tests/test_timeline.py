@@ -73,7 +73,7 @@ def demo(tmp_path_factory):
 def test_every_check_of_the_demo_passes(demo):
     _, summary, _ = demo
     assert summary["checks_failed"] == 0, [c for c in summary["checks"] if not c["passed"]]
-    assert len(summary["checks"]) == 6
+    assert len(summary["checks"]) == 7
     assert {f["id"]: f["applied"] for f in summary["faults"]} == {0: 200, 1: 1, 2: 50}
 
 
