@@ -134,6 +134,8 @@ def entries(run_dir) -> list[dict]:
                 continue
             for ev in c.FromString(env.payload).events:
                 if ev.packet >= 0 or ev.kind == "delay":
+                    was = decode_telecommand(ev.original_bytes or ev.new_bytes)
+                    what = f" ({was['command'] or '?'} seq {was['seq']})" if was else ""
                     e = {
                         "kind": "fault",
                         "t_s": t_s,
@@ -141,7 +143,7 @@ def entries(run_dir) -> list[dict]:
                         "fault": ev.fault,
                         "fault_kind": ev.kind,
                         "target": ev.target,
-                        "detail": ev.detail,
+                        "detail": ev.detail + what,
                         "count": 1,
                         "original": ev.original_bytes.hex(),
                         "new": ev.new_bytes.hex(),
@@ -306,6 +308,8 @@ def render(run_dir, entries_: list[dict] | None = None) -> str:
         f"{n['no response']} without response; "
         f"{sum(1 for e in es if e['kind'] == 'fault')} fault entries"
     )
+    if tcs and not any(e["kind"] == "tm" for e in es):
+        lines.append("  (no ADCS_HK telemetry in the recording: no verdicts)")
     lines.append(f"  {'t [s]':>9} {'tick':>6}  event")
     for e in es:
         head = f"  {e['t_s']:9.3f} {e['tick']:>6}  "
