@@ -48,11 +48,11 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--record", help="append the table to this markdown file")
     a = ap.parse_args()
-    load1 = os.getloadavg()[0]
+    load1, started = os.getloadavg()[0], time.strftime("%Y-%m-%d %H:%M")
     rows = [run_once() for _ in range(a.repeat)]
-    nodes = list(rows[0][0]["nodes"])
+    nodes = [n for n, v in rows[0][0]["nodes"].items() if v.get("kind") != "listener"]
     lines = [
-        f"Flat-sat, scenarios/flatsat.toml at maximum pace — {time.strftime('%Y-%m-%d %H:%M')}, "
+        f"Flat-sat, scenarios/flatsat.toml at maximum pace — {started}, "
         f"{os.uname().nodename}, {os.cpu_count()} cores, load average {load1:.1f} at the start "
         "(machine shared with other work)",
         "",
@@ -66,7 +66,7 @@ def main() -> None:
         lines.append(
             f"| {i} | {sim:.0f} | {wall:.1f} | {s['tick_wall_s']:.1f} | {s['ticks_per_s']:.0f} | "
             f"{sim / wall:.1f}× ({s['real_time_factor']:.1f}× ticking) | "
-            + " | ".join(_us(s['nodes'][n].get('mean_step_us')) for n in nodes)
+            + " | ".join(_us(s["nodes"][n].get("mean_step_us")) for n in nodes)
             + " |"
         )
     best = min(rows, key=lambda r: r[1])
