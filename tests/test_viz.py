@@ -396,6 +396,15 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
                     )
                 page.wait_for_function("() => blViz.last.finished === 'completed'", timeout=60_000)
                 assert "COMPLETED" in page.inner_text("#run-status")
+                # no more data; dragging still orbits the camera and redraws the view
+                renders = page.evaluate("() => blViz.view.renders")
+                box = page.locator("#attitude").bounding_box()
+                x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+                page.mouse.move(x, y)
+                page.mouse.down()
+                page.mouse.move(x + 120, y + 30, steps=5)
+                page.mouse.up()
+                page.wait_for_function(f"() => blViz.view.renders > {renders}")
                 shown = page.evaluate("() => blViz.last.truth")
                 assert errors == []
             finally:

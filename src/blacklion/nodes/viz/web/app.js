@@ -192,9 +192,17 @@ class AttitudeView {
     this.setSun(new THREE.Vector3(1, 0, 0));
     this.resize();
     new ResizeObserver(() => this.resize()).observe(canvas.parentElement);
+    // draw only when something moved: a software-rendered page on the simulation's machine
+    // should not take a core away from the nodes
+    this.dirty = true;
+    this.renders = 0;
     const loop = () => {
-      this.controls.update();
-      this.renderer.render(this.scene, this.camera);
+      const moved = this.controls.update(); // true while the camera moves (damping included)
+      if (moved || this.dirty) {
+        this.renderer.render(this.scene, this.camera);
+        this.renders += 1;
+        this.dirty = false;
+      }
       requestAnimationFrame(loop);
     };
     loop();
@@ -209,14 +217,17 @@ class AttitudeView {
     // draw the scene a little right of and below the centre: the readouts sit top left
     this.camera.setViewOffset(w, h, -0.04 * w, -0.05 * h, w, h);
     this.camera.updateProjectionMatrix();
+    this.dirty = true;
   }
 
   setAttitude(q) {
+    if (!this.sc.quaternion.equals(q)) this.dirty = true;
     this.sc.quaternion.copy(q);
   }
 
   setSun(sunN) {
     const d = sunN.clone().normalize();
+    this.dirty = true;
     this.sunArrow.setDirection(d);
     this.sunGlow.position.copy(d.clone().multiplyScalar(60));
     this.sunLabel.position.copy(d.clone().multiplyScalar(4.3)).add(new THREE.Vector3(0, 0, 0.45));
