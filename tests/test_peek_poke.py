@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+import sys
 
 import pytest
 from conftest import ROOT, TESTS
@@ -261,3 +262,51 @@ def test_sbc_registers_by_name_and_fsw_memory_by_symbol(tmp_path, procs):
     assert cycles[10] == 10 and cycles[11] == 1001 and cycles[19] == 1009
     pokes = recording.load(out)["controller.pokes"]
     assert list(pokes["variable"][:2]) == ["@fsw", "IOB1.update_count"]
+
+
+def test_recorded_pokes_replay_as_scenario_pokes(tmp_path, procs):
+    """A live-poked run, its pokes turned into [[pokes]] (blacklion ctl RUN_DIR pokes), and the
+    scripted run without any halt: byte-identical recordings."""
+    c, p, out = run_halted(tmp_path, procs, "live", PY_A, ticks=20)
+    assert c("poke", node="a", variable="x", value="100")["ok"]
+    assert not c("poke", node="a", variable="n", value="zz")["ok"]  # refused: recorded too
+    assert c("step", n=3)["ok"]
+    c.wait_halted()
+    assert c("poke", node="a", variable="rate", value="0.5")["ok"]
+    assert c("resume")["ok"]
+    assert finish(p)["rc"] == 0
+    r = subprocess.run(
+        [sys.executable, "-m", "blacklion", "ctl", str(out), "pokes"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count("[[pokes]]") == 3 and "tick = 13" in r.stdout
+    text = (tmp_path / "live.toml").read_text().replace("[[breakpoints]]\nat = 0.1\n", "")
+    scripted = tmp_path / "scripted.toml"
+    scripted.write_text(text + "\n" + r.stdout)
+    out2 = tmp_path / "scripted-run"
+    p2 = start(scripted, out2)
+    procs.append(p2)
+    assert finish(p2)["rc"] == 0
+    assert (out / "recording.blr").read_bytes() == (out2 / "recording.blr").read_bytes()
+    x = positions(out2)
+    assert x[11] == 101.0 and x[14] == 103.5  # 100 + 3 steps of 1, then 0.5
+
+
+@pytest.mark.parametrize(
+    "table, field, text",
+    [
+        ({"tick": 1, "node": "zz", "variable": "x", "value": 1}, "pokes[0].node", "no node 'zz'"),
+        ({"node": "n", "variable": "x", "value": 1}, "pokes[0]", "give at"),
+        ({"at": -1, "node": "n", "variable": "x", "value": 1}, "pokes[0].at", ">= 0"),
+        ({"tick": 1, "node": "n", "variable": "x"}, "pokes[0].value", "is required"),
+    ],
+)
+def test_scenario_pokes_errors_name_the_field(table, field, text):
+    from blacklion.scenario import ScenarioError, from_dict
+
+    data = {"dt": 0.1, "ticks": 5, "pokes": [table], "nodes": [{"name": "n", "type": "null"}]}
+    with pytest.raises(ScenarioError) as e:
+        from_dict(data, "x.toml")
+    assert field in str(e.value) and text in str(e.value)

@@ -158,6 +158,7 @@ def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
         max_data_rate=c.max_data_rate,
         record_names=_record_names(scenario),
         breakpoints=scenario.breakpoints,
+        pokes=scenario.pokes,
         faults=scenario.faults,
         source=scenario.source,
         run_id=run_id,

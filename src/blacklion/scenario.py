@@ -94,6 +94,7 @@ class Scenario:
     security: SecuritySpec = dataclasses.field(default_factory=SecuritySpec)
     report: dict | None = None  # [report]: write the run's report at the end (blacklion.report)
     breakpoints: list = dataclasses.field(default_factory=list)  # [[breakpoints]] (debugging.md)
+    pokes: list = dataclasses.field(default_factory=list)  # [[pokes]]: (tick, node, var, value)
     faults: list[dict] = dataclasses.field(default_factory=list)  # [[faults]] (docs/faults.md)
     checks: list = dataclasses.field(default_factory=list)  # [[checks]]: checks.CheckSpec
     source: str = "<scenario>"
@@ -357,6 +358,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
     faults = _faults(top.get("faults", list, default=[]), source)
     checks = _checks(top.get("checks", list, default=[]), source, base_dir)
     breakpoints = _breakpoints(top.get("breakpoints", list, default=[]), source)
+    raw_pokes = top.get("pokes", list, default=[])
     raw_nodes = top.get("nodes", list, required=True)
     top.done()
     if not raw_nodes:
@@ -470,6 +472,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         security=sec,
         report=report,
         breakpoints=breakpoints,
+        pokes=_pokes(raw_pokes, source, dt_ns, [n.name for n in nodes]),
         faults=faults,
         checks=checks,
         source=source,
@@ -568,3 +571,38 @@ def _breakpoints(raw: list, source: str) -> list:
             )
         out.append(Breakpoint(message=message, field=field, op=op, value=value))
     return out
+
+
+def _pokes(raw: list, source: str, dt_ns: int, node_names: list[str]) -> list:
+    """``[[pokes]]``: ``at`` (sim seconds) or ``tick``, ``node``, ``variable``, ``value``; the
+    controller pokes at that tick boundary before the Tick (docs/debugging.md)."""
+    out = []
+    for i, item in enumerate(raw):
+        t = _Table(item, source, f"pokes[{i}]")
+        at = t.get("at", (int, float, str))
+        tick = t.get("tick", int)
+        node = t.get("node", str, required=True)
+        variable = t.get("variable", str, required=True)
+        value = t.get("value", (int, float, bool, str), required=True)
+        t.done()
+        if (at is None) == (tick is None):
+            raise ScenarioError(source, f"pokes[{i}]", "give at (sim seconds) or tick")
+        if at is not None:
+            ns = seconds_to_ns(at, source, t.f("at"))  # from the run's start (tick 0)
+            if ns < 0:
+                raise ScenarioError(source, t.f("at"), f"must be >= 0 (got {at!r})")
+            tick = -(-ns // dt_ns)
+        if tick < 0:
+            raise ScenarioError(source, t.f("tick"), f"must be >= 0 (got {tick})")
+        if node not in node_names:
+            raise ScenarioError(
+                source, t.f("node"), f"no node {node!r} (nodes: {', '.join(node_names)})"
+            )
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, float):
+            text = repr(value)
+        else:
+            text = str(value)
+        out.append((tick, node, variable, text))
+    return sorted(out, key=lambda p: p[0])  # stable: file order within a tick

@@ -231,6 +231,25 @@ class Client:
         return self.wait(lambda st: st.get("halted"), timeout_s, "halt")
 
 
+def pokes_toml(run_dir) -> str:
+    """The pokes recorded in a run (``controller.pokes``) as ``[[pokes]]`` tables: add them to
+    the scenario and the run repeats with the same pokes at the same ticks."""
+    from blacklion import recording
+    from blacklion.v1 import debug_pb2
+
+    out = []
+    for env in recording.iter_envelopes(Path(run_dir) / "recording.blr"):
+        if env.name != "controller.pokes" or env.publisher != "controller":
+            continue
+        r = debug_pb2.PokeRecord.FromString(env.payload)
+        out.append(
+            f"[[pokes]]   # {'ok' if r.ok else 'refused'}: {r.result}\n"
+            f"tick = {env.tick}\nnode = {json.dumps(r.node)}\n"
+            f"variable = {json.dumps(r.variable)}\nvalue = {json.dumps(r.value)}\n"
+        )
+    return "\n".join(out)
+
+
 # --- the command line: blacklion ctl -----------------------------------------------------------
 
 USAGE = """blacklion ctl RUN_DIR|--endpoint E COMMAND
@@ -243,7 +262,8 @@ commands:
   peek NODE VAR               read a variable (halted only)
   poke NODE VAR VALUE         write a variable (halted only; recorded as controller.pokes)
   fault add JSON              add a fault live, e.g. '{"name": "sc.st1", "kind": "dropout"}'
-  fault list | fault clear [ID]"""
+  fault list | fault clear [ID]
+  pokes                       (no controller needed) the run's recorded pokes as [[pokes]]"""
 
 
 def add_arguments(q) -> None:
@@ -300,7 +320,15 @@ def main(args) -> int:
         else:
             if not words:
                 raise IndexError
-            endpoint, curve = locate(words.pop(0))
+            run_dir = words.pop(0)
+            if words[:1] == ["pokes"]:  # offline: from the recording
+                try:
+                    print(pokes_toml(run_dir), end="")
+                except OSError as exc:
+                    print(f"blacklion ctl: {exc}", file=sys.stderr)
+                    return 3
+                return 0
+            endpoint, curve = locate(run_dir)
         cmd = words.pop(0)
     except IndexError:
         print(USAGE, file=sys.stderr)

@@ -2,8 +2,8 @@
 
 Two kinds, from the scenario's ``[[breakpoints]]`` (docs/debugging.md):
 
-- at a sim time: ``at = 2.5`` halts at the tick boundary at that time, before the Tick whose
-  ``sim_time_ns`` is the first one >= it (ticks 0 .. k-1 done, sim time k * dt);
+- at a sim time: ``at = 2.5`` (seconds from the run's start, tick 0) halts at the tick
+  boundary at that time, before the first Tick k with k * dt >= it (ticks 0 .. k-1 done);
 - on a condition over a recorded value: ``message``, ``field``, ``op``, ``value``, e.g.
   ``message = "m1.state", field = "position_m", op = "<", value = 0.0``: evaluated on the
   decoded messages of each tick at its barrier; when it becomes true (it was false, or it is
@@ -87,10 +87,8 @@ class Breakpoints:
         self.bps = list(bps)
         self.start_ns, self.dt_ns = start_time_ns, dt_ns
         # a time breakpoint -> the tick it halts before
-        self.at_tick = {
-            i: max(0, -(-(b.at_ns - start_time_ns) // dt_ns))
-            for i, b in enumerate(self.bps)
-            if b.at_ns is not None
+        self.at_tick = {  # `at` counts from the run's start (tick 0), like faults' start
+            i: -(-b.at_ns // dt_ns) for i, b in enumerate(self.bps) if b.at_ns is not None
         }
         self.conditions = [i for i, b in enumerate(self.bps) if b.message is not None]
         self.names = {self.bps[i].message for i in self.conditions}

@@ -62,6 +62,7 @@ class RunPlan:
     heartbeat_timeout_s: float = 5.0
     record_names: list[str] = dataclasses.field(default_factory=list)
     breakpoints: list = dataclasses.field(default_factory=list)  # breakpoints.Breakpoint
+    pokes: list = dataclasses.field(default_factory=list)  # [[pokes]]: (tick, node, var, value)
     faults: list[dict] = dataclasses.field(default_factory=list)  # [[faults]] specs (faults.py)
     source: str = ""  # the scenario file, for errors
     run_id: str = ""
@@ -247,6 +248,11 @@ class ControllerCore:
         self._inspect_seq = 0
         self._inspect_deadline: float | None = None
         self.pokes = 0
+        self._poke_script: dict[int, list[tuple[str, str, str]]] = {}  # tick -> [(node, var, v)]
+        for k, node, var, value in plan.pokes:
+            self._poke_script.setdefault(k, []).append((node, var, value))
+        self._scripted_wait = False  # Tick(self.tick) waits for the scenario's pokes
+        self._poke_queue: list[tuple[str, str, str]] = []
         self._maybe_start(now)
 
     # --- helpers ------------------------------------------------------------------------
@@ -940,6 +946,8 @@ class ControllerCore:
             f"ticking: {len(self.sessions)} nodes, {len(self.providers)} message names, "
             f"{self.plan.ticks} ticks of {self.plan.dt_ns} ns"
         )
+        if self._scripted_pokes(now):
+            return
         if self._halt_here():
             return self._halt(now)
         self._send_tick(now)
@@ -1029,6 +1037,8 @@ class ControllerCore:
         self._next_tick(now)
 
     def _next_tick(self, now):
+        if self._scripted_pokes(now):
+            return
         if self._halt_here():
             return self._halt(now)
         if self.plan.pace:
@@ -1218,9 +1228,10 @@ class ControllerCore:
     def _end_debugger(self) -> None:
         self.halted = False
         for token, *_ in self._inspects.values():
-            self.actions.append(
-                CtlReply(token, {"ok": False, "error": f"the run ended ({self.status})"})
-            )
+            if token is not None:  # None: a poke of the scenario
+                self.actions.append(
+                    CtlReply(token, {"ok": False, "error": f"the run ended ({self.status})"})
+                )
         self._inspects.clear()
         self._inspect_deadline = None
 
@@ -1340,7 +1351,12 @@ class ControllerCore:
             reply["error"] = msg.error
         if op == "poke":
             self._record_poke(node, variable, value, msg)
-        self.actions.append(CtlReply(token, reply))
+        if token is not None:
+            self.actions.append(CtlReply(token, reply))
+        if self._scripted_wait and not self._inspects and not self._next_scripted_poke(now):
+            self._scripted_wait = False  # the scenario's pokes are in: on with the tick
+            if not self.halted:
+                self._next_tick(now)
 
     def _record_poke(self, node: str, variable: str, value: str, msg) -> None:
         """A poke is an input to the run: record it (message ``controller.pokes``) in the tick
@@ -1366,6 +1382,43 @@ class ControllerCore:
         self.pokes += 1
         self.actions.append(Record(self.tick, [env.SerializeToString(deterministic=True)]))
         self._log(f"poke {node}.{variable} = {value!r}: {'ok' if msg.ok else msg.error}")
+
+    def _scripted_pokes(self, now: float) -> bool:
+        """The scenario's ``[[pokes]]`` for this boundary, one after the other (a node answers
+        one Inspect at a time); True while the next Tick waits for them. Recorded like live
+        pokes, in the same order, so a replay gives the same recording."""
+        due = self._poke_script.pop(self.tick, None)
+        if due:
+            self._poke_queue.extend(due)
+        return self._next_scripted_poke(now)
+
+    def _next_scripted_poke(self, now: float) -> bool:
+        while self._poke_queue:
+            node, variable, value = self._poke_queue.pop(0)
+            s = self.sessions.get(node)
+            if s is None or s.state is not State.READY:
+                why = f"node {node!r} is {'absent' if s is None else s.state.value}, not ready"
+                self._record_poke(
+                    node, variable, value, control_pb2.InspectReply(ok=False, error=why)
+                )
+                continue
+            self._inspect_seq += 1
+            self._inspects[self._inspect_seq] = (None, node, "poke", variable, value)
+            self._send(
+                s,
+                "inspect",
+                control_pb2.Inspect(
+                    id=self._inspect_seq,
+                    op=control_pb2.INSPECT_OP_POKE,
+                    variable=variable,
+                    value=value,
+                ),
+            )
+            if self._inspect_deadline is None:
+                self._inspect_deadline = now + self.plan.phase_timeout_s
+            self._scripted_wait = True
+            return True
+        return False
 
     def _inspect_timeout(self, now: float) -> None:
         late = sorted({p[1] for p in self._inspects.values()})
