@@ -135,12 +135,16 @@ def read(run_dir, config: dict | None = None) -> FlatsatRun:
     truth = _need(data, f"{sc}.truth", run_dir)
     sun = _need(data, f"{sc}.sun", run_dir)
     rw = data.get(f"{sc}.rw")
-    tm = _need(data, c["telemetry"], run_dir)
+    if c["telemetry"] in topology.get("messages", {}) and c["telemetry"] not in data:
+        tm = None  # published, but the run ended before its first message (a 1-tick run)
+    else:
+        tm = _need(data, c["telemetry"], run_dir)
     ds = load()
 
     hk, unknown = [], 0
     modes = {v: k for k, v in ds.enums["adcs_mode"].items()}
-    for t_ns, packets in zip(tm["sim_time_ns"], tm["packet"], strict=True):
+    rows = [] if tm is None else zip(tm["sim_time_ns"], tm["packet"], strict=True)
+    for t_ns, packets in rows:
         for p in ds.decode_packets(b"".join(packets)):
             if p.get("name") != "ADCS_HK":
                 unknown += "name" not in p

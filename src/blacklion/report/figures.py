@@ -27,6 +27,16 @@ PINK = "#f4b6c8"
 COMMAND_LABEL = {"MONITOR": '"monitoring only"', "SUN_POINT": '"sun pointing maneuver"'}
 
 
+def _xlim(ax, run: FlatsatRun) -> None:
+    """The run's time span (at least one tick wide)."""
+    ax.set_xlim(run.t_s[0], max(run.t_s[-1], run.t_s[0] + (run.dt_s or 1.0)))
+
+
+def _legend(ax, **kw) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
+
+
 def _save(fig: Figure, path: Path) -> Path:
     FigureCanvasAgg(fig)
     tmp = path.with_name(path.name + ".tmp")
@@ -121,10 +131,10 @@ def attitude(run: FlatsatRun, m: dict, path: Path) -> Path:
     ax1.set_ylabel(r"true MRP $\sigma_{B/N}$ (–)")
     ax2.set_ylabel(r"true rate $\omega_{B/N}$ in B (rad/s)")
     bottom.set_xlabel("sim time (s)")
-    top.set_xlim(run.t_s[0], run.t_s[-1])
+    _xlim(top, run)
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="center right", fontsize=9)
+        _legend(ax, loc="center right", fontsize=9)
         _mark_commands(ax, run)
         _mark_lock(ax, m)
     _monitoring_strip(top, m, run)
@@ -177,12 +187,12 @@ def errors(run: FlatsatRun, m: dict, path: Path) -> Path:
         fontsize=9,
     )
     bottom.set_xlabel("sim time (s)")
-    top.set_xlim(run.t_s[0], run.t_s[-1])
+    _xlim(top, run)
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3, which="both")
         _mark_commands(ax, run)
         _mark_lock(ax, m)
-        ax.legend(loc="upper right", fontsize=8)
+        _legend(ax, loc="upper right", fontsize=8)
     _monitoring_strip(top, m, run)
     _command_strip(bottom, run)
     top.set_title("Attitude knowledge and sun pointing")
@@ -206,11 +216,11 @@ def wheels(run: FlatsatRun, m: dict, path: Path) -> Path | None:
     ax1.set_ylabel("wheel speed (rpm)")
     ax2.set_ylabel("commanded voltage (V)")
     bottom.set_xlabel("sim time (s)")
-    top.set_xlim(run.t_s[0], run.t_s[-1])
+    _xlim(top, run)
     for ax in (ax1, ax2):
         ax.grid(True, alpha=0.3)
         _mark_commands(ax, run)
-        ax.legend(loc="upper right", fontsize=8, ncol=2)
+        _legend(ax, loc="upper right", fontsize=8, ncol=2)
     _monitoring_strip(top, m, run)
     _command_strip(bottom, run)
     top.set_title("Reaction wheels: speeds (Basilisk) and FSW voltage commands (ADCS_HK)")

@@ -30,12 +30,14 @@ def render(m: dict) -> str:
     lines.append(f"| time to attitude lock | {lock} |")
     lines.append(
         "| attitude-knowledge error | at lock "
-        f"{_f(m['knowledge_error_at_lock_deg'], '.4f')}°, largest after lock "
-        f"{_f(m['knowledge_error_max_after_lock_deg'], '.4f')}°, final "
-        f"{_f(m['knowledge_error_final_deg'], '.4f')}° |"
+        f"{_f(m['knowledge_error_at_lock_deg'], '.4f', '°')}, largest after lock "
+        f"{_f(m['knowledge_error_max_after_lock_deg'], '.4f', '°')}, final "
+        f"{_f(m['knowledge_error_final_deg'], '.4f', '°')} (while the estimator runs) |"
     )
-    if m["sun_pointed_s"] is None:
-        pointed = "never within 1° to the end of the run"
+    if m["sun_point_sent_s"] is None:
+        pointed = "no sun pointing maneuver was sent"
+    elif m["sun_pointed_s"] is None:
+        pointed = "not within 1° for good by the end of the run"
     else:
         pointed = (
             f"within 1° from {_f(m['sun_pointed_s'], '.1f')} s on, "
@@ -44,9 +46,9 @@ def render(m: dict) -> str:
         )
     lines.append(f"| sun pointing | {pointed} |")
     lines.append(
-        f"| final sun-pointing error | **{_f(m['sun_error_final_deg'], '.4f')}°** true "
-        f"(from {_f(m['sun_error_initial_deg'], '.1f')}° at the start); "
-        f"{_f(m['fsw_sun_error_final_deg'], '.4f')}° reported by the FSW |"
+        f"| final sun-pointing error | **{_f(m['sun_error_final_deg'], '.4f', '°')}** true "
+        f"(from {_f(m['sun_error_initial_deg'], '.1f', '°')} at the start); "
+        f"{_f(m['fsw_sun_error_final_deg'], '.4f', '°')} reported by the FSW |"
     )
     rej = ", ".join(f"{k} {v}" for k, v in m["rejections"].items())
     lines.append(

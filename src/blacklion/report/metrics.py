@@ -57,13 +57,14 @@ def compute(run: FlatsatRun) -> dict:
     lock_kept = lock is not None and all(p["att_lock"] for p in run.hk if p["t_s"] >= lock_s)
     kerr = knowledge_error_deg(run)
     ht = hk_times(run)
+    running = np.array([p["mode_name"] != "STANDBY" for p in run.hk], dtype=bool)
 
     sun_err = run.sun_error_deg()
     settle_s = None
     if sun_point_s is not None and len(sun_err):
         above = np.nonzero(sun_err >= POINTED_DEG)[0]
         if not len(above):
-            settle_s = run.sun_t_s[0]
+            settle_s = float(run.sun_t_s[0])
         elif above[-1] + 1 < len(sun_err):
             settle_s = float(run.sun_t_s[above[-1] + 1])
     fsw_sun = fsw_sun_error_deg(run)
@@ -115,7 +116,7 @@ def compute(run: FlatsatRun) -> dict:
         "time_to_lock_s": None if lock_s is None or monitor_s is None else lock_s - monitor_s,
         "lock_kept": lock_kept,
         "knowledge_error_at_lock_deg": (None if lock is None else float(kerr[run.hk.index(lock)])),
-        "knowledge_error_final_deg": float(kerr[-1]) if len(kerr) else None,
+        "knowledge_error_final_deg": float(kerr[-1]) if running.any() and running[-1] else None,
         "knowledge_error_max_after_lock_deg": (
             None if lock is None else float(kerr[ht >= lock_s].max())
         ),
