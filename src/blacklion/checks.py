@@ -129,7 +129,11 @@ class CheckSpec:
     callback: str | None = None
     config: dict = dataclasses.field(default_factory=dict)
     refs: list[Ref] = dataclasses.field(default_factory=list)
-    code: Any = dataclasses.field(default=None, repr=False)
+
+    @property
+    def code(self):
+        """The compiled expression; kept out of the fields (scenario.json stays plain)."""
+        return getattr(self, "_code", None)
 
 
 def _seconds(spec, key) -> int | None:
@@ -271,7 +275,7 @@ def parse_check(spec: Any, base_dir: Path | None = None) -> CheckSpec:
         if not isinstance(spec["expect"], str):
             raise CheckSpecError("expect", f"must be a string (got {spec['expect']!r})")
         c.expect = spec["expect"]
-        c.refs, c.code = compile_expect(c.expect)
+        c.refs, c._code = compile_expect(c.expect)
         c.mode = spec.get("mode", "always")
         if c.mode not in MODES:
             raise CheckSpecError("mode", f"must be one of {', '.join(MODES)} (got {c.mode!r})")
