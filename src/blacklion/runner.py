@@ -412,9 +412,29 @@ def run(
         live = LiveSummary(run_dir, scenario, run_id)
         live.write(None)
 
+        announced: set[str] = set()
+        n_viz = (
+            0 if quiet else sum(spec.type == "viz" and not spec.external for spec in scenario.nodes)
+        )
+
+        def announce_pages():
+            """Say where a node's web page is (viz nodes write viz*.json once they serve)."""
+            for path in run_dir.glob("viz*.json"):
+                if path.name in announced:
+                    continue
+                try:
+                    url = json.loads(path.read_text()).get("url")
+                except (OSError, ValueError):
+                    continue  # being written: next poll
+                if url:
+                    announced.add(path.name)
+                    say(f"live view: {url}")
+
         def on_poll(now):
             watch(now)
             live.maybe_write(ctl.core, now)
+            if len(announced) < n_viz:
+                announce_pages()
 
         ctl.on_poll = on_poll
         if checker is not None:
