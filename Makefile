@@ -119,16 +119,20 @@ demo-oscillators: setup
 	@echo "results: runs/demo-oscillators (summary.json, recording.blr, logs/)"
 
 
-bench: setup cpp fsw
+bench: setup cpp fsw yamcs
 	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) bench/null_nodes.py --record docs/benchmarks.md
 	$(PY) bench/ring.py --record docs/benchmarks.md
 	$(PY) bench/basilisk_node.py --record docs/benchmarks.md
 	$(PY) bench/fsw_sbc.py --record docs/benchmarks.md
+	$(PY) bench/faults.py --record docs/benchmarks.md
+	$(PY) bench/viz_listener.py --record docs/benchmarks.md
+	$(PY) bench/yamcs_node.py --record docs/benchmarks.md
+	$(PY) bench/flatsat.py --record docs/benchmarks.md
 
 lint: setup
 	$(PY) -m ruff check src tests bench examples
 	$(PY) -m ruff format --check src tests bench examples
 
 clean:
-	rm -rf $(GENERATED) runs build *.egg-info src/*.egg-info
+	rm -rf $(GENERATED) runs build *.egg-info src/*.egg-info ground/mdb/blacklion.xml

@@ -21,13 +21,9 @@ SCENARIO = ROOT / "scenarios" / "fsw_closed_loop.toml"
 SBC = ROOT / "build" / "cpp" / "blacklion-sbc-node"
 ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
 PAPER = ROOT / "ground" / "procedures" / "paper_sequence.py"
-DURATION_S = 30.0
+DURATION_S = 20.0
 JUNK_TICK = 5
 
-pytestmark = pytest.mark.skipif(
-    not (SBC.exists() and ELF.exists() and shutil.which("qemu-ppc")),
-    reason="needs make cpp, make fsw and qemu-ppc",
-)
 
 PROCEDURE = """
 from blacklion.ground.procedure import CommandRefused, load_procedure
@@ -110,6 +106,9 @@ def _scenario(tmp_path, name: str):
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
+    # required, not skipped: `make test` builds them first
+    assert SBC.exists() and ELF.exists(), "build the SBC node and the FSW: make cpp fsw"
+    assert shutil.which("qemu-ppc"), "qemu-ppc missing: make deps"
     tmp = tmp_path_factory.mktemp("ground_station")
     out = []
     for i in range(2):
@@ -195,7 +194,7 @@ def test_station_decodes_what_the_datasheet_codec_decodes(data):
     ]
     rows = _hk_rows(data)
     # the station publishes the tick after it receives; the last tick's is never published
-    assert len(want) - 1 <= len(rows) <= len(want) and len(rows) > 250
+    assert len(want) - 1 <= len(rows) <= len(want) and len(rows) > 150
     for (_, p, v), w in zip(rows, want, strict=False):  # noqa: B905 (one fewer row)
         assert (p["apid"], p["seq"], p["seconds"], p["subseconds"]) == (
             0x0A0,

@@ -158,12 +158,23 @@ def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
         finish_timeout_s=c.finish_timeout_s,
         max_control_rate=c.max_control_rate,
         max_data_rate=c.max_data_rate,
-        record_names=scenario.record_names,
+        record_names=_record_names(scenario),
         breakpoints=scenario.breakpoints,
+        pokes=scenario.pokes,
         faults=scenario.faults,
         source=scenario.source,
         run_id=run_id,
     )
+
+
+def _record_names(scenario: Scenario) -> list[str]:
+    """recording.names plus the messages the checks read: they must be published."""
+    names = list(scenario.record_names)
+    for c in scenario.checks:
+        for r in c.refs:
+            if r.message not in names:
+                names.append(r.message)
+    return names
 
 
 class LiveSummary:
@@ -418,11 +429,31 @@ def run(
         live = LiveSummary(run_dir, scenario, run_id)
         live.write(None)
 
+        announced: set[str] = set()
+        n_viz = (
+            0 if quiet else sum(spec.type == "viz" and not spec.external for spec in scenario.nodes)
+        )
+
+        def announce_pages():
+            """Say where a node's web page is (viz nodes write viz*.json once they serve)."""
+            for path in run_dir.glob("viz*.json"):
+                if path.name in announced:
+                    continue
+                try:
+                    url = json.loads(path.read_text()).get("url")
+                except (OSError, ValueError):
+                    continue  # being written: next poll
+                if url:
+                    announced.add(path.name)
+                    say(f"live view: {url}")
+
         def on_poll(now):
             if pending:
                 launch_pending()
             watch(now)
             live.maybe_write(ctl.core, now)
+            if len(announced) < n_viz:
+                announce_pages()
 
         ctl.on_poll = on_poll
         if checker is not None:

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from blacklion.ground import xtce
-from blacklion.ground.procedure import CommandRefused, Ground, ProcedureError
+from blacklion.ground.procedure import CommandRefused, Ground, ProcedureError, UnknownParameter
 
 INSTANCE = "blacklion"
 PROCESSOR = "realtime"
@@ -86,12 +86,22 @@ class YamcsGround(Ground):
         d = json.loads(Path(info).read_text())
         return cls(d["address"], d["epoch_utc"], instance=d["instance"], **kw)
 
-    def close(self) -> None:
-        try:
-            self._sub.cancel()
-        except Exception:  # noqa: BLE001 - Yamcs may already be gone at the end of a run
-            pass
-        self.client.close()
+    def close(self, wait: bool = False) -> None:
+        """End the subscription and the session. Closing yamcs-client's websocket can take
+        seconds (it joins its consumer thread), so by default it happens on a daemon thread: in
+        a lock-step node the procedure must not look busy after it returned."""
+
+        def close():
+            try:
+                self._sub.cancel()
+                self.client.close()
+            except Exception:  # noqa: BLE001 - Yamcs may already be gone at the end of a run
+                pass
+
+        if wait:
+            close()
+        else:
+            threading.Thread(target=close, name="yamcs-ground-close", daemon=True).start()
 
     def _on_data(self, data) -> None:
         with self._lock:
@@ -135,7 +145,7 @@ class YamcsGround(Ground):
         try:
             name = self.names[parameter]
         except KeyError:
-            raise KeyError(
+            raise UnknownParameter(
                 f"unknown telemetry parameter {parameter!r} (e.g. {next(iter(self.names))})"
             ) from None
         with self._lock:

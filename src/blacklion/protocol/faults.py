@@ -109,9 +109,9 @@ def _seconds_ns(v: Any, key: str) -> int:
         ns = Decimal(str(v)) * 1_000_000_000
     except InvalidOperation:
         raise FaultSpecError(key, f"must be a number of seconds (got {v!r})") from None
-    if ns != ns.to_integral_value() or ns < 0:
-        raise FaultSpecError(key, f"must be >= 0 and a whole number of ns (got {v!r})")
-    return int(ns)
+    if ns < 0:
+        raise FaultSpecError(key, f"must be >= 0 (got {v!r})")
+    return int(ns.to_integral_value())  # to the nearest ns (a computed float may be 1e-15 off)
 
 
 def _number(spec: dict, key: str, required: bool = False, positive: bool = False, default=None):
@@ -303,6 +303,7 @@ class FaultInjector:
         self.names: set[str] = set()  # message names some fault targets (the hot-path check)
         self.eot_publishers: set[str] = set()  # their publishers: EndOfTick may need rewriting
         self.watch: set[str] = set()  # publishers with an EndOfTick to rewrite in flight
+        self.armed = False  # anything to do at all: the controller's hot path tests only this
         self.tick = 0  # the controller's current tick (set by ControllerCore)
         self.providers: dict[str, tuple[str, str]] = {}
         self._classes: dict[str, Any] = {}
@@ -381,9 +382,12 @@ class FaultInjector:
 
     def _reindex(self) -> None:
         self.names = {f.name for f in self.faults.values()}
-        self.eot_publishers = {self.providers[n][0] for n in self.names if n in self.providers} | {
-            pub for pub, _ in self._delayed
+        # publishers of faulted names, and of names with delayed packets still to deliver
+        pending = {n for n, _ in self._delayed}
+        self.eot_publishers = {
+            self.providers[n][0] for n in self.names | pending if n in self.providers
         }
+        self.armed = bool(self.names or self.watch or self._delayed)
 
     def bind(self, providers: dict[str, tuple[str, str]], descriptor_set: bytes) -> list[str]:
         """The run's wiring and payload types are known (ready phase): check every fault's
@@ -479,6 +483,8 @@ class FaultInjector:
                 self._log(f"faults: could not apply to {env.name!r} tick {env.tick}: {exc!r}")
                 body = frames[1]
         if body is None:  # dropout: not delivered; subscribers learn it from our EndOfTick
+            if delayed:  # packets due now ride with the next message instead
+                self._delayed.setdefault((env.name, env.tick + 1), [])[:0] = delayed
             fix = self._eot_fix.setdefault((env.publisher, env.tick), {})
             fix[env.name] = fix.get(env.name, 0) - 1
             self.watch.add(env.publisher)
@@ -486,7 +492,7 @@ class FaultInjector:
             record.append((env.seq, body))
             forward.append(([frames[0], body] if body is not frames[1] else frames, True))
         self._maybe_send_eot(env.publisher, env.tick, exp, got, names, forward)
-        if delayed is not None:
+        if delayed is not None or not self.names:
             self._reindex()
         return record, forward
 
@@ -552,17 +558,20 @@ class FaultInjector:
         if (pub, tick) in self._eot_fix:
             # the marker came after everything the publisher sent: the counts are complete
             self._maybe_send_eot(pub, tick, exp, {n: exp.get(n, 0) for n in names}, names, forward)
-            if j:
-                self._reindex()
         else:
             forward.append((frames, False))
+        if j:
+            self._reindex()
         return record, forward
 
     def take_record(self, tick: int) -> bytes | None:
-        """The ``controller.faults`` envelope of a finished tick, or None."""
+        """The ``controller.faults`` envelope of a finished tick, or None. Events in
+        (publisher, seq) order, as the recording, whatever order the envelopes came in."""
         events = self._events.pop(tick, None)
         if not events:
             return None
+        # publishers' envelopes arrive in any order; each one's events in a fixed order
+        events.sort(key=lambda e: (e.publisher, e.seq))
         rec = faults_pb2.FaultRecord(events=events)
         env = data_pb2.DataEnvelope(
             name=RECORD_NAME,

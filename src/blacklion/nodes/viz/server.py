@@ -29,7 +29,12 @@ WEB = Path(__file__).parent / "web"
 NODE_MODULES = WEB / "node_modules"
 #: what the page may load from node_modules (nothing else there is served)
 LIBRARY_DIRS = ("three/build/", "three/examples/jsm/", "uplot/dist/")
-STATIC = {"/": "index.html", "/index.html": "index.html", "/app.js": "app.js", "/style.css": "style.css"}
+STATIC = {
+    "/": "index.html",
+    "/index.html": "index.html",
+    "/app.js": "app.js",
+    "/style.css": "style.css",
+}
 TYPES = {
     ".html": "text/html; charset=utf-8",
     ".js": "text/javascript; charset=utf-8",
@@ -37,7 +42,11 @@ TYPES = {
     ".json": "application/json",
 }
 WRITE_TIMEOUT_S = 20.0  # a browser that reads nothing for this long is dropped
-KEEPALIVE_S = 10.0  # comment line on an idle stream, so proxies and browsers keep it open
+#: kernel send buffer per stream (Linux doubles it): small, so a browser that falls behind
+#: gets the newest state instead of seconds of queued old frames, and a stalled one is seen
+STREAM_SNDBUF = 32 * 1024
+KEEPALIVE_S = 10.0
+MAX_CLIENTS_KEPT = 100  # streams whose counters are kept for viz.json  # comment line on an idle stream, so proxies and browsers keep it open
 
 MISSING_LIBS = """<!doctype html><meta charset="utf-8"><title>Black Lion viz</title>
 <body style="font:16px system-ui;margin:3em;background:#0d1117;color:#e6edf3">
@@ -94,7 +103,7 @@ class VizServer(ThreadingHTTPServer):
         self.state, self.hello, self.period_s = state, hello, 1.0 / max_fps
         self.stopping = threading.Event()
         self.clients_lock = threading.Lock()
-        self.clients: list[Client] = []  # every stream ever opened (for the counters)
+        self.clients: list[Client] = []  # the streams opened (for the counters)
         self.libs_ok = (NODE_MODULES / "three" / "build" / "three.module.js").is_file() and (
             NODE_MODULES / "uplot" / "dist" / "uPlot.esm.js"
         ).is_file()
@@ -115,7 +124,7 @@ class VizServer(ThreadingHTTPServer):
             _log.warning("%s is missing: run `make web`; the page cannot draw", NODE_MODULES)
         self.thread.start()
 
-    def stop(self, grace_s: float = 1.0) -> None:
+    def stop(self, grace_s: float = 0.5) -> None:
         """Let each stream send its last frame (at most ``grace_s``; not waiting for a browser
         already stuck in a write), then close every connection and the listening socket."""
         deadline = time.monotonic() + grace_s
@@ -186,9 +195,12 @@ class Handler(BaseHTTPRequestHandler):
 
     def _events(self) -> None:
         srv, state = self.server, self.server.state
+        self.connection.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, STREAM_SNDBUF)
         client = Client(self.address_string(), self.connection)
         with srv.clients_lock:
             srv.clients.append(client)
+            if len(srv.clients) > MAX_CLIENTS_KEPT:  # a page reconnecting all day: forget old ones
+                srv.clients = [c for c in srv.clients if not c.done.is_set()][-MAX_CLIENTS_KEPT:]
         try:
             self.send_response(HTTPStatus.OK)
             self.send_header("Content-Type", "text/event-stream")

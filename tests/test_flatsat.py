@@ -1,0 +1,190 @@
+"""The paper's flat-sat end to end, scenarios/flatsat.toml as shipped (10 min of sim time), twice:
+the Basilisk spacecraft node, the C++ SBC node running the PowerPC flight software under
+qemu-ppc, and the headless ground station running ground/procedures/paper_sequence.py.
+Everything is checked from the run directory: the recording decoded with the FSW's datasheet."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from blacklion import recording, runner, scenario
+from blacklion.fsw.datasheet import load
+
+SCENARIO = ROOT / "scenarios" / "flatsat.toml"
+
+# the SBC node, the FSW, qemu-ppc, the XTCE and Yamcs are required (make test builds them)
+pytestmark = pytest.mark.timeout(400)  # two 10-minute runs at maximum pace, a shared machine
+
+
+def decode_hk(data) -> list[dict]:
+    ds = load()
+    hk = []
+    for packets in data["sbc.tm"]["packet"]:
+        for p in ds.decode_packets(b"".join(packets)):
+            assert p.get("name") == "ADCS_HK", p
+            p["t_s"] = p["seconds"] + p["subseconds"] / 65536
+            hk.append(p)
+    return hk
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """Two runs side by side (one core each): `blacklion run` in a child process and
+    runner.run here; the second is also the determinism check under load."""
+    a = tmp_path_factory.mktemp("flatsat0") / "run"
+    b = tmp_path_factory.mktemp("flatsat1") / "run"
+    child = subprocess.Popen(
+        [sys.executable, "-m", "blacklion", "run", str(SCENARIO), "--out", str(b), "--quiet"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        summary = runner.run(scenario.load(SCENARIO), a, quiet=True)
+        _, err = child.communicate(timeout=300)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert summary["status"] == "completed", summary["error"]
+    assert child.returncode == 0, err
+    other = json.loads((b / "summary.json").read_text())
+    data = recording.load(a)
+    return [(a, summary), (b, other)], data, decode_hk(data)
+
+
+def test_the_scenario_is_the_papers():
+    s = scenario.load(SCENARIO)
+    assert (s.dt_ns, s.ticks) == (100_000_000, 6000)  # dt = 0.1 s, 10 minutes
+    sc = s.node("sc").config
+    assert sc["sigma_bn"] == [0.4, 0.2, 0.1] and sc["omega_bn_b_rad_s"] == [0.0, 0.0, 0.0]
+    assert len(sc["wheels"]["initial_speed_rpm"]) == 4 and sc["wheels"]["layout"] == "pyramid"
+    assert [h["name"] for h in sc["star_trackers"]] == ["st1", "st2"]  # dual-head
+    sbc = s.node("sbc").config
+    assert sbc["emulator"] == ["qemu-ppc"] and sbc["rate"] == "sc.imu"  # the MIRU
+    gs = s.node("gs")
+    assert gs.type == "ground_station" and gs.kind == "async"
+    assert gs.config["procedure"] == "ground/procedures/paper_sequence.py"
+    assert sbc["uplink"] == [gs.config["uplink"]] and gs.config["downlink"] == ["sbc.tm"]
+    assert s.report is not None
+
+
+def test_ground_commands_monitoring_only_then_sun_pointing(runs):
+    _, data, _ = runs
+    ds = load()
+    up = data["gs.uplink"]
+    assert up["tick"].tolist() == [200, 900]  # 20 s and 90 s
+    sent = [p for packets in up["packet"] for p in packets]
+    assert sent == [
+        ds.encode_command("SET_MODE", 0, mode="MONITOR"),
+        ds.encode_command("SET_MODE", 1, mode="SUN_POINT"),
+    ]
+
+
+def test_lock_reported_after_monitoring_only(runs):
+    _, data, hk = runs
+    before = [p for p in hk if p["t_s"] < 20.0]
+    assert before and all(p["mode"] == 0 and not p["att_lock"] for p in before)  # STANDBY
+    lock = next(p for p in hk if p["att_lock"])
+    assert 20.0 < lock["t_s"] < 90.0 and lock["mode"] == 1  # in MONITOR, before SUN_POINT
+    assert all(p["att_lock"] for p in hk if p["t_s"] >= lock["t_s"])  # kept to the end
+    # the estimate at lock is the true attitude (MET = the sim time of the sensor data)
+    truth = data["sc.truth"]
+    i = int(np.searchsorted(truth["sim_time_ns"], round(lock["t_s"] * 10) * 100_000_000))
+    true_sigma = [truth[f"sigma_bn.{c}"].iloc[i] for c in "xyz"]
+    assert np.allclose(lock["sigma_est"], true_sigma, atol=1e-3)
+    # the ground saw it too: its procedure logged the lock and went on to SUN_POINT
+    lines = [x for ln in data["gs.procedure"]["line"] for x in ln]
+    assert any("attitude lock reported" in x for x in lines), lines
+    assert data["gs.procedure"]["state"].iloc[-1] == "COMPLETED"
+
+
+def test_final_sun_pointing_error_below_one_degree(runs):
+    _, data, hk = runs
+    sun = data["sc.sun"]
+    t = sun["sim_time_ns"].to_numpy() / 1e9
+    err = np.degrees(np.arccos(np.clip(sun["sun_b.x"].to_numpy(), -1, 1)))  # body +x to sun
+    assert err[t < 90.0].min() > 30.0  # nothing moves before the maneuver
+    assert err[-1] < 1.0, err[-1]
+    assert np.degrees(hk[-1]["sun_error_rad"]) < 1.0
+    assert hk[-1]["mode"] == 2  # SUN_POINT
+    assert max(abs(v) for p in hk if p["t_s"] >= 90.0 for v in p["wheel_voltage_v"]) > 1.0
+
+
+def test_commands_accepted(runs):
+    _, data, hk = runs
+    last = hk[-1]
+    assert (last["cmd_accept"], last["cmd_reject"]) == (2, 0)
+    at_30 = next(p for p in hk if p["t_s"] >= 30.0)
+    assert at_30["cmd_accept"] == 1 and at_30["last_function_code"] == 2  # SET_MODE
+    assert data["gs.procedure"]["commands_sent"].iloc[-1] == 2
+
+
+def test_recording_complete(runs):
+    (_, summary), _ = runs[0]
+    _, data, _ = runs
+    s = scenario.load(SCENARIO)
+    ticks = summary["ticks"]
+    assert ticks == s.ticks
+    # every tick of every name published each tick: the spacecraft from tick 0, the FSW's
+    # answers from tick 1 (to tick 0's data), the ground's decode of them from tick 2
+    starts = {"sc": 0, "sbc": 1}
+    for name in [*s.record_names, "sc.imu", "sc.st1", "sc.st2"]:
+        if name == "gs.procedure":
+            continue  # published when the procedure logs, not every tick
+        start = 2 if name == "gs.telemetry" else starts[name.split(".")[0]]
+        assert data[name]["tick"].tolist() == list(range(start, ticks)), name
+    assert summary["messages_recorded"] == sum(len(df) for df in data.values())
+    tm = data["gs.telemetry"]
+    assert tm["decoded_total"].iloc[-1] == ticks - 2 and tm["undecoded_total"].iloc[-1] == 0
+    assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
+
+
+def test_two_runs_bit_identical(runs):
+    (a, _), (b, _) = runs[0]
+    assert (a / "recording.blr").read_bytes() == (b / "recording.blr").read_bytes()
+    assert (a / "schema.binpb").read_bytes() == (b / "schema.binpb").read_bytes()
+
+
+YAMCS_SCENARIO = ROOT / "scenarios" / "flatsat_yamcs.toml"
+
+
+def test_the_yamcs_variant_differs_only_in_the_ground():
+    a, b = scenario.load(SCENARIO), scenario.load(YAMCS_SCENARIO)
+    assert (b.name, b.pace) == ("flatsat_yamcs", 1.0)  # real time, for a person at the GUI
+    assert [n.name for n in a.nodes] == [n.name for n in b.nodes]
+    for x, y in zip(a.nodes, b.nodes, strict=True):
+        if x.name != "gs":
+            assert x == y, x.name
+    gs = b.node("gs")
+    assert gs.type == "yamcs"
+    for k in ("params", "uplink", "downlink"):
+        assert gs.config[k] == a.node("gs").config[k], k
+    procedure = ROOT / "ground" / "procedures" / "paper_sequence.py"
+    assert Path(gs.config["procedure"]).resolve() == procedure
+    assert (ROOT / a.node("gs").config["procedure"]).resolve() == procedure
+    assert (a.dt_ns, a.ticks, a.seed, a.report) == (b.dt_ns, b.ticks, b.seed, b.report)
+    assert set(b.record_names) <= set(a.record_names)
+
+
+def test_the_yamcs_variant_runs_the_sequence(tmp_path):
+    """Yamcs as the ground: its procedure (on yamcs-client) sends "monitoring only" through
+    Yamcs's telecommand link, the FSW accepts it and reports lock (25 s of sim, 5x real time)."""
+    s = scenario.load(YAMCS_SCENARIO)
+    s.ticks, s.pace = 250, 5.0
+    s.node("gs").config["http_port"] = 0  # any free port: never a fixed one in a test
+    summary = runner.run(s, tmp_path / "run", quiet=True)
+    assert summary["status"] == "completed", summary["error"]
+    data = recording.load(tmp_path / "run")
+    assert data["gs.uplink"]["tick"].tolist() == [200]
+    hk = decode_hk(data)
+    assert hk[-1]["cmd_accept"] == 1 and hk[-1]["mode"] == 1 and hk[-1]["att_lock"] == 1
+    assert (tmp_path / "run" / "gs" / "yamcs.log").exists()
