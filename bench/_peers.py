@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import queue
 import sys
 import time
 from pathlib import Path
@@ -82,7 +83,17 @@ def helics_us_per_step(n: int, edges: list[tuple[int, int]], core: str, steps: i
     try:
         for p in procs:
             p.start()
-        results = [q.get(timeout=600) for _ in range(n)]
+        results = []
+        deadline = time.monotonic() + 600
+        while len(results) < n:  # a federate that died never reports: do not wait for it
+            try:
+                results.append(q.get(timeout=1))
+                continue
+            except queue.Empty:
+                pass
+            dead = [i for i, p in enumerate(procs) if p.exitcode not in (None, 0)]
+            if dead or time.monotonic() > deadline:
+                raise SystemExit(f"helics {core}: federates {dead or 'timed out'} failed")
         for p in procs:
             p.join(60)
         h.helicsBrokerWaitForDisconnect(broker, 30000)

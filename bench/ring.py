@@ -83,8 +83,78 @@ FRAMEWORKS = {
 }
 
 
+def measure(label: str, fn, *args) -> float | None:
+    """µs/step, or None (printed, and shown as "failed" in the table) if the run failed:
+    one framework's failure must not lose the rest of the run."""
+    try:
+        return fn(*args)
+    except (SystemExit, Exception) as exc:  # noqa: BLE001 - reported, the run goes on
+        print(f"{label}: FAILED: {exc}", flush=True)
+        return None
+
+
+def cell(us: float | None) -> str:
+    return "failed" if us is None else f"{us:.0f}"
+
+
 def steps_for(n: int, steps: int) -> int:
     return steps if n <= 16 else max(100, steps // 5)
+
+
+def protocol_cpu_us(n: int, batched: bool, ticks: int = 2000) -> float:
+    """CPU µs per node per tick of the protocol logic alone: ControllerCore and n NodeCores
+    of a ring on the in-memory bus (protocol/pair.py), no sockets, one process."""
+    from blacklion.protocol import controller as cc
+    from blacklion.protocol.pair import MemoryBus, MemoryNode
+
+    t = "blacklion.bench.v1.Blob"
+    nodes = [
+        MemoryNode(
+            f"n{i}",
+            wants=[f"n{(i - 1) % n}.out"],
+            provides={f"n{i}.out": t},
+            early_publish=True,
+            batched=batched,
+            outputs=lambda k, i=i: [(f"n{i}.out", t, bytes(PAYLOAD + 2))],
+        )
+        for i in range(n)
+    ]
+    plan = cc.RunPlan(nodes=[cc.NodePlan(x.name, x.kind) for x in nodes], dt_ns=100, ticks=ticks)
+    bus = MemoryBus(plan, nodes)
+    t0 = time.process_time()
+    done = bus.run(100_000_000)
+    if done.status != "completed":
+        raise SystemExit(f"bus run failed: {done.error}")
+    return (time.process_time() - t0) / ticks / n * 1e6
+
+
+def flatsat_s() -> tuple[float, float, int]:
+    """scenarios/flatsat.toml at maximum pace (ticking wall time) and its spacecraft alone:
+    the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V."""
+    import tempfile
+    from pathlib import Path
+
+    from blacklion import runner, scenario
+    from blacklion.nodes.basilisk.config import parse
+    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
+
+    path = Path(__file__).resolve().parent.parent / "scenarios" / "flatsat.toml"
+    sc = scenario.load(path)
+    with tempfile.TemporaryDirectory() as d:
+        summary = runner.run(sc, Path(d) / "run", quiet=True)
+    if summary["status"] != "completed":
+        raise SystemExit(f"flatsat failed: {summary['error']}")
+    ticks, dt = summary["ticks"], summary["dt_ns"]
+    spec = next(n for n in sc.nodes if n.type == "basilisk")
+    cfg = parse(dict(spec.config))
+    sim = SpacecraftSim(cfg, dt, derive_seeds(1, SpacecraftModel.seeds_needed(cfg)))
+    sim.initialize()
+    zero = [0.0] * sim.model.n_wheels
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        sim.model.set_voltage(zero, k * dt)
+        sim.step_to((k + 1) * dt)
+    return summary["tick_wall_s"], time.perf_counter() - t0, ticks
 
 
 def raise_fd_limit() -> int:
@@ -106,7 +176,7 @@ def main() -> None:
     ap.add_argument("--scale", default="1,16,64,128,256")
     ap.add_argument("--scale-steps", type=int, default=200)
     ap.add_argument("--frameworks", default=",".join(FRAMEWORKS))
-    ap.add_argument("--only", default="ring,fan,scale")
+    ap.add_argument("--only", default="ring,fan,scale,flatsat,protocol")
     ap.add_argument("--record", help="append the tables to this markdown file")
     a = ap.parse_args()
     parts = a.only.split(",")
@@ -130,8 +200,9 @@ def main() -> None:
         sizes = [int(x) for x in a.sizes.split(",")]
         for n in sizes:
             for fw in fws:
-                ring_us[fw, n] = FRAMEWORKS[fw](n, ring(n), steps_for(n, a.steps))
-                print(f"ring N={n} {fw}: {ring_us[fw, n]:.1f} µs/step", flush=True)
+                us = measure(f"ring N={n} {fw}", FRAMEWORKS[fw], n, ring(n), steps_for(n, a.steps))
+                ring_us[fw, n] = us
+                print(f"ring N={n} {fw}: {cell(us)} µs/step", flush=True)
         lines += [
             "",
             "Ring, one 64-byte value per node per step to its neighbour, µs/step "
@@ -142,7 +213,7 @@ def main() -> None:
             "|---:|---:|" + "---:|" * (len(fws) + 3),
         ]
         for n in sizes:
-            cells = [f"{ring_us[fw, n]:.0f}" for fw in fws]
+            cells = [cell(ring_us[fw, n]) for fw in fws]
             bl = ring_us.get(("Black Lion ipc", n))
 
             def ratio(other, n=n, bl=bl):
@@ -161,8 +232,8 @@ def main() -> None:
         shapes = {f"fan-out 1→{n - 1}": fan_out(n), f"fan-in {n - 1}→1": fan_in(n)}
         for shape, edges in shapes.items():
             for fw in fws:
-                fan[fw, shape] = FRAMEWORKS[fw](n, edges, steps)
-                print(f"{shape} {fw}: {fan[fw, shape]:.1f} µs/step", flush=True)
+                fan[fw, shape] = measure(f"{shape} {fw}", FRAMEWORKS[fw], n, edges, steps)
+                print(f"{shape} {fw}: {cell(fan[fw, shape])} µs/step", flush=True)
         lines += [
             "",
             f"Fan-out / fan-in, {n} nodes, {steps} steps, µs/step",
@@ -171,25 +242,53 @@ def main() -> None:
             "|---|" + "---:|" * len(fws),
         ]
         for shape in shapes:
-            lines.append(f"| {shape} | " + " | ".join(f"{fan[fw, shape]:.0f}" for fw in fws) + " |")
+            lines.append(f"| {shape} | " + " | ".join(cell(fan[fw, shape]) for fw in fws) + " |")
     if "scale" in parts:
         scale = [int(x) for x in a.scale.split(",")]
         rows = []
         for n in scale:
             for t in ("ipc", "tcp"):
-                us = blacklion_us_per_step(n, ring(n), t, a.scale_steps)
+                us = measure(
+                    f"scale N={n} {t}", blacklion_us_per_step, n, ring(n), t, a.scale_steps
+                )
                 rows.append((n, t, us))
-                print(f"scale N={n} {t}: {us:.1f} µs/tick", flush=True)
+                print(f"scale N={n} {t}: {cell(us)} µs/tick", flush=True)
         lines += [
             "",
-            f"Scale, Black Lion null-node ring, {a.scale_steps} ticks (every run completed; "
-            f"open-file limit {fd_limit})",
+            f"Scale, Black Lion null-node ring (Python nodes, batched ticks), {a.scale_steps} "
+            f"ticks, open-file limit {fd_limit}",
             "",
             "| N | transport | µs/tick | µs per tick per node |",
             "|---:|---|---:|---:|",
         ]
         for n, t, us in rows:
-            lines.append(f"| {n} | {t} | {us:.0f} | {us / n:.0f} |")
+            lines.append(f"| {n} | {t} | {cell(us)} | {cell(us and us / n)} |")
+    if "protocol" in parts:
+        cpu = {(n, b): protocol_cpu_us(n, b) for n in (1, 4, 16) for b in (False, True)}
+        lines += [
+            "",
+            "Protocol logic alone (ControllerCore + NodeCores of a ring on the in-memory bus, "
+            "no sockets, one process), CPU µs per node per tick",
+            "",
+            "| N | plain | batched |",
+            "|---:|---:|---:|",
+        ] + [f"| {n} | {cpu[n, False]:.0f} | {cpu[n, True]:.0f} |" for n in (1, 4, 16)]
+    flat = None
+    if "flatsat" in parts:
+        flat = measure("flatsat", flatsat_s)
+        print(f"flatsat: {flat[0]:.2f} s ticking, Basilisk alone {flat[1]:.2f} s", flush=True)
+        lines += [
+            "",
+            f"Flat-sat (scenarios/flatsat.toml: Basilisk + C++ SBC with the PowerPC FSW under "
+            f"qemu-ppc + ground station, {flat[2]} ticks at maximum pace) versus its spacecraft "
+            "alone (the same Basilisk configuration stepped from Python, wheels at 0 V)",
+            "",
+            "| variant | wall (s) | µs/tick | × alone |",
+            "|---|---:|---:|---:|",
+            f"| Basilisk alone | {flat[1]:.2f} | {flat[1] / flat[2] * 1e6:.0f} | 1.00 |",
+            f"| flat-sat, ticking | {flat[0]:.2f} | {flat[0] / flat[2] * 1e6:.0f} | "
+            f"{flat[0] / flat[1]:.2f} |",
+        ]
     lines += [
         "",
         f"Machine load: load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
@@ -218,6 +317,12 @@ def main() -> None:
                 f"- target N=1 ({t}) ≤ 1.5× raw REQ/REP: {bl:.0f} vs {raw[t]:.0f} µs = "
                 f"{bl / raw[t]:.2f}× — {'pass' if bl <= 1.5 * raw[t] else 'MISS'}"
             )
+    if flat:
+        r = flat[0] / flat[1]
+        verdicts.append(
+            f"- target flat-sat ≤ 3× single-process Basilisk: {r:.1f}× — "
+            f"{'pass' if r <= 3 else 'MISS'}"
+        )
     if verdicts:
         lines += [""] + verdicts
     emit(lines, a.record)
