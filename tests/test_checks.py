@@ -253,6 +253,9 @@ def test_a_failing_check_makes_blacklion_run_exit_3(tmp_path):
     assert st["8 within 0.3 s of the NOOP"]["t_s"] == 0.8
     assert "check FAILED: stays below 5" in r.stderr  # said live, while the run went on
     assert "checks: 4 passed, 2 failed" in r.stderr
+    r = blacklion("inspect", str(tmp_path / "run"))
+    assert "  checks: 4 passed, 2 failed" in r.stdout
+    assert "    FAILED stays below 5: false at t = 0.5 s: a.x:position_m = 5.0" in r.stdout
 
 
 def test_passing_checks_exit_0(tmp_path):

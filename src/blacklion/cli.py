@@ -157,6 +157,15 @@ def _inspect(args) -> int:
             print(f"  dropped: {name}: {why}")
         for name, n in summary.get("restarts", {}).items():
             print(f"  restarted: {name} ({n}x)")
+        for f in summary.get("faults", []):
+            print(
+                f"  fault {f['id']} ({f['source']}): {json.dumps(f['spec'])}: {f['applied']} changes"
+            )
+        if summary.get("checks"):
+            bad = [c for c in summary["checks"] if not c["passed"]]
+            print(f"  checks: {len(summary['checks']) - len(bad)} passed, {len(bad)} failed")
+            for c in bad:
+                print(f"    FAILED {c['name']}: {c['detail']}")
         st = summary.get("stats", {})
         extra = {k: st.get(k, 0) for k in ("rate_limited", "auth_denied") if st.get(k)}
         if extra:
