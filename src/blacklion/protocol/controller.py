@@ -253,6 +253,7 @@ class ControllerCore:
             self._poke_script.setdefault(k, []).append((node, var, value))
         self._scripted_wait = False  # Tick(self.tick) waits for the scenario's pokes
         self._poke_queue: list[tuple[str, str, str]] = []
+        self._poke_seq = (-1, 0)  # (tick, seq of its last poke record)
         self._maybe_start(now)
 
     # --- helpers ------------------------------------------------------------------------
@@ -1359,8 +1360,9 @@ class ControllerCore:
                 self._next_tick(now)
 
     def _record_poke(self, node: str, variable: str, value: str, msg) -> None:
-        """A poke is an input to the run: record it (message ``controller.pokes``) in the tick
-        it takes effect in, before that tick's messages."""
+        """A poke is an input to the run: record it (message ``controller.pokes``) with the
+        tick it takes effect in, among that tick's records (publisher ``controller``, seq 1, 2,
+        ... in the order answered; seq 0 is the tick's fault record)."""
         rec = debug_pb2.PokeRecord(
             node=node,
             variable=variable,
@@ -1374,13 +1376,16 @@ class ControllerCore:
             publisher=POKE_RECORD_PUBLISHER,
             tick=self.tick,
             sim_time_ns=self.sim_time_ns,
-            seq=self.pokes,
+            seq=self._poke_seq[1] + 1 if self._poke_seq[0] == self.tick else 1,
             type=rec.DESCRIPTOR.full_name,
             payload=rec.SerializeToString(deterministic=True),
-            count=1,
+            count=1,  # one envelope per poke
         )
         self.pokes += 1
-        self.actions.append(Record(self.tick, [env.SerializeToString(deterministic=True)]))
+        self._poke_seq = (self.tick, env.seq)
+        self._batches.setdefault(self.tick, []).append(
+            (POKE_RECORD_PUBLISHER, env.seq, env.SerializeToString(deterministic=True))
+        )
         self._log(f"poke {node}.{variable} = {value!r}: {'ok' if msg.ok else msg.error}")
 
     def _scripted_pokes(self, now: float) -> bool:
