@@ -680,3 +680,14 @@ env = {{ PYTHONPATH = "{TESTS}" }}
     assert xs == {k: k + (100.0 if 21 <= k < 30 else 0.0) for k in range(40)}
     s = json.loads((out / "summary.json").read_text())
     assert [(f["id"], f["source"], f["applied"]) for f in s["faults"]] == [(0, "live", 9)]
+
+
+def test_telemetry_packets_chosen_by_apid():
+    ds = load_datasheet()
+    hk = ds.encode_telemetry("ADCS_HK", 3, mode=1, att_lock=1)
+    tc = ds.encode_command("NOOP", 0)
+    fi = injector({"name": "tc.uplink", "kind": "truncate", "bytes": 4, "apid": 0x0A0})
+    m, _ = deliver(fi, "tc.uplink", sim.CcsdsPackets(packet=[tc, hk, tc]), tick=2)
+    assert [bytes(p) for p in m.packet] == [tc, hk[:-4], tc]
+    with pytest.raises(Exception, match="truncated"):
+        ds.decode_packets(bytes(m.packet[1]))  # what a ground decoder now sees
