@@ -157,3 +157,11 @@ class Counter(Router):
             "label": attr("label"),
             "ticks": attr("ticks", writable=False),
         }
+
+
+class HangingCounter(Counter):
+    """A Counter whose variable ``hang`` never answers (its getter blocks): the controller
+    must give the node up after phase_timeout."""
+
+    def variables(self):
+        return {**super().variables(), "hang": (lambda: time.sleep(3600), None)}

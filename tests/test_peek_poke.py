@@ -310,3 +310,27 @@ def test_scenario_pokes_errors_name_the_field(table, field, text):
     with pytest.raises(ScenarioError) as e:
         from_dict(data, "x.toml")
     assert field in str(e.value) and text in str(e.value)
+
+
+def test_a_node_that_never_answers_a_peek_fails_after_the_phase_timeout(tmp_path, procs):
+    node_a = f"""[[nodes]]
+name = "a"
+router = "routers_for_tests:HangingCounter"
+env = {{ PYTHONPATH = "{TESTS}" }}
+"""
+    path = scenario(tmp_path, "hang", node_a)
+    path.write_text(
+        path.read_text().replace("port = 0", "port = 0\nphase_timeout = 1\nfinish_timeout = 1")
+    )
+    out = tmp_path / "hang-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 10
+    r = c("peek", node="a", variable="hang")  # answered when the controller gives up
+    assert not r["ok"] and r["error"] == "the run ended (failed)"
+    res = finish(p)
+    assert res["rc"] == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert "node 'a' gave no InspectReply within 1 s (hung?)" in summary["error"]
+    assert summary["nodes"]["a"]["status"] == "failed"
