@@ -125,6 +125,7 @@ bench: setup cpp fsw yamcs
 	$(PY) bench/basilisk_node.py --record docs/benchmarks.md
 	$(PY) bench/fsw_sbc.py --record docs/benchmarks.md
 	$(PY) bench/faults.py --record docs/benchmarks.md
+	$(PY) bench/ctl.py --record docs/benchmarks.md
 	$(PY) bench/viz_listener.py --record docs/benchmarks.md
 	$(PY) bench/yamcs_node.py --record docs/benchmarks.md
 	$(PY) bench/flatsat.py --record docs/benchmarks.md
