@@ -103,7 +103,9 @@ def test_sun_error_commands_and_speed_agree_with_the_run(run_dir):
     for name, node in summary["nodes"].items():
         assert m["nodes"][name]["mean_step_us"] == node["mean_step_us"]
         row = next(ln for ln in md.splitlines() if ln.startswith(f"| {name} |"))
-        assert f"| {node['mean_step_us']:.1f} |" in row
+        step = node["mean_step_us"]  # None for a listener: it answers at once
+        assert f"| {'—' if step is None else f'{step:.1f}'} |" in row
+    assert summary["nodes"]["viz"]["kind"] == "listener"
     counts = recording.summary(run_dir)
     assert {n: v["count"] for n, v in m["messages"].items()} == {
         n: v["count"] for n, v in counts.items()
