@@ -227,68 +227,49 @@ def test_yamcs_dies_with_the_process_that_started_it(tmp_path):
             os.killpg(java, signal.SIGKILL)
 
 
-# ---- live: while the run goes --------------------------------------------------------------
 @needs_all
-def test_procedure_on_yamcs_ground_commands_the_paper_sequence(live):
-    """The node's procedure (paper_sequence.py on YamcsGround) brings the FSW to SUN_POINT."""
-    wait(lambda: live.value("mode") == "SUN_POINT", 60, "SUN_POINT from the procedure", live)
-    assert live.value("att_lock") == 1  # SUN_POINT is accepted only with attitude lock
-    assert live.value("cmd_accept") == 2 and live.value("cmd_reject") == 0
-
-
-@needs_all
-def test_command_issued_through_yamcs_client_reaches_the_fsw(live):
-    wait(lambda: live.value("mode") == "SUN_POINT", 60, "the procedure's commands", live)
-    before = live.value("cmd_accept")
-    live.processor.issue_command("/BlackLion/NOOP")
-    wait(lambda: live.value("cmd_accept") == before + 1, 10, "cmd_accept + 1", live)
-    assert live.value("last_function_code") == 0  # NOOP's
-    assert live.value("cmd_reject") == 0
-
-
-@needs_all
-def test_corrupted_telecommand_is_rejected_by_the_fsw_and_counted(live):
+def test_slow_yamcs_start_keeps_the_telemetry_until_it_is_up(tmp_path, monkeypatch):
+    """initialize gives up waiting (initialize_wait_s) before Yamcs answers: the node goes on,
+    keeps the downlink, and hands all of it to Yamcs once it is up, with its mission time."""
     from blacklion.fsw.datasheet import load
+    from blacklion.nodes.yamcs.router import YamcsRouter
+    from blacklion.router import NodeContext
+    from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
 
-    wait(lambda: live.value("cmd_accept") == 3, 20, "the NOOP before", live)
-    bad = bytearray(load().encode_command("NOOP", 7))
-    bad[7] ^= 0xFF  # checksum wrong
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # into Yamcs's TC path
-        s.sendto(bytes(bad), ("127.0.0.1", live.info["tc_port"]))
-    wait(lambda: live.value("rej_checksum") == 1, 10, "rej_checksum + 1", live)
-    assert live.value("cmd_reject") == 1
-    assert live.value("cmd_accept") == 3  # nothing accepted
-    assert live.value("mode") == "SUN_POINT"  # and nothing changed
-
-
-@needs_all
-def test_yamcs_ground_from_outside_the_run(live):
-    """YamcsGround.connect(yamcs.json): the procedure API against the running Yamcs."""
-    from blacklion.ground.procedure import CommandRefused, UnknownParameter
-    from blacklion.ground.yamcs_ground import YamcsGround
-
-    ground = YamcsGround.connect(live.run_dir / "ground" / "yamcs.json")
+    monkeypatch.delenv("BLACKLION_RUN_DIR", raising=False)
+    ds = load()
+    r = YamcsRouter()
+    cfg = {"initialize_wait_s": 0.5, "work_dir": str(tmp_path / "w")}
+    r.initialize(NodeContext("ground", cfg, 100_000_000, 0, 100, 0))
     try:
-        t0 = ground.now_s()  # Yamcs's mission time, which the node keeps at sim time
-        assert 10.0 < t0 < DURATION_S
-        ground.wait_until(t0 + 0.5)
-        assert ground.now_s() >= t0 + 0.5
-        assert ground.wait_for("ADCS_HK.mode", lambda m: m == "SUN_POINT", 5.0) == "SUN_POINT"
-        assert isinstance(ground.value("ADCS_HK.sigma_est[2]"), float)
-        with pytest.raises(UnknownParameter, match="ADCS_HK.nope"):
-            ground.value("ADCS_HK.nope")
-        sent = {link.name: link.out_count for link in live.client.list_links("blacklion")}["tc"]
-        with pytest.raises(CommandRefused, match="TUMBLE"):
-            ground.send("SET_MODE", mode="TUMBLE")
-        with pytest.raises(CommandRefused, match="LAUNCH"):
-            ground.send("LAUNCH")
-        links = {link.name: link.out_count for link in live.client.list_links("blacklion")}
-        assert links["tc"] == sent  # refused before Yamcs saw them
+        assert not r._ready.is_set()  # initialize returned before Yamcs was up
+        for k in range(5):
+            pkt = ds.encode_telemetry("ADCS_HK", k, 0, k * 6553, cycle=k)
+            r.route_in("sbc.tm", CcsdsPackets(time_tag_ns=k, packet=[pkt]), None)
+        r._time.put(12_300)  # a step's mission time, before Yamcs is up
+        wait(r._ready.is_set, 90, "Yamcs to come up")
+        from yamcs.client import YamcsClient
+
+        from blacklion.ground.yamcs_ground import parse_utc
+
+        client = YamcsClient(r.info["address"])
+        try:
+
+            def tm_in():
+                return {link.name: link.in_count for link in client.list_links("blacklion")}["tm"]
+
+            wait(lambda: tm_in() == 5, 10, "Yamcs to count the 5 kept packets")
+            wait(lambda: r._time.set_ms == 12_300, 10, "the mission time")
+            t = (client.get_time("blacklion") - parse_utc(r.cfg["epoch_utc"])).total_seconds()
+        finally:
+            client.close()
+        assert r.tm_sent == 5 and t == 12.3
     finally:
-        ground.close(wait=True)
+        r.finish("completed")
+    assert r.server.proc is None  # stopped
 
 
-@needs_all
+# ---- live: while the run goes --------------------------------------------------------------@needs_all
 def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
     from playwright.sync_api import sync_playwright
 
@@ -340,6 +321,66 @@ def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
     assert shot.stat().st_size > 10_000
 
 
+@needs_all
+def test_procedure_on_yamcs_ground_commands_the_paper_sequence(live):
+    """The node's procedure (paper_sequence.py on YamcsGround) brings the FSW to SUN_POINT."""
+    wait(lambda: live.value("mode") == "SUN_POINT", 60, "SUN_POINT from the procedure", live)
+    assert live.value("att_lock") == 1  # SUN_POINT is accepted only with attitude lock
+    assert live.value("cmd_accept") >= 2 and live.value("cmd_reject") == 0
+
+
+@needs_all
+def test_command_issued_through_yamcs_client_reaches_the_fsw(live):
+    wait(lambda: live.value("mode") == "SUN_POINT", 60, "the procedure's commands", live)
+    before = live.value("cmd_accept")
+    live.processor.issue_command("/BlackLion/NOOP")
+    wait(lambda: live.value("cmd_accept") == before + 1, 10, "cmd_accept + 1", live)
+    assert live.value("last_function_code") == 0  # NOOP's
+    assert live.value("cmd_reject") == 0
+
+
+@needs_all
+def test_corrupted_telecommand_is_rejected_by_the_fsw_and_counted(live):
+    from blacklion.fsw.datasheet import load
+
+    accepted = live.value("cmd_accept")
+    bad = bytearray(load().encode_command("NOOP", 7))
+    bad[7] ^= 0xFF  # checksum wrong
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # into Yamcs's TC path
+        s.sendto(bytes(bad), ("127.0.0.1", live.info["tc_port"]))
+    wait(lambda: live.value("rej_checksum") == 1, 10, "rej_checksum + 1", live)
+    assert live.value("cmd_reject") == 1
+    assert live.value("cmd_accept") == accepted  # nothing accepted
+    assert live.value("mode") == "SUN_POINT"  # and nothing changed
+
+
+@needs_all
+def test_yamcs_ground_from_outside_the_run(live):
+    """YamcsGround.connect(yamcs.json): the procedure API against the running Yamcs."""
+    from blacklion.ground.procedure import CommandRefused, UnknownParameter
+    from blacklion.ground.yamcs_ground import YamcsGround
+
+    ground = YamcsGround.connect(live.run_dir / "ground" / "yamcs.json")
+    try:
+        t0 = ground.now_s()  # Yamcs's mission time, which the node keeps at sim time
+        assert 10.0 < t0 < DURATION_S
+        ground.wait_until(t0 + 0.5)
+        assert ground.now_s() >= t0 + 0.5
+        assert ground.wait_for("ADCS_HK.mode", lambda m: m == "SUN_POINT", 5.0) == "SUN_POINT"
+        assert isinstance(ground.value("ADCS_HK.sigma_est[2]"), float)
+        with pytest.raises(UnknownParameter, match="ADCS_HK.nope"):
+            ground.value("ADCS_HK.nope")
+        sent = {link.name: link.out_count for link in live.client.list_links("blacklion")}["tc"]
+        with pytest.raises(CommandRefused, match="TUMBLE"):
+            ground.send("SET_MODE", mode="TUMBLE")
+        with pytest.raises(CommandRefused, match="LAUNCH"):
+            ground.send("LAUNCH")
+        links = {link.name: link.out_count for link in live.client.list_links("blacklion")}
+        assert links["tc"] == sent  # refused before Yamcs saw them
+    finally:
+        ground.close(wait=True)
+
+
 # ---- after the run -------------------------------------------------------------------------
 @needs_all
 def test_run_completed_and_nothing_left_behind(ended, live):
@@ -370,13 +411,13 @@ def test_recorded_uplink_is_what_yamcs_sent(ended):
     _, data, hk, _ = ended
     ds = load()
     up = [p for packets in data["ground.uplink"]["packet"] for p in packets]
-    # the procedure's two SET_MODEs, yamcs-client's NOOP (Yamcs's cFS post-processor numbered
-    # them and set the checksum), the corrupted packet as sent, the web interface's NOOP
+    # the procedure's two SET_MODEs, the web interface's NOOP, yamcs-client's NOOP (Yamcs's cFS
+    # post-processor numbered them and set the checksum), then the corrupted packet as sent
     assert up[0] == ds.encode_command("SET_MODE", 0, mode="MONITOR")
     assert up[1] == ds.encode_command("SET_MODE", 1, mode="SUN_POINT")
     assert up[2] == ds.encode_command("NOOP", 2)
-    assert up[3][7] != ds.encode_command("NOOP", 7)[7]
-    assert up[4] == ds.encode_command("NOOP", 3) and len(up) == 5
+    assert up[3] == ds.encode_command("NOOP", 3)
+    assert up[4][7] != ds.encode_command("NOOP", 7)[7] and len(up) == 5
     last = hk[max(hk)]
     assert (last["ADCS_HK.cmd_accept"], last["ADCS_HK.rej_checksum"]) == (4, 1)
     first_monitor = min(c for c, v in hk.items() if v["ADCS_HK.mode"] == "MONITOR")

@@ -29,7 +29,12 @@ CONFIG = {
     # Yamcs's jars; "" = build/yamcs/lib (`make yamcs`)
     "yamcs_lib": (str, ""),
     "java": (str, "java"),
-    "start_timeout_s": (NUM, 60.0),
+    # Yamcs must answer within start_timeout_s of its launch, else the node fails. initialize
+    # waits at most initialize_wait_s for it (keep it below the scenario's phase_timeout,
+    # default 30 s); if Yamcs is slower, the run starts without it: telemetry is kept and sent
+    # once it is up, and the procedure starts then
+    "start_timeout_s": (NUM, 90.0),
+    "initialize_wait_s": (NUM, 25.0),
     # where Yamcs's etc/, data/, displays/ and yamcs.log go; "" = RUN_DIR/<node>/ (the run
     # directory, BLACKLION_RUN_DIR), or a temporary directory removed at the end when the node
     # runs outside `blacklion run`
@@ -64,8 +69,9 @@ def validate(config: dict, source: str, field: str) -> dict:
             f"{field}.epoch_utc",
             f"must be an ISO 8601 UTC time like 2026-01-01T00:00:00Z (got {c['epoch_utc']!r})",
         )
-    if c["start_timeout_s"] <= 0:
-        raise ScenarioError(source, f"{field}.start_timeout_s", "must be > 0")
+    for k in ("start_timeout_s", "initialize_wait_s"):
+        if c[k] <= 0:
+            raise ScenarioError(source, f"{field}.{k}", "must be > 0")
     # paths: absolute, or relative to the scenario file's folder if the file is there, else to
     # the repository root (as for the ground_station node)
     for k in PATHS:

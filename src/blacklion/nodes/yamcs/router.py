@@ -30,7 +30,13 @@ import threading
 from pathlib import Path
 
 from blacklion.nodes.yamcs.config import validate
-from blacklion.nodes.yamcs.server import DEFAULT_LIB, DEFAULT_MDB, INSTANCE, YamcsServer
+from blacklion.nodes.yamcs.server import (
+    DEFAULT_LIB,
+    DEFAULT_MDB,
+    INSTANCE,
+    NotReadyYet,
+    YamcsServer,
+)
 from blacklion.router import AsyncRouter, NodeContext
 from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
 
@@ -95,6 +101,10 @@ class YamcsRouter(AsyncRouter):
         self._tmp_dir: str | None = None
         self._threads: list[threading.Thread] = []
         self._time: _TimePump | None = None
+        self._ready = threading.Event()  # Yamcs answers and has its displays
+        self._yamcs_error: Exception | None = None
+        self._tm_lock = threading.Lock()
+        self._tm_kept: list[bytes] = []  # telemetry while Yamcs starts
 
     # ---- set-up --------------------------------------------------------------------------
     def initialize(self, ctx: NodeContext) -> None:
@@ -132,16 +142,45 @@ class YamcsRouter(AsyncRouter):
         )
         atexit.register(self._shutdown)  # also when the process exits another way
         _log.warning("starting Yamcs in %s (log %s)", work, self.server.log_path)
-        self.server.start()
-        self.tm_addr = ("127.0.0.1", self.server.tm_port)
-
+        self.server.configure()
         self._time = _TimePump(self.server.url)
-        self._time.set_now(0)
-        self._time.start()
-        self._threads.append(self._time)
+        self.server.launch()
         t = threading.Thread(target=self._receive_tc, name="yamcs-tc", daemon=True)
         t.start()
         self._threads.append(t)
+        try:
+            self.server.wait_ready(float(c["initialize_wait_s"]))
+        except NotReadyYet:
+            # the run starts without it: telemetry is kept until Yamcs is up, the procedure
+            # starts then (a later first command than with a longer phase_timeout)
+            _log.warning(
+                "Yamcs not up within initialize_wait_s = %g s; the run starts, telemetry is kept "
+                "until it is (give the scenario a phase_timeout above the start-up time and a "
+                "larger initialize_wait_s for a deterministic start)",
+                c["initialize_wait_s"],
+            )
+            t = threading.Thread(target=self._finish_start, name="yamcs-start", daemon=True)
+            t.start()
+            self._threads.append(t)
+            return
+        self._ready_up()
+
+    def _finish_start(self) -> None:
+        try:
+            self.server.wait_ready()
+            self._ready_up()
+        except Exception as exc:  # noqa: BLE001 - raised in the next route_out (node failure)
+            if not self._stop.is_set():
+                self._yamcs_error = exc
+
+    def _ready_up(self) -> None:
+        """Yamcs answers: set its time, start the time thread, make the displays, write
+        yamcs.json, then send it the telemetry kept so far."""
+        c = self.cfg
+        self.tm_addr = ("127.0.0.1", self.server.tm_port)
+        self._time.set_now(self._time.target_ms or 0)
+        self._time.start()
+        self._threads.append(self._time)
 
         from blacklion.nodes.yamcs.displays import install
 
@@ -159,10 +198,16 @@ class YamcsRouter(AsyncRouter):
             "log": str(self.server.log_path),
             "pid": self.server.proc.pid if self.server.proc else None,
         }
-        info = work / "yamcs.json"
-        tmp = work / "yamcs.json.tmp"
+        info = self.server.work_dir / "yamcs.json"
+        tmp = self.server.work_dir / "yamcs.json.tmp"
         tmp.write_text(json.dumps(self.info, indent=2) + "\n")
         os.replace(tmp, info)
+        with self._tm_lock:
+            for pkt in self._tm_kept:
+                self.tm_sock.sendto(pkt, self.tm_addr)
+                self.tm_sent += 1
+            self._tm_kept = []
+            self._ready.set()
         _log.warning(
             "Yamcs is up: web interface %s (ADCS housekeeping: %s); telemetry UDP %d, "
             "telecommands UDP %d",
@@ -192,6 +237,8 @@ class YamcsRouter(AsyncRouter):
 
     # ---- ticks ---------------------------------------------------------------------------
     def route_out(self, t_ns: int):
+        if self._yamcs_error is not None:
+            raise RuntimeError(f"Yamcs did not start: {self._yamcs_error}") from self._yamcs_error
         out = list(super().route_out(t_ns))
         with self._tc_cv:
             packets, self._tc_pending = self._tc_pending, []
@@ -201,6 +248,11 @@ class YamcsRouter(AsyncRouter):
 
     def route_in(self, name, msg, meta) -> None:
         if name in self.wants:
+            if not self._ready.is_set():
+                with self._tm_lock:
+                    if not self._ready.is_set():  # Yamcs still starting: keep them
+                        self._tm_kept.extend(msg.packet)
+                        return
             for p in msg.packet:
                 self.tm_sock.sendto(p, self.tm_addr)
                 self.tm_sent += 1
@@ -216,6 +268,9 @@ class YamcsRouter(AsyncRouter):
     def main(self) -> None:
         if not self.cfg["procedure"]:
             return
+        while not self._ready.is_set():  # Yamcs still starting: idle tick by tick
+            if self._yamcs_error is not None or not self.wait_until(self.sim_time_ns + 1):
+                return
         from blacklion.ground.procedure import load_procedure
         from blacklion.ground.yamcs_ground import YamcsGround
 
@@ -251,9 +306,9 @@ class YamcsRouter(AsyncRouter):
     def _shutdown(self) -> None:
         self._stop.set()
         if self._time is not None:
-            self._time.stop()
+            self._time.stop()  # (never started if Yamcs never came up: harmless)
         if self.server is not None and self.server.proc is not None:
-            if self.server.proc.poll() is None:
+            if self.server.proc.poll() is None and self._ready.is_set():
                 self._log_counts()
             code = self.server.stop()
             _log.warning("Yamcs stopped (exit %s); log %s", code, self.server.log_path)

@@ -31,6 +31,10 @@ class YamcsError(RuntimeError):
     """Yamcs could not be started (the message names what is missing and where the log is)."""
 
 
+class NotReadyYet(TimeoutError):
+    """``wait_ready(timeout_s)`` returned before Yamcs was up (it may still get there)."""
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A port on 127.0.0.1 free right now (TCP or UDP). Yamcs binds it a moment later; another
     program could take it in between, which is then a clear start-up error in Yamcs's log."""
@@ -79,6 +83,7 @@ class YamcsServer:
     java: str = "java"
     start_timeout_s: float = 60.0
     proc: subprocess.Popen | None = None
+    launched_at: float = 0.0
 
     @property
     def url(self) -> str:
@@ -131,7 +136,17 @@ class YamcsServer:
                 (etc / f.name).write_text(render(f.read_text(), values, str(f)))
 
     def start(self) -> None:
+        """Configure, launch and wait until ready (stopped again if it does not get there)."""
         self.configure()
+        self.launch()
+        try:
+            self.wait_ready()
+        except BaseException:
+            self.stop()
+            raise
+
+    def launch(self) -> None:
+        """Start the Java process (``configure`` first); returns at once."""
         cmd = [
             self.java,
             "-Xmx512m",
@@ -159,20 +174,18 @@ class YamcsServer:
             )
         finally:
             log.close()
-        try:
-            self.wait_ready()
-        except BaseException:
-            self.stop()
-            raise
+        self.launched_at = time.monotonic()
 
-    def wait_ready(self) -> None:
-        """Until the instance's realtime processor is up (HTTP API answers), the process
-        exits (error with the end of the log) or ``start_timeout_s`` passes."""
+    def wait_ready(self, timeout_s: float | None = None) -> None:
+        """Until the instance's realtime processor is up (HTTP API answers); YamcsError if the
+        process exits (with the end of the log) or ``start_timeout_s`` from the launch passes;
+        NotReadyYet if ``timeout_s`` (shorter) passes first."""
         import json
         import urllib.error
         import urllib.request
 
-        deadline = time.monotonic() + self.start_timeout_s
+        deadline = self.launched_at + self.start_timeout_s
+        give_up = time.monotonic() + timeout_s if timeout_s is not None else deadline
         url = f"{self.url}/api/processors/{INSTANCE}/realtime"
         while True:
             if self.proc is not None and self.proc.poll() is not None:
@@ -186,7 +199,9 @@ class YamcsServer:
                         return
             except (urllib.error.URLError, OSError, ValueError):
                 pass
-            if time.monotonic() > deadline:
+            if time.monotonic() > min(deadline, give_up):
+                if time.monotonic() <= deadline:
+                    raise NotReadyYet(f"Yamcs not ready within {timeout_s:g} s")
                 raise YamcsError(
                     f"Yamcs not ready within {self.start_timeout_s:g} s; "
                     f"log {self.log_path}:\n{self.log_tail()}"
