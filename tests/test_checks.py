@@ -182,6 +182,15 @@ def test_telemetry_fields_and_after_a_telecommand():
     assert r["c3"]["status"] == "failed" and "never sent" in r["c3"]["detail"]
 
 
+def test_an_expression_that_raises_fails_its_check_only():
+    c = checker({"expect": "1 / {a.x:position_m} < 10"}, {"expect": "{a.x:position_m} >= 0"})
+    c.feed_envelope(env("a.x", oscillator_pb2.MassState(position_m=0.0), 0))
+    c.feed_envelope(env("a.x", oscillator_pb2.MassState(position_m=1.0), 1))
+    r = c.finish()
+    assert r[0]["status"] == "failed" and "ZeroDivisionError" in r[0]["detail"]
+    assert r[0]["t_s"] == 0.0 and r[1]["status"] == "passed"
+
+
 def test_python_callbacks():
     c = checker(
         {"callback": "fault_routers:PositionBelow", "config": {"limit": 3}},
