@@ -42,10 +42,17 @@ def install(server) -> dict[str, str]:
     finally:
         client.close()
     out = {}
+    lists = f"{server.url}/api/parameter-lists/{INSTANCE}/lists"
     with requests.Session() as s:
+        r = s.get(lists, timeout=10)
+        r.raise_for_status()
+        have = {x.get("name") for x in r.json().get("lists", [])}  # a restarted node's
         for packet, params in packets.items():
             par = {"$schema": PAR_SCHEMA, "scroll": False, "parameters": params}
             (server.displays_dir / f"{packet}.par").write_text(json.dumps(par, indent=2) + "\n")
+            out[packet] = f"/telemetry/displays/files/{packet}.par?c={INSTANCE}__realtime"
+            if packet in have:
+                continue
             r = s.post(
                 f"{server.url}/api/parameter-lists/{INSTANCE}/lists",
                 json={
@@ -56,5 +63,4 @@ def install(server) -> dict[str, str]:
                 timeout=10,
             )
             r.raise_for_status()
-            out[packet] = f"/telemetry/displays/files/{packet}.par?c={INSTANCE}__realtime"
     return out
