@@ -117,7 +117,8 @@ class GroundStationRouter(AsyncRouter):
 
     # ---- the node's callbacks ------------------------------------------------------------
     def route_out(self, t_ns: int):
-        out = list(super().route_out(t_ns))  # lock-step from tick 0: AsyncRouter waits  # (nothing: send() is not used; checks main())
+        # AsyncRouter's part: lock-step from tick 0, and main()'s failure checked (no send())
+        out = list(super().route_out(t_ns))
         with self._lock:
             uplink, self._uplink = self._uplink, []
             lines, self._lines = self._lines, []
