@@ -162,3 +162,31 @@ def test_bad_report_table_names_the_field(write_scenario, table, field):
     )
     with pytest.raises(scenario.ScenarioError, match=rf"{p}: {field}"):
         scenario.load(p)
+
+
+def test_a_rejected_telecommand_is_reported(tmp_path):
+    """scenarios/fsw_closed_loop.toml (no [report] table: the defaults) sends a bad-checksum
+    NOOP at 30 s; the report names it rejected, by the checksum counter, and has no wheel
+    figure since that scenario does not record sc.rw."""
+    from blacklion import runner
+    from blacklion.report import generate
+
+    s = scenario.load(ROOT / "scenarios" / "fsw_closed_loop.toml")
+    s.ticks = 400
+    d = tmp_path / "run"
+    summary = runner.run(s, d, quiet=True)
+    assert summary["status"] == "completed", summary["error"]
+    md = generate(d).read_text()
+    m = json.loads((d / "report.json").read_text())
+    assert [(c["command"], c["valid"], c["fsw"]) for c in m["commands"]] == [
+        ("SET_MODE", True, "accepted"),
+        ("NOOP", False, "rejected (checksum)"),
+    ]
+    assert (m["telecommands_sent"], m["telecommands_accepted"], m["telecommands_rejected"]) == (
+        2,
+        1,
+        1,
+    )
+    assert m["rejections"] == {"checksum": 1}
+    assert "| 30 | `tc.uplink` | tc | NOOP |  | BAD | rejected (checksum) |" in md
+    assert not (d / "wheels.png").exists() and "wheels.png" not in md

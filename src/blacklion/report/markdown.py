@@ -83,14 +83,14 @@ def render(m: dict) -> str:
     lines += ["", "## Ground commands", ""]
     if m["commands"]:
         lines += [
-            "| sent at (s) | message | from | command | args | packet |",
-            "|---:|---|---|---|---|---|",
+            "| sent at (s) | message | from | command | args | packet | flight software |",
+            "|---:|---|---|---|---|---|---|",
         ]
         for c in m["commands"]:
             args = ", ".join(f"{k} = {v}" for k, v in c["args"].items())
             lines.append(
                 f"| {c['t_s']:g} | `{c['message']}` | {c['publisher']} | {c['command']} | "
-                f"{args} | {'valid' if c['valid'] else 'BAD'} |"
+                f"{args} | {'valid' if c['valid'] else 'BAD'} | {c['fsw']} |"
             )
     else:
         lines.append("No telecommands were sent.")

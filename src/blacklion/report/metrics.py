@@ -49,6 +49,35 @@ def _first_command(run: FlatsatRun, mode: str) -> float | None:
     )
 
 
+def outcomes(run: FlatsatRun) -> list[str]:
+    """What the FSW did with each telecommand, from its counters: the first ADCS_HK received
+    after the command whose accept + reject total went up settles the commands pending then,
+    in order ("accepted", "rejected (checksum)", ...; "no answer" if none did)."""
+    out = ["no answer"] * len(run.commands)
+    pending = list(range(len(run.commands)))
+    prev = {"cmd_accept": 0, "cmd_reject": 0}
+    prev_rej: dict[str, int] = {}
+    for p in run.hk:
+        rej = {k[4:]: p[k] for k in p if k.startswith("rej_")}
+        acc = p["cmd_accept"] - prev["cmd_accept"]
+        bad = p["cmd_reject"] - prev["cmd_reject"]
+        due = [i for i in pending if run.commands[i].t_s < p["rx_t_s"]]
+        if (acc > 0 or bad > 0) and due:
+            why = ", ".join(k for k, v in rej.items() if v > prev_rej.get(k, 0))
+            settled = due[: acc + bad] if acc >= 0 and bad >= 0 else due
+            for i in settled:
+                if bad == 0:
+                    out[i] = "accepted"
+                elif acc == 0:
+                    out[i] = f"rejected ({why})"
+                else:
+                    out[i] = f"{acc} accepted, {bad} rejected ({why}) in one cycle"
+            pending = [i for i in pending if i not in settled]
+        prev = {"cmd_accept": p["cmd_accept"], "cmd_reject": p["cmd_reject"]}
+        prev_rej = rej
+    return out
+
+
 def compute(run: FlatsatRun) -> dict:
     monitor_s = _first_command(run, "MONITOR")
     sun_point_s = _first_command(run, "SUN_POINT")
@@ -107,8 +136,9 @@ def compute(run: FlatsatRun) -> dict:
                 "command": c.name,
                 "args": c.args,
                 "valid": c.valid,
+                "fsw": fsw,
             }
-            for c in run.commands
+            for c, fsw in zip(run.commands, outcomes(run), strict=True)
         ],
         "monitor_sent_s": monitor_s,
         "sun_point_sent_s": sun_point_s,
