@@ -385,3 +385,26 @@ def test_core_halt_before_the_first_tick_step_and_resume_in_memory():
     plain.run()
     assert plain.recording() == bus.recording()
     assert core.ctl_halt(bus.now)["error"].startswith("the run is not ticking")
+
+
+def test_the_ctl_key_cannot_be_a_node(tmp_path, procs):
+    """With CURVE the run makes RUN_DIR/keys/ctl.key_secret for blacklion ctl; that key is
+    bound to '(ctl)', so it can drive the ctl channel but not register as a node."""
+    from blacklion import Router, security
+    from blacklion.delegate import EXIT_PROTOCOL, Delegate
+
+    path = scenario(tmp_path, "ctlkey", extra="[[breakpoints]]\nat = 0.05\n", ticks=10, curve=True)
+    path.write_text(path.read_text() + '[[nodes]]\nname = "x"\nexternal = true\nrequired = false\n')
+    out = tmp_path / "ctlkey-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 5
+    keys = out / "keys"
+    curve = security.client_curve(str(keys / "controller.key"), str(keys / "ctl.key_secret"))
+    d = Delegate(Router(), "x", json.loads((out / "endpoints.json").read_text())["control"],
+                 curve=curve, connect_timeout_s=10)  # fmt: skip
+    assert d.run() == EXIT_PROTOCOL
+    assert "this CURVE key belongs to node '(ctl)', not 'x'" in d.error
+    assert c("resume")["ok"]
+    assert finish(p)["rc"] == 0
