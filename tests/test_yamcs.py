@@ -28,7 +28,7 @@ ELF = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"
 LIB = ROOT / "build" / "yamcs" / "lib"
 MDB = ROOT / "ground" / "mdb" / "blacklion.xml"
 ARTIFACT = ROOT / "build" / "test-artifacts" / "yamcs.png"
-DURATION_S = 45.0  # sim seconds at pace 1: the live checks below must fit in it
+DURATION_S = 50.0  # sim seconds at pace 1: the live checks below must fit in it
 PARAMS = {"monitor_at_s": 2.0, "lock_timeout_s": 30.0, "sun_point_at_s": 12.0, "sun_timeout_s": 0}
 Q = "/BlackLion/ADCS_HK_"
 
@@ -378,7 +378,30 @@ def test_yamcs_ground_from_outside_the_run(live):
         links = {link.name: link.out_count for link in live.client.list_links("blacklion")}
         assert links["tc"] == sent  # refused before Yamcs saw them
     finally:
-        ground.close(wait=True)
+        ground.close()
+
+
+@needs_all
+def test_procedure_run_by_hand_against_the_running_yamcs(live, tmp_path):
+    import subprocess
+    import sys
+
+    proc = tmp_path / "probe.py"
+    proc.write_text(
+        "def procedure(ground, wait_s=0.3, field='cycle'):\n"
+        "    c = ground.value('ADCS_HK.' + field)\n"
+        "    ground.wait(wait_s)\n"
+        "    ground.wait_for('ADCS_HK.' + field, lambda v: v > c, 5.0)\n"
+        "    ground.log(f'{field} went on from {c}')\n"
+    )
+    info = live.run_dir / "ground" / "yamcs.json"
+    cmd = [sys.executable, "-m", "blacklion.ground.yamcs_ground", str(info), str(proc)]
+    r = subprocess.run([*cmd, "wait_s=0.2"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "cycle went on from" in r.stderr and "probe.py done" in r.stderr
+    from blacklion.ground.yamcs_ground import main
+
+    assert main([str(info), str(proc), "field=nope"]) == 1  # a failing procedure: exit 1
 
 
 # ---- after the run -------------------------------------------------------------------------

@@ -153,3 +153,44 @@ class YamcsGround(Ground):
 
     def log(self, text: str) -> None:
         print(f"[procedure t={self.now_s():9.3f} s] {text}", file=self.out, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m blacklion.ground.yamcs_ground RUN_DIR/<node>/yamcs.json PROCEDURE.py
+    [name=value ...]``: run a procedure by hand against a running Yamcs (values are Python
+    literals, else strings). Exit 0 when it returns, 1 when it fails."""
+    import argparse
+    import ast
+
+    from blacklion.ground.procedure import load_procedure
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("info", help="the yamcs node's yamcs.json")
+    ap.add_argument("procedure")
+    ap.add_argument("params", nargs="*", metavar="name=value")
+    a = ap.parse_args(argv)
+    params = {}
+    for p in a.params:
+        k, sep, v = p.partition("=")
+        if not sep:
+            ap.error(f"{p!r}: expected name=value")
+        try:
+            params[k] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            params[k] = v
+    fn = load_procedure(a.procedure)
+    ground = YamcsGround.connect(a.info)
+    try:
+        ground.log(f"procedure {Path(a.procedure).name} starts")
+        fn(ground, **params)
+        ground.log(f"procedure {Path(a.procedure).name} done")
+        return 0
+    except Exception as exc:  # noqa: BLE001 - reported, exit status 1
+        print(f"procedure failed: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        ground.close(wait=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
