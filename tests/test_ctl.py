@@ -408,3 +408,35 @@ def test_the_ctl_key_cannot_be_a_node(tmp_path, procs):
     assert "this CURVE key belongs to node '(ctl)', not 'x'" in d.error
     assert c("resume")["ok"]
     assert finish(p)["rc"] == 0
+
+
+def test_a_breakpoint_on_a_message_nobody_publishes_ends_the_run_before_the_first_tick():
+    from blacklion.protocol.breakpoints import Breakpoint
+
+    bus = _bus(breakpoints=[Breakpoint(message="zz.x", field="position_m", op=">", value=1.0)])
+    bus.plan.source = "x.toml"
+    done = bus.run()
+    assert done.status == "failed" and not bus.recording()
+    assert "bad breakpoint: x.toml: breakpoints[0].message: nobody publishes 'zz.x'" in done.error
+
+
+@pytest.mark.parametrize(
+    "field, text",
+    [
+        ("position_m", None),
+        ("pos", "x.toml: breakpoints[0].field: blacklion.examples.v1.MassState has no field 'pos'"),
+        ("position_m.x", "'position_m' is not a message: nothing after it"),
+        ("position_m[1]", "'position_m' is not a repeated field (no [1])"),
+    ],
+)
+def test_breakpoint_fields_are_checked_against_the_message_type(field, text):
+    from google.protobuf import descriptor_pb2
+
+    from blacklion.delegate import descriptor_set_for
+    from blacklion.examples.v1.oscillator_pb2 import MassState
+    from blacklion.protocol.breakpoints import Breakpoint, Breakpoints
+
+    b = Breakpoints([Breakpoint(message="a.x", field=field, op=">", value=1.0)], 0, DT_NS)
+    b.set_schema(descriptor_pb2.FileDescriptorSet.FromString(descriptor_set_for([MassState])))
+    errors = b.check({"a.x": ("a", "blacklion.examples.v1.MassState")}, "x.toml")
+    assert errors == [] if text is None else len(errors) == 1 and text in errors[0]

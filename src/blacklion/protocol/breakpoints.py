@@ -21,6 +21,7 @@ import operator
 import re
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.descriptor import FieldDescriptor
 
 from blacklion.v1 import data_pb2
 
@@ -67,6 +68,34 @@ def field_value(msg, path: str):
     return v
 
 
+def _repeated(f) -> bool:
+    r = getattr(f, "is_repeated", None)  # protobuf >= 5.28; `label` is gone in 7
+    return r if r is not None else f.label == FieldDescriptor.LABEL_REPEATED
+
+
+def path_error(descriptor, path: str) -> str | None:
+    """Why ``path`` does not name one value of messages of ``descriptor``, or None."""
+    d = descriptor
+    parts = path.split(".")
+    for i, part in enumerate(parts):
+        name, index = _PART_RE.fullmatch(part).groups()
+        f = d.fields_by_name.get(name)
+        if f is None:
+            return f"{d.full_name} has no field {name!r}"
+        if index is not None and not _repeated(f):
+            return f"{name!r} is not a repeated field (no [{index}])"
+        if _repeated(f) and index is None:
+            return f"{name!r} is repeated: give an element, e.g. {name}[0]"
+        last = i == len(parts) - 1
+        if f.type == FieldDescriptor.TYPE_MESSAGE:
+            if last:
+                return f"{path!r} ends on a message ({f.message_type.full_name}), not a value"
+            d = f.message_type
+        elif not last:
+            return f"{name!r} is not a message: nothing after it"
+    return None
+
+
 def holds(bp: Breakpoint, msg) -> bool:
     try:
         v = field_value(msg, bp.field)
@@ -109,6 +138,22 @@ class Breakpoints:
         for fd in fds.file:
             pool.Add(fd)
         self._pool, self._classes = pool, {}
+
+    def check(self, providers: dict[str, tuple[str, str]], source: str) -> list[str]:
+        """Errors of the conditions against the run's wiring (name -> (publisher, type)): a
+        message nobody publishes, a field its type does not have. Checked after matching."""
+        errors = []
+        for i in self.conditions:
+            b = self.bps[i]
+            where = f"{source}: breakpoints[{i}]"
+            if b.message not in providers:
+                errors.append(f"{where}.message: nobody publishes {b.message!r}")
+                continue
+            cls = self._class(providers[b.message][1])
+            why = None if cls is None else path_error(cls.DESCRIPTOR, b.field)
+            if why:
+                errors.append(f"{where}.field: {why}")
+        return errors
 
     def _class(self, type_name: str):
         if type_name not in self._classes:

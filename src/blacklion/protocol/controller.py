@@ -752,6 +752,11 @@ class ControllerCore:
         errors = self.faults.bind(self.providers, schema)
         if errors:
             return self.abort("bad fault: " + "; ".join(errors))
+        self._bps.set_schema(self._descriptors)
+        rejoin = self.phase.startswith("join")  # checked once, before the first tick
+        errors = [] if rejoin else self._bps.check(self.providers, self.plan.source or "<scenario>")
+        if errors:
+            return self.abort("bad breakpoint: " + "; ".join(errors))
         self.actions.append(Schema(schema, topo))
 
         def check(s: Session):
@@ -765,7 +770,6 @@ class ControllerCore:
                 rc.upstream.extend(sorted(ups))
             return rc
 
-        self._bps.set_schema(self._descriptors)
         phase = "join_ready" if self.phase.startswith("join") else "ready"
         live = [s for s in self.participants() if s.state is State.MATCHED]
         self._enter(phase, now, "ready_check", check, live)
