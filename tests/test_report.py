@@ -190,3 +190,18 @@ def test_a_rejected_telecommand_is_reported(tmp_path):
     assert m["rejections"] == {"checksum": 1}
     assert "| 30 | `tc.uplink` | tc | NOOP |  | BAD | rejected (checksum) |" in md
     assert not (d / "wheels.png").exists() and "wheels.png" not in md
+
+
+def test_blacklion_run_says_when_the_report_cannot_be_made(write_scenario, tmp_path):
+    """A completed run whose report cannot be written: the reason is printed, the exit code is
+    1, and the run directory stays as it is."""
+    p = write_scenario(
+        "dt = 0.1\nticks = 3\n[controller]\nport = 0\n[report]\nspacecraft = 'probe'\n"
+        "[[nodes]]\nname = 'a'\ntype = 'null'\n"
+    )
+    d = tmp_path / "run"
+    r = blacklion("run", str(p), "--out", str(d), "--quiet")
+    assert r.returncode == 1, r.stderr
+    assert "report of" in r.stderr and "probe.truth" in r.stderr
+    assert json.loads((d / "summary.json").read_text())["status"] == "completed"
+    assert (d / "recording.blr").exists() and not (d / "report.md").exists()
