@@ -28,11 +28,14 @@ def render(m: dict) -> str:
             f"time-tagged {_f(m['lock_s'])} s; lock {'kept' if m['lock_kept'] else 'LOST later'})"
         )
     lines.append(f"| time to attitude lock | {lock} |")
+
+    def angle(v) -> str:
+        return "—" if v is None else f"{v:.4f}° ({v * 3600:.1f}″)"
+
     lines.append(
-        "| attitude-knowledge error | at lock "
-        f"{_f(m['knowledge_error_at_lock_deg'], '.4f', '°')}, largest after lock "
-        f"{_f(m['knowledge_error_max_after_lock_deg'], '.4f', '°')}, final "
-        f"{_f(m['knowledge_error_final_deg'], '.4f', '°')} (while the estimator runs) |"
+        f"| attitude-knowledge error | at lock {angle(m['knowledge_error_at_lock_deg'])}, "
+        f"largest after lock {angle(m['knowledge_error_max_after_lock_deg'])}, final "
+        f"{angle(m['knowledge_error_final_deg'])} (while the estimator runs) |"
     )
     if m["sun_point_sent_s"] is None:
         pointed = "no sun pointing maneuver was sent"
