@@ -4,11 +4,12 @@
 
 1. Yamcs start-up: ``YamcsServer.start()`` until the realtime processor answers (fresh data
    directory each time), and the REST ``:setTime`` call the node makes every tick.
-2. The closed loop of scenarios/fsw_yamcs.toml at pace max without a procedure (Basilisk, the
-   C++ SBC node with the PowerPC FSW under qemu-ppc, the ground node), once with the yamcs node
-   and once with the ground_station node in its place: set-up time (start to the first tick),
-   ticks/s, the ground node's mean step, and the telemetry packets the node sent against the
-   ones Yamcs's link counted.
+2. The closed loop of scenarios/fsw_yamcs.toml at pace max with its procedure (the paper's
+   sequence; Basilisk, the C++ SBC node with the PowerPC FSW under qemu-ppc, the ground node),
+   once with the ground_station node and twice with the yamcs node: set-up time (start to the
+   first tick), ticks/s, the ground node's mean step, the telemetry packets the node sent
+   against the ones Yamcs's link counted, and whether the two Yamcs runs recorded the same
+   bytes.
 """
 
 from __future__ import annotations
@@ -55,24 +56,27 @@ def start_and_set_time(starts: int, calls: int) -> tuple[list[float], list[float
     return start_s, set_ms
 
 
-def closed_loop(ground: str, ticks: int) -> tuple[dict, str]:
+def closed_loop(ground: str, ticks: int) -> tuple[dict, str, bytes]:
+    """The scenario with its procedure (the paper's sequence) on ``ground``; the summary, the
+    ground node's log and the recording's bytes."""
     s = scenario.load(ROOT / "scenarios/fsw_yamcs.toml")
     s.ticks = ticks
     s.pace = None
     g = s.node("ground")
     if ground == "yamcs":
-        g.config.update(http_port=0, procedure="")
+        g.config.update(http_port=0)
     else:
         g.type = "ground_station"
-        g.config = {"downlink": ["sbc.tm"]}
+        g.config = {k: g.config[k] for k in ("downlink", "procedure", "params")}
     with tempfile.TemporaryDirectory() as d:
         run = Path(d) / "run"
         s.node("sbc").config["regfile"] = str(Path(d) / "sbc.regs")
         summary = runner.run(s, run, quiet=True)
         log = (run / "logs" / "ground.log").read_text()
+        rec = (run / "recording.blr").read_bytes()
     if summary["status"] != "completed":
         raise SystemExit(f"closed loop with {ground} failed: {summary['error']}")
-    return summary, log
+    return summary, log, rec
 
 
 def main() -> None:
@@ -95,20 +99,25 @@ def main() -> None:
         f"| REST :setTime per tick, median ms | {statistics.median(set_ms):.2f} |",
         f"| REST :setTime, 99th percentile ms | {set_ms[int(0.99 * len(set_ms))]:.2f} |",
         "",
-        "| closed loop, ground node | set-up s | ticks/s | ground mean step µs | "
-        "TM sent / received by Yamcs |",
-        "|---|---:|---:|---:|---|",
+        "| closed loop with the paper's sequence, ground node | set-up s | ticks/s | "
+        "ground mean step µs | TM sent / received by Yamcs | recording |",
+        "|---|---:|---:|---:|---|---|",
     ]
-    for ground in ("ground_station", "yamcs"):
-        s, log = closed_loop(ground, a.ticks)
+    recordings = []
+    for ground in ("ground_station", "yamcs", "yamcs"):
+        s, log, rec = closed_loop(ground, a.ticks)
         counts = "–"
         m = re.search(r"telemetry packets sent to Yamcs (\d+).*'tm': \((\d+), 0\)", log)
         if m:
             counts = f"{m.group(1)} / {m.group(2)}"
+        same = "–"
+        if ground == "yamcs":
+            same = "identical to the run above" if rec in recordings else "first run"
+            recordings.append(rec)
         setup = s["wall_s"] - s["tick_wall_s"]
         lines.append(
             f"| {ground} | {setup:.1f} | {s['ticks_per_s']:.0f} | "
-            f"{s['nodes']['ground']['mean_step_us']:.0f} | {counts} |"
+            f"{s['nodes']['ground']['mean_step_us']:.0f} | {counts} | {same} |"
         )
     emit(lines, a.record)
 

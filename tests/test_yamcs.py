@@ -420,6 +420,11 @@ def test_run_completed_and_nothing_left_behind(ended, live):
     assert not left, left  # Yamcs ended with the node
     log = (live.run_dir / "logs" / "ground.log").read_text()
     assert "procedure paper_sequence.py done" in log
+    # the procedure saw each reply at the tick the headless station would (the node Tocks once
+    # Yamcs has delivered the tick's telemetry): sent at 2.0 s and 12.0 s, seen 2 ticks later
+    assert "[procedure t=    2.200 s] MONITOR accepted" in log
+    assert "[procedure t=   12.200 s] SUN_POINT accepted" in log
+    assert "did not deliver" not in log
     assert "lock-step lost" not in log  # the procedure never looked busy while it waited
     assert "'tm': (" in log  # the link counters were read before Yamcs stopped
     assert (

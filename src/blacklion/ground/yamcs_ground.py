@@ -75,7 +75,8 @@ class YamcsGround(Ground):
         self.mdb = MissionDatabase.load(mdb_path)
         self.names = {a: qualified(x) for a, x in xtce.telemetry_names(load_datasheet()).items()}
         self._values: dict[str, Any] = {}
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()
+        self.seen_ms = -1  # latest generation time decoded, ms since the epoch
         self._sub = self.processor.create_parameter_subscription(
             sorted(set(self.names.values())), on_data=self._on_data, abort_on_invalid=True
         )
@@ -107,6 +108,17 @@ class YamcsGround(Ground):
         with self._lock:
             for pv in data.parameters:
                 self._values[pv.name] = pv.eng_value
+                if pv.generation_time is not None:
+                    ms = round((pv.generation_time - self.epoch).total_seconds() * 1000)
+                    self.seen_ms = max(self.seen_ms, ms)
+            self._lock.notify_all()
+
+    def wait_decoded(self, gen_ms: int, timeout_s: float) -> bool:
+        """Until Yamcs has delivered the values of a packet generated at ``gen_ms`` (ms since
+        the epoch) or later; False after ``timeout_s``. The node calls it before each Tock, so
+        a procedure sees the same telemetry at the same tick on every run."""
+        with self._lock:
+            return self._lock.wait_for(lambda: self.seen_ms >= gen_ms, timeout_s)
 
     # ---- the procedure API ---------------------------------------------------------------
     def now_s(self) -> float:

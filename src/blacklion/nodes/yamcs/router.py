@@ -90,6 +90,9 @@ class _TimePump(threading.Thread):
 
 
 class YamcsRouter(AsyncRouter):
+    #: seconds a step waits for Yamcs to deliver the tick's telemetry to the procedure
+    decode_wait_s = 2.0
+
     def __init__(self) -> None:
         super().__init__()
         self.server: YamcsServer | None = None
@@ -105,6 +108,8 @@ class YamcsRouter(AsyncRouter):
         self._yamcs_error: Exception | None = None
         self._tm_lock = threading.Lock()
         self._tm_kept: list[bytes] = []  # telemetry while Yamcs starts
+        self._last_gen_ms = -1  # generation time of the latest packet forwarded (MET, ms)
+        self._ground = None  # the procedure's YamcsGround while it runs
 
     # ---- set-up --------------------------------------------------------------------------
     def initialize(self, ctx: NodeContext) -> None:
@@ -256,12 +261,26 @@ class YamcsRouter(AsyncRouter):
             for p in msg.packet:
                 self.tm_sock.sendto(p, self.tm_addr)
                 self.tm_sent += 1
+                if len(p) >= 12:  # the cFS time header: MET seconds u32, subseconds u16
+                    sec, sub = int.from_bytes(p[6:10], "big"), int.from_bytes(p[10:12], "big")
+                    self._last_gen_ms = max(self._last_gen_ms, (sec * 65536 + sub) * 1000 // 65536)
         else:
             super().route_in(name, msg, meta)
 
     def step(self, t_ns: int, dt_ns: int) -> None:
         if self._time is not None:
             self._time.put((t_ns + dt_ns - self.start_ns) // 1_000_000)
+        g = self._ground
+        if g is not None and self.lockstep and self._last_gen_ms >= 0:
+            # the procedure wakes only once Yamcs has decoded what was forwarded this tick
+            if not g.wait_decoded(self._last_gen_ms - 1, self.decode_wait_s):  # ms rounding
+                _log.warning(
+                    "Yamcs did not deliver the telemetry of t = %.3f s within %g s; from now on "
+                    "the procedure sees telemetry whenever Yamcs delivers it",
+                    self._last_gen_ms / 1000,
+                    self.decode_wait_s,
+                )
+                self._ground = None
         super().step(t_ns, dt_ns)
 
     # ---- the application -----------------------------------------------------------------
@@ -284,6 +303,7 @@ class YamcsRouter(AsyncRouter):
             mdb_path=self.server.mdb,
             poll_s=self.dt_ns / 1e9,
         )
+        self._ground = ground
         try:
             ground.log(f"procedure {path.name} starts")
             fn(ground, **self.cfg["params"])
@@ -296,6 +316,7 @@ class YamcsRouter(AsyncRouter):
             if self.cfg["abort_on_failure"]:
                 raise
         finally:
+            self._ground = None
             ground.close()
 
     # ---- the end -------------------------------------------------------------------------
