@@ -160,6 +160,8 @@ class YamcsServer:
             "--data-dir",
             "data",
             "--no-color",
+            "--log-config",
+            "etc/logging.properties",
         ]
         log = open(self.log_path, "ab")  # noqa: SIM115 - the child keeps it
         try:
