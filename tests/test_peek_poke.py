@@ -123,6 +123,7 @@ def test_python_router_peek_poke_changes_the_run_and_is_recorded(tmp_path, procs
     assert pokes.iloc[3].ok == False and "not a float64" in pokes.iloc[3].result  # noqa: E712
     summary = json.loads((out / "summary.json").read_text())
     assert any("poke a.x = '100': ok" in line for line in summary["controller_log"])
+    assert summary["stats"]["pokes"] == 6 and summary["stats"]["halts"] == 2
 
 
 def test_same_pokes_same_recording(tmp_path, procs):

@@ -1205,6 +1205,7 @@ class ControllerCore:
 
     def _halt(self, now: float) -> None:
         self.halted = True
+        self.stats["halts"] = self.stats.get("halts", 0) + 1
         self.halt_reason, self._halt_request = self._halt_request or "halted", None
         self._run_until = None
         self._next_tick_at = None
@@ -1386,6 +1387,7 @@ class ControllerCore:
             count=1,  # one envelope per poke
         )
         self.pokes += 1
+        self.stats["pokes"] = self.pokes
         self._poke_seq = (self.tick, env.seq)
         self._batches.setdefault(self.tick, []).append(
             (POKE_RECORD_PUBLISHER, env.seq, env.SerializeToString(deterministic=True))
