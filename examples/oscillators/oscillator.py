@@ -70,6 +70,17 @@ class Mass(Router):
             raise RuntimeError("stepping without the other mass's state")
         self.x, self.v = advance(self.x, self.v, self.x_other, self.p, dt_ns / 1e9)
 
+    def variables(self):
+        """For `blacklion ctl peek|poke` while the run is halted (docs/debugging.md)."""
+        return {
+            "x": (lambda: self.x, lambda v: setattr(self, "x", v)),
+            "v": (lambda: self.v, lambda v: setattr(self, "v", v)),
+            "k_couple_n_m": (
+                lambda: self.p["k_couple_n_m"],
+                lambda k: self.p.__setitem__("k_couple_n_m", k),
+            ),
+        }
+
 
 if __name__ == "__main__":
     run_node(Mass)

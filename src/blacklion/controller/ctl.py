@@ -292,6 +292,14 @@ def _print(rep: dict, as_json: bool) -> None:
     elif "faults" in rep:
         for f in rep["faults"]:
             print(json.dumps(f, sort_keys=True))
+        if not rep["faults"]:
+            print("no faults")
+    elif "id" in rep:
+        print(f"fault {rep['id']} added")
+    elif "cleared" in rep:
+        print(f"{rep['cleared']} fault(s) cleared")
+    elif set(rep) == {"ok", "tick"}:
+        print(f"resumed at tick {rep['tick']}")
     elif "phase" in rep:
         state = "HALTED" if rep["halted"] else rep["phase"]
         print(
