@@ -335,3 +335,27 @@ env = {{ PYTHONPATH = "{TESTS}" }}
     summary = json.loads((out / "summary.json").read_text())
     assert "node 'a' gave no InspectReply within 1 s (hung?)" in summary["error"]
     assert summary["nodes"]["a"]["status"] == "failed"
+
+
+def test_a_silent_node_with_policy_continue_is_dropped_and_the_run_goes_on(tmp_path, procs):
+    node_a = f"""[[nodes]]
+name = "a"
+router = "routers_for_tests:HangingCounter"
+on_failure = "continue"
+env = {{ PYTHONPATH = "{TESTS}" }}
+"""
+    path = scenario(tmp_path, "hangc", node_a, ticks=15)
+    text = path.read_text().replace("port = 0", "port = 0\nphase_timeout = 1\nfinish_timeout = 1")
+    path.write_text(text)
+    out = tmp_path / "hangc-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 10
+    r = c("peek", node="a", variable="hang")
+    assert not r["ok"] and r["error"].startswith("node 'a' was dropped: gave no InspectReply")
+    assert c("status")["halted"]  # still halted, nothing pending: it can be resumed
+    assert c("resume")["ok"]
+    assert finish(p)["rc"] == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and "a" in summary["dropped_nodes"]

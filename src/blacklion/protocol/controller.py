@@ -372,6 +372,8 @@ class ControllerCore:
             return
         if self._tick_sent:
             self._maybe_tick_done(self.now)
+        elif self._inspects:
+            self._forget_inspects(s.name, f"node {s.name!r} was dropped: {why}")
 
     def _stale_eot(self, pub: str, tick: int) -> None:
         eot = data_pb2.EndOfTick(publisher=pub, tick=tick, stale=True)
@@ -1430,6 +1432,22 @@ class ControllerCore:
             self._scripted_wait = True
             return True
         return False
+
+    def _forget_inspects(self, name: str, why: str) -> None:
+        """``name`` is gone (dropped) with requests pending: answer them, go on."""
+        gone = [rid for rid, p in self._inspects.items() if p[1] == name]
+        for rid in gone:
+            token, node, op, variable, value = self._inspects.pop(rid)
+            if op == "poke":
+                self._record_poke(node, variable, value, control_pb2.InspectReply(error=why))
+            if token is not None:
+                self.actions.append(CtlReply(token, {"ok": False, "error": why}))
+        if gone and not self._inspects:
+            self._inspect_deadline = None
+            if self._scripted_wait and not self._next_scripted_poke(self.now):
+                self._scripted_wait = False
+                if not self.halted:
+                    self._next_tick(self.now)
 
     def _inspect_timeout(self, now: float) -> None:
         late = sorted({p[1] for p in self._inspects.values()})
