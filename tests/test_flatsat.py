@@ -154,11 +154,8 @@ def test_two_runs_bit_identical(runs):
     assert (a / "schema.binpb").read_bytes() == (b / "schema.binpb").read_bytes()
 
 
-YAMCS_SCENARIO = ROOT / "scenarios" / "flatsat_yamcs.toml"
-
-
 def test_the_yamcs_variant_differs_only_in_the_ground():
-    a, b = scenario.load(SCENARIO), scenario.load(YAMCS_SCENARIO)
+    a, b = scenario.load(SCENARIO), scenario.load(SCENARIO, "yamcs")
     assert (b.name, b.pace) == ("flatsat_yamcs", 1.0)  # real time, for a person at the GUI
     assert [n.name for n in a.nodes] == [n.name for n in b.nodes]
     for x, y in zip(a.nodes, b.nodes, strict=True):
@@ -178,7 +175,7 @@ def test_the_yamcs_variant_differs_only_in_the_ground():
 def test_the_yamcs_variant_runs_the_sequence(tmp_path):
     """Yamcs as the ground: its procedure (on yamcs-client) sends "monitoring only" through
     Yamcs's telecommand link, the FSW accepts it and reports lock (25 s of sim, 5x real time)."""
-    s = scenario.load(YAMCS_SCENARIO)
+    s = scenario.load(SCENARIO, "yamcs")
     s.ticks, s.pace = 250, 5.0
     s.node("gs").config["http_port"] = 0  # any free port: never a fixed one in a test
     summary = runner.run(s, tmp_path / "run", quiet=True)

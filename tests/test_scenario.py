@@ -117,3 +117,47 @@ def test_type_config_gets_its_defaults_and_router_kind_is_left_to_the_router(wri
     s = load(write_scenario, TOP + NODES + '[[nodes]]\nname = "b"\nrouter = "m:R"\n')
     assert s.nodes[0].config == {"payload_bytes": 64, "publish": "", "subscribe": []}
     assert s.nodes[1].kind is None
+
+
+VARIANTS = (
+    TOP
+    + 'pace = "max"\n[controller]\nport = 0\ntock_timeout = 5\n'
+    + NODES
+    + 'config = { payload_bytes = 8 }\n[[nodes]]\nname = "b"\ntype = "null"\n'
+    + '[variants.slow]\ndescription = "paced"\npace = 2\ncontroller = { tock_timeout = 9 }\n'
+    + '[variants.slow.nodes.a]\nconfig = { publish = "a.x" }\n'
+)
+
+
+def test_a_variant_replaces_values_merges_tables_and_patches_named_nodes(write_scenario):
+    base = sc.load(write_scenario(VARIANTS))
+    s = sc.load(write_scenario(VARIANTS), "slow")
+    assert (base.pace, base.variant, base.name) != (s.pace, s.variant, s.name)
+    assert (s.pace, s.variant) == (2.0, "slow") and s.name.endswith("_slow")
+    assert s.controller.tock_timeout_s == 9.0 and s.controller.port == 0  # merged, not replaced
+    # config replaced as a whole: payload_bytes is back to its default, publish is new
+    assert s.node("a").config["payload_bytes"] == 64 and s.node("a").config["publish"] == "a.x"
+    assert base.node("a").config["payload_bytes"] == 8
+    assert s.node("b") == base.node("b")
+
+
+@pytest.mark.parametrize(
+    "extra,variant,words",
+    [
+        ("", "fast", "variants: no variant 'fast' (known: slow)"),
+        ('[variants.x.nodes.zz]\ntype = "null"\n', None, "variants.x.nodes.zz: no such node"),
+        # an error inside a variant names it, even when the variant is not the one run
+        ("[variants.x]\npace = -3\n", None, "variants.x -> pace"),
+        (
+            "[variants.x.nodes.a]\nconfig = { nope = 1 }\n",
+            None,
+            "variants.x -> nodes[0].config.nope",
+        ),
+        ("[variants.x]\ndescription = 3\n", None, "variants.x.description: must be a string"),
+    ],
+)
+def test_bad_variants_name_the_file_and_the_variant(write_scenario, extra, variant, words):
+    path = write_scenario(VARIANTS + extra)
+    with pytest.raises(sc.ScenarioError) as e:
+        sc.load(path, variant)
+    assert str(path) in str(e.value) and words in str(e.value)

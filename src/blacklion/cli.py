@@ -17,7 +17,7 @@ EXIT_CHECKS = 3  # the run completed, but a [[checks]] check failed (summary.jso
 def _load_scenario(args):
     from blacklion import scenario as sc
 
-    s = sc.load(args.scenario)
+    s = sc.load(args.scenario, getattr(args, "variant", None))
     if args.pace is not None:
         s.pace = sc.parse_pace(args.pace)
     if args.duration is not None:
@@ -194,6 +194,7 @@ def main(argv=None) -> int:
         q.add_argument("scenario", help="scenario TOML file")
         q.add_argument("--out", help="run directory (default runs/<name>-<time>)")
         q.add_argument("--pace", help="'max' or a real-time factor (1 = real time)")
+        q.add_argument("--variant", help="apply the scenario's [variants.<name>] (e.g. yamcs)")
         q.add_argument("--duration", type=float, help="sim seconds (overrides the scenario)")
         q.add_argument("--transport", choices=["tcp", "ipc"])
         q.add_argument("--port", type=int, help="control port for tcp (0 = any free port)")

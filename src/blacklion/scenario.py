@@ -99,6 +99,7 @@ class Scenario:
     checks: list = dataclasses.field(default_factory=list)  # [[checks]]: checks.CheckSpec
     source: str = "<scenario>"
     base_dir: Path = dataclasses.field(default_factory=Path.cwd)
+    variant: str | None = None  # the [variants.<name>] applied (blacklion run --variant)
 
     @property
     def duration_ns(self) -> int:
@@ -513,7 +514,9 @@ def _checks(raw: list, source: str, base_dir: Path | None) -> list:
     return out
 
 
-def load(path) -> Scenario:
+def load(path, variant: str | None = None) -> Scenario:
+    """Read and validate a scenario file; ``variant`` applies one of its ``[variants.<name>]``
+    (every variant is validated either way, so a broken one is found before anybody runs it)."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -523,7 +526,55 @@ def load(path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), "", f"invalid TOML: {exc}") from None
-    return from_dict(data, str(path), path.resolve().parent)
+    source, base = str(path), path.resolve().parent
+    variants = data.pop("variants", {})
+    if not isinstance(variants, dict) or not all(isinstance(v, dict) for v in variants.values()):
+        raise ScenarioError(source, "variants", "must be tables: [variants.<name>]")
+    if variant is not None and variant not in variants:
+        known = ", ".join(sorted(variants)) or "none"
+        raise ScenarioError(source, "variants", f"no variant {variant!r} (known: {known})")
+    chosen = None
+    for name, patch in variants.items():
+        try:
+            s = from_dict(apply_variant(data, name, patch, source), source, base)
+        except ScenarioError as exc:
+            if exc.field.startswith("variants."):
+                raise
+            where = f"variants.{name}" + (f" -> {exc.field}" if exc.field else "")
+            raise ScenarioError(source, where, str(exc).split(": ", 2)[-1]) from None
+        s.variant = name
+        if name == variant:
+            chosen = s
+    return chosen if chosen is not None else from_dict(data, source, base)
+
+
+def apply_variant(data: dict, name: str, patch: dict, source: str) -> dict:
+    """The scenario table with ``[variants.<name>]`` laid over it. Top-level values are replaced
+    and top-level tables ([controller], [recording], ...) merged key by key; under ``nodes.<node>``
+    the keys given replace that node's (``config`` as a whole: a new ``type`` has new keys)."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    out["nodes"] = [dict(n) for n in data.get("nodes", [])]
+    out["name"] = f"{data.get('name', Path(source).stem)}_{name}"
+    for key, value in patch.items():
+        field = f"variants.{name}.{key}"
+        if key == "description":
+            if not isinstance(value, str):
+                raise ScenarioError(source, field, "must be a string")
+        elif key == "nodes":
+            if not isinstance(value, dict):
+                raise ScenarioError(source, field, "must be a table of node names")
+            for node, keys in value.items():
+                target = next((n for n in out["nodes"] if n.get("name") == node), None)
+                if target is None or not isinstance(keys, dict):
+                    raise ScenarioError(
+                        source, f"{field}.{node}", "no such node in the scenario's [[nodes]]"
+                    )
+                target.update(keys)
+        elif isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key].update(value)
+        else:
+            out[key] = value
+    return out
 
 
 def _breakpoints(raw: list, source: str) -> list:
