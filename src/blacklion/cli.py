@@ -1,4 +1,4 @@
-"""The ``blacklion`` command: run, controller, node, inspect."""
+"""The ``blacklion`` command: run, batch, controller, node, inspect."""
 
 from __future__ import annotations
 
@@ -243,6 +243,15 @@ def main(argv=None) -> int:
     from blacklion.controller.ctl import add_arguments as ctl_args
 
     ctl_args(q)
+    q = sub.add_parser("batch", help="Monte Carlo: N runs of a scenario, seeds and dispersions")
+    q.add_argument("scenario", help="scenario TOML file (its [batch] table: docs/batch.md)")
+    q.add_argument("--runs", type=int, help="number of runs (default [batch] runs, else 1)")
+    q.add_argument("--jobs", type=int, default=1, help="runs in parallel (default 1)")
+    q.add_argument("--seed", type=int, help="batch seed: run i gets S + i (default: the scenario's)")
+    q.add_argument("--variant", help="apply the scenario's [variants.<name>]")
+    q.add_argument("--duration", type=float, help="sim seconds of every run")
+    q.add_argument("--out", help="batch directory (default runs/<name>-batch-<time>)")
+    q.add_argument("--quiet", action="store_true", help="no line per finished run")
     q = sub.add_parser("inspect", help="summarize a run directory")
     q.add_argument("run_dir")
     q.add_argument("--json", action="store_true")
@@ -253,6 +262,11 @@ def main(argv=None) -> int:
         return _run(args, launch=False)
     if args.cmd == "node":
         return _node(args)
+    if args.cmd == "batch":
+        from blacklion import batch
+
+        args.argv = list(sys.argv[2:] if argv is None else argv[1:])
+        return batch.main(args)
     if args.cmd == "keys":
         return _keys(args)
     if args.cmd == "ctl":

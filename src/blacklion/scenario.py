@@ -100,6 +100,7 @@ class Scenario:
     source: str = "<scenario>"
     base_dir: Path = dataclasses.field(default_factory=Path.cwd)
     variant: str | None = None  # the [variants.<name>] applied (blacklion run --variant)
+    batch: dict | None = None  # [batch]: runs and dispersions (blacklion.batch, docs/batch.md)
 
     @property
     def duration_ns(self) -> int:
@@ -528,6 +529,7 @@ def load(path, variant: str | None = None) -> Scenario:
         raise ScenarioError(str(path), "", f"invalid TOML: {exc}") from None
     source, base = str(path), path.resolve().parent
     variants = data.pop("variants", {})
+    raw_batch = data.pop("batch", None)  # [batch]: for blacklion batch; checked below
     if not isinstance(variants, dict) or not all(isinstance(v, dict) for v in variants.values()):
         raise ScenarioError(source, "variants", "must be tables: [variants.<name>]")
     if variant is not None and variant not in variants:
@@ -545,7 +547,12 @@ def load(path, variant: str | None = None) -> Scenario:
         s.variant = name
         if name == variant:
             chosen = s
-    return chosen if chosen is not None else from_dict(data, source, base)
+    chosen = chosen if chosen is not None else from_dict(data, source, base)
+    if raw_batch is not None:
+        from blacklion.batch import validate as validate_batch
+
+        chosen.batch = validate_batch(raw_batch, source, data)
+    return chosen
 
 
 def apply_variant(data: dict, name: str, patch: dict, source: str) -> dict:

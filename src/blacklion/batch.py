@@ -1,0 +1,566 @@
+"""``blacklion batch``: Monte Carlo runs of one scenario, each with its own seed and dispersions.
+
+Each run is its own ``python -m blacklion.batch --one`` process (its own process tree, free
+ports), so a crashed run cannot take the batch down and Ctrl-C reaches every run's runner,
+which stops its nodes as usual. The batch writes ``DIR/run-0000`` ... and ``DIR/batch.csv``,
+``DIR/batch.md``, ``DIR/batch.json``. Reference: docs/batch.md.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import dataclasses
+import datetime as _dt
+import json
+import math
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+from blacklion.scenario import ScenarioError
+
+EXIT_FAILED, EXIT_USAGE, EXIT_CHECKS, EXIT_ABORTED = 1, 2, 3, 130
+DISTRIBUTIONS = ("normal", "uniform", "choice")
+# report.json numbers shown per run and summarized (those present in the run's report.json)
+METRICS = (
+    "time_to_lock_s",
+    "knowledge_error_at_lock_deg",
+    "knowledge_error_final_deg",
+    "knowledge_error_max_after_lock_deg",
+    "sun_error_final_deg",
+    "time_to_sun_point_s",
+    "telecommands_accepted",
+    "telecommands_rejected",
+    "telemetry_undecoded",
+)
+_SEG = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+
+@dataclasses.dataclass
+class Dispersion:
+    path: str
+    keys: list  # str (table key or node name) or int (list index)
+    dist: str
+    params: object
+
+
+def parse_path(path: str, source: str, field: str) -> list:
+    """``nodes.sc.config.sigma_bn[1]`` (or ``...sigma_bn.1``) -> ["nodes", "sc", ..., 1]."""
+    keys, pos = [], 0
+    for m in _SEG.finditer(path):
+        if m.start() != pos:
+            break
+        seg = m.group(1) if m.group(1) is not None else int(m.group(2))
+        keys.append(int(seg) if isinstance(seg, str) and seg.isdigit() else seg)
+        pos = m.end()
+        if pos < len(path) and path[pos] == ".":
+            pos += 1
+    if not keys or pos != len(path) or path.endswith("."):
+        raise ScenarioError(
+            source, field, f"must be a dotted path like nodes.sc.config.x (got {path!r})"
+        )
+    return keys
+
+
+def _step(container, key, walked: str, source: str, field: str):
+    """One step of a path: a table key, a list index, or the [[nodes]]/list element so named."""
+    if isinstance(container, dict):
+        if key not in container:
+            known = ", ".join(sorted(map(str, container))) or "none"
+            raise ScenarioError(
+                source, field, f"{walked or 'the scenario'} has no key {key!r} (keys: {known})"
+            )
+        return key
+    if isinstance(container, list):
+        if isinstance(key, int):
+            if not 0 <= key < len(container):
+                raise ScenarioError(
+                    source,
+                    field,
+                    f"{walked}[{key}]: index out of range ({len(container)} elements)",
+                )
+            return key
+        for i, el in enumerate(container):
+            if isinstance(el, dict) and el.get("name") == key:
+                return i
+        names = [el.get("name") for el in container if isinstance(el, dict) and "name" in el]
+        raise ScenarioError(
+            source,
+            field,
+            f"{walked} has no element named {key!r} (names: {', '.join(map(str, names)) or 'none'})",
+        )
+    raise ScenarioError(source, field, f"{walked} is a value ({container!r}), not a table or list")
+
+
+def resolve(data: dict, keys: list, source: str, field: str):
+    """(container, key) of the value at ``keys``; errors name the missing step."""
+    cur, walked = data, ""
+    for j, key in enumerate(keys):
+        k = _step(cur, key, walked, source, field)
+        if j == len(keys) - 1:
+            return cur, k
+        cur = cur[k]
+        walked += f"[{key}]" if isinstance(key, int) else (f".{key}" if walked else key)
+    raise AssertionError("empty path")
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def validate(raw, source: str, data: dict) -> dict:
+    """The ``[batch]`` table: ``runs`` (default for --runs) and ``[[batch.dispersions]]``; every
+    path must exist in the scenario table ``data``."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(source, "batch", "must be a table")
+    for k in raw:
+        if k not in ("runs", "dispersions"):
+            raise ScenarioError(source, f"batch.{k}", "unknown key (known: dispersions, runs)")
+    runs = raw.get("runs", 1)
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ScenarioError(source, "batch.runs", f"must be an integer >= 1 (got {runs!r})")
+    items = raw.get("dispersions", [])
+    if not isinstance(items, list):
+        raise ScenarioError(
+            source, "batch.dispersions", "must be an array of tables [[batch.dispersions]]"
+        )
+    out = []
+    for i, d in enumerate(items):
+        f = f"batch.dispersions[{i}]"
+        if not isinstance(d, dict):
+            raise ScenarioError(source, f, "must be a table")
+        for k in d:
+            if k not in ("path", *DISTRIBUTIONS):
+                raise ScenarioError(
+                    source, f"{f}.{k}", "unknown key (known: path, normal, uniform, choice)"
+                )
+        path = d.get("path")
+        if not isinstance(path, str):
+            raise ScenarioError(source, f"{f}.path", f"is required: a dotted path (got {path!r})")
+        keys = parse_path(path, source, f"{f}.path")
+        container, key = resolve(data, keys, source, f"{f}.path")
+        nominal = container[key]
+        given = [k for k in DISTRIBUTIONS if k in d]
+        if len(given) != 1:
+            raise ScenarioError(
+                source, f, f"give exactly one of normal, uniform, choice (got {given or 'none'})"
+            )
+        dist, p = given[0], d[given[0]]
+        g = f"{f}.{dist}"
+        if dist == "normal":
+            if not isinstance(p, dict) or set(p) - {"mean", "std"} or "std" not in p:
+                raise ScenarioError(source, g, "must be { std = S } or { mean = M, std = S }")
+            if not _number(p["std"]) or p["std"] < 0:
+                raise ScenarioError(source, f"{g}.std", f"must be a number >= 0 (got {p['std']!r})")
+            if "mean" in p and not _number(p["mean"]):
+                raise ScenarioError(source, f"{g}.mean", f"must be a number (got {p['mean']!r})")
+            ok = _number(nominal) or (
+                isinstance(nominal, list) and nominal and all(_number(x) for x in nominal)
+            )
+            if "mean" not in p and not ok:
+                raise ScenarioError(
+                    source,
+                    f"{f}.path",
+                    f"normal without mean draws around the value there, which must be a number "
+                    f"or a list of numbers (got {nominal!r})",
+                )
+        elif dist == "uniform":
+            if not isinstance(p, dict) or set(p) != {"low", "high"}:
+                raise ScenarioError(source, g, "must be { low = A, high = B }")
+            if not (_number(p["low"]) and _number(p["high"]) and p["low"] < p["high"]):
+                raise ScenarioError(
+                    source, g, f"low and high must be numbers, low < high (got {p!r})"
+                )
+        elif not isinstance(p, list) or not p:
+            raise ScenarioError(source, g, "must be a non-empty array of values")
+        out.append(Dispersion(path, keys, dist, p))
+    return {"runs": runs, "dispersions": out}
+
+
+def draw(dispersions: list[Dispersion], data: dict, batch_seed: int, index: int) -> list:
+    """The values of run ``index``: a numpy Generator seeded with (batch seed, run index), one
+    draw per dispersion in file order, so run i's values do not depend on how many runs there are."""
+    import numpy as np
+
+    rng = np.random.default_rng([batch_seed, index])
+    values = []
+    for d in dispersions:
+        container, key = resolve(data, d.keys, "", d.path)
+        nominal = container[key]
+        if d.dist == "normal":
+            mean = d.params.get("mean")
+            if mean is None and isinstance(nominal, list):
+                v = [float(x + rng.normal(0.0, d.params["std"])) for x in nominal]
+            else:
+                v = float(rng.normal(nominal if mean is None else mean, d.params["std"]))
+        elif d.dist == "uniform":
+            v = float(rng.uniform(d.params["low"], d.params["high"]))
+        else:
+            v = copy.deepcopy(d.params[int(rng.integers(len(d.params)))])
+        values.append(v)
+    return values
+
+
+def read_data(path, variant: str | None) -> tuple[dict, dict | None]:
+    """The scenario table (with ``variant`` laid over it) and its raw ``[batch]`` table."""
+    from blacklion import scenario as sc
+
+    sc.load(path, variant)  # validates everything, [batch] and every variant included
+    data = tomllib.loads(Path(path).read_text())
+    variants = data.pop("variants", {})
+    raw_batch = data.pop("batch", None)
+    if variant is not None:
+        data = sc.apply_variant(data, variant, variants[variant], str(path))
+    return data, raw_batch
+
+
+def build(spec: dict):
+    """The Scenario of one run: its dispersed values and seed set in the TOML data, then
+    validated (an error names the file and the field), then the command-line overrides."""
+    from blacklion import scenario as sc
+
+    path = spec["scenario"]
+    data, raw_batch = read_data(path, spec.get("variant"))
+    b = validate(raw_batch or {}, str(path), data)
+    data = copy.deepcopy(data)
+    for d, v in zip(b["dispersions"], spec["values"], strict=True):
+        container, key = resolve(data, d.keys, str(path), d.path)
+        container[key] = v
+    data["seed"] = spec["seed"]
+    try:
+        s = sc.from_dict(data, str(path), Path(path).resolve().parent)
+    except ScenarioError as exc:
+        drawn = ", ".join(
+            f"{d.path} = {v!r}" for d, v in zip(b["dispersions"], spec["values"], strict=True)
+        )
+        raise ScenarioError(
+            exc.source, exc.field, f"{str(exc).split(': ', 2)[-1]} (run {spec['index']}: {drawn})"
+        ) from None
+    s.variant = spec.get("variant")
+    if spec.get("duration") is not None:
+        ns = sc.seconds_to_ns(spec["duration"], "--duration", "duration")
+        if ns <= 0 or ns % s.dt_ns:
+            raise ScenarioError(
+                "--duration", "", f"{spec['duration']} s is not a positive whole number of dt"
+            )
+        s.ticks = ns // s.dt_ns
+    if s.controller.transport == "tcp":  # parallel runs: each controller takes a free port
+        s.controller = dataclasses.replace(s.controller, port=0)
+    return s
+
+
+def run_one(spec_path: Path) -> int:
+    """One run of the batch, in its own process: build, run, report; ``blacklion run``'s exit codes."""
+    from blacklion import runner
+    from blacklion.report.cli import after_run
+
+    spec = json.loads(Path(spec_path).read_text())
+    try:
+        s = build(spec)
+    except ScenarioError as exc:
+        print(f"blacklion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    out = Path(spec["out"])
+    summary = runner.run(s, out, quiet=True)
+    if after_run(s, out, summary):
+        return EXIT_FAILED
+    if summary["status"] == "completed" and summary.get("checks_failed"):
+        return EXIT_CHECKS
+    return {"completed": 0, "aborted": EXIT_ABORTED}.get(summary["status"], EXIT_FAILED)
+
+
+def _preexec():
+    """The run gets SIGTERM from the kernel if the batch dies however it dies (its runner then
+    stops its nodes)."""
+    import ctypes
+
+    os.setsid()
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _row(spec: dict, rc: int | None, wall_s: float, names: list[str]) -> dict:
+    run_dir = Path(spec["out"])
+    row = {"run": spec["index"], "dir": run_dir.name, "seed": spec["seed"]}
+    row.update(zip(names, spec["values"], strict=True))
+    row.update(status="", exit_code=rc, wall_s=round(wall_s, 3), checks_passed=None)
+    row.update(checks_failed=None, failed_checks="", why="")
+    sp = run_dir / "summary.json"
+    summary = None
+    try:
+        summary = json.loads(sp.read_text())
+    except (OSError, ValueError):
+        pass
+    if summary is None:
+        row["status"] = "failed" if rc != EXIT_ABORTED else "aborted"
+        tail = _tail(run_dir / "batch.log")
+        row["why"] = f"no summary.json (exit code {rc}){': ' + tail if tail else ''}"
+    else:
+        row["status"] = summary.get("status", "?")
+        if row["status"] == "running":  # killed before it could write the final summary
+            row["status"] = "killed"
+        row["why"] = _oneline(summary.get("error", "") or "")
+        if "checks" in summary:
+            bad = [c["name"] for c in summary["checks"] if not c["passed"]]
+            row["checks_passed"] = len(summary["checks"]) - len(bad)
+            row["checks_failed"] = len(bad)
+            row["failed_checks"] = "; ".join(bad)
+        if row["status"] == "completed" and rc not in (0, EXIT_CHECKS):
+            row["status"] = "failed"
+            row["why"] = f"exit code {rc}: " + (_tail(run_dir / "batch.log") or "see batch.log")
+    rp = run_dir / "report.json"
+    if rp.exists():
+        try:
+            report = json.loads(rp.read_text())
+        except ValueError:
+            report = {}
+        for k in METRICS:
+            if k in report:
+                row[k] = report[k]
+    return row
+
+
+def _oneline(text: str) -> str:
+    """A node's traceback as its first line and its last (the exception): one table cell."""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    if len(lines) <= 1:
+        return lines[0] if lines else ""
+    head = lines[0].removesuffix("Traceback (most recent call last):").strip()
+    return f"{head} {lines[-1]}"[:300]
+
+
+def _tail(path: Path) -> str:
+    try:
+        lines = [ln for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    return lines[-1][:300] if lines else ""
+
+
+def _fmt(v, short: bool = False) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return f"{v:.6g}" if short else repr(v)
+    if isinstance(v, list | dict):
+        return json.dumps(v)
+    return str(v)
+
+
+def summarize(rows: list[dict], metrics: list[str]) -> dict:
+    n = len(rows)
+    passed = sum(1 for r in rows if r["status"] == "completed" and not r["checks_failed"])
+    stats = {}
+    for k in ["wall_s", *metrics]:
+        vals = [float(r[k]) for r in rows if _number(r.get(k)) or (isinstance(r.get(k), bool))]
+        if vals:
+            stats[k] = {
+                "n": len(vals),
+                "mean": sum(vals) / len(vals),
+                "min": min(vals),
+                "max": max(vals),
+            }
+    return {
+        "runs": n,
+        "completed": sum(1 for r in rows if r["status"] == "completed"),
+        "failed": sum(1 for r in rows if r["status"] != "completed"),
+        "check_failures": sum(1 for r in rows if r["status"] == "completed" and r["checks_failed"]),
+        "passed": passed,
+        "pass_rate": passed / n if n else 0.0,
+        "stats": stats,
+    }
+
+
+def write_tables(out: Path, rows: list[dict], info: dict, summary: dict) -> None:
+    cols = list(dict.fromkeys(k for r in rows for k in r))
+    with open(out / "batch.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([_fmt(r.get(c)) for c in cols])
+    s = summary
+    md = [
+        f"# Batch: {info['scenario']}"
+        + (f" (variant {info['variant']})" if info["variant"] else ""),
+        "",
+        f"`{info['command']}`",
+        "",
+        f"{s['runs']} runs, batch seed {info['batch_seed']}, {info['jobs']} in parallel, "
+        f"{info['wall_s']:.1f} s wall. **{s['passed']}/{s['runs']} passed "
+        f"({100 * s['pass_rate']:.0f} %)**: {s['completed']} completed, {s['failed']} did not, "
+        f"{s['check_failures']} with a failed check.",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
+    for r in rows:
+        md.append(
+            "| " + " | ".join(_fmt(r.get(c), short=True).replace("|", "\\|") for c in cols) + " |"
+        )
+    if s["stats"]:
+        md += ["", "| metric | n | mean | min | max |", "|---|---|---|---|---|"]
+        for k, v in s["stats"].items():
+            md.append(f"| {k} | {v['n']} | {v['mean']:.6g} | {v['min']:.6g} | {v['max']:.6g} |")
+    (out / "batch.md").write_text("\n".join(md) + "\n")
+    (out / "batch.json").write_text(
+        json.dumps({**info, "summary": s, "runs": rows}, indent=2, default=str) + "\n"
+    )
+
+
+def main(args) -> int:
+    """``blacklion batch``; exit 0 if every run completed and every check passed, 3 if every
+    run completed but a check failed, 1 if a run did not complete, 2 bad input, 130 Ctrl-C."""
+    path = args.scenario
+    try:
+        data, raw_batch = read_data(path, args.variant)
+        b = validate(raw_batch or {}, str(path), data)
+        runs = args.runs if args.runs is not None else b["runs"]
+        if runs < 1:
+            raise ScenarioError("--runs", "", f"must be >= 1 (got {runs})")
+        if args.jobs < 1:
+            raise ScenarioError("--jobs", "", f"must be >= 1 (got {args.jobs})")
+        batch_seed = args.seed if args.seed is not None else data.get("seed", 0)
+        name = data.get("name", Path(path).stem)
+        out = (
+            Path(args.out)
+            if args.out
+            else Path("runs") / (f"{name}-batch-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}")
+        )
+        specs = []
+        for i in range(runs):
+            spec = {
+                "index": i,
+                "scenario": str(path),
+                "variant": args.variant,
+                "seed": batch_seed + i,
+                "values": draw(b["dispersions"], data, batch_seed, i),
+                "duration": args.duration,
+                "out": str(out / f"run-{i:04d}"),
+            }
+            build(spec)  # every run's scenario is valid before any starts
+            specs.append(spec)
+    except ScenarioError as exc:
+        print(f"blacklion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    names = [d.path for d in b["dispersions"]]
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    rows, interrupted = _run_all(specs, args.jobs, names, args.quiet)
+    rows.sort(key=lambda r: r["run"])
+    present = [k for k in METRICS if any(k in r for r in rows)]
+    summary = summarize(rows, present)
+    info = {
+        "scenario": str(path),
+        "variant": args.variant,
+        "batch_seed": batch_seed,
+        "jobs": args.jobs,
+        "wall_s": time.monotonic() - t0,
+        "interrupted": interrupted,
+        "command": "blacklion batch " + " ".join(getattr(args, "argv", []) or [str(path)]),
+    }
+    write_tables(out, rows, info, summary)
+    print(
+        f"[blacklion] batch: {summary['passed']}/{summary['runs']} passed "
+        f"({summary['completed']} completed, {summary['check_failures']} with failed checks) "
+        f"-> {out}/batch.md",
+        file=sys.stderr,
+    )
+    if interrupted:
+        return EXIT_ABORTED
+    if summary["failed"]:
+        return EXIT_FAILED
+    return EXIT_CHECKS if summary["check_failures"] else 0
+
+
+def _run_all(specs: list[dict], jobs: int, names: list[str], quiet: bool):
+    done: queue.Queue = queue.Queue()
+    pending = list(specs)
+    active: dict[int, tuple[subprocess.Popen, float, dict]] = {}
+    rows: list[dict] = []
+    interrupted = False
+
+    def start(spec):
+        run_dir = Path(spec["out"])
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "batch-run.json").write_text(json.dumps(spec, indent=2) + "\n")
+        log = open(run_dir / "batch.log", "wb")
+        p = subprocess.Popen(
+            [sys.executable, "-m", "blacklion.batch", "--one", str(run_dir / "batch-run.json")],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            preexec_fn=_preexec,
+        )
+        log.close()
+        active[spec["index"]] = (p, time.monotonic(), spec)
+        threading.Thread(target=lambda: done.put((spec["index"], p.wait())), daemon=True).start()
+
+    def finish(index, rc):
+        p, t, spec = active.pop(index)
+        row = _row(spec, rc, time.monotonic() - t, names)
+        rows.append(row)
+        if not quiet:
+            extra = f": {row['why']}" if row["why"] else ""
+            checks = f", {row['checks_failed']} checks failed" if row["checks_failed"] else ""
+            print(
+                f"[blacklion] run {index} (seed {spec['seed']}): {row['status']}{checks}"
+                f" in {row['wall_s']:.1f} s{extra}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    old = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        while pending or active:
+            while pending and len(active) < jobs:
+                start(pending.pop(0))
+            try:
+                finish(*done.get(timeout=1.0))
+            except queue.Empty:
+                pass
+    except KeyboardInterrupt:
+        interrupted = True
+        print("[blacklion] batch interrupted: stopping every run", file=sys.stderr, flush=True)
+        for p, _, _ in active.values():
+            _signal(p, signal.SIGINT)  # the run's runner aborts and stops its nodes
+        deadline = time.monotonic() + 20.0
+        while active and time.monotonic() < deadline:
+            try:
+                finish(*done.get(timeout=max(0.01, deadline - time.monotonic())))
+            except queue.Empty:
+                pass
+            except KeyboardInterrupt:
+                break
+        for p, _, _ in active.values():
+            _signal(p, signal.SIGKILL, group=True)  # its nodes then get SIGTERM (PDEATHSIG)
+        while active:
+            finish(*done.get())
+        for spec in pending:
+            rows.append({**_row(spec, None, 0.0, names), "status": "not run", "why": "interrupted"})
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    return rows, interrupted
+
+
+def _signal(p: subprocess.Popen, sig, group: bool = False) -> None:
+    try:
+        if group:
+            os.killpg(p.pid, sig)
+        else:
+            p.send_signal(sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--one":
+        sys.exit(run_one(Path(sys.argv[2])))
+    print("usage: python -m blacklion.batch --one RUN_DIR/batch-run.json (see blacklion batch)")
+    sys.exit(EXIT_USAGE)
