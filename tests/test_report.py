@@ -30,11 +30,28 @@ def blacklion(*args, **kw):
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
+    """The flat-sat cut to 120 s: its two checks "from t = 400 s" never get data, so they fail
+    and `blacklion run` exits 3; the report is written all the same."""
     d = tmp_path_factory.mktemp("report") / "run"
     r = blacklion("run", str(SCENARIO), "--duration", "120", "--out", str(d), "--quiet", cwd=ROOT)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 3, r.stderr
+    assert "checks: 2 passed, 2 failed" in r.stderr
     assert f"report: {d / 'report.md'}" in r.stderr
     return d
+
+
+def md_table(md: str, heading: str) -> list[list[str]]:
+    """The rows (cells stripped) of the first table under ``## heading`` in report.md."""
+    rows, inside = [], False
+    for ln in md.splitlines():
+        if ln.startswith("## "):
+            if inside:
+                break
+            inside = ln == f"## {heading}"
+        elif inside and ln.startswith("|") and not ln.startswith("|--"):
+            rows.append([c.strip() for c in re.split(r"(?<!\\)\|", ln)[1:-1]])
+    assert rows, f"no table under ## {heading}"
+    return rows[1:]  # without the header
 
 
 def hk_packets(d) -> list[dict]:
@@ -205,3 +222,137 @@ def test_blacklion_run_says_when_the_report_cannot_be_made(write_scenario, tmp_p
     assert "report of" in r.stderr and "probe.truth" in r.stderr
     assert json.loads((d / "summary.json").read_text())["status"] == "completed"
     assert (d / "recording.blr").exists() and not (d / "report.md").exists()
+
+
+def test_the_checks_are_listed_with_their_status(run_dir):
+    """Every check of summary.json is a row of report.md's Checks table: its expectation,
+    window, PASSED/FAILED, when it was decided and why; report.json has them too."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    m = json.loads((run_dir / "report.json").read_text())
+    assert [c["name"] for c in m["checks"]] == [c["name"] for c in summary["checks"]]
+    assert m["checks_failed"] == summary["checks_failed"] == 2
+    rows = md_table((run_dir / "report.md").read_text(), "Checks")
+    assert len(rows) == len(summary["checks"]) == 4
+    for row, c in zip(rows, summary["checks"], strict=True):
+        assert row[0] == c["name"]
+        assert row[1].startswith(f"`{c['expect']}`")
+        assert row[3] == ("PASSED" if c["passed"] else "**FAILED**")
+        assert row[4] == f"{c['t_s']:g}"
+        assert row[5] == c["detail"]
+    lock, true_sun, fsw_sun, rejected = rows
+    assert lock[2] == "after SET_MODE(mode=1), within 60 s" and lock[3] == "PASSED"
+    assert "2.1 s after SET_MODE at 20 s" in lock[5]
+    assert true_sun[2] == "from 400 s" and true_sun[3] == "**FAILED**"
+    assert "no data" in true_sun[5] and "no data" in fsw_sun[5]  # the run ended at 120 s
+    assert rejected[3] == "PASSED"
+    assert "| checks | **2 passed, 2 failed**" in (run_dir / "report.md").read_text()
+
+
+def test_no_faults_no_fault_table(run_dir):
+    md = (run_dir / "report.md").read_text()
+    assert "## Faults injected" not in md
+    rows = md_table(md, "Command and telemetry timeline")
+    tcs = [r for r in rows if r[2] == "TC"]
+    assert [r[0] for r in tcs] == ["20.000", "90.000"]
+    assert all("**ACCEPTED at" in r[4] for r in tcs)
+
+
+@pytest.fixture(scope="module")
+def fault_run(tmp_path_factory):
+    """scenarios/fault_demo.toml (50 s, ~3 s wall) by `blacklion run`: its [report] table
+    writes the report with the faults, the corrupted telecommand and the timeline."""
+    d = tmp_path_factory.mktemp("fault_report") / "run"
+    r = blacklion("run", str(ROOT / "scenarios" / "fault_demo.toml"), "--out", str(d), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert f"report: {d / 'report.md'}" in r.stderr
+    return d
+
+
+def test_faults_are_listed_with_what_they_changed(fault_run):
+    summary = json.loads((fault_run / "summary.json").read_text())
+    m = json.loads((fault_run / "report.json").read_text())
+    # counted from the controller.faults records, independently of the controller's counter
+    events: dict[int, int] = {}
+    for ev in recording.load(fault_run)["controller.faults"]["events"]:
+        for e in ev:
+            events[e["fault"]] = events.get(e["fault"], 0) + 1
+    assert {f["id"]: f["changed"] for f in m["faults"]} == events == {0: 200, 1: 1, 2: 50}
+    assert {f["id"]: f["applied"] for f in summary["faults"]} == events
+    rows = md_table((fault_run / "report.md").read_text(), "Faults injected")
+    assert [(r[0], r[3], r[4], r[5], r[6]) for r in rows] == [
+        ("0", "200", "20.000", "39.900", "no"),
+        ("1", "1", "30.000", "30.000", "no"),
+        ("2", "50", "45.000", "49.900", "yes"),  # the wheel stays failed
+    ]
+    assert rows[0][1] == "`name = 'sc.st1', kind = 'dropout', start = 20, stop = 40`"
+
+
+def test_the_timeline_shows_the_rejected_telecommand_and_the_lost_head(fault_run):
+    md = (fault_run / "report.md").read_text()
+    rows = md_table(md, "Command and telemetry timeline")
+    tcs = [r for r in rows if r[2] == "TC"]
+    assert [(r[0], r[3]) for r in tcs] == [
+        ("5.000", "`tc.uplink`"),
+        ("30.000", "`tc.uplink`"),
+        ("35.000", "`tc.uplink`"),
+    ]
+    assert "**ACCEPTED at 5.100 s" in tcs[0][4] and "**ACCEPTED at 35.100 s" in tcs[2][4]
+    bad = tcs[1][4]
+    assert "[rej_checksum] → **REJECTED at 30.100 s (rej_checksum 0 -> 1)**" in bad
+    assert "corrupted by fault 1 (bitflip" in bad
+    tm = [(r[0], r[4]) for r in rows if r[2] == "TM"]
+    assert ("20.100", "sensor_valid 0b111 -> 0b110") in tm  # the FSW saw head 1 go
+    assert ("40.100", "sensor_valid 0b110 -> 0b111") in tm  # and come back
+    assert ("35.100", "mode MONITOR -> SUN_POINT") in tm
+    faults = [r for r in rows if r[2] == "FAULT"]
+    assert [r[3] for r in faults] == ["`sc.st1`", "`tc.uplink`", "`sbc.rw_voltage`"]
+    assert "1 rejected" in md and "| checks | **7 passed, 0 failed**" in md
+    assert [r[3] for r in md_table(md, "Checks")] == ["PASSED"] * 7
+    m = json.loads((fault_run / "report.json").read_text())
+    assert [e["verdict"] for e in m["timeline"] if e["kind"] == "tc"] == [
+        "accepted",
+        "rejected",
+        "accepted",
+    ]
+
+
+def test_timeline_figure_is_in_the_report(fault_run):
+    """timeline.png (faults, telecommands, sensor_valid / att_lock / mode) is written and
+    linked; what it draws is the timeline checked above (the picture itself is looked at, not
+    asserted pixel by pixel)."""
+    import matplotlib.image
+
+    md = (fault_run / "report.md").read_text()
+    assert "![timeline](timeline.png)" in md
+    img = matplotlib.image.imread(fault_run / "timeline.png")
+    h, w = img.shape[:2]
+    assert w >= 800 and h >= 600
+    assert json.loads((fault_run / "report.json").read_text())["figures"]["timeline"] == (
+        "timeline.png"
+    )
+
+
+def test_a_tightened_check_fails_the_run_and_the_report_says_why(tmp_path):
+    """The flat-sat's own checks with the lock window tightened to 1 s (the FSW locks 2.1 s
+    after "monitoring only"): `blacklion run` exits 3, and report.md marks it FAILED with the
+    reason. 30 s of sim time: the "from t = 400 s" checks fail for want of data."""
+    text = SCENARIO.read_text()
+    assert text.count("within = 60") == 1
+    text = text.replace("within = 60", "within = 1").replace('cwd = ".."', f'cwd = "{ROOT}"')
+    p = tmp_path / "flatsat_tight.toml"
+    p.write_text(text)
+    d = tmp_path / "run"
+    r = blacklion("run", str(p), "--duration", "30", "--out", str(d), "--quiet", cwd=ROOT)
+    assert r.returncode == 3, r.stderr
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    lock = summary["checks"][0]
+    assert lock["name"].startswith("attitude lock") and not lock["passed"]
+    assert "never true" in lock["detail"], lock["detail"]
+    row = md_table((d / "report.md").read_text(), "Checks")[0]
+    assert (row[2], row[3], row[5]) == (
+        "after SET_MODE(mode=1), within 1 s",
+        "**FAILED**",
+        lock["detail"],
+    )
+    assert [c["passed"] for c in summary["checks"]] == [False, False, False, True]

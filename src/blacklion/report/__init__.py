@@ -12,7 +12,15 @@ from blacklion.report.data import ReportError, read
 
 __all__ = ["ReportError", "generate"]
 
-FILES = ("attitude.png", "messages.png", "errors.png", "wheels.png", "report.md", "report.json")
+FILES = (
+    "attitude.png",
+    "messages.png",
+    "errors.png",
+    "wheels.png",
+    "timeline.png",
+    "report.md",
+    "report.json",
+)
 
 
 def generate(run_dir, config: dict | None = None) -> Path:
@@ -29,6 +37,7 @@ def generate(run_dir, config: dict | None = None) -> Path:
         "messages": figures.messages(run, run_dir / "messages.png"),
         "errors": figures.errors(run, m, run_dir / "errors.png"),
         "wheels": figures.wheels(run, m, run_dir / "wheels.png"),
+        "timeline": figures.timeline(run, m, run_dir / "timeline.png"),
     }
     m["figures"] = {k: v.name for k, v in figs.items() if v is not None}
     (run_dir / "report.json").write_text(json.dumps(m, indent=2, default=float) + "\n")

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from blacklion import recording
+from blacklion import recording, timeline
 from blacklion.fsw.datasheet import TC_HEADER_BYTES, TYPES, Datasheet, checksum, load
 from blacklion.report.config import CONFIG
 
@@ -59,6 +59,10 @@ class FlatsatRun:
     commands: list[Telecommand]
     ground: list[dict]  # per GroundTelemetry name: what the ground decoded (see _ground)
     procedures: list[dict]  # per ProcedureLog name: state, log lines, command counts
+    checks: list[dict]  # summary.json "checks" ([[checks]] results), scenario order
+    check_specs: list[dict]  # the scenario's [[checks]] tables (scenario.json), same order
+    faults: list[dict]  # summary.json "faults", each with "changed" from controller.faults
+    timeline: list[dict]  # blacklion.timeline.entries: telecommands, verdicts, TM changes, faults
 
     @property
     def sun_axis_b(self) -> np.ndarray:
@@ -174,6 +178,8 @@ def read(run_dir, config: dict | None = None) -> FlatsatRun:
                 cmd, args, valid = decode_telecommand(ds, pk)
                 commands.append(Telecommand(t_ns / 1e9, name, pub, cmd, args, valid))
     commands.sort(key=lambda x: x.t_s)
+    entries = timeline.entries(run_dir) if (uplink or summary.get("faults")) else []
+    faults = _faults(summary, entries)
     by_type = lambda t: sorted(  # noqa: E731
         n for n, m in topology.get("messages", {}).items() if m.get("type") == t and n in data
     )
@@ -199,6 +205,10 @@ def read(run_dir, config: dict | None = None) -> FlatsatRun:
         commands=commands,
         ground=[_ground(n, data[n]) for n in by_type(GROUND_TM_TYPE)],
         procedures=[_procedure(n, data[n]) for n in by_type(PROCEDURE_TYPE)],
+        checks=list(summary.get("checks") or []),
+        check_specs=list(scen.get("checks") or []),
+        faults=faults,
+        timeline=entries,
     )
 
 
@@ -235,6 +245,23 @@ def _procedure(name: str, df) -> dict:
         "commands_refused": int(last["commands_refused"]),
         "lines": [x for lines in df["line"] for x in lines],
     }
+
+
+def _faults(summary: dict, entries: list[dict]) -> list[dict]:
+    """summary.json's faults, each with what the controller.faults records say it did:
+    ``changed`` (messages or packets changed) and the sim times of the first and last."""
+    out = []
+    for f in summary.get("faults") or []:
+        mine = [e for e in entries if e["kind"] == "fault" and e["fault"] == f["id"]]
+        out.append(
+            {
+                **f,
+                "changed": sum(e["count"] for e in mine),
+                "first_s": mine[0]["t_s"] if mine else None,
+                "last_s": max(e.get("t_end_s", e["t_s"]) for e in mine) if mine else None,
+            }
+        )
+    return out
 
 
 def _json(p: Path) -> dict:

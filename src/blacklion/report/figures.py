@@ -349,3 +349,122 @@ def messages(run: FlatsatRun, path: Path) -> Path:
         fontsize=11,
     )
     return _save(fig, path)
+
+
+VERDICT_COLOUR = {"accepted": GREEN, "rejected": "tab:red", "no response": "grey"}
+
+
+def timeline(run: FlatsatRun, m: dict, path: Path) -> Path | None:
+    """The faults (a bar for each span in which one changed messages, a tick for each packet
+    fault), the telecommands as delivered with the FSW's verdict, and the FSW's discrete
+    telemetry as digital traces: what a test engineer reads to see the reaction to a fault.
+    None when the run has no faults and no telecommands."""
+    faults = [e for e in run.timeline if e["kind"] == "fault"]
+    tcs = [e for e in run.timeline if e["kind"] == "tc"]
+    if not faults and not tcs:
+        return None
+    ids = sorted({f["id"] for f in run.faults} | {e["fault"] for e in faults})
+    fig = Figure(figsize=(10, 2.2 + 0.45 * len(ids) + 3.2))
+    gs = fig.add_gridspec(3, 1, height_ratios=[max(0.6, 0.45 * len(ids)), 1.0, 3.2], hspace=0.15)
+    axf = fig.add_subplot(gs[0])
+    axc = fig.add_subplot(gs[1], sharex=axf)
+    axt = fig.add_subplot(gs[2], sharex=axf)
+    dt = run.dt_s or 0.1
+    spec = {f["id"]: f["spec"] for f in run.faults}
+    labels = []
+    for row, fid in enumerate(ids):
+        y = len(ids) - 1 - row
+        s = spec.get(fid, {})
+        labels.append(f"fault {fid}: {s.get('kind', '?')} {s.get('name', '')} {s.get('field', '')}")
+        for e in faults:
+            if e["fault"] != fid:
+                continue
+            end = e.get("t_end_s", e["t_s"]) + dt
+            axf.broken_barh([(e["t_s"], end - e["t_s"])], (y - 0.3, 0.6), color="tab:purple")
+    axf.set_ylim(-0.6, max(len(ids), 1) - 0.4)
+    axf.set_yticks(range(len(ids) - 1, -1, -1))
+    axf.set_yticklabels([x.strip() for x in labels], fontsize=8, color="#3b1f5e")
+    if not ids:
+        axf.text(0.5, 0.5, "no faults injected", transform=axf.transAxes, ha="center",
+                 va="center", fontsize=9, color="grey")  # fmt: skip
+        axf.set_ylabel("faults", rotation=0, ha="right", va="center", fontsize=9)
+    axc.set_ylim(0, 1)
+    axc.set_yticks([])
+    axc.set_ylabel("telecommands", rotation=0, ha="right", va="center", fontsize=9)
+    mid = (run.t_s[0] + run.t_s[-1]) / 2
+    for i, e in enumerate(tcs):
+        colour = VERDICT_COLOUR.get(e["verdict"], "grey")
+        args = " ".join(str(v) for v in e["args"].values())
+        label = f"{e['command'] or '?'} {args} @ {e['t_s']:g} s: {e['verdict']}"
+        if e["problem"]:
+            label += f" ({e['problem']})"
+        for ax in (axf, axc, axt):
+            ax.axvline(e["t_s"], color=colour, lw=1.0, ls="--", zorder=1)
+        right = e["t_s"] > mid  # labels of late commands end at their line: not clipped
+        axc.text(
+            e["t_s"], (0.78, 0.5, 0.22)[i % 3], label + " " if right else " " + label,
+            ha="right" if right else "left", va="center", fontsize=8,
+            color="white", clip_on=True,
+            bbox={"boxstyle": "round,pad=0.25", "fc": colour, "ec": "none"},
+        )  # fmt: skip
+    traces = []
+    if run.hk:
+        t = np.array([p["rx_t_s"] for p in run.hk])
+        valid = np.array([p["sensor_valid"] for p in run.hk], dtype=int)
+        mode = np.array([p["mode"] for p in run.hk], dtype=float)
+        top = max(2.0, mode.max())
+        traces = [
+            ("st1 valid (sensor_valid bit 0)", (valid & 1) > 0),
+            ("st2 valid (bit 1)", (valid & 2) > 0),
+            ("rate valid (bit 2)", (valid & 4) > 0),
+            ("att_lock", np.array([p["att_lock"] for p in run.hk]) > 0),
+            ("mode (STANDBY, MONITOR, SUN_POINT)", mode / top),
+        ]
+        for k, (_, v) in enumerate(traces):
+            base = len(traces) - 1 - k
+            axt.fill_between(
+                t, base, base + 0.7 * np.asarray(v, dtype=float), step="post",
+                color="tab:blue" if k < 4 else "tab:orange", alpha=0.35, lw=0,
+            )  # fmt: skip
+            axt.step(t, base + 0.7 * np.asarray(v, dtype=float), where="post", lw=1.2,
+                     color="tab:blue" if k < 4 else "tab:orange")  # fmt: skip
+        names = {n: k for k, n in load_modes().items()}
+        span = max(t[-1] - t[0], dt)
+        for a, b, v in _runs(t, mode):
+            if b - a < 0.06 * span and b < t[-1]:
+                continue  # too short for its name: the step shows it
+            axt.text(
+                a, 0.75, f" {names.get(int(v), int(v))}", fontsize=7, va="bottom",
+                color="#8a4b00", clip_on=True,
+            )  # fmt: skip
+    axt.set_yticks([len(traces) - 1 - k + 0.35 for k in range(len(traces))])
+    axt.set_yticklabels([n for n, _ in traces], fontsize=8)
+    axt.set_ylim(-0.2, max(len(traces), 1) + 0.1)
+    axt.set_xlabel("sim time (s); telemetry at the time it was received")
+    axt.grid(True, axis="x", alpha=0.3)
+    for ax in (axf, axc):
+        ax.tick_params(labelbottom=False)
+    _xlim(axf, run)
+    axf.set_title(
+        "Faults, telecommands and the flight software's reaction in ADCS_HK "
+        f"({run.summary.get('scenario', '')})"
+    )
+    fig.subplots_adjust(left=0.27, right=0.98, top=0.93, bottom=0.09)
+    return _save(fig, path)
+
+
+def _runs(t: np.ndarray, v: np.ndarray):
+    """(start, end, value) of each stretch of equal values."""
+    if not len(v):
+        return
+    i0 = 0
+    for i in range(1, len(v) + 1):
+        if i == len(v) or v[i] != v[i0]:
+            yield t[i0], t[i - 1], v[i0]
+            i0 = i
+
+
+def load_modes() -> dict:
+    from blacklion.fsw.datasheet import load
+
+    return load().enums["adcs_mode"]

@@ -9,6 +9,42 @@ def _f(v, fmt: str = ".2f", unit: str = "") -> str:
     return f"{v:{fmt}}{unit}"
 
 
+def _cell(v) -> str:
+    """Text for a table cell: pipes escaped, no line breaks."""
+    return str(v).replace("|", "\\|").replace("\n", " ")
+
+
+def _spec(spec: dict) -> str:
+    return ", ".join(
+        f"{k} = {v!r}" if isinstance(v, str) else f"{k} = {v}" for k, v in spec.items()
+    )
+
+
+def timeline_row(e: dict) -> tuple[str, str, str]:
+    """(event, message, what) of one blacklion.timeline entry."""
+    if e["kind"] == "tc":
+        args = " ".join(f"{k}={v}" for k, v in e["args"].items())
+        what = (e["command"] or "function code ?") + (f" {args}" if args else "")
+        what += f" (seq {e['seq']}, {e['bytes']} bytes)"
+        if e["problem"]:
+            what += f" [{e['problem']}]"
+        verdict = e["verdict"].upper()
+        if e["answered_t_s"] is not None:
+            verdict += f" at {e['answered_t_s']:.3f} s ({e['counter']})"
+        what += f" → **{verdict}**"
+        for f in e["faults"]:
+            what += f"; corrupted by fault {f['fault']} ({f['fault_kind']}: {f['detail']})"
+        return "TC", e["message"], what
+    if e["kind"] == "tm":
+        return "TM", e["message"], e["text"]
+    what = f"fault {e['fault']} {e['fault_kind']}" + (f" {e['field']}" if e.get("field") else "")
+    if e.get("t_end_s") is not None:
+        what += f" until {e['t_end_s']:.3f} s ({e['count']} messages)"
+    if e.get("detail"):
+        what += f": {e['detail']}"
+    return "FAULT", e["target"], what
+
+
 def render(m: dict) -> str:
     lines = [f"# Run report: {m['scenario']}", ""]
     status = m["status"] or "unknown"
@@ -81,7 +117,76 @@ def render(m: dict) -> str:
             f"| procedure ({p['publisher']}) | {p['state']}; {p['commands_sent']} commands sent, "
             f"{p['commands_refused']} refused before sending{': ' + p['error'] if p['error'] else ''} |"
         )
+    if m.get("checks"):
+        bad = m["checks_failed"]
+        lines.append(
+            f"| checks | **{len(m['checks']) - bad} passed, {bad} failed** "
+            "(the scenario's [[checks]], summary.json) |"
+        )
+    if m.get("faults"):
+        lines.append(
+            f"| faults injected | {len(m['faults'])}, "
+            f"{sum(f['changed'] for f in m['faults'])} messages or packets changed |"
+        )
     lines.append(f"| messages recorded | {m['messages_recorded']} |")
+
+    if m.get("checks"):
+        lines += [
+            "",
+            "## Checks",
+            "",
+            "| check | expectation | window | result | decided at (s) | detail |",
+            "|---|---|---|---|---:|---|",
+        ]
+        for c in m["checks"]:
+            expect = f"`{c['expect']}`" if c.get("expect") else f"callback `{c.get('callback')}`"
+            if c.get("expect"):
+                expect += f" ({c.get('mode') or 'always'})"
+            result = "PASSED" if c.get("passed") else "**FAILED**"
+            lines.append(
+                f"| {_cell(c['name'])} | {_cell(expect)} | {_cell(c.get('window', ''))} | "
+                f"{result} | {_f(c.get('t_s'), 'g')} | {_cell(c.get('detail', ''))} |"
+            )
+
+    if m.get("faults"):
+        lines += [
+            "",
+            "## Faults injected",
+            "",
+            "| id | fault | source | changed | first (s) | last (s) | active at the end |",
+            "|---:|---|---|---:|---:|---:|---|",
+        ]
+        for f in m["faults"]:
+            lines.append(
+                f"| {f['id']} | `{_cell(_spec(f['spec']))}` | {f['source']} | {f['changed']} | "
+                f"{_f(f['first_s'], '.3f')} | {_f(f['last_s'], '.3f')} | "
+                f"{'yes' if f['active'] else 'no'} |"
+            )
+        lines += [
+            "",
+            "*changed: messages (or CCSDS packets) the controller changed, counted from the "
+            "`controller.faults` records of recording.blr.*",
+        ]
+
+    if m.get("timeline"):
+        tcs = [e for e in m["timeline"] if e["kind"] == "tc"]
+        n = {v: sum(1 for e in tcs if e["verdict"] == v) for v in ("accepted", "rejected")}
+        lines += [
+            "",
+            "## Command and telemetry timeline",
+            "",
+            f"{len(tcs)} telecommands delivered: {n['accepted']} accepted, {n['rejected']} "
+            f"rejected, {len(tcs) - n['accepted'] - n['rejected']} without response (the FSW's "
+            "verdict from its ADCS_HK counters); telemetry rows are the changes of mode, "
+            "att_lock, sensor_valid and last_function_code (`blacklion timeline`, "
+            "docs/checks.md).",
+            "",
+            "| t (s) | tick | event | message | what |",
+            "|---:|---:|---|---|---|",
+        ]
+        for e in m["timeline"]:
+            kind, msg, what = timeline_row(e)
+            lines.append(f"| {e['t_s']:.3f} | {e['tick']} | {kind} | `{msg}` | {_cell(what)} |")
 
     lines += ["", "## Ground commands", ""]
     if m["commands"]:
@@ -111,6 +216,9 @@ def render(m: dict) -> str:
         "errors": "Attitude-knowledge error (FSW estimate vs truth) and sun-pointing error "
         "(truth, and the FSW's own sun_error_rad).",
         "wheels": "Reaction wheel speeds and the FSW's voltage commands.",
+        "timeline": "Faults the controller injected (bars: when each changed messages), the "
+        "telecommands as the flight computer got them (green accepted, red rejected, grey no "
+        "response) and the FSW's reaction in its telemetry: sensor_valid bits, att_lock, mode.",
     }
     lines += ["", "## Figures", ""]
     for k, name in figs.items():

@@ -78,6 +78,29 @@ def outcomes(run: FlatsatRun) -> list[str]:
     return out
 
 
+def _s(ns) -> str:
+    return f"{ns / 1e9:g} s"
+
+
+def window(spec: dict) -> str:
+    """A check's window in words, from its scenario.json table ("" if unknown)."""
+    if not spec or spec.get("callback"):
+        return ""
+    if spec.get("after"):
+        name, args = spec["after"]
+        a = ", ".join(f"{k}={v}" for k, v in (args or {}).items())
+        w = f"after {name}{f'({a})' if a else ''}"
+    elif spec.get("from_ns"):
+        w = f"from {_s(spec['from_ns'])}"
+    else:
+        w = "from the start"
+    if spec.get("within_ns") is not None:
+        w += f", within {_s(spec['within_ns'])}"
+    elif spec.get("until_ns") is not None:
+        w += f", until {_s(spec['until_ns'])}"
+    return w
+
+
 def compute(run: FlatsatRun) -> dict:
     monitor_s = _first_command(run, "MONITOR")
     sun_point_s = _first_command(run, "SUN_POINT")
@@ -167,6 +190,13 @@ def compute(run: FlatsatRun) -> dict:
         "telemetry_packets": len(run.hk) + run.undecoded_tm,
         "telemetry_undecoded": run.undecoded_tm,
         "final_mode": last.get("mode_name"),
+        "checks": [
+            {**c, "window": window(spec)}
+            for c, spec in zip(run.checks, run.check_specs + [{}] * len(run.checks), strict=False)
+        ],
+        "checks_failed": sum(1 for c in run.checks if not c.get("passed")),
+        "faults": run.faults,
+        "timeline": run.timeline,
         "ground": run.ground,
         "procedures": run.procedures,
         "nodes": nodes,
