@@ -148,6 +148,14 @@ def test_recording_complete(runs):
     assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
 
 
+def test_every_check_of_the_scenario_passes(runs):
+    """The scenario's [[checks]] (lock within 60 s of MONITOR, sun error < 1 deg from 400 s,
+    true and FSW-reported, no rejected telecommand), in both runs' summary.json."""
+    for _, summary in runs[0]:
+        assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
+        assert summary["checks_failed"] == 0
+
+
 def test_two_runs_bit_identical(runs):
     (a, _), (b, _) = runs[0]
     assert (a / "recording.blr").read_bytes() == (b / "recording.blr").read_bytes()
