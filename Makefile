@@ -109,7 +109,7 @@ demo: setup cpp fsw
 	rm -rf runs/demo
 	$(VENV)/bin/blacklion run scenarios/flatsat.toml --out runs/demo --pace max
 	$(VENV)/bin/blacklion inspect runs/demo
-	@echo "results: runs/demo/report.md (figures attitude.png, messages.png, errors.png, wheels.png; recording.blr, summary.json, logs/)"
+	@echo "results: runs/demo/report.md (figures attitude.png, messages.png, errors.png, wheels.png, timeline.png; checks in report.md and summary.json; recording.blr, summary.json, logs/)"
 
 demo-oscillators: setup
 	rm -rf runs/demo-oscillators
