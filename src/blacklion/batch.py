@@ -263,6 +263,7 @@ def run_one(spec_path: Path) -> int:
     from blacklion.report.cli import after_run
 
     spec = json.loads(Path(spec_path).read_text())
+    _die_with_batch(spec.get("batch_pid"))
     try:
         s = build(spec)
     except ScenarioError as exc:
@@ -277,13 +278,17 @@ def run_one(spec_path: Path) -> int:
     return {"completed": 0, "aborted": EXIT_ABORTED}.get(summary["status"], EXIT_FAILED)
 
 
-def _preexec():
+def _die_with_batch(batch_pid: int | None) -> None:
     """The run gets SIGTERM from the kernel if the batch dies however it dies (its runner then
-    stops its nodes)."""
+    stops its nodes). Set here, in the run's own process, not in a preexec_fn: the batch has
+    threads, and fork + preexec_fn with threads can deadlock."""
+    if sys.platform != "linux" or batch_pid is None:
+        return
     import ctypes
 
-    os.setsid()
     ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    if os.getppid() != batch_pid:  # the batch died before the line above
+        sys.exit(EXIT_ABORTED)
 
 
 def _row(spec: dict, rc: int | None, wall_s: float, names: list[str]) -> dict:
@@ -489,6 +494,7 @@ def _run_all(specs: list[dict], jobs: int, names: list[str], quiet: bool):
     def start(spec):
         run_dir = Path(spec["out"])
         run_dir.mkdir(parents=True, exist_ok=True)
+        spec = {**spec, "batch_pid": os.getpid()}
         (run_dir / "batch-run.json").write_text(json.dumps(spec, indent=2) + "\n")
         log = open(run_dir / "batch.log", "wb")
         p = subprocess.Popen(
@@ -496,7 +502,7 @@ def _run_all(specs: list[dict], jobs: int, names: list[str], quiet: bool):
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
-            preexec_fn=_preexec,
+            start_new_session=True,  # Ctrl-C reaches the batch only, which stops each run
         )
         log.close()
         active[spec["index"]] = (p, time.monotonic(), spec)
