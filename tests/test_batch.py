@@ -193,51 +193,50 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_ctrl_c_stops_every_run_and_leaves_no_process(write_scenario, tmp_path):
+@pytest.mark.parametrize("how", ["ctrl-c", "kill-9"])
+def test_ctrl_c_or_kill_stops_every_run_and_leaves_no_process(write_scenario, tmp_path, how):
     path = write_scenario(SCENARIO.replace("duration = 2.0", "duration = 60.0\npace = 1"))
     out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "blacklion", "batch", path, "--runs", "3", "--jobs", "2"]
     p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "blacklion",
-            "batch",
-            path,
-            "--runs",
-            "3",
-            "--jobs",
-            "2",
-            "--out",
-            out,
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,
+        [*cmd, "--out", out], stderr=subprocess.PIPE, text=True, start_new_session=True
     )
     try:
         pids: dict[int, list[int]] = {}
         deadline = time.monotonic() + 60
         while len(pids) < 2 and time.monotonic() < deadline:  # both runs have started their nodes
             for i in (0, 1):
-                f = out / f"run-{i:04d}" / "pids.json"
                 try:
-                    d = json.loads(f.read_text())
+                    d = json.loads((out / f"run-{i:04d}" / "pids.json").read_text())
                 except (OSError, ValueError):
                     continue
                 if len(d["nodes"]) == 2:
                     pids[i] = [d["controller"], *d["nodes"].values()]  # the run's runner too
+            time.sleep(0.05)
         assert len(pids) == 2, "runs did not start"
-        os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+        if how == "ctrl-c":
+            os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
+        else:
+            p.kill()  # the batch alone, SIGKILL: its runs learn it from the kernel
         _, err = p.communicate(timeout=60)
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == 130, err
+    assert p.returncode == (130 if how == "ctrl-c" else -signal.SIGKILL), err
     for pid in [q for v in pids.values() for q in v]:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 20
         while _alive(pid) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not _alive(pid), f"process {pid} left behind"
-    table = rows(out)
-    assert [r["status"] for r in table] == ["aborted", "aborted", "not run"]
-    assert "interrupted" in table[0]["why"]
+    for i in (0, 1):
+        s = json.loads((out / f"run-{i:04d}" / "summary.json").read_text())
+        assert s["status"] == "aborted"
+        assert s["error"] == (
+            "interrupted by SIGINT" if how == "ctrl-c" else "interrupted by SIGTERM"
+        )
+    if how == "ctrl-c":
+        table = rows(out)
+        assert [r["status"] for r in table] == ["aborted", "aborted", "not run"]
+        assert "interrupted" in table[0]["why"]
+    else:
+        assert not (out / "run-0002").exists()
