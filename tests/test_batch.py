@@ -240,3 +240,30 @@ def test_ctrl_c_or_kill_stops_every_run_and_leaves_no_process(write_scenario, tm
         assert "interrupted" in table[0]["why"]
     else:
         assert not (out / "run-0002").exists()
+
+
+def test_variant_then_dispersions_then_validation(write_scenario):
+    """build(): the variant is laid over first, then the run's values and seed, then validated."""
+    from blacklion import batch as mc
+
+    path = write_scenario(
+        SCENARIO
+        + """
+[variants.light]
+nodes = { m1 = { config = { me = "m1", other = "m2", x0_m = 1.0, mass_kg = 0.5 } } }
+
+[[batch.dispersions]]
+path = "nodes.m1.config.x0_m"
+normal = { mean = 3.0, std = 0.0 }
+"""
+    )
+    data, raw = mc.read_data(path, "light")
+    b = mc.validate(raw, str(path), data)
+    values = mc.draw(b["dispersions"], data, 5, 2)
+    assert values == [3.0] and mc.draw(b["dispersions"], data, 5, 2) == values
+    spec = {"index": 2, "scenario": str(path), "variant": "light", "seed": 7, "values": values}
+    spec |= {"duration": 0.5, "out": "unused"}
+    s = mc.build(spec)
+    assert s.name == "osc_light" and s.seed == 7 and s.ticks == 50
+    assert s.nodes[0].config == {"me": "m1", "other": "m2", "x0_m": 3.0, "mass_kg": 0.5}
+    assert s.controller.port == 0  # parallel runs take free ports
