@@ -30,3 +30,15 @@ def _no_stray_env(monkeypatch):
     for k in ("BLACKLION_INJECT_DELAY_MS", "BLACKLION_INJECT_SUBSCRIBE_DELAY_MS"):
         monkeypatch.delenv(k, raising=False)
     os.environ.setdefault("PYTHONHASHSEED", "0")
+
+
+@pytest.fixture
+def procs():
+    """Processes a test starts by hand (``procs.append(Popen(...))``): killed at its end, pass
+    or fail, so no controller or node outlives the test."""
+    started = []
+    yield started
+    for p in started:
+        if p.poll() is None:
+            p.kill()
+            p.wait()

@@ -78,16 +78,6 @@ def finish(proc: subprocess.Popen, timeout_s: float = 60.0) -> dict:
     return {"rc": proc.returncode, "stderr": err.decode()}
 
 
-@pytest.fixture
-def procs():
-    started = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-
-
 def test_breakpoint_step_resume_and_recording_identical(tmp_path, procs):
     bp = scenario(tmp_path, "bp", extra="[[breakpoints]]\nat = 0.2\n")
     out = tmp_path / "bp-run"

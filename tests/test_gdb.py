@@ -52,16 +52,6 @@ def listening(port: int) -> bool:
     return False
 
 
-@pytest.fixture
-def procs():
-    started = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-
-
 def test_gdb_breakpoint_in_the_adcs_cycle(tmp_path, procs):
     port = free_port()
     path = tmp_path / "gdb.toml"

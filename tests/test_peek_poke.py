@@ -53,16 +53,6 @@ env = {{ PYTHONPATH = "{TESTS}" }}
 """
 
 
-@pytest.fixture
-def procs():
-    started = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-
-
 def run_halted(tmp_path, procs, name, node_a, **kw) -> tuple[Client, object, object]:
     path = scenario(tmp_path, name, node_a, **kw)
     out = tmp_path / f"{name}-run"
