@@ -109,7 +109,7 @@ demo: setup cpp fsw
 	rm -rf runs/demo
 	$(VENV)/bin/blacklion run scenarios/flatsat.toml --out runs/demo --pace max
 	$(VENV)/bin/blacklion inspect runs/demo
-	@echo "results: runs/demo/report.md (figures attitude.png, messages.png, errors.png, wheels.png; recording.blr, summary.json, logs/)"
+	@echo "results: runs/demo/report.md (figures attitude.png, messages.png, errors.png, wheels.png, timeline.png; checks in report.md and summary.json; recording.blr, summary.json, logs/)"
 
 demo-oscillators: setup
 	rm -rf runs/demo-oscillators
@@ -126,6 +126,7 @@ bench: setup cpp fsw yamcs
 	$(PY) bench/basilisk_node.py --record docs/benchmarks.md
 	$(PY) bench/fsw_sbc.py --record docs/benchmarks.md
 	$(PY) bench/faults.py --record docs/benchmarks.md
+	$(PY) bench/ctl.py --record docs/benchmarks.md
 	$(PY) bench/viz_listener.py --record docs/benchmarks.md
 	$(PY) bench/yamcs_node.py --record docs/benchmarks.md
 	$(PY) bench/flatsat.py --record docs/benchmarks.md

@@ -78,16 +78,6 @@ def finish(proc: subprocess.Popen, timeout_s: float = 60.0) -> dict:
     return {"rc": proc.returncode, "stderr": err.decode()}
 
 
-@pytest.fixture
-def procs():
-    started = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-
-
 def test_breakpoint_step_resume_and_recording_identical(tmp_path, procs):
     bp = scenario(tmp_path, "bp", extra="[[breakpoints]]\nat = 0.2\n")
     out = tmp_path / "bp-run"
@@ -385,3 +375,58 @@ def test_core_halt_before_the_first_tick_step_and_resume_in_memory():
     plain.run()
     assert plain.recording() == bus.recording()
     assert core.ctl_halt(bus.now)["error"].startswith("the run is not ticking")
+
+
+def test_the_ctl_key_cannot_be_a_node(tmp_path, procs):
+    """With CURVE the run makes RUN_DIR/keys/ctl.key_secret for blacklion ctl; that key is
+    bound to '(ctl)', so it can drive the ctl channel but not register as a node."""
+    from blacklion import Router, security
+    from blacklion.delegate import EXIT_PROTOCOL, Delegate
+
+    path = scenario(tmp_path, "ctlkey", extra="[[breakpoints]]\nat = 0.05\n", ticks=10, curve=True)
+    path.write_text(path.read_text() + '[[nodes]]\nname = "x"\nexternal = true\nrequired = false\n')
+    out = tmp_path / "ctlkey-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 5
+    keys = out / "keys"
+    curve = security.client_curve(str(keys / "controller.key"), str(keys / "ctl.key_secret"))
+    d = Delegate(Router(), "x", json.loads((out / "endpoints.json").read_text())["control"],
+                 curve=curve, connect_timeout_s=10)  # fmt: skip
+    assert d.run() == EXIT_PROTOCOL
+    assert "this CURVE key belongs to node '(ctl)', not 'x'" in d.error
+    assert c("resume")["ok"]
+    assert finish(p)["rc"] == 0
+
+
+def test_a_breakpoint_on_a_message_nobody_publishes_ends_the_run_before_the_first_tick():
+    from blacklion.protocol.breakpoints import Breakpoint
+
+    bus = _bus(breakpoints=[Breakpoint(message="zz.x", field="position_m", op=">", value=1.0)])
+    bus.plan.source = "x.toml"
+    done = bus.run()
+    assert done.status == "failed" and not bus.recording()
+    assert "bad breakpoint: x.toml: breakpoints[0].message: nobody publishes 'zz.x'" in done.error
+
+
+@pytest.mark.parametrize(
+    "field, text",
+    [
+        ("position_m", None),
+        ("pos", "x.toml: breakpoints[0].field: blacklion.examples.v1.MassState has no field 'pos'"),
+        ("position_m.x", "'position_m' is not a message: nothing after it"),
+        ("position_m[1]", "'position_m' is not a repeated field (no [1])"),
+    ],
+)
+def test_breakpoint_fields_are_checked_against_the_message_type(field, text):
+    from google.protobuf import descriptor_pb2
+
+    from blacklion.delegate import descriptor_set_for
+    from blacklion.examples.v1.oscillator_pb2 import MassState
+    from blacklion.protocol.breakpoints import Breakpoint, Breakpoints
+
+    b = Breakpoints([Breakpoint(message="a.x", field=field, op=">", value=1.0)], 0, DT_NS)
+    b.set_schema(descriptor_pb2.FileDescriptorSet.FromString(descriptor_set_for([MassState])))
+    errors = b.check({"a.x": ("a", "blacklion.examples.v1.MassState")}, "x.toml")
+    assert errors == [] if text is None else len(errors) == 1 and text in errors[0]

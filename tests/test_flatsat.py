@@ -148,17 +148,22 @@ def test_recording_complete(runs):
     assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
 
 
+def test_every_check_of_the_scenario_passes(runs):
+    """The scenario's [[checks]] (lock within 60 s of MONITOR, sun error < 1 deg from 400 s,
+    true and FSW-reported, no rejected telecommand), in both runs' summary.json."""
+    for _, summary in runs[0]:
+        assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
+        assert summary["checks_failed"] == 0
+
+
 def test_two_runs_bit_identical(runs):
     (a, _), (b, _) = runs[0]
     assert (a / "recording.blr").read_bytes() == (b / "recording.blr").read_bytes()
     assert (a / "schema.binpb").read_bytes() == (b / "schema.binpb").read_bytes()
 
 
-YAMCS_SCENARIO = ROOT / "scenarios" / "flatsat_yamcs.toml"
-
-
 def test_the_yamcs_variant_differs_only_in_the_ground():
-    a, b = scenario.load(SCENARIO), scenario.load(YAMCS_SCENARIO)
+    a, b = scenario.load(SCENARIO), scenario.load(SCENARIO, "yamcs")
     assert (b.name, b.pace) == ("flatsat_yamcs", 1.0)  # real time, for a person at the GUI
     assert [n.name for n in a.nodes] == [n.name for n in b.nodes]
     for x, y in zip(a.nodes, b.nodes, strict=True):
@@ -178,7 +183,7 @@ def test_the_yamcs_variant_differs_only_in_the_ground():
 def test_the_yamcs_variant_runs_the_sequence(tmp_path):
     """Yamcs as the ground: its procedure (on yamcs-client) sends "monitoring only" through
     Yamcs's telecommand link, the FSW accepts it and reports lock (25 s of sim, 5x real time)."""
-    s = scenario.load(YAMCS_SCENARIO)
+    s = scenario.load(SCENARIO, "yamcs")
     s.ticks, s.pace = 250, 5.0
     s.node("gs").config["http_port"] = 0  # any free port: never a fixed one in a test
     summary = runner.run(s, tmp_path / "run", quiet=True)

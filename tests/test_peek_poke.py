@@ -53,16 +53,6 @@ env = {{ PYTHONPATH = "{TESTS}" }}
 """
 
 
-@pytest.fixture
-def procs():
-    started = []
-    yield started
-    for p in started:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-
-
 def run_halted(tmp_path, procs, name, node_a, **kw) -> tuple[Client, object, object]:
     path = scenario(tmp_path, name, node_a, **kw)
     out = tmp_path / f"{name}-run"
@@ -123,6 +113,7 @@ def test_python_router_peek_poke_changes_the_run_and_is_recorded(tmp_path, procs
     assert pokes.iloc[3].ok == False and "not a float64" in pokes.iloc[3].result  # noqa: E712
     summary = json.loads((out / "summary.json").read_text())
     assert any("poke a.x = '100': ok" in line for line in summary["controller_log"])
+    assert summary["stats"]["pokes"] == 6 and summary["stats"]["halts"] == 2
 
 
 def test_same_pokes_same_recording(tmp_path, procs):
@@ -310,3 +301,51 @@ def test_scenario_pokes_errors_name_the_field(table, field, text):
     with pytest.raises(ScenarioError) as e:
         from_dict(data, "x.toml")
     assert field in str(e.value) and text in str(e.value)
+
+
+def test_a_node_that_never_answers_a_peek_fails_after_the_phase_timeout(tmp_path, procs):
+    node_a = f"""[[nodes]]
+name = "a"
+router = "routers_for_tests:HangingCounter"
+env = {{ PYTHONPATH = "{TESTS}" }}
+"""
+    path = scenario(tmp_path, "hang", node_a)
+    path.write_text(
+        path.read_text().replace("port = 0", "port = 0\nphase_timeout = 1\nfinish_timeout = 1")
+    )
+    out = tmp_path / "hang-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 10
+    r = c("peek", node="a", variable="hang")  # answered when the controller gives up
+    assert not r["ok"] and r["error"] == "the run ended (failed)"
+    res = finish(p)
+    assert res["rc"] == 1
+    summary = json.loads((out / "summary.json").read_text())
+    assert "node 'a' gave no InspectReply within 1 s (hung?)" in summary["error"]
+    assert summary["nodes"]["a"]["status"] == "failed"
+
+
+def test_a_silent_node_with_policy_continue_is_dropped_and_the_run_goes_on(tmp_path, procs):
+    node_a = f"""[[nodes]]
+name = "a"
+router = "routers_for_tests:HangingCounter"
+on_failure = "continue"
+env = {{ PYTHONPATH = "{TESTS}" }}
+"""
+    path = scenario(tmp_path, "hangc", node_a, ticks=15)
+    text = path.read_text().replace("port = 0", "port = 0\nphase_timeout = 1\nfinish_timeout = 1")
+    path.write_text(text)
+    out = tmp_path / "hangc-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 10
+    r = c("peek", node="a", variable="hang")
+    assert not r["ok"] and r["error"].startswith("node 'a' was dropped: gave no InspectReply")
+    assert c("status")["halted"]  # still halted, nothing pending: it can be resumed
+    assert c("resume")["ok"]
+    assert finish(p)["rc"] == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and "a" in summary["dropped_nodes"]

@@ -1,4 +1,4 @@
-"""The ``blacklion`` command: run, controller, node, inspect."""
+"""The ``blacklion`` command: run, batch, controller, node, inspect."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ EXIT_CHECKS = 3  # the run completed, but a [[checks]] check failed (summary.jso
 def _load_scenario(args):
     from blacklion import scenario as sc
 
-    s = sc.load(args.scenario)
+    s = sc.load(args.scenario, getattr(args, "variant", None))
     if args.pace is not None:
         s.pace = sc.parse_pace(args.pace)
     if args.duration is not None:
@@ -157,6 +157,15 @@ def _inspect(args) -> int:
             print(f"  dropped: {name}: {why}")
         for name, n in summary.get("restarts", {}).items():
             print(f"  restarted: {name} ({n}x)")
+        for f in summary.get("faults", []):
+            print(
+                f"  fault {f['id']} ({f['source']}): {json.dumps(f['spec'])}: {f['applied']} changes"
+            )
+        if summary.get("checks"):
+            bad = [c for c in summary["checks"] if not c["passed"]]
+            print(f"  checks: {len(summary['checks']) - len(bad)} passed, {len(bad)} failed")
+            for c in bad:
+                print(f"    FAILED {c['name']}: {c['detail']}")
         st = summary.get("stats", {})
         extra = {k: st.get(k, 0) for k in ("rate_limited", "auth_denied") if st.get(k)}
         if extra:
@@ -185,6 +194,7 @@ def main(argv=None) -> int:
         q.add_argument("scenario", help="scenario TOML file")
         q.add_argument("--out", help="run directory (default runs/<name>-<time>)")
         q.add_argument("--pace", help="'max' or a real-time factor (1 = real time)")
+        q.add_argument("--variant", help="apply the scenario's [variants.<name>] (e.g. yamcs)")
         q.add_argument("--duration", type=float, help="sim seconds (overrides the scenario)")
         q.add_argument("--transport", choices=["tcp", "ipc"])
         q.add_argument("--port", type=int, help="control port for tcp (0 = any free port)")
@@ -233,6 +243,15 @@ def main(argv=None) -> int:
     from blacklion.controller.ctl import add_arguments as ctl_args
 
     ctl_args(q)
+    q = sub.add_parser("batch", help="Monte Carlo: N runs of a scenario, seeds and dispersions")
+    q.add_argument("scenario", help="scenario TOML file (its [batch] table: docs/batch.md)")
+    q.add_argument("--runs", type=int, help="number of runs (default [batch] runs, else 1)")
+    q.add_argument("--jobs", type=int, default=1, help="runs in parallel (default 1)")
+    q.add_argument("--seed", type=int, help="batch seed: run i gets S + i (default: the scenario's)")
+    q.add_argument("--variant", help="apply the scenario's [variants.<name>]")
+    q.add_argument("--duration", type=float, help="sim seconds of every run")
+    q.add_argument("--out", help="batch directory (default runs/<name>-batch-<time>)")
+    q.add_argument("--quiet", action="store_true", help="no line per finished run")
     q = sub.add_parser("inspect", help="summarize a run directory")
     q.add_argument("run_dir")
     q.add_argument("--json", action="store_true")
@@ -243,6 +262,11 @@ def main(argv=None) -> int:
         return _run(args, launch=False)
     if args.cmd == "node":
         return _node(args)
+    if args.cmd == "batch":
+        from blacklion import batch
+
+        args.argv = list(sys.argv[2:] if argv is None else argv[1:])
+        return batch.main(args)
     if args.cmd == "keys":
         return _keys(args)
     if args.cmd == "ctl":

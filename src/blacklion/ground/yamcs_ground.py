@@ -75,7 +75,8 @@ class YamcsGround(Ground):
         self.mdb = MissionDatabase.load(mdb_path)
         self.names = {a: qualified(x) for a, x in xtce.telemetry_names(load_datasheet()).items()}
         self._values: dict[str, Any] = {}
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()
+        self.seen_ms = -1  # latest generation time decoded, ms since the epoch
         self._sub = self.processor.create_parameter_subscription(
             sorted(set(self.names.values())), on_data=self._on_data, abort_on_invalid=True
         )
@@ -107,6 +108,17 @@ class YamcsGround(Ground):
         with self._lock:
             for pv in data.parameters:
                 self._values[pv.name] = pv.eng_value
+                if pv.generation_time is not None:
+                    ms = round((pv.generation_time - self.epoch).total_seconds() * 1000)
+                    self.seen_ms = max(self.seen_ms, ms)
+            self._lock.notify_all()
+
+    def wait_decoded(self, gen_ms: int, timeout_s: float) -> bool:
+        """Until Yamcs has delivered the values of a packet generated at ``gen_ms`` (ms since
+        the epoch) or later; False after ``timeout_s``. The node calls it before each Tock, so
+        a procedure sees the same telemetry at the same tick on every run."""
+        with self._lock:
+            return self._lock.wait_for(lambda: self.seen_ms >= gen_ms, timeout_s)
 
     # ---- the procedure API ---------------------------------------------------------------
     def now_s(self) -> float:
@@ -153,3 +165,44 @@ class YamcsGround(Ground):
 
     def log(self, text: str) -> None:
         print(f"[procedure t={self.now_s():9.3f} s] {text}", file=self.out, flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m blacklion.ground.yamcs_ground RUN_DIR/<node>/yamcs.json PROCEDURE.py
+    [name=value ...]``: run a procedure by hand against a running Yamcs (values are Python
+    literals, else strings). Exit 0 when it returns, 1 when it fails."""
+    import argparse
+    import ast
+
+    from blacklion.ground.procedure import load_procedure
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("info", help="the yamcs node's yamcs.json")
+    ap.add_argument("procedure")
+    ap.add_argument("params", nargs="*", metavar="name=value")
+    a = ap.parse_args(argv)
+    params = {}
+    for p in a.params:
+        k, sep, v = p.partition("=")
+        if not sep:
+            ap.error(f"{p!r}: expected name=value")
+        try:
+            params[k] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            params[k] = v
+    fn = load_procedure(a.procedure)
+    ground = YamcsGround.connect(a.info)
+    try:
+        ground.log(f"procedure {Path(a.procedure).name} starts")
+        fn(ground, **params)
+        ground.log(f"procedure {Path(a.procedure).name} done")
+        return 0
+    except Exception as exc:  # noqa: BLE001 - reported, exit status 1
+        print(f"procedure failed: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        ground.close(wait=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

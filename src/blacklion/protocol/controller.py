@@ -259,6 +259,7 @@ class ControllerCore:
             self._poke_script.setdefault(k, []).append((node, var, value))
         self._scripted_wait = False  # Tick(self.tick) waits for the scenario's pokes
         self._poke_queue: list[tuple[str, str, str]] = []
+        self._poke_seq = (-1, 0)  # (tick, seq of its last poke record)
         self._maybe_start(now)
 
     # --- helpers ------------------------------------------------------------------------
@@ -383,6 +384,8 @@ class ControllerCore:
             return
         if self._tick_sent:
             self._maybe_tick_done(self.now)
+        elif self._inspects:
+            self._forget_inspects(s.name, f"node {s.name!r} was dropped: {why}")
 
     def _stale_eot(self, pub: str, tick: int) -> None:
         eot = data_pb2.EndOfTick(publisher=pub, tick=tick, stale=True)
@@ -766,6 +769,11 @@ class ControllerCore:
         errors = self.faults.bind(self.providers, schema)
         if errors:
             return self.abort("bad fault: " + "; ".join(errors))
+        self._bps.set_schema(self._descriptors)
+        rejoin = self.phase.startswith("join")  # checked once, before the first tick
+        errors = [] if rejoin else self._bps.check(self.providers, self.plan.source or "<scenario>")
+        if errors:
+            return self.abort("bad breakpoint: " + "; ".join(errors))
         self.actions.append(Schema(schema, topo))
 
         def check(s: Session):
@@ -779,7 +787,6 @@ class ControllerCore:
                 rc.upstream.extend(sorted(ups))
             return rc
 
-        self._bps.set_schema(self._descriptors)
         phase = "join_ready" if self.phase.startswith("join") else "ready"
         live = [s for s in self.participants() if s.state is State.MATCHED]
         self._enter(phase, now, "ready_check", check, live)
@@ -1278,6 +1285,7 @@ class ControllerCore:
 
     def _halt(self, now: float) -> None:
         self.halted = True
+        self.stats["halts"] = self.stats.get("halts", 0) + 1
         self.halt_reason, self._halt_request = self._halt_request or "halted", None
         self._run_until = None
         self._next_tick_at = None
@@ -1437,8 +1445,9 @@ class ControllerCore:
                 self._next_tick(now)
 
     def _record_poke(self, node: str, variable: str, value: str, msg) -> None:
-        """A poke is an input to the run: record it (message ``controller.pokes``) in the tick
-        it takes effect in, before that tick's messages."""
+        """A poke is an input to the run: record it (message ``controller.pokes``) with the
+        tick it takes effect in, among that tick's records (publisher ``controller``, seq 1, 2,
+        ... in the order answered; seq 0 is the tick's fault record)."""
         rec = debug_pb2.PokeRecord(
             node=node,
             variable=variable,
@@ -1452,13 +1461,17 @@ class ControllerCore:
             publisher=POKE_RECORD_PUBLISHER,
             tick=self.tick,
             sim_time_ns=self.sim_time_ns,
-            seq=self.pokes,
+            seq=self._poke_seq[1] + 1 if self._poke_seq[0] == self.tick else 1,
             type=rec.DESCRIPTOR.full_name,
             payload=rec.SerializeToString(deterministic=True),
-            count=1,
+            count=1,  # one envelope per poke
         )
         self.pokes += 1
-        self.actions.append(Record(self.tick, [env.SerializeToString(deterministic=True)]))
+        self.stats["pokes"] = self.pokes
+        self._poke_seq = (self.tick, env.seq)
+        self._batches.setdefault(self.tick, []).append(
+            (POKE_RECORD_PUBLISHER, env.seq, env.SerializeToString(deterministic=True))
+        )
         self._log(f"poke {node}.{variable} = {value!r}: {'ok' if msg.ok else msg.error}")
 
     def _scripted_pokes(self, now: float) -> bool:
@@ -1497,6 +1510,22 @@ class ControllerCore:
             self._scripted_wait = True
             return True
         return False
+
+    def _forget_inspects(self, name: str, why: str) -> None:
+        """``name`` is gone (dropped) with requests pending: answer them, go on."""
+        gone = [rid for rid, p in self._inspects.items() if p[1] == name]
+        for rid in gone:
+            token, node, op, variable, value = self._inspects.pop(rid)
+            if op == "poke":
+                self._record_poke(node, variable, value, control_pb2.InspectReply(error=why))
+            if token is not None:
+                self.actions.append(CtlReply(token, {"ok": False, "error": why}))
+        if gone and not self._inspects:
+            self._inspect_deadline = None
+            if self._scripted_wait and not self._next_scripted_poke(self.now):
+                self._scripted_wait = False
+                if not self.halted:
+                    self._next_tick(self.now)
 
     def _inspect_timeout(self, now: float) -> None:
         late = sorted({p[1] for p in self._inspects.values()})
