@@ -1,7 +1,7 @@
 """Black Lion beside HELICS 3.6 and mosaik 3, and beside ZeroMQ's floor (issue 9).
 
     python bench/ring.py [--steps 1000] [--sizes 1,4,16,64] [--scale 1,16,64,128,256]
-                         [--only ring,fan,scale] [--record docs/benchmarks.md]
+                         [--only ring,fan,scale,flatsat,protocol] [--record FILE.md]
 
 All in one run on one machine, so the ratios compare like with like:
 
@@ -12,7 +12,9 @@ All in one run on one machine, so the ratios compare like with like:
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
-- scale: Black Lion null-node rings up to 256 nodes, cost per tick per node.
+- scale: Black Lion null-node rings up to 256 nodes, cost per tick per node;
+- flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone;
+- protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
 
 µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
 HELICS = the slowest federate, entering executing mode to its last grant; mosaik =
