@@ -807,3 +807,22 @@ def test_tock_frames_from_a_plain_node_fail_it():
     bus._controller_actions()
     assert bus.done is not None and bus.done.status == "failed"
     assert "n0" in bus.done.error and "batched" in bus.done.error
+
+
+def test_tock_frames_count_against_the_curve_keys_data_rate():
+    nodes = mixed_ring(2, lambda i: True)[:2]
+    p = plan(nodes, ticks=4)
+    p.max_data_rate = 5.0
+    bus = start(MemoryBus(p, nodes))
+    while bus.step() and nodes[0].ticks_done[-1:] != [0]:
+        pass
+    c = bus.controller
+    c.on_data([b"junk"], bus.now, "n0")  # spend part of n0's data budget on the frontend
+    tock = control_pb2.Tock(tick=c.tick)
+    for _ in range(10):
+        tock.frames.add(topic=b"junk", body=b"")
+    nodes[0].pending_tick = None
+    before = c.stats["rate_limited"]
+    c.on_control(bus.identity["n0"], [wire.encode_control(tock=tock)], bus.now, "n0")
+    # one bucket per key, shared by the frontend and the Tock: 5 tokens, 1 spent before
+    assert c.stats["rate_limited"] - before == 10 - 4
