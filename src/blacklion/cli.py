@@ -247,7 +247,9 @@ def main(argv=None) -> int:
     q.add_argument("scenario", help="scenario TOML file (its [batch] table: docs/batch.md)")
     q.add_argument("--runs", type=int, help="number of runs (default [batch] runs, else 1)")
     q.add_argument("--jobs", type=int, default=1, help="runs in parallel (default 1)")
-    q.add_argument("--seed", type=int, help="batch seed: run i gets S + i (default: the scenario's)")
+    q.add_argument(
+        "--seed", type=int, help="batch seed: run i gets S + i (default: the scenario's)"
+    )
     q.add_argument("--variant", help="apply the scenario's [variants.<name>]")
     q.add_argument("--duration", type=float, help="sim seconds of every run")
     q.add_argument("--out", help="batch directory (default runs/<name>-batch-<time>)")
