@@ -261,6 +261,21 @@ def test_controller_and_nodes_started_by_hand(tmp_path):
     )
 
 
+def test_blacklion_controller_launches_no_node_even_when_the_scenario_could(tmp_path):
+    """`blacklion controller` only controls: a node the scenario could start itself (a type,
+    not external) is left to be started by hand, not launched beside it."""
+    port = _free_port()
+    p = tmp_path / "local.toml"
+    p.write_text(
+        f'dt = 0.1\nduration = 1\n[controller]\nport = {port}\n[[nodes]]\nname = "a"\ntype = "null"\n'
+    )
+    ctl = bl("controller", str(p), "--out", str(tmp_path / "run"), "--quiet")
+    na = bl("node", "--controller", f"tcp://127.0.0.1:{port}", "--name", "a", "--type", "null")
+    assert na.wait(60) == 0, na.stderr.read()
+    assert ctl.wait(60) == 0, ctl.stderr.read()
+    assert not (tmp_path / "run" / "logs" / "a.log").exists()  # nobody launched a second 'a'
+
+
 def test_version_mismatch_and_duplicate_name_are_refused_over_sockets(tmp_path):
     ctl, addr = external_controller(tmp_path, ["a"])
     old = subprocess.run(

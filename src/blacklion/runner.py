@@ -322,7 +322,7 @@ def run(
         tmp.write_text(json.dumps(pids, indent=2) + "\n")
         os.replace(tmp, run_dir / "pids.json")
 
-    def launch(spec: NodeSpec) -> subprocess.Popen:
+    def start_node(spec: NodeSpec) -> subprocess.Popen:
         """Start one local node in its own process group, output to logs/<node>.log."""
         lf = open(run_dir / "logs" / f"{spec.name}.log", "ab")  # noqa: SIM115
         logs.append(lf)
@@ -369,7 +369,7 @@ def run(
         started = 0
         while pending and (started < at_least or time.monotonic() - t0 < budget_s):
             spec = pending.pop(0)
-            procs[spec.name] = launch(spec)
+            procs[spec.name] = start_node(spec)
             started += 1
         write_pids()
 
@@ -422,7 +422,7 @@ def run(
                         say(
                             f"restarting node {name!r} ({restarts[name]}/{spec.restart}); it rejoins"
                         )
-                        procs[name] = launch(spec)
+                        procs[name] = start_node(spec)
                         reported.discard(name)
                         write_pids()
 
