@@ -20,9 +20,10 @@ import dataclasses
 import operator
 import re
 
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FieldDescriptor
 
+from blacklion.protocol.payload_types import PayloadTypes
 from blacklion.v1 import data_pb2
 
 OPS = {
@@ -122,8 +123,7 @@ class Breakpoints:
         self.conditions = [i for i, b in enumerate(self.bps) if b.message is not None]
         self.names = {self.bps[i].message for i in self.conditions}
         self._was = dict.fromkeys(self.conditions, False)
-        self._classes: dict[str, type | None] = {}
-        self._pool = None
+        self._types = PayloadTypes()
 
     def time_hit(self, tick: int) -> str | None:
         """Why the run halts before Tick(tick), if a time breakpoint says so."""
@@ -134,10 +134,7 @@ class Breakpoints:
 
     def set_schema(self, fds: descriptor_pb2.FileDescriptorSet) -> None:
         """The run's payload types (after matching; again after a rematch)."""
-        pool = descriptor_pool.DescriptorPool()
-        for fd in fds.file:
-            pool.Add(fd)
-        self._pool, self._classes = pool, {}
+        self._types = PayloadTypes(fds)
 
     def check(self, providers: dict[str, tuple[str, str]], source: str) -> list[str]:
         """Errors of the conditions against the run's wiring (name -> (publisher, type)): a
@@ -149,21 +146,11 @@ class Breakpoints:
             if b.message not in providers:
                 errors.append(f"{where}.message: nobody publishes {b.message!r}")
                 continue
-            cls = self._class(providers[b.message][1])
+            cls = self._types.get(providers[b.message][1])
             why = None if cls is None else path_error(cls.DESCRIPTOR, b.field)
             if why:
                 errors.append(f"{where}.field: {why}")
         return errors
-
-    def _class(self, type_name: str):
-        if type_name not in self._classes:
-            try:
-                self._classes[type_name] = message_factory.GetMessageClass(
-                    self._pool.FindMessageTypeByName(type_name)
-                )
-            except (KeyError, AttributeError):
-                self._classes[type_name] = None
-        return self._classes[type_name]
 
     def on_tick(self, envelopes: list[bytes]) -> str | None:
         """Evaluate the conditions on one tick's recorded envelopes (in recording order);
@@ -175,7 +162,7 @@ class Breakpoints:
             env = data_pb2.DataEnvelope.FromString(raw)
             if env.name not in self.names:
                 continue
-            cls = self._class(env.type)
+            cls = self._types.get(env.type)
             if cls is None:
                 continue
             msg = cls.FromString(env.payload)

@@ -27,10 +27,11 @@ import re
 from decimal import Decimal, InvalidOperation
 from typing import Any
 
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf import descriptor_pb2
 from google.protobuf.descriptor import FieldDescriptor
 
 from blacklion.protocol import wire
+from blacklion.protocol.payload_types import PayloadTypes
 from blacklion.v1 import data_pb2, faults_pb2
 
 RECORD_NAME = "controller.faults"  # reserved: the fault records' message name
@@ -306,8 +307,7 @@ class FaultInjector:
         self.armed = False  # anything to do at all: the controller's hot path tests only this
         self.tick = 0  # the controller's current tick (set by ControllerCore)
         self.providers: dict[str, tuple[str, str]] = {}
-        self._classes: dict[str, Any] = {}
-        self._pool: descriptor_pool.DescriptorPool | None = None
+        self._types = PayloadTypes()
         self._events: dict[int, list[faults_pb2.FaultEvent]] = {}
         self._eot_fix: dict[tuple[str, int], dict[str, int]] = {}  # (pub, tick) -> name -> delta
         self._delayed: dict[tuple[str, int], list[tuple[bytes, Fault, int]]] = {}
@@ -393,13 +393,10 @@ class FaultInjector:
         """The run's wiring and payload types are known (ready phase): check every fault's
         target and field; returns the errors, each naming the fault."""
         self.providers = dict(providers)
-        self._pool = descriptor_pool.DescriptorPool()
-        self._classes = {}
-        for fd in descriptor_pb2.FileDescriptorSet.FromString(descriptor_set).file:
-            try:
-                self._pool.Add(fd)
-            except Exception as exc:  # noqa: BLE001 - a node's odd schema is only reported
-                self._log(f"faults: cannot use schema {fd.name}: {exc}")
+        self._types = PayloadTypes(
+            descriptor_pb2.FileDescriptorSet.FromString(descriptor_set),
+            on_error=lambda name, exc: self._log(f"faults: cannot use schema {name}: {exc}"),
+        )
         errors = []
         for f in self.faults.values():
             try:
@@ -424,7 +421,7 @@ class FaultInjector:
                 f"{f.where}.kind", f"{f.kind!r} needs {CCSDS_TYPE} messages; {f.name!r} is {typ}"
             )
         if f.path is not None:
-            cls = self._class(typ)
+            cls = self._types.get(typ)
             if cls is None:
                 raise FaultSpecError(
                     f"{f.where}.name",
@@ -435,16 +432,6 @@ class FaultInjector:
             except FaultSpecError as exc:
                 raise FaultSpecError(f"{f.where}.field", exc.message) from None
         f.bound_type = typ
-
-    def _class(self, typ: str):
-        if typ not in self._classes:
-            try:
-                self._classes[typ] = message_factory.GetMessageClass(
-                    self._pool.FindMessageTypeByName(typ)
-                )
-            except (KeyError, AttributeError):
-                self._classes[typ] = None
-        return self._classes[typ]
 
     def record_descriptor(self) -> descriptor_pb2.FileDescriptorProto:
         fd = descriptor_pb2.FileDescriptorProto()
@@ -536,7 +523,7 @@ class FaultInjector:
                 count=1,
             )
             j += 1
-            cls = self._class(CCSDS_TYPE)
+            cls = self._types.get(CCSDS_TYPE)
             m = cls(time_tag_ns=env.sim_time_ns)
             for p, f, from_tick in delayed:
                 m.packet.append(p)
@@ -594,7 +581,7 @@ class FaultInjector:
                 f.applied += 1
                 self._event(env.tick, f, env, original_bytes=env.payload, detail="not delivered")
                 return None
-        cls = self._class(active[0].bound_type if active else CCSDS_TYPE)
+        cls = self._types.get(active[0].bound_type if active else CCSDS_TYPE)
         msg = cls.FromString(env.payload)
         changed = False
         for f in active:

@@ -1,0 +1,39 @@
+"""A run's payload message classes by full type name, built from the descriptors the nodes send
+at matching: the controller decodes payloads only where it must (fault injection, breakpoint
+conditions), and both use this one pool and cache."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+
+class PayloadTypes:
+    def __init__(
+        self,
+        fds: descriptor_pb2.FileDescriptorSet | None = None,
+        on_error: Callable[[str, Exception], None] | None = None,
+    ):
+        """``on_error(file name, exception)`` hears of a file the pool cannot take; without it
+        the exception is raised."""
+        self._pool = descriptor_pool.DescriptorPool()
+        self._classes: dict[str, type | None] = {}
+        for fd in fds.file if fds is not None else ():
+            try:
+                self._pool.Add(fd)
+            except Exception as exc:  # noqa: BLE001 - a node's odd schema is the caller's to report
+                if on_error is None:
+                    raise
+                on_error(fd.name, exc)
+
+    def get(self, type_name: str) -> type | None:
+        """The message class of ``type_name``; None when no node described it."""
+        if type_name not in self._classes:
+            try:
+                self._classes[type_name] = message_factory.GetMessageClass(
+                    self._pool.FindMessageTypeByName(type_name)
+                )
+            except KeyError:
+                self._classes[type_name] = None
+        return self._classes[type_name]
