@@ -8,8 +8,9 @@ from pathlib import Path
 from blacklion import runner, scenario
 
 
-def run_nodes(name: str, nodes: list[dict], ticks: int, transport: str) -> dict:
-    """Run ``nodes`` (scenario node tables) for ``ticks`` of 1 ms; exit if the run fails."""
+def run_nodes(name: str, nodes: list[dict], ticks: int, transport: str, **tables) -> dict:
+    """Run ``nodes`` (scenario node tables) for ``ticks`` of 1 ms; exit if the run fails.
+    ``tables``: more of the scenario's top level (e.g. ``faults=[...]``)."""
     s = scenario.from_dict(
         {
             "name": name,
@@ -17,6 +18,7 @@ def run_nodes(name: str, nodes: list[dict], ticks: int, transport: str) -> dict:
             "ticks": ticks,
             "controller": {"transport": transport, "port": 0, "register_timeout": 120.0},
             "nodes": nodes,
+            **tables,
         },
         "<bench>",
     )

@@ -16,14 +16,11 @@ import argparse
 import os
 import platform
 import statistics
-import tempfile
 import timeit
-from pathlib import Path
 
-from _common import emit
+from _common import emit, run_nodes
 from google.protobuf import descriptor_pb2
 
-from blacklion import runner, scenario
 from blacklion.fsw.datasheet import load
 from blacklion.protocol import faults as F
 from blacklion.protocol import wire
@@ -81,21 +78,7 @@ def ring_us_per_tick(ticks: int, faults: list[dict]) -> float:
         }
         for i in range(4)
     ]
-    s = scenario.from_dict(
-        {
-            "name": "faults_bench",
-            "dt_ns": 1_000_000,
-            "ticks": ticks,
-            "controller": {"port": 0, "register_timeout": 120.0},
-            "nodes": nodes,
-            "faults": faults,
-        },
-        "<bench>",
-    )
-    with tempfile.TemporaryDirectory() as d:
-        summary = runner.run(s, Path(d) / "run", quiet=True)
-    if summary["status"] != "completed":
-        raise SystemExit(f"ring failed: {summary['error']}")
+    summary = run_nodes("faults_bench", nodes, ticks, "tcp", faults=faults)
     return summary["tick_wall_s"] / summary["ticks"] * 1e6
 
 
