@@ -8,15 +8,23 @@ from pathlib import Path
 from blacklion import runner, scenario
 
 
-def run_nodes(name: str, nodes: list[dict], ticks: int, transport: str, **tables) -> dict:
+def run_nodes(
+    name: str, nodes: list[dict], ticks: int, transport: str, controller=None, **tables
+) -> dict:
     """Run ``nodes`` (scenario node tables) for ``ticks`` of 1 ms; exit if the run fails.
-    ``tables``: more of the scenario's top level (e.g. ``faults=[...]``)."""
+    ``controller``: more of its table (e.g. ``spin_us``); ``tables``: more of the scenario's
+    top level (e.g. ``faults=[...]``)."""
     s = scenario.from_dict(
         {
             "name": name,
             "dt_ns": 1_000_000,
             "ticks": ticks,
-            "controller": {"transport": transport, "port": 0, "register_timeout": 120.0},
+            "controller": {
+                "transport": transport,
+                "port": 0,
+                "register_timeout": 120.0,
+                **(controller or {}),
+            },
             "nodes": nodes,
             **tables,
         },

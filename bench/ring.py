@@ -51,7 +51,9 @@ def fan_in(n: int) -> list[tuple[int, int]]:
     return [(i, 0) for i in range(1, n)]
 
 
-def blacklion_us_per_step(n: int, edges, transport: str, steps: int, batched=True) -> float:
+def blacklion_us_per_step(
+    n: int, edges, transport: str, steps: int, batched=True, spin_us: float = 0
+) -> float:
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
     nodes = [
         {
@@ -64,7 +66,7 @@ def blacklion_us_per_step(n: int, edges, transport: str, steps: int, batched=Tru
     old = os.environ.get("BLACKLION_BATCHED")
     os.environ["BLACKLION_BATCHED"] = "1" if batched else "0"  # the nodes inherit it
     try:
-        summary = run_nodes(f"bench{n}", nodes, steps, transport)
+        summary = run_nodes(f"bench{n}", nodes, steps, transport, {"spin_us": spin_us})
     finally:
         if old is None:
             del os.environ["BLACKLION_BATCHED"]

@@ -1,4 +1,4 @@
-"""Multi-process runs over real ZeroMQ sockets: every test runs over tcp and ipc."""
+"""Multi-process runs over real sockets: every test runs over tcp, ipc and unix."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from conftest import ROOT, TESTS
 
 from blacklion import recording, runner, scenario
 
-TRANSPORTS = ["tcp", "ipc"]
+TRANSPORTS = ["tcp", "ipc", "unix"]
 ENV = f'env = {{ PYTHONPATH = "{TESTS}" }}'
 
 
@@ -105,10 +105,10 @@ def test_ring_with_listener_and_async_node_completes(tmp_path, transport):
     assert topo["messages"]["a.x"]["subscribers"] == ["b", "ground", "viz"]
 
 
-def oscillators(tmp_path, transport, delay_ms=0.0, name="osc"):
+def oscillators(tmp_path, transport, delay_ms=0.0, name="osc", spin_us=0):
     text = (ROOT / "examples/oscillators/scenario.toml").read_text()
     text = text.replace("duration = 20.0", "duration = 2.0").replace(
-        'transport = "tcp"', f'transport = "{transport}"'
+        'transport = "tcp"', f'transport = "{transport}"\nspin_us = {spin_us}'
     )
     if delay_ms:
         text = text.replace(
@@ -131,6 +131,9 @@ def test_recordings_are_bit_identical_across_repeats_transports_and_injected_del
     assert oscillators(tmp_path, "tcp", name="tcp2")[0] == base
     assert oscillators(tmp_path, "ipc", name="ipc")[0] == base
     assert oscillators(tmp_path, "ipc", delay_ms=3, name="delayed")[0] == base
+    assert oscillators(tmp_path, "unix", name="unix")[0] == base
+    # spinning waiters (controller.spin_us) change when a wait ends, never what it gets
+    assert oscillators(tmp_path, "unix", delay_ms=1, name="unix-spin", spin_us=200)[0] == base
     # batched ticks (the default) and the plain protocol record the same bytes
     os.environ["BLACKLION_BATCHED"] = "0"
     try:

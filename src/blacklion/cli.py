@@ -10,6 +10,8 @@ import os
 import sys
 from pathlib import Path
 
+from blacklion.transports import TRANSPORTS
+
 EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 1, 2, 130
 EXIT_CHECKS = 3  # the run completed, but a [[checks]] check failed (summary.json "checks")
 
@@ -196,7 +198,7 @@ def main(argv=None) -> int:
         q.add_argument("--pace", help="'max' or a real-time factor (1 = real time)")
         q.add_argument("--variant", help="apply the scenario's [variants.<name>] (e.g. yamcs)")
         q.add_argument("--duration", type=float, help="sim seconds (overrides the scenario)")
-        q.add_argument("--transport", choices=["tcp", "ipc"])
+        q.add_argument("--transport", choices=list(TRANSPORTS))
         q.add_argument("--port", type=int, help="control port for tcp (0 = any free port)")
         q.add_argument("--quiet", action="store_true", help="no progress lines")
 

@@ -23,6 +23,7 @@ from google.protobuf import descriptor_pool as _pool
 from blacklion.protocol import node as core_mod
 from blacklion.protocol.node import NodeCore, NodeProtocolError
 from blacklion.router import NodeContext, Router, VariableError
+from blacklion.transports import unix as ux
 from blacklion.v1 import control_pb2
 
 log = logging.getLogger("blacklion.delegate")
@@ -123,6 +124,8 @@ class Delegate:
         self._delay_ms = float(os.environ.get("BLACKLION_INJECT_DELAY_MS", "0") or 0)
         self._sub_delay_ms = float(os.environ.get("BLACKLION_INJECT_SUBSCRIBE_DELAY_MS", "0") or 0)
         self._rng = random.Random()
+        # poll without blocking this long before sleeping (transports/unix.py, "Waiting")
+        self._spinner = ux.Spinner(ux.spin_us_from_env())
 
     # --- public ---------------------------------------------------------------------------
 
@@ -138,11 +141,8 @@ class Delegate:
 
     def run(self) -> int:
         """Take part in one run from registration to Finish; returns the process exit code."""
-        self._dealer = self.ctx.socket(zmq.DEALER)
-        self._dealer.linger = 2000
-        self._secure(self._dealer)
-        self._dealer.connect(self.controller)
         try:
+            self._dealer = self._connect_control()
             self.exit_code = self._loop()
         except NodeProtocolError as exc:
             self.error = str(exc)
@@ -157,7 +157,7 @@ class Delegate:
                 self._try_send(self.core.error, exc.code, str(exc))
                 self.exit_code = EXIT_PROTOCOL
             self._finish_router(f"aborted: {exc}")
-        except ControllerLost as exc:
+        except (ControllerLost, ux.LinkClosed, ConnectionError) as exc:
             self.error = str(exc)
             log.error("node %s: %s", self.name, exc)
             self.exit_code = EXIT_CONTROLLER_LOST
@@ -177,12 +177,38 @@ class Delegate:
             gone = self.error is not None and (
                 self.error == "terminated" or self.exit_code == EXIT_CONTROLLER_LOST
             )
-            for s in (self._pub, self._sub, self._dealer):
+            for s in (self._pub, self._sub, getattr(self, "_dealer", None)):
                 if s is not None:
                     s.close(linger=0 if gone else None)
         return self.exit_code
 
     # --- internals ------------------------------------------------------------------------
+
+    def _connect_control(self):
+        """The control link: a DEALER (tcp, ipc), or a plain Unix socket (unix://)."""
+        if ux.is_address(self.controller):
+            if self.curve is not None:
+                raise ControllerLost("a unix:// control link has no CURVE: use tcp or ipc")
+            link = ux.UnixLink(self.controller, self.connect_timeout_s)
+            self._queued = link.readable
+            self._dkey = link.fileno()  # how a zmq.Poller reports a plain descriptor
+            return link
+        dealer = self.ctx.socket(zmq.DEALER)
+        dealer.linger = 2000
+        self._secure(dealer)
+        dealer.connect(self.controller)
+        self._queued = lambda: dealer.getsockopt(_EVENTS) & _POLLIN
+        self._dkey = dealer
+        return dealer
+
+    def _poll_control(self, timeout_ms: int) -> bool:
+        """Wait for a control frame: spin up to ``spin_us`` first, then sleep in poll."""
+        sp = self._spinner
+        if sp.spin(self._queued):
+            return True
+        got = bool(self._dealer.poll(timeout_ms))
+        sp.blocked()
+        return got
 
     def _secure(self, sock) -> None:
         if self.curve is not None:
@@ -219,7 +245,7 @@ class Delegate:
                 raise ControllerLost(
                     f"controller at {self.controller} silent for {timeout_s:g} s; giving up"
                 )
-            if self._dealer.poll(int(min(left, self._hb_interval or left) * 1000) + 1):
+            if self._poll_control(int(min(left, self._hb_interval or left) * 1000) + 1):
                 ev = self._control(self._dealer.recv())
                 if ev is not None:
                     return ev
@@ -239,7 +265,7 @@ class Delegate:
             return
         now = time.monotonic()
         if now - self._last_heard > self._hb_timeout and not (
-            self._dealer.getsockopt(_EVENTS) & _POLLIN  # queued while we were busy: not silent
+            self._queued()  # queued while we were busy: not silent
         ):
             raise ControllerLost(
                 f"controller at {self.controller} silent for {now - self._last_heard:.1f} s "
@@ -374,7 +400,7 @@ class Delegate:
             until = time.monotonic() + PROBE_INTERVAL_S * (1 << min(attempt - 1, 4))
             while (left := until - time.monotonic()) > 0:
                 events = dict(poller.poll(int(left * 1000) + 1))
-                if self._dealer in events:  # only a heartbeat or an Error can come now
+                if self._dkey in events:  # only a heartbeat or an Error can come now
                     self._control(self._dealer.recv())
                 self._keepalive()
                 if self._sub in events:
@@ -464,8 +490,12 @@ class Delegate:
                 raise ControllerLost(
                     f"tick {core.tick}: data from {core.upstream} incomplete after {self.idle_timeout_s:g} s"
                 )
-            events = dict(poller.poll(int(min(left, self._hb_interval or left) * 1000) + 1))
-            if dealer in events:  # only a heartbeat or an Error can come mid-tick
+            if self._spinner.spin(lambda: sub.getsockopt(_EVENTS) & _POLLIN or self._queued()):
+                events = {self._dkey: 1} if self._queued() else {}
+            else:
+                events = dict(poller.poll(int(min(left, self._hb_interval or left) * 1000) + 1))
+                self._spinner.blocked()
+            if self._dkey in events:  # only a heartbeat or an Error can come mid-tick
                 self._control(dealer.recv())
             self._keepalive()
 
@@ -489,7 +519,7 @@ class Delegate:
                         f"controller at {self.controller} silent for {self.idle_timeout_s:g} s"
                     )
                 continue
-            if dealer in events:
+            if self._dkey in events:
                 last = time.monotonic()
                 ev = self._control(dealer.recv())
                 if isinstance(ev, core_mod.TickStarted):
@@ -519,7 +549,7 @@ class Delegate:
             for name in sorted(latest):
                 m = latest.pop(name)
                 self._call(r.route_in, m.name, self._decode(m), m)
-                if dealer.poll(0):
+                if self._queued():
                     break  # control first; the rest of `latest` waits
 
 

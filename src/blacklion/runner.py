@@ -125,6 +125,8 @@ def node_env(
         p for p in (str(scenario.base_dir), env.get("PYTHONPATH", "")) if p
     )
     env["PYTHONUNBUFFERED"] = "1"
+    if scenario.controller.spin_us and "BLACKLION_SPIN_US" not in spec.env:
+        env["BLACKLION_SPIN_US"] = f"{scenario.controller.spin_us:g}"
     if spec.inject_delay_ms:
         env["BLACKLION_INJECT_DELAY_MS"] = str(spec.inject_delay_ms)
     if spec.inject_subscribe_delay_ms:
@@ -284,6 +286,7 @@ def run(
         max_frame_bytes=c.max_frame_bytes,
         curve=curve,
         advertise=c.advertise,
+        spin_us=c.spin_us,
     )
     procs: dict[str, subprocess.Popen] = {}
     logs = []

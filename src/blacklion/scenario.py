@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from blacklion.protocol.wire import check_name
+from blacklion.transports import TRANSPORTS
 
 KINDS = ("sync", "async", "listener")
 
@@ -70,6 +71,7 @@ class ControllerSpec:
     max_data_rate: float = 200000.0  # data frames per second per CURVE key
     advertise: str | None = None  # host nodes should use for the data endpoints (default: host)
     allow_insecure: bool = False  # bind a non-loopback address without CURVE
+    spin_us: float = 0.0  # waiters poll this long before sleeping (docs/transports.md)
 
 
 @dataclasses.dataclass
@@ -241,9 +243,11 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
     if "controller" in data:
         t = _Table(top.get("controller", dict), source, "controller")
         ctl.transport = t.get("transport", str, default="tcp")
-        if ctl.transport not in ("tcp", "ipc"):
+        if ctl.transport not in TRANSPORTS:
             raise ScenarioError(
-                source, "controller.transport", f"must be tcp or ipc (got {ctl.transport!r})"
+                source,
+                "controller.transport",
+                f"must be one of {', '.join(TRANSPORTS)} (got {ctl.transport!r})",
             )
         ctl.host = t.get("host", str, default=ctl.host)
         ctl.port = t.get("port", int, default=ctl.port)
@@ -278,6 +282,11 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         )
         ctl.advertise = t.get("advertise", str)
         ctl.allow_insecure = t.get("allow_insecure", bool, default=False)
+        ctl.spin_us = float(t.get("spin_us", (int, float), default=ctl.spin_us))
+        if not 0 <= ctl.spin_us <= 1e6:
+            raise ScenarioError(
+                source, "controller.spin_us", f"must be 0..1000000 µs (got {ctl.spin_us:g})"
+            )
         t.done()
     else:
         top.used.add("controller")
@@ -329,6 +338,12 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
             "controller.host",
             f"{ctl.host!r} is reachable from other machines: enable [security] curve = true, "
             "or set controller.allow_insecure = true (anyone on the network can then join the run)",
+        )
+    if ctl.transport == "unix" and sec.curve:
+        raise ScenarioError(
+            source,
+            "controller.transport",
+            "the unix control link has no CURVE: use tcp or ipc with [security] curve = true",
         )
     if ctl.host in ("0.0.0.0", "*", "::") and not ctl.advertise:
         raise ScenarioError(
@@ -427,6 +442,12 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         n.remote_python = t.get("remote_python", str)
         if (n.ssh_options or n.remote_python) and not n.host:
             raise ScenarioError(source, t.f("host"), "ssh_options/remote_python need a host")
+        if n.host and ctl.transport in ("ipc", "unix"):
+            raise ScenarioError(
+                source,
+                t.f("host"),
+                f"transport {ctl.transport} reaches nodes on this machine only: use tcp",
+            )
         if n.host and n.external:
             raise ScenarioError(
                 source, t.f("host"), "an external node is started by hand, not over SSH"

@@ -18,6 +18,8 @@ import zmq
 
 from blacklion.protocol import controller as cc
 from blacklion.recording import RecordingWriter
+from blacklion.transports import TRANSPORTS
+from blacklion.transports import unix as ux
 
 log = logging.getLogger("blacklion.controller")
 
@@ -25,6 +27,8 @@ DEFAULT_MAX_FRAME_BYTES = 64 << 20
 LISTENER_HWM = 1000  # messages queued per listener before the broker drops for it
 # plain ints: pyzmq's enum flags cost a few µs per call on the hot path
 _NOBLOCK, _EVENTS, _POLLIN = int(zmq.NOBLOCK), int(zmq.EVENTS), int(zmq.POLLIN)
+_POLLOUT = int(zmq.POLLOUT)
+_UNIX = ux.IDENTITY_PREFIX
 
 
 def _bind(sock: zmq.Socket, endpoint: str) -> str:
@@ -43,7 +47,8 @@ def _recv_with_peer(sock) -> tuple[list[bytes], str | None]:
 
 class Endpoints:
     """Where the controller binds. tcp: control on host:port (0 = any free port), data on
-    free ports of the same host. ipc: sockets in a private directory."""
+    free ports of the same host. ipc: sockets in a private directory. unix: ipc, plus the
+    control link's plain Unix socket (``control.sock``) in the same directory."""
 
     def __init__(
         self,
@@ -52,8 +57,8 @@ class Endpoints:
         port: int = 0,
         ipc_dir: str | None = None,
     ):
-        if transport not in ("tcp", "ipc"):
-            raise ValueError(f"transport must be tcp or ipc, not {transport!r}")
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {', '.join(TRANSPORTS)}, not {transport!r}")
         self.transport, self.host, self.port = transport, host, port
         self.ipc_dir = ipc_dir
         self._own_dir = False
@@ -72,11 +77,14 @@ class Endpoints:
             self.ipc_dir = tempfile.mkdtemp(prefix="blacklion-")
             self._own_dir = True
         d = self.ipc_dir
-        return {k: f"ipc://{d}/{k}" for k in ("control", "frontend", "backend", "listeners", "ctl")}
+        out = {k: f"ipc://{d}/{k}" for k in ("control", "frontend", "backend", "listeners", "ctl")}
+        if self.transport == "unix":
+            out["control_unix"] = f"{ux.SCHEME}{d}/control.sock"
+        return out
 
     def cleanup(self) -> None:
-        if self.transport == "ipc" and self.ipc_dir:
-            for k in ("control", "frontend", "backend", "listeners", "ctl"):
+        if self.transport in ("ipc", "unix") and self.ipc_dir:
+            for k in ("control", "frontend", "backend", "listeners", "ctl", "control.sock"):
                 try:
                     os.unlink(os.path.join(self.ipc_dir, k))
                 except FileNotFoundError:
@@ -99,6 +107,7 @@ class Controller:
         context: zmq.Context | None = None,
         curve=None,
         advertise: str | None = None,
+        spin_us: float = 0.0,
     ):
         self.plan = plan
         self.run_dir = Path(run_dir)
@@ -109,6 +118,9 @@ class Controller:
         self.curve = curve  # security.ServerCurve or None
         self.gatekeeper = None
         self.advertise = advertise
+        self.spin_us = spin_us  # poll without blocking this long before sleeping (unix.py)
+        self.unix: ux.UnixControlServer | None = None  # transport "unix": the control link
+        self._poller: zmq.Poller | None = None
         self.core: cc.ControllerCore | None = None
         self.recorder: RecordingWriter | None = None
         self.on_poll = None  # callable(now) run about every 100 ms (the runner's process watch)
@@ -146,6 +158,12 @@ class Controller:
             "backend": _bind(self.backend, addr["backend"]),
             "listeners": _bind(self.listeners, addr["listeners"]),
         }
+        if "control_unix" in addr:
+            if self.curve is not None:
+                raise ValueError("transport unix has no CURVE: use tcp or ipc with [security]")
+            self.unix = ux.UnixControlServer(ux.path_of(addr["control_unix"]), self.max_frame_bytes)
+            self.bound["control_zmq"] = self.bound["control"]
+            self.bound["control"] = self.unix.address
         from blacklion.controller.ctl import CtlServer
 
         self.ctl = CtlServer(self)
@@ -179,13 +197,18 @@ class Controller:
         self.recorder = RecordingWriter(self.run_dir / "recording.blr")
         t_start = time.monotonic()
         core = self.core = cc.ControllerCore(self.plan, t_start)
-        poller = zmq.Poller()
+        poller = self._poller = zmq.Poller()
         poller.register(self.control, zmq.POLLIN)
         poller.register(self.frontend, zmq.POLLIN)
         poller.register(self.ctl.sock, zmq.POLLIN)
         ctl_sock = self.ctl.sock
         control = self.control
         secure = self.curve is not None
+        unix = self.unix
+        unix_fd = unix.fileno() if unix else None
+        if unix:
+            poller.register(unix_fd, zmq.POLLIN)
+        spinner = ux.Spinner(self.spin_us)
         next_poll = t_start
         try:
             self._execute(core)
@@ -193,11 +216,26 @@ class Controller:
                 now = time.monotonic()
                 dl = core.deadline()
                 timeout = 100 if dl is None else max(0, min(100, int((dl - now) * 1000) + 1))
-                events = poller.poll(timeout)
+                events = None
+                if timeout and spinner.max_s:  # spin a little before sleeping (unix.py)
+
+                    def ready():
+                        nonlocal events
+                        events = poller.poll(0)
+                        return events
+
+                    if not spinner.spin(ready):
+                        events = poller.poll(timeout)
+                        spinner.blocked()
+                else:
+                    events = poller.poll(timeout)
                 now = time.monotonic()
-                for sock, _ in events:
+                for sock, ev in events:
                     if sock is ctl_sock:
                         self.ctl.drain(core, now)
+                        continue
+                    if type(sock) is int:  # the unix control link
+                        self._unix_event(core, sock, ev, now)
                         continue
                     if sock is control:
                         on, limit = core.on_control, 1000
@@ -232,12 +270,38 @@ class Controller:
             self.recorder.close()
         return core
 
+    def _unix_event(self, core: cc.ControllerCore, fd: int, ev: int, now: float) -> None:
+        """A unix-link descriptor is ready: a new connection, frames, room to write, or EOF."""
+        unix, poller = self.unix, self._poller
+        if fd == unix.fileno():
+            for c in unix.accept():
+                poller.register(c, zmq.POLLIN)
+            return
+        if ev & _POLLOUT and unix.flush(fd):
+            poller.modify(fd, zmq.POLLIN)
+        if ev & ~_POLLOUT:
+            rejected = unix.rejected
+            identity, frames, open_ = unix.read(fd)
+            for f in frames:
+                core.on_control(identity, [f], now)
+            if unix.rejected != rejected:  # an oversized frame: the link is dropped
+                core.stats["rejected_control"] += unix.rejected - rejected
+            if not open_:  # like a DEALER going away: the core learns it from the process
+                poller.unregister(fd)  # watch or a timeout
+                unix.drop(fd)
+
     def _execute(self, core: cc.ControllerCore) -> None:
         acts = core.actions
+        unix = self.unix
         while acts:
             a = acts.popleft()
             t = type(a)
             if t is cc.Send:
+                if unix is not None and a.identity.startswith(_UNIX):
+                    fd = unix.send(a.identity, a.data)
+                    if fd is not None and self._poller is not None:
+                        self._poller.modify(fd, zmq.POLLIN | zmq.POLLOUT)
+                    continue
                 try:
                     self.control.send_multipart([a.identity, a.data], _NOBLOCK)
                 except zmq.ZMQError:
@@ -272,6 +336,8 @@ class Controller:
     def close(self) -> None:
         for s in (self.control, self.frontend, self.backend, self.listeners):
             s.close(linger=500)
+        if self.unix is not None:
+            self.unix.close()
         if self.ctl is not None:
             self.ctl.close()
         if self.gatekeeper is not None:
