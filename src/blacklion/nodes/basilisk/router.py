@@ -31,6 +31,10 @@ def vec3(v) -> pb.Vector3:
     return pb.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
+def _set3(m: pb.Vector3, v) -> None:
+    m.x, m.y, m.z = float(v[0]), float(v[1]), float(v[2])
+
+
 class SpacecraftRouter(Router):
     def initialize(self, ctx: NodeContext) -> None:
         from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
@@ -49,8 +53,9 @@ class SpacecraftRouter(Router):
             "rw": p + "rw",
             "sun": p + "sun",
             "imu": p + "imu",
-            **{st.name: p + st.name for st in cfg.star_trackers},
+            "css": p + "css",
         }
+        self.head_names = [p + st.name for st in cfg.star_trackers]
         self.provides = {
             p + "truth": pb.SpacecraftTruth,
             p + "rw": pb.WheelState,
@@ -75,58 +80,52 @@ class SpacecraftRouter(Router):
             else:
                 _log.warning("config.plot: BLACKLION_RUN_DIR is not set; no plot will be written")
         self.sim.initialize()
+        if not self.model.hold_views():
+            _log.info("Basilisk copies payloads on read: reading each output fresh every tick")
 
     def route_out(self, t_ns: int):
-        m = self.model
+        # Each Basilisk payload is read once (one SWIG copy each); the messages are filled
+        # field by field (a new message each tick: the Delegate may keep what it was given),
+        # about three times cheaper than nested keyword constructors.
+        m, names = self.model, self.names
         bsk_t = t_ns - self.start_ns
         truth = m.truth()
-        self.history.append((t_ns, truth["sigma_bn"], truth["omega_bn_b_rad_s"]))
+        sigma, omega = truth["sigma_bn"], truth["omega_bn_b_rad_s"]
+        self.history.append((t_ns, sigma, omega))
+        msg = pb.SpacecraftTruth(sim_time_ns=t_ns)
+        _set3(msg.sigma_bn, sigma)
+        _set3(msg.omega_bn_b_rad_s, omega)
+        _set3(msg.r_bn_n_m, truth["r_bn_n_m"])
+        _set3(msg.v_bn_n_m_s, truth["v_bn_n_m_s"])
         out = [
-            (
-                self.name + ".truth",
-                pb.SpacecraftTruth(
-                    sim_time_ns=t_ns,
-                    sigma_bn=vec3(truth["sigma_bn"]),
-                    omega_bn_b_rad_s=vec3(truth["omega_bn_b_rad_s"]),
-                    r_bn_n_m=vec3(truth["r_bn_n_m"]),
-                    v_bn_n_m_s=vec3(truth["v_bn_n_m_s"]),
-                ),
-            ),
-            (self.name + ".rw", pb.WheelState(sim_time_ns=t_ns, **m.wheel_state())),
-            (self.name + ".sun", pb.SunVector(sim_time_ns=t_ns, sun_b=vec3(m.sun_b()))),
+            (names["truth"], msg),
+            (names["rw"], pb.WheelState(sim_time_ns=t_ns, **m.wheel_state())),
         ]
+        msg = pb.SunVector(sim_time_ns=t_ns)
+        _set3(msg.sun_b, m.sun_b())
+        out.append((names["sun"], msg))
         r = m.rate(bsk_t)
-        out.append(
-            (
-                self.name + ".imu",
-                pb.RateMeasurement(
-                    time_tag_ns=r["time_tag_ns"] + self.start_ns if r["valid"] else 0,
-                    valid=r["valid"],
-                    omega_pn_p_rad_s=vec3(r["omega_pn_p_rad_s"]),
-                    delta_angle_p_rad=vec3(r["delta_angle_p_rad"]),
-                ),
-            )
+        valid = r["valid"]
+        msg = pb.RateMeasurement(
+            time_tag_ns=r["time_tag_ns"] + self.start_ns if valid else 0, valid=valid
         )
-        for i in range(len(self.cfg.star_trackers)):
+        _set3(msg.omega_pn_p_rad_s, r["omega_pn_p_rad_s"])
+        _set3(msg.delta_angle_p_rad, r["delta_angle_p_rad"])
+        out.append((names["imu"], msg))
+        for i, name in enumerate(self.head_names):
             s = m.star_tracker(i)
-            q = s["q_cn"]
-            out.append(
-                (
-                    f"{self.name}.{s['head']}",
-                    pb.StarTrackerMeasurement(
-                        time_tag_ns=s["time_tag_ns"] + self.start_ns,
-                        head=s["head"],
-                        valid=s["valid"],
-                        q_cn=pb.Quaternion(q0=q[0], q1=q[1], q2=q[2], q3=q[3]),
-                        sigma_bn=vec3(s["sigma_bn"]),
-                        sun_angle_rad=s["sun_angle_rad"],
-                    ),
-                )
+            msg = pb.StarTrackerMeasurement(
+                time_tag_ns=s["time_tag_ns"] + self.start_ns,
+                head=s["head"],
+                valid=s["valid"],
+                sun_angle_rad=s["sun_angle_rad"],
             )
+            q, mq = s["q_cn"], msg.q_cn
+            mq.q0, mq.q1, mq.q2, mq.q3 = q[0], q[1], q[2], q[3]
+            _set3(msg.sigma_bn, s["sigma_bn"])
+            out.append((name, msg))
         if self.cfg.css:
-            out.append(
-                (self.name + ".css", pb.CoarseSunSensors(sim_time_ns=t_ns, value=m.css_values()))
-            )
+            out.append((names["css"], pb.CoarseSunSensors(sim_time_ns=t_ns, value=m.css_values())))
         return out
 
     def route_in(self, name, msg, meta) -> None:

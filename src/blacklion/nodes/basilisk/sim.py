@@ -217,6 +217,41 @@ class SpacecraftModel:
         self.speeds_out = self.wheels.rwSpeedOutMsg.addSubscriber()
         self.wheel_outs = [m.addSubscriber() for m in self.wheels.rwOutMsgs]
         self.sun_out = self.sun_heading.planetHeadingOutMsg.addSubscriber()
+        self._sources()
+
+    def _sources(self, hold: bool = False) -> None:
+        """How the output methods get each payload: the reader's call (a new SWIG payload view
+        per read, ~3 µs each, a dozen per tick), or with ``hold`` one view per reader, taken
+        once and read for the rest of the run."""
+
+        def src(reader):
+            if not hold:
+                return reader
+            view = reader()
+            return lambda: view
+
+        n = self.n_wheels
+        self._state, self._speeds = src(self.state_out), src(self.speeds_out)
+        self._sun, self._imu = src(self.sun_out), src(self.imu_out)
+        self._wheels = [src(w) for w in self.wheel_outs[:n]]
+        self._st = [src(out) for _, _, out in self.star_trackers]
+        self._bore = [src(b) for b in self.bore_angles]
+        self._css = [src(c) for c in self.css]
+
+    def hold_views(self) -> bool:
+        """Read every output through one payload view held for the run (call once Basilisk is
+        initialized). Basilisk's reader call returns a live view of the source message's
+        payload, not a copy: held only if two reads of every reader give the same memory, so a
+        Basilisk that copies keeps reading fresh. Returns whether the views are held."""
+        readers = [self.state_out, self.speeds_out, self.sun_out, self.imu_out]
+        readers += self.wheel_outs[: self.n_wheels] + self.bore_angles + self.css
+        readers += [out for _, _, out in self.star_trackers]
+        for r in readers:
+            a, b = r(), r()
+            if getattr(a, "this", None) is None or int(a.this) != int(b.this):
+                return False
+        self._sources(hold=True)
+        return True
 
     @staticmethod
     def seeds_needed(cfg: SpacecraftConfig) -> int:
@@ -234,29 +269,28 @@ class SpacecraftModel:
     # -- outputs (Basilisk's own values, at the last executed call) -----------------------
 
     def truth(self) -> dict:
-        s = self.state_out()
+        s = self._state()  # one payload view; its array fields read as lists
         return {
-            "sigma_bn": list(s.sigma_BN),
-            "omega_bn_b_rad_s": list(s.omega_BN_B),
-            "r_bn_n_m": list(s.r_BN_N),
-            "v_bn_n_m_s": list(s.v_BN_N),
+            "sigma_bn": s.sigma_BN,
+            "omega_bn_b_rad_s": s.omega_BN_B,
+            "r_bn_n_m": s.r_BN_N,
+            "v_bn_n_m_s": s.v_BN_N,
         }
 
     def wheel_state(self) -> dict:
-        n = self.n_wheels
         return {
-            "speed_rad_s": list(self.speeds_out().wheelSpeeds)[:n],
-            "motor_torque_n_m": [w().u_current for w in self.wheel_outs[:n]],
+            "speed_rad_s": self._speeds().wheelSpeeds[: self.n_wheels],
+            "motor_torque_n_m": [w().u_current for w in self._wheels],
         }
 
     def sun_b(self) -> list[float]:
-        return list(self.sun_out().rHat_XB_B)
+        return self._sun().rHat_XB_B
 
     def star_tracker(self, i: int) -> dict:
         st_cfg, q_bc, out = self.star_trackers[i]
-        m = out()
-        q = list(m.qInrtl2Case)
-        sun_angle = float(self.bore_angles[i]().missAngle)
+        m = self._st[i]()
+        q = m.qInrtl2Case
+        sun_angle = self._bore[i]().missAngle
         written = out.isWritten()
         sigma = ep_to_mrp(ep_multiply(q_bc, q)) if written else [0.0, 0.0, 0.0]
         return {
@@ -271,17 +305,18 @@ class SpacecraftModel:
     def rate(self, bsk_time_ns: int) -> dict:
         """The IMU outputs nothing on its first call (it differences two samples): invalid at
         Basilisk time 0."""
-        m = self.imu_out()
-        valid = bool(self.imu_out.isWritten()) and bsk_time_ns > 0
+        out = self.imu_out
+        m = self._imu()
+        valid = bsk_time_ns > 0 and bool(out.isWritten())
         return {
-            "time_tag_ns": int(self.imu_out.timeWritten()) if valid else 0,
+            "time_tag_ns": out.timeWritten() if valid else 0,
             "valid": valid,
-            "omega_pn_p_rad_s": list(m.AngVelPlatform),
-            "delta_angle_p_rad": list(m.DRFramePlatform),
+            "omega_pn_p_rad_s": m.AngVelPlatform,
+            "delta_angle_p_rad": m.DRFramePlatform,
         }
 
     def css_values(self) -> list[float]:
-        return [float(c().OutputData) for c in self.css]
+        return [float(c().OutputData) for c in self._css]
 
 
 class SpacecraftSim:
@@ -308,6 +343,14 @@ class SpacecraftSim:
     def step_to(self, t_ns: int) -> None:
         if t_ns % self.period_ns or t_ns < self.time_ns:
             raise ValueError(f"step_to({t_ns}): not a later multiple of {self.period_ns} ns")
-        self.sim.ConfigureStopTime(t_ns)
-        self.sim.ExecuteSimulation()
+        sim = self.sim
+        sim.ConfigureStopTime(t_ns)
+        if sim.eventMap:
+            sim.ExecuteSimulation()
+        else:
+            # what ExecuteSimulation does when there are no events (this class adds none),
+            # without its per-call progress bar and event bookkeeping (~30% of a 0.1 s step)
+            total = sim.TotalSim
+            while total.NextTaskTime <= t_ns:
+                total.StepUntilStop(t_ns, -1)
         self.time_ns = t_ns
