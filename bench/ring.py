@@ -7,8 +7,10 @@ All in one run on one machine, so the ratios compare like with like:
 
 - the floor: raw ZeroMQ REQ/REP round trip (64 bytes, echo in a child process), tcp and ipc;
 - ring: N nodes, each publishing one 64-byte value per step to its neighbour, lock-stepped:
-  Black Lion (null nodes, tcp and ipc, batched ticks; "plain ipc" is the protocol without
-  batched ticks, BLACKLION_BATCHED=0, for the before/after), HELICS (zmq and ipc cores; Python federates in
+  Black Lion (null nodes, batched ticks, over tcp, ipc and unix — the control link on a plain
+  Unix socket — and "unix+spin", unix with controller.spin_us = SPIN (--spin, default 200);
+  "plain ipc" is the protocol without batched ticks, BLACKLION_BATCHED=0, for the
+  before/after), HELICS (zmq and ipc cores; Python federates in
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
@@ -77,10 +79,15 @@ def blacklion_us_per_step(
     return summary["tick_wall_s"] / steps * 1e6
 
 
+SPIN_US = 200.0  # --spin: controller.spin_us of the "unix+spin" runs
+BEST = "Black Lion unix+spin"  # the configuration for a local run at maximum pace
+
 FRAMEWORKS = {
     "Black Lion plain ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s, batched=False),
     "Black Lion tcp": lambda n, e, s: blacklion_us_per_step(n, e, "tcp", s),
     "Black Lion ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s),
+    "Black Lion unix": lambda n, e, s: blacklion_us_per_step(n, e, "unix", s),
+    BEST: lambda n, e, s: blacklion_us_per_step(n, e, "unix", s, spin_us=SPIN_US),
     "HELICS zmq": lambda n, e, s: helics_us_per_step(n, e, "zmq", s),
     "HELICS ipc": lambda n, e, s: helics_us_per_step(n, e, "ipc", s),
     "mosaik": lambda n, e, s: mosaik_us_per_step(n, e, s),
@@ -182,7 +189,10 @@ def main() -> None:
     ap.add_argument("--frameworks", default=",".join(FRAMEWORKS))
     ap.add_argument("--only", default="ring,fan,scale,flatsat,protocol")
     ap.add_argument("--record", help="append the tables to this markdown file")
+    ap.add_argument("--spin", type=float, default=SPIN_US, help="spin_us of the unix+spin runs")
     a = ap.parse_args()
+    global SPIN_US
+    SPIN_US = a.spin
     parts = a.only.split(",")
     fws = [f for f in a.frameworks.split(",") if f]
     fd_limit = raise_fd_limit()
@@ -194,7 +204,7 @@ def main() -> None:
         f"Black Lion beside HELICS and mosaik — {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
         f"{platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"libzmq {zmq.zmq_version()}; `python bench/ring.py "
-        f"--steps {a.steps}`",
+        f"--steps {a.steps} --spin {a.spin:g}`",
         "",
         f"Floor, raw ZeroMQ REQ/REP round trip (64 bytes, 5000 round trips, median of 3): "
         f"tcp {raw['tcp']:.1f} µs, ipc {raw['ipc']:.1f} µs.",
@@ -210,15 +220,15 @@ def main() -> None:
         lines += [
             "",
             "Ring, one 64-byte value per node per step to its neighbour, µs/step "
-            "(× = Black Lion ipc's step time over the other's: < 1 means Black Lion is faster)",
+            f"(× = {BEST}'s step time over the other's: < 1 means Black Lion is faster)",
             "",
-            "| N | steps | " + " | ".join(fws) + " | BL ipc × HELICS ipc | BL ipc × HELICS zmq"
-            " | BL ipc × mosaik |",
+            "| N | steps | " + " | ".join(fws) + " | BL × HELICS ipc | BL × HELICS zmq"
+            " | BL × mosaik |",
             "|---:|---:|" + "---:|" * (len(fws) + 3),
         ]
         for n in sizes:
             cells = [cell(ring_us[fw, n]) for fw in fws]
-            bl = ring_us.get(("Black Lion ipc", n))
+            bl = ring_us.get((BEST, n))
 
             def ratio(other, n=n, bl=bl):
                 o = ring_us.get((other, n))
@@ -251,11 +261,18 @@ def main() -> None:
         scale = [int(x) for x in a.scale.split(",")]
         rows = []
         for n in scale:
-            for t in ("ipc", "tcp"):
+            for t, spin in (("ipc", 0), ("tcp", 0), ("unix", SPIN_US)):
+                label = f"{t}+spin" if spin else t
                 us = measure(
-                    f"scale N={n} {t}", blacklion_us_per_step, n, ring(n), t, a.scale_steps
+                    f"scale N={n} {label}",
+                    blacklion_us_per_step,
+                    n,
+                    ring(n),
+                    t,
+                    a.scale_steps,
+                    spin_us=spin,
                 )
-                rows.append((n, t, us))
+                rows.append((n, label, us))
                 print(f"scale N={n} {t}: {cell(us)} µs/tick", flush=True)
         lines += [
             "",
@@ -300,8 +317,9 @@ def main() -> None:
         "(builds and test suites), so absolute numbers drift; compare ratios within this run.",
     ]
     verdicts = []
-    if ("Black Lion ipc", 4) in ring_us:
-        for t in ("ipc", "tcp"):
+    bl_configs = ("unix+spin", "unix", "ipc", "tcp")
+    if any((f"Black Lion {t}", 4) in ring_us for t in bl_configs):
+        for t in bl_configs:
             bl = ring_us.get((f"Black Lion {t}", 4))
             hi, hz = ring_us.get(("HELICS ipc", 4)), ring_us.get(("HELICS zmq", 4))
             if bl and hi:
@@ -314,12 +332,14 @@ def main() -> None:
                     f"- target ring N=4 ({t}) ≤ ⅓ HELICS zmq: {bl:.0f} vs {hz / 3:.0f} µs = "
                     f"{bl / hz:.2f}× HELICS zmq — {'pass' if bl <= hz / 3 else 'MISS'}"
                 )
-    for t in ("tcp", "ipc"):
+    for t in bl_configs:
         bl = ring_us.get((f"Black Lion {t}", 1))
+        floor = min(raw.values())  # the faster of ZeroMQ's tcp and ipc round trips
         if bl:
             verdicts.append(
-                f"- target N=1 ({t}) ≤ 1.5× raw REQ/REP: {bl:.0f} vs {raw[t]:.0f} µs = "
-                f"{bl / raw[t]:.2f}× — {'pass' if bl <= 1.5 * raw[t] else 'MISS'}"
+                f"- target N=1 ({t}) ≤ 1.5× raw ZeroMQ REQ/REP (the faster, "
+                f"{floor:.0f} µs): {bl:.0f} µs = {bl / floor:.2f}× — "
+                f"{'pass' if bl <= 1.5 * floor else 'MISS'}"
             )
     if flat:
         r = flat[0] / flat[1]

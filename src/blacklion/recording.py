@@ -5,9 +5,11 @@ Format of ``recording.blr`` (documented in docs/protocol.md, "Recording")::
     magic   8 bytes   b"BLREC\\x00\\x01\\n"      (format version 1)
     record  repeated  u32 little-endian length N, then N bytes of blacklion.v1.DataEnvelope
 
-Records are written one tick at a time, in (tick, publisher, seq) order, and flushed after each
-tick, so a crash loses at most the tick in progress and a truncated tail is detected and
-ignored. Beside it, ``schema.binpb`` (a FileDescriptorSet of every payload type) makes the
+Records are written one tick at a time, in (tick, publisher, seq) order, and flushed whenever
+the controller is about to wait and at least every 10 ms of wall time (a write per tick would
+cost a system call per tick at thousands of ticks per second), so a controller killed with
+SIGKILL loses at most its last 10 ms, any other end loses nothing, and a truncated tail is
+detected and ignored. Beside it, ``schema.binpb`` (a FileDescriptorSet of every payload type) makes the
 recording readable without the nodes' code, and ``topology.json`` says who sent what to whom.
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import json
 import struct
+import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,6 +29,7 @@ from blacklion.v1 import data_pb2
 
 MAGIC = b"BLREC\x00\x01\n"
 _LEN = struct.Struct("<I")
+FLUSH_S = 0.01  # longest time written records stay in the buffer while ticks keep coming
 
 
 class RecordingError(Exception):
@@ -39,12 +43,24 @@ class RecordingWriter:
         self._f.write(MAGIC)
         self._f.flush()
         self.count = 0
+        self.dirty = False
+        self._flushed = time.monotonic()
 
     def write_tick(self, envelopes: list[bytes]) -> None:
         if envelopes:
-            self._f.write(b"".join(_LEN.pack(len(e)) + e for e in envelopes))
-            self._f.flush()
+            pack = _LEN.pack
+            self._f.write(b"".join([pack(len(e)) + e for e in envelopes]))
             self.count += len(envelopes)
+            self.dirty = True
+            if time.monotonic() - self._flushed >= FLUSH_S:
+                self.flush()
+
+    def flush(self) -> None:
+        """Hand what is written to the OS (readers see it; a crash no longer loses it)."""
+        if self.dirty:
+            self._f.flush()
+            self.dirty = False
+            self._flushed = time.monotonic()
 
     def close(self) -> None:
         self._f.close()

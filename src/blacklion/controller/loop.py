@@ -209,6 +209,7 @@ class Controller:
         if unix:
             poller.register(unix_fd, zmq.POLLIN)
         spinner = ux.Spinner(self.spin_us)
+        recorder = self.recorder
         next_poll = t_start
         try:
             self._execute(core)
@@ -225,8 +226,14 @@ class Controller:
                         return events
 
                     if not spinner.spin(ready):
+                        recorder.flush()  # idle now: the recording reaches the disk
                         events = poller.poll(timeout)
                         spinner.blocked()
+                elif timeout and recorder.dirty:
+                    events = poller.poll(0)
+                    if not events:
+                        recorder.flush()  # idle now: the recording reaches the disk
+                        events = poller.poll(timeout)
                 else:
                     events = poller.poll(timeout)
                 now = time.monotonic()
