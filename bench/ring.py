@@ -178,6 +178,7 @@ def raise_fd_limit() -> int:
 
 
 def main() -> None:
+    global SPIN_US
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -191,7 +192,6 @@ def main() -> None:
     ap.add_argument("--record", help="append the tables to this markdown file")
     ap.add_argument("--spin", type=float, default=SPIN_US, help="spin_us of the unix+spin runs")
     a = ap.parse_args()
-    global SPIN_US
     SPIN_US = a.spin
     parts = a.only.split(",")
     fws = [f for f in a.frameworks.split(",") if f]
