@@ -35,7 +35,7 @@ NULL_NODE = BUILD / "blacklion-null-node"
 TEST_NODE = BUILD / "tests" / "blacklion-test-node"
 GTEST = BUILD / "tests" / "blacklion_tests"
 ENV = f'env = {{ PYTHONPATH = "{TESTS}" }}'
-TRANSPORTS = ["tcp", "ipc"]
+TRANSPORTS = ["tcp", "ipc", "unix"]
 
 
 @pytest.fixture(scope="session")
@@ -376,6 +376,18 @@ def test_batched_plain_and_mixed_rings_record_the_same_bytes(cpp, tmp_path):
     assert _reports(tmp_path, "pa", "cr", "ground") == want
 
 
+def test_spinning_cpp_nodes_over_unix_record_the_same_bytes(cpp, tmp_path):
+    """controller.spin_us (BLACKLION_SPIN_US in every node) changes when a wait ends, never what
+    it gets: a mixed ring over the unix link with spinning waiters records what ipc does."""
+    base, base_dir = run(tmp_path, "ipc", ring(tmp_path), name="ipc")
+    assert base["status"] == "completed", base["error"]
+    want = _reports(tmp_path, "pa", "cr", "ground")
+    spun, spun_dir = run(tmp_path, "unix", ring(tmp_path), name="spin", controller="spin_us = 300")
+    assert spun["status"] == "completed", spun["error"]
+    assert (spun_dir / "recording.blr").read_bytes() == (base_dir / "recording.blr").read_bytes()
+    assert _reports(tmp_path, "pa", "cr", "ground") == want
+
+
 def test_mixed_ring_over_curve(cpp, tmp_path):
     nodes = [
         py_node("pa", subscribe=["cr.x"], report=str(tmp_path / "pa.json")),
@@ -492,10 +504,12 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def external_controller(tmp_path, nodes_toml, top="dt = 0.1\nduration = 1\n"):
+def external_controller(tmp_path, nodes_toml, top="dt = 0.1\nduration = 1\n", transport="tcp"):
+    """`blacklion controller` for nodes started by hand; returns it and the control address
+    (unix: the socket path the controller made, from RUN_DIR/endpoints.json)."""
     port = _free_port()
     p = tmp_path / "ext.toml"
-    p.write_text(f"{top}[controller]\nport = {port}\n" + nodes_toml)
+    p.write_text(f'{top}[controller]\ntransport = "{transport}"\nport = {port}\n' + nodes_toml)
     ctl = subprocess.Popen(
         [
             sys.executable,
@@ -511,7 +525,16 @@ def external_controller(tmp_path, nodes_toml, top="dt = 0.1\nduration = 1\n"):
         stderr=subprocess.PIPE,
         text=True,
     )
-    return ctl, f"tcp://127.0.0.1:{port}"
+    if transport == "tcp":
+        return ctl, f"tcp://127.0.0.1:{port}"
+    endpoints = tmp_path / "run" / "endpoints.json"
+    deadline = time.monotonic() + 30
+    while not endpoints.exists():
+        if ctl.poll() is not None or time.monotonic() > deadline:
+            ctl.kill()
+            pytest.fail(f"controller did not bind: {ctl.communicate()[1][-2000:]}")
+        time.sleep(0.02)
+    return ctl, json.loads(endpoints.read_text())["control"]
 
 
 def cpp_proc(*args, exe=NULL_NODE, env=None):
@@ -559,6 +582,14 @@ def test_cpp_node_without_a_controller_gives_up(cpp):
     assert p.wait(30) == 4  # EXIT_CONTROLLER_LOST
     assert time.monotonic() - t0 < 10
     assert "silent for 0.5 s" in p.stderr.read()
+    # unix://: the path never appears; connect is retried for the timeout, then it gives up
+    t0 = time.monotonic()
+    p = cpp_proc(
+        "--controller", "unix:///tmp/blacklion-nobody.sock", "--name", "a", "--timeout=0.5"
+    )
+    assert p.wait(30) == 4
+    assert 0.4 < time.monotonic() - t0 < 10
+    assert "cannot connect to unix:///tmp/blacklion-nobody.sock" in p.stderr.read()
     usage = cpp_proc(env={"BLACKLION_CONTROLLER": "", "BLACKLION_NODE_NAME": ""})
     assert usage.wait(10) == 1 and "give --name and --controller" in usage.stderr.read()
 
@@ -592,6 +623,27 @@ def test_external_cpp_node_notices_a_dead_controller_by_heartbeat(cpp, tmp_path)
     assert "no heartbeat" in a.stderr.read()
 
 
+def test_external_cpp_node_over_unix_notices_a_dead_controller_at_once(cpp, tmp_path):
+    """Over the unix link the end of the socket is news: no heartbeat timeout to wait for."""
+    ctl, addr = external_controller(
+        tmp_path,
+        '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n',
+        top=PACED,
+        transport="unix",
+    )
+    assert addr.startswith("unix://") and addr.endswith("/control.sock")
+    try:
+        a = cpp_proc("--controller", addr, "--name", "a")
+        _wait_recorded(tmp_path / "run")
+    finally:
+        ctl.kill()
+        ctl.wait()
+    assert a.wait(20) == 4  # EXIT_CONTROLLER_LOST
+    err = a.stderr.read()
+    assert f"controller at {addr} closed the control link (controller lost)" in err, err
+    assert "no heartbeat" not in err
+
+
 def test_killed_external_cpp_node_is_named_by_the_controller(cpp, tmp_path):
     """The C++ node asked for heartbeats; killed between paced ticks, it goes silent."""
     ctl, addr = external_controller(
@@ -614,13 +666,15 @@ def test_killed_external_cpp_node_is_named_by_the_controller(cpp, tmp_path):
     assert "node 'a' went silent" in summary["error"] and "heartbeat" in summary["error"]
 
 
-def test_sigterm_ends_a_cpp_node_cleanly(cpp, tmp_path):
+@pytest.mark.parametrize("transport", ["tcp", "unix"])
+def test_sigterm_ends_a_cpp_node_cleanly(cpp, tmp_path, transport):
     report = tmp_path / "a.json"
     ctl, addr = external_controller(
         tmp_path,
         '[[nodes]]\nname = "a"\nexternal = true\n'
         f'config = {{ subscribe = ["a.x"], report = "{report}" }}\n',
         top=PACED,
+        transport=transport,
     )
     try:
         a = cpp_proc("--controller", addr, "--name", "a", "--role", "reporter", exe=TEST_NODE)

@@ -7,6 +7,7 @@
 #include <fstream>
 #include <functional>
 #include <mutex>
+#include <poll.h>
 #include <random>
 #include <signal.h>
 #include <sstream>
@@ -98,6 +99,17 @@ extern "C" void on_sigterm(int) {
     }
 }
 
+// Between connect tries of the unix link: wait up to `ms`, at once if SIGTERM comes.
+void pause_or_terminate(int ms) {
+    if (g_term_pipe[0] >= 0) {
+        pollfd p{g_term_pipe[0], POLLIN, 0};
+        (void)::poll(&p, 1, ms);
+    } else {
+        std::this_thread::sleep_for(milliseconds(ms));
+    }
+    if (g_terminated) throw Terminated();
+}
+
 std::string read_text(const std::string& path) {
     std::ifstream f(path);
     if (!f) throw std::invalid_argument(path + ": cannot read a key file");
@@ -147,6 +159,7 @@ struct Delegate::Impl {
           exit_grace(o.exit_grace),
           idle_timeout(o.connect_timeout),
           early_publish(kind == NodeKind::Sync),
+          spinner(o.spin_us.value_or(detail::spin_us_from_env())),
           delay_ms(env_ms("BLACKLION_INJECT_DELAY_MS")),
           sub_delay_ms(env_ms("BLACKLION_INJECT_SUBSCRIBE_DELAY_MS")),
           rng(std::random_device{}()) {}
@@ -160,11 +173,13 @@ struct Delegate::Impl {
     milliseconds hb_interval{0}, hb_timeout{0};  // from Welcome; 0 = no heartbeats
     Clock::time_point last_sent = Clock::now(), last_heard = Clock::now();
     bool early_publish;
+    detail::Spinner spinner;        // poll without blocking this long before sleeping in zmq::poll
     double delay_ms, sub_delay_ms;  // test hooks (docs/protocol.md, "Testing hooks")
     std::mt19937_64 rng;
 
     zmq::context_t ctx{1};
     std::optional<zmq::socket_t> dealer, pub, sub;
+    std::optional<detail::UnixLink> link;  // the control link instead of `dealer` (unix://)
     std::uint64_t ticks = 0;
     TypeMap matched;  // name -> type this node publishes
     bool finish_called = false;
@@ -194,7 +209,17 @@ struct Delegate::Impl {
     }
 
     void send(const Bytes& data) {
-        dealer->send(zmq::buffer(data), zmq::send_flags::none);
+        if (link) {
+            try {
+                link->send(data);
+            } catch (const detail::LinkClosed& e) {
+                throw ControllerLost(e.what());
+            }
+        } else if (dealer) {
+            dealer->send(zmq::buffer(data), zmq::send_flags::none);
+        } else {
+            throw std::logic_error("no control link");
+        }
         last_sent = Clock::now();
     }
 
@@ -219,21 +244,61 @@ struct Delegate::Impl {
 
     static Bytes to_bytes(const zmq::message_t& m) { return Bytes(m.data<char>(), m.size()); }
 
+    // One control frame. The end of the unix link is the controller lost.
     Bytes recv_raw() {
+        if (link) {
+            try {
+                return link->recv();
+            } catch (const detail::LinkClosed& e) {
+                throw ControllerLost(e.what());
+            }
+        }
         zmq::message_t m;
         (void)dealer->recv(m, zmq::recv_flags::none);
         return to_bytes(m);
     }
 
+    // A control frame is waiting (never blocks).
+    bool queued() { return link ? link->readable() : readable(*dealer); }
+
+    // The DEALER (tcp, ipc), or the plain Unix socket (unix://) of transports/unix.py.
+    void connect_control() {
+        if (detail::is_unix_address(controller)) {
+            if (curve) throw ControllerLost("a unix:// control link has no CURVE: use tcp or ipc");
+            try {
+                link.emplace(controller, connect_timeout, [] { pause_or_terminate(20); });
+            } catch (const detail::ConnectFailed& e) {
+                throw ControllerLost(e.what());
+            }
+            return;
+        }
+        dealer.emplace(ctx, zmq::socket_type::dealer);
+        dealer->set(zmq::sockopt::linger, 2000);
+        if (curve) apply_curve(*dealer, *curve);
+        dealer->connect(controller);
+    }
+
     struct Ready {
-        bool dealer = false, sub = false;
+        bool dealer = false, sub = false;  // dealer: the control link, whichever it is
     };
 
-    // Wait for the DEALER (and the SUB if `with_sub`) at most `timeout`; SIGTERM ends the wait.
-    Ready wait(bool with_sub, Clock::duration timeout) {
+    // Wait for the control link (and the SUB if `with_sub`) at most `timeout`; SIGTERM ends
+    // the wait. `spin`: first poll without blocking for up to the spinner's budget.
+    Ready wait(bool with_sub, Clock::duration timeout, bool spin = false) {
+        Ready got;
+        if (spin && spinner.spin([&] {
+                return (got.dealer = queued()) || (got.sub = with_sub && readable(*sub));
+            })) {
+            if (g_terminated) throw Terminated();
+            return got;
+        }
         zmq::pollitem_t items[3];
         int n = 0;
-        items[n++] = {dealer->handle(), 0, ZMQ_POLLIN, 0};
+        if (link) {
+            items[n++] = {nullptr, link->fd(), ZMQ_POLLIN, 0};
+        } else {
+            items[n++] = {dealer->handle(), 0, ZMQ_POLLIN, 0};
+        }
         if (with_sub) items[n++] = {sub->handle(), 0, ZMQ_POLLIN, 0};
         if (g_term_pipe[0] >= 0) items[n++] = {nullptr, g_term_pipe[0], ZMQ_POLLIN, 0};
         try {
@@ -243,8 +308,11 @@ struct Delegate::Impl {
             for (auto& it : items)
                 it.revents = 0;
         }
+        if (spin) spinner.blocked();
         if (g_terminated) throw Terminated();
-        return {(items[0].revents & ZMQ_POLLIN) != 0,
+        // a hung-up Unix socket may poll as an error: recv() then tells the end of the link
+        const short control_ready = link ? (ZMQ_POLLIN | ZMQ_POLLERR) : ZMQ_POLLIN;
+        return {(items[0].revents & control_ready) != 0,
                 with_sub && (items[1].revents & ZMQ_POLLIN) != 0};
     }
 
@@ -260,7 +328,7 @@ struct Delegate::Impl {
     void keepalive() {
         if (hb_interval.count() == 0) return;
         const auto now = Clock::now();
-        if (now - last_heard > hb_timeout && !readable(*dealer)) {  // queued: not silent
+        if (now - last_heard > hb_timeout && !queued()) {  // queued: not silent
             auto silent = std::chrono::duration_cast<milliseconds>(now - last_heard);
             throw ControllerLost("controller at " + controller + " silent for " + seconds(silent) +
                                  " s (no heartbeat); giving up");
@@ -281,7 +349,7 @@ struct Delegate::Impl {
                 throw ControllerLost("controller at " + controller + " silent for " +
                                      seconds(timeout) + " s; giving up");
             }
-            if (wait(false, heartbeat_slice(left)).dealer) {
+            if (wait(false, heartbeat_slice(left), true).dealer) {
                 if (auto ev = control(recv_raw())) return *ev;
                 // a heartbeat: the controller is alive (e.g. halted); wait on
                 if (hb_interval.count()) deadline = Clock::now() + timeout;
@@ -326,11 +394,8 @@ struct Delegate::Impl {
     // --- the run ---------------------------------------------------------------------------
 
     int run() {
-        dealer.emplace(ctx, zmq::socket_type::dealer);
-        dealer->set(zmq::sockopt::linger, 2000);
-        if (curve) apply_curve(*dealer, *curve);
-        dealer->connect(controller);
         try {
+            connect_control();
             exit_code = loop();
             linger_after_finish();
         } catch (const NodeProtocolError& e) {
@@ -376,6 +441,7 @@ struct Delegate::Impl {
         sub.reset();
         pub.reset();
         dealer.reset();
+        link.reset();
         {
             std::lock_guard<std::mutex> lk(mu);
             ended = true;
@@ -392,7 +458,8 @@ struct Delegate::Impl {
         }
     }
 
-    // See DelegateOptions::exit_grace. SIGTERM cuts it short.
+    // See DelegateOptions::exit_grace. SIGTERM, or the controller closing the unix link after
+    // the run, cuts it short.
     void linger_after_finish() {
         const auto until = Clock::now() + exit_grace;
         try {
@@ -400,6 +467,7 @@ struct Delegate::Impl {
                 if (wait(false, left).dealer) recv_raw();  // nothing is expected now
             }
         } catch (const Terminated&) {
+        } catch (const ControllerLost&) {
         }
     }
 
@@ -603,7 +671,7 @@ struct Delegate::Impl {
                                      ": data from [" + up + "] incomplete after " +
                                      seconds(idle_timeout) + " s");
             }
-            if (wait(true, heartbeat_slice(left)).dealer) {
+            if (wait(true, heartbeat_slice(left), true).dealer) {
                 control(recv_raw());  // only a heartbeat or an Error can come mid-tick
             }
             keepalive();
@@ -660,7 +728,7 @@ struct Delegate::Impl {
                 latest.erase(it);
                 check_type(m);
                 call("route_in", [&] { router.route_in(m.name, m); });
-                if (readable(*dealer)) break;  // control first; the rest waits
+                if (queued()) break;  // control first; the rest waits
             }
         }
     }

@@ -18,7 +18,8 @@ add_executable(blacklion_tests
   test_node_core.cpp
   test_pair.cpp
   test_router.cpp
-  test_vectors.cpp)
+  test_vectors.cpp
+  test_transport.cpp)
 target_link_libraries(blacklion_tests PRIVATE blacklion blacklion_example_protos
   nlohmann_json::nlohmann_json GTest::gtest GTest::gtest_main)
 target_compile_definitions(blacklion_tests PRIVATE BLACKLION_VECTORS_DIR="${VECTORS_DIR}")

@@ -1,9 +1,11 @@
 // The Delegate: a node's sockets and its I/O loop around NodeCore. The C++ twin of
 // src/blacklion/delegate.py.
 //
-// One DEALER to the controller's control endpoint (the only address a node needs), then, after
-// Initialize, one PUB to the broker frontend and one SUB at the broker backend. The protocol
-// rules are in NodeCore; this class only moves bytes and calls the Router.
+// One control link to the controller's control endpoint (the only address a node needs): a
+// DEALER for tcp:// and ipc://, a plain Unix stream socket for unix:// (the `unix` transport,
+// src/blacklion/transports/unix.py); then, after Initialize, one PUB to the broker frontend and
+// one SUB at the broker backend (ZeroMQ on every transport). The protocol rules are in NodeCore;
+// this class only moves bytes and calls the Router.
 #pragma once
 
 #include <chrono>
@@ -48,6 +50,10 @@ struct DelegateOptions {
     // sees a node's process end before the controller has read that node's FinishDone, and a
     // C++ node can exit within a millisecond of sending it (docs: cpp/README.md, "Known issues").
     std::chrono::milliseconds exit_grace{200};
+    // Before blocking for a control frame or tick data, poll without blocking for up to this
+    // many µs (adaptive: cpp/README.md, "Transports and waiting"). Default: BLACKLION_SPIN_US,
+    // else 0 (block at once).
+    std::optional<double> spin_us{};
 };
 
 // Make SIGTERM end a run cleanly: every Delegate of the process stops waiting, calls

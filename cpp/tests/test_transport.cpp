@@ -1,0 +1,270 @@
+// The unix transport's control link (framing, connect, the end of the link) and the adaptive
+// Spinner of src/blacklion/transports/unix.py, on real Unix sockets; and a Delegate over the
+// link against a test-double controller that hangs up.
+#include <atomic>
+#include <chrono>
+#include <cstdlib>
+#include <string>
+#include <sys/socket.h>
+#include <sys/un.h>
+#include <thread>
+#include <unistd.h>
+
+#include <gtest/gtest.h>
+
+#include <blacklion/delegate.hpp>
+
+#include "../src/detail.hpp"
+#include "blacklion/v1/control.pb.h"
+
+using blacklion::detail::ConnectFailed;
+using blacklion::detail::LinkClosed;
+using blacklion::detail::Spinner;
+using blacklion::detail::UnixLink;
+using namespace std::chrono;
+
+namespace {
+
+// A listening Unix socket in a fresh directory: the controller's end.
+struct Server {
+    Server() {
+        char tmpl[] = "/tmp/blacklion-test-XXXXXX";
+        dir = mkdtemp(tmpl);
+        path = dir + "/control.sock";
+        fd = socket(AF_UNIX, SOCK_STREAM, 0);
+    }
+    ~Server() {
+        if (peer >= 0) close(peer);
+        close(fd);
+        unlink(path.c_str());
+        rmdir(dir.c_str());
+    }
+    void bind_only() {
+        sockaddr_un sa{};
+        sa.sun_family = AF_UNIX;
+        path.copy(sa.sun_path, path.size());
+        ASSERT_EQ(bind(fd, reinterpret_cast<sockaddr*>(&sa), sizeof sa), 0);
+    }
+    void listen_now() { ASSERT_EQ(listen(fd, 4), 0); }
+    void accept_one() { peer = accept(fd, nullptr, nullptr); }
+    void write_raw(const std::string& b) {
+        ASSERT_EQ(write(peer, b.data(), b.size()), static_cast<ssize_t>(b.size()));
+    }
+    std::string read_raw(std::size_t n) {
+        std::string b(n, '\0');
+        EXPECT_EQ(recv(peer, b.data(), n, MSG_WAITALL), static_cast<ssize_t>(n));
+        return b;
+    }
+    std::string address() const { return "unix://" + path; }
+    std::string dir, path;
+    int fd = -1, peer = -1;
+};
+
+std::string frame(const std::string& body) {
+    const auto n = static_cast<std::uint32_t>(body.size());
+    std::string h{static_cast<char>(n >> 24), static_cast<char>(n >> 16), static_cast<char>(n >> 8),
+                  static_cast<char>(n)};
+    return h + body;
+}
+
+}  // namespace
+
+TEST(UnixLink, SendsBigEndianLengthThenTheFrame) {
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    UnixLink link(s.address(), milliseconds(1000));
+    s.accept_one();
+    std::string big(70000, 'x');
+    big[0] = 'a';
+    link.send("hello");
+    link.send("");
+    link.send(big);
+    EXPECT_EQ(s.read_raw(9), std::string("\0\0\0\5hello", 9));
+    EXPECT_EQ(s.read_raw(4), std::string("\0\0\0\0", 4));
+    EXPECT_EQ(s.read_raw(4), std::string("\0\1\x11\x70", 4));  // 70000
+    EXPECT_EQ(s.read_raw(big.size()), big);
+}
+
+TEST(UnixLink, ReadsOneFrameAtATimeAndLeavesTheRestQueued) {
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    UnixLink link(s.address(), milliseconds(1000));
+    s.accept_one();
+    EXPECT_FALSE(link.readable());
+    s.write_raw(frame("one") + frame("") + frame("three"));  // one write, three frames
+    ASSERT_TRUE(link.readable());
+    EXPECT_EQ(link.recv(), "one");
+    ASSERT_TRUE(link.readable());  // what recv did not take is still in the kernel
+    EXPECT_EQ(link.recv(), "");
+    ASSERT_TRUE(link.readable());
+    EXPECT_EQ(link.recv(), "three");
+    EXPECT_FALSE(link.readable());
+    // a frame written in pieces (header split) is read whole
+    std::string f = frame(std::string(1000, 'z'));
+    std::thread writer([&] {
+        s.write_raw(f.substr(0, 2));
+        s.write_raw(f.substr(2, 500));
+        s.write_raw(f.substr(502));
+    });
+    EXPECT_EQ(link.recv(), std::string(1000, 'z'));
+    writer.join();
+}
+
+TEST(UnixLink, TheEndOfTheLinkIsReadableAndThenLinkClosed) {
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    UnixLink link(s.address(), milliseconds(1000));
+    s.accept_one();
+    s.write_raw(frame("last") + std::string("\0\0", 2));  // a frame, then half a header
+    close(s.peer);
+    s.peer = -1;
+    EXPECT_EQ(link.recv(), "last");
+    ASSERT_TRUE(link.readable());  // the end is news: recv must be called
+    try {
+        link.recv();
+        FAIL() << "no LinkClosed";
+    } catch (const LinkClosed& e) {
+        EXPECT_NE(std::string(e.what()).find(s.address() + " closed the control link"),
+                  std::string::npos)
+            << e.what();
+    }
+    EXPECT_THROW(link.send("x"), LinkClosed);  // and writing to it, without SIGPIPE
+}
+
+TEST(UnixLink, ConnectRetriesWhileRefusedAndGivesUpNamingTheAddress) {
+    Server s;
+    s.bind_only();  // bound, not listening: connect is refused until listen()
+    std::atomic<int> pauses{0};
+    std::thread listener([&] {
+        while (pauses < 2)
+            std::this_thread::yield();
+        s.listen_now();
+    });
+    UnixLink link(s.address(), milliseconds(10000), [&] {
+        ++pauses;
+        std::this_thread::sleep_for(milliseconds(5));
+    });
+    listener.join();
+    EXPECT_GE(pauses.load(), 2);
+    try {
+        UnixLink none("unix://" + s.dir + "/nobody.sock", milliseconds(50));
+        FAIL() << "connected to nothing";
+    } catch (const ConnectFailed& e) {
+        EXPECT_NE(std::string(e.what()).find("nobody.sock: No such file"), std::string::npos)
+            << e.what();
+    }
+    EXPECT_THROW(UnixLink("unix://" + std::string(200, 'p'), milliseconds(0)), ConnectFailed);
+}
+
+TEST(Spinner, ZeroNeverSpins) {
+    Spinner sp(0);
+    int calls = 0;
+    EXPECT_FALSE(sp.spin([&] { return ++calls > 0; }));
+    EXPECT_EQ(calls, 0);
+    sp.blocked();
+    EXPECT_EQ(sp.budget(), nanoseconds(0));
+}
+
+TEST(Spinner, ReturnsWhenReadyAndGivesUpAfterTheBudget) {
+    Spinner sp(200);
+    EXPECT_EQ(sp.max(), microseconds(200));
+    int calls = 0;
+    EXPECT_TRUE(sp.spin([&] { return ++calls == 3; }));
+    EXPECT_EQ(calls, 3);
+    const auto t0 = Spinner::Clock::now();
+    EXPECT_FALSE(sp.spin([] { return false; }));
+    EXPECT_GE(sp.gave_up() - t0, microseconds(200));  // it spun the whole budget
+}
+
+TEST(Spinner, BudgetHalvesAfterLongBlocksDownToOneSixtyFourthAndRecovers) {
+    Spinner sp(640);
+    const auto max = sp.max();
+    ASSERT_FALSE(sp.spin([] { return false; }));
+    sp.blocked_at(sp.gave_up() + max / 2);  // would have been caught by a little more spinning
+    EXPECT_EQ(sp.budget(), max);
+    std::vector<nanoseconds> seen;
+    for (int i = 0; i < 8; ++i) {
+        ASSERT_FALSE(sp.spin([] { return false; }));
+        sp.blocked_at(sp.gave_up() + max + microseconds(1));  // came late
+        seen.push_back(sp.budget());
+    }
+    EXPECT_EQ(seen[0], max / 2);
+    EXPECT_EQ(seen[1], max / 4);
+    EXPECT_EQ(seen[5], max / 64);
+    EXPECT_EQ(seen[7], max / 64);  // never below
+    ASSERT_FALSE(sp.spin([] { return false; }));
+    sp.blocked_at(sp.gave_up() + max);  // within max of giving up: the full budget again
+    EXPECT_EQ(sp.budget(), max);
+    sp.blocked_at(sp.gave_up() + 3 * max);
+    ASSERT_EQ(sp.budget(), max / 2);
+    EXPECT_TRUE(sp.spin([] { return true; }));  // a caught wait: the full budget
+    EXPECT_EQ(sp.budget(), max);
+}
+
+TEST(Spinner, EnvironmentBudget) {
+    using blacklion::detail::spin_us_from_env;
+    setenv("BLACKLION_SPIN_US", "300", 1);
+    EXPECT_EQ(spin_us_from_env(), 300.0);
+    setenv("BLACKLION_SPIN_US", "banana", 1);
+    EXPECT_EQ(spin_us_from_env(), 0.0);
+    setenv("BLACKLION_SPIN_US", "-5", 1);
+    EXPECT_EQ(spin_us_from_env(), 0.0);
+    unsetenv("BLACKLION_SPIN_US");
+    EXPECT_EQ(spin_us_from_env(), 0.0);
+}
+
+namespace {
+struct Quiet : blacklion::Router {
+    void initialize(const blacklion::NodeContext&) override {}
+    void finish(const std::string& r) override { reason = r; }
+    std::string reason;
+};
+}  // namespace
+
+TEST(UnixDelegate, RegistersOverTheLinkAndAHangUpIsTheControllerLost) {
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    std::string registered;
+    std::thread controller([&] {
+        s.accept_one();
+        unsigned char h[4];
+        ASSERT_EQ(recv(s.peer, h, 4, MSG_WAITALL), 4);
+        const std::size_t n = (std::size_t{h[0]} << 24) | (h[1] << 16) | (h[2] << 8) | h[3];
+        registered = s.read_raw(n);
+        close(s.peer);  // the controller goes away
+        s.peer = -1;
+    });
+    Quiet r;
+    blacklion::DelegateOptions o;
+    o.connect_timeout = milliseconds(20000);
+    blacklion::Delegate d(r, "a", s.address(), o);
+    EXPECT_EQ(d.run(), blacklion::EXIT_CONTROLLER_LOST);  // at once, not after the 20 s
+    controller.join();
+    blacklion::v1::Control env;
+    ASSERT_TRUE(env.ParseFromString(registered));
+    EXPECT_TRUE(env.has_register_()) << env.DebugString();
+    EXPECT_EQ(env.register_().name(), "a");
+    EXPECT_NE(d.error().find("closed the control link"), std::string::npos) << d.error();
+    EXPECT_EQ(r.reason.rfind("aborted: ", 0), 0u) << r.reason;
+}
+
+TEST(UnixDelegate, NoCurveAndNoControllerAreTheControllerLost) {
+    Quiet r;
+    blacklion::Curve c{std::string(40, 'a'), std::string(40, 'b'), std::string(40, 'c')};
+    blacklion::DelegateOptions o;
+    o.curve = c;
+    blacklion::Delegate curved(r, "a", "unix:///tmp/nowhere.sock", o);
+    EXPECT_EQ(curved.run(), blacklion::EXIT_CONTROLLER_LOST);
+    EXPECT_EQ(curved.error(), "a unix:// control link has no CURVE: use tcp or ipc");
+    blacklion::DelegateOptions soon;
+    soon.connect_timeout = milliseconds(100);
+    blacklion::Delegate nobody(r, "a", "unix:///tmp/blacklion-nobody-here.sock", soon);
+    EXPECT_EQ(nobody.run(), blacklion::EXIT_CONTROLLER_LOST);
+    EXPECT_NE(nobody.error().find("cannot connect to unix:///tmp/blacklion-nobody-here.sock"),
+              std::string::npos)
+        << nobody.error();
+}
