@@ -288,9 +288,12 @@ class Delegate:
         self._hb_timeout = ev.heartbeat_timeout_ms / 1000
         if ev.idle_timeout_ms:  # other nodes may still be registering: wait that long
             self.idle_timeout_s = max(self.idle_timeout_s, ev.idle_timeout_ms / 1000)
+        tick_started = core_mod.TickStarted
         while True:
             ev = self._next_event(self.idle_timeout_s)
-            if isinstance(ev, core_mod.InitializeRequested):
+            if type(ev) is tick_started:  # the steady state first
+                self._tick(ev)
+            elif isinstance(ev, core_mod.InitializeRequested):
                 if ev.idle_timeout_ms:
                     self.idle_timeout_s = ev.idle_timeout_ms / 1000
                 self._connect_data(ev.frontend, ev.backend)
@@ -320,8 +323,6 @@ class Delegate:
                 self._send(core.ready_done())
                 if self.kind == "listener":
                     return self._listener_loop()
-            elif isinstance(ev, core_mod.TickStarted):
-                self._tick(ev)
             elif isinstance(ev, core_mod.InspectRequested):
                 self._inspect(ev)
             elif isinstance(ev, core_mod.FinishRequested):
