@@ -49,6 +49,7 @@
 #include <sys/stat.h>
 #include <sys/types.h>
 #include <sys/wait.h>
+#include <time.h>
 #include <unistd.h>
 #include <vector>
 
@@ -345,6 +346,7 @@ class SbcRouter : public blacklion::Router {
     }
 
     void route_in(const std::string& name, const blacklion::Message& m) override {
+        const Clock in(phase_ns_[kRouteIn]);
         for (std::size_t h = 0; h < heads_.size(); ++h) {
             if (name == heads_[h]) {
                 st_[h] = m.as<sim::StarTrackerMeasurement>();
@@ -361,7 +363,11 @@ class SbcRouter : public blacklion::Router {
     }
 
     void step(std::int64_t t_ns, std::int64_t dt_ns) override {
-        write_sensors();
+        ++ticks_;
+        {
+            const Clock c(phase_ns_[kSensors]);
+            write_sensors();
+        }
         // exactly the cycles whose start falls in [t, t + dt): floor((t + dt - t0) hz) - done
         const auto end = static_cast<__int128>(t_ns + dt_ns - start_ns_) * hz_;
         const auto due = static_cast<std::uint64_t>(end / 1000000000);
@@ -369,6 +375,7 @@ class SbcRouter : public blacklion::Router {
         tm.set_time_tag_ns(t_ns);
         while (cycles_ < due)
             cycle(tm);
+        const Clock c(phase_ns_[kOutputs]);
         volts_.Clear();
         volts_.set_time_tag_ns(t_ns);
         volts_.add_voltage_v(regs_.f32(BL_IOB1_WHEEL1_VOLTAGE_ADDR));
@@ -379,7 +386,20 @@ class SbcRouter : public blacklion::Router {
         have_out_ = true;
     }
 
-    void finish(const std::string&) override { stop(); }
+    void finish(const std::string&) override {
+        stop();
+        if (ticks_ > 0) {  // where the node's own time went (docs/flatsat.md, "Performance")
+            const double n = static_cast<double>(ticks_);
+            std::fprintf(stderr,
+                         "sbc: %llu ticks, %llu FSW cycles; mean us per tick: route_in %.1f, "
+                         "sensors to IOB3 %.1f, FSW cycles (queues, doorbell to ack, downlink) "
+                         "%.1f, outputs %.1f\n",
+                         static_cast<unsigned long long>(ticks_),
+                         static_cast<unsigned long long>(cycles_), phase_ns_[kRouteIn] / n / 1e3,
+                         phase_ns_[kSensors] / n / 1e3, phase_ns_[kCycles] / n / 1e3,
+                         phase_ns_[kOutputs] / n / 1e3);
+        }
+    }
 
     // --- debugger: registers by datasheet name, FSW memory by symbol or address ------------
 
@@ -646,6 +666,7 @@ class SbcRouter : public blacklion::Router {
     }
 
     void cycle(sim::CcsdsPackets& tm) {
+        const Clock timed(phase_ns_[kCycles]);
         const std::uint64_t k = cycles_;
         regs_.u32(BL_SBC_CYCLE_ADDR, static_cast<std::uint32_t>(k));
         regs_.u32(BL_SBC_MET_SECONDS_ADDR, static_cast<std::uint32_t>(k / hz_));
@@ -718,6 +739,23 @@ class SbcRouter : public blacklion::Router {
         if (remove_regfile_) unlink(regfile_.c_str());
         remove_regfile_ = false;
     }
+
+    // per-phase wall time, summed over the run (two clock reads per phase: ~50 ns)
+    enum Phase { kRouteIn, kSensors, kCycles, kOutputs, kPhases };
+    struct Clock {
+        explicit Clock(std::uint64_t& sum) : sum_(sum), t0_(now()) {}
+        ~Clock() { sum_ += now() - t0_; }
+        static std::uint64_t now() {
+            timespec ts;
+            clock_gettime(CLOCK_MONOTONIC, &ts);
+            return static_cast<std::uint64_t>(ts.tv_sec) * 1000000000u +
+                   static_cast<std::uint64_t>(ts.tv_nsec);
+        }
+        std::uint64_t& sum_;
+        std::uint64_t t0_;
+    };
+    std::uint64_t phase_ns_[kPhases] = {};
+    std::uint64_t ticks_ = 0;
 
     std::string fsw_;
     bool emulated_ = true;
