@@ -91,7 +91,8 @@ class SpacecraftRouter(Router):
         bsk_t = t_ns - self.start_ns
         truth = m.truth()
         sigma, omega = truth["sigma_bn"], truth["omega_bn_b_rad_s"]
-        self.history.append((t_ns, sigma, omega))
+        if self.plot_dir is not None:  # kept only for the plot
+            self.history.append((t_ns, sigma, omega))
         msg = pb.SpacecraftTruth(sim_time_ns=t_ns)
         _set3(msg.sigma_bn, sigma)
         _set3(msg.omega_bn_b_rad_s, omega)
