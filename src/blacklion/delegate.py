@@ -22,7 +22,7 @@ from google.protobuf import descriptor_pool as _pool
 
 from blacklion.protocol import node as core_mod
 from blacklion.protocol.node import NodeCore, NodeProtocolError
-from blacklion.router import NodeContext, Router, VariableError
+from blacklion.router import AsyncRouter, NodeContext, Router, VariableError
 from blacklion.transports import unix as ux
 from blacklion.v1 import control_pb2
 
@@ -112,8 +112,12 @@ class Delegate:
         self.ticks = 0
         self._hb_interval = self._hb_timeout = 0.0  # set by Welcome; 0 = no heartbeats
         self._last_sent = self._last_heard = time.monotonic()
-        # sync nodes send tick k+1's data right after stepping tick k (see protocol/node.py)
-        self.early_publish = self.kind == "sync"
+        # sync nodes send tick k+1's data right after stepping tick k (see protocol/node.py);
+        # so do lock-stepped async routers: their application is idle after the step, so
+        # nothing it sends can change before the next Tick
+        self.early_publish = self.kind == "sync" or (
+            self.kind == "async" and isinstance(router, AsyncRouter) and router.lockstep
+        )
         self.error: str | None = None
         self.thread: threading.Thread | None = None
         self.initialized = threading.Event()  # set once router.initialize() has returned
