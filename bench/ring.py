@@ -15,7 +15,9 @@ All in one run on one machine, so the ratios compare like with like:
   connections); the same number of steps for every framework at one N;
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
 - scale: Black Lion null-node rings up to 256 nodes, cost per tick per node;
-- flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone;
+- flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
+  the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
+  Basilisk simulation; each as shipped (tcp) and over unix+spin;
 - protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
 
 µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
@@ -139,22 +141,31 @@ def protocol_cpu_us(n: int, batched: bool, ticks: int = 2000) -> float:
     return (time.process_time() - t0) / ticks / n * 1e6
 
 
-def flatsat_s() -> tuple[float, float, int]:
-    """scenarios/flatsat.toml at maximum pace (ticking wall time) and its spacecraft alone:
-    the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V."""
+def _scenario_run(name: str, transport: str | None, spin_us: float):
+    """scenarios/NAME.toml at maximum pace over ``transport`` (None: as shipped)."""
     import tempfile
     from pathlib import Path
 
     from blacklion import runner, scenario
-    from blacklion.nodes.basilisk.config import parse
-    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
 
-    path = Path(__file__).resolve().parent.parent / "scenarios" / "flatsat.toml"
-    sc = scenario.load(path)
+    sc = scenario.load(Path(__file__).resolve().parent.parent / "scenarios" / f"{name}.toml")
+    if transport:
+        sc.controller.transport = transport
+    sc.controller.spin_us = spin_us
     with tempfile.TemporaryDirectory() as d:
         summary = runner.run(sc, Path(d) / "run", quiet=True)
     if summary["status"] != "completed":
-        raise SystemExit(f"flatsat failed: {summary['error']}")
+        raise SystemExit(f"{name} failed: {summary['error']}")
+    return sc, summary
+
+
+def flatsat_s(transport: str | None = None, spin_us: float = 0) -> tuple[float, float, int]:
+    """scenarios/flatsat.toml at maximum pace (ticking wall time) and its spacecraft alone:
+    the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V."""
+    from blacklion.nodes.basilisk.config import parse
+    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
+
+    sc, summary = _scenario_run("flatsat", transport, spin_us)
     ticks, dt = summary["ticks"], summary["dt_ns"]
     spec = next(n for n in sc.nodes if n.type == "basilisk")
     cfg = parse(dict(spec.config))
@@ -165,6 +176,22 @@ def flatsat_s() -> tuple[float, float, int]:
     for k in range(ticks):
         sim.model.set_voltage(zero, k * dt)
         sim.step_to((k + 1) * dt)
+    return summary["tick_wall_s"], time.perf_counter() - t0, ticks
+
+
+def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple[float, float, int]:
+    """scenarios/bsk_closed_loop.toml (Basilisk spacecraft + Basilisk's flight algorithms, two
+    nodes) at maximum pace, and the same modules in ONE Basilisk simulation with the same
+    one-tick exchange delay (``reference.closed_loop``, which also reads the state each tick)."""
+    from blacklion.nodes.basilisk import reference
+    from blacklion.protocol.controller import node_seed
+
+    sc, summary = _scenario_run("bsk_closed_loop", transport, spin_us)
+    ticks, dt = summary["ticks"], summary["dt_ns"]
+    i_sc, spec = next((i, n) for i, n in enumerate(sc.nodes) if n.type == "basilisk")
+    fsw = next(n for n in sc.nodes if n.type == "bsk_fsw")
+    t0 = time.perf_counter()
+    reference.closed_loop(dict(spec.config), dict(fsw.config), dt, ticks, node_seed(sc.seed, i_sc))
     return summary["tick_wall_s"], time.perf_counter() - t0, ticks
 
 
@@ -296,20 +323,41 @@ def main() -> None:
         ] + [f"| {n} | {cpu[n, False]:.0f} | {cpu[n, True]:.0f} |" for n in (1, 4, 16)]
     flat = None
     if "flatsat" in parts:
-        flat = measure("flatsat", flatsat_s)
-        print(f"flatsat: {flat[0]:.2f} s ticking, Basilisk alone {flat[1]:.2f} s", flush=True)
+        runs = {}
+        for label, t, spin in (("as shipped (tcp)", None, 0), ("unix+spin", "unix", SPIN_US)):
+            runs["flat-sat " + label] = measure(f"flatsat {label}", flatsat_s, t, spin)
+            runs["closed loop " + label] = measure(f"closed loop {label}", closed_loop_s, t, spin)
+        for k, v in runs.items():
+            if v:
+                print(f"{k}: {v[0]:.2f} s ticking, single process {v[1]:.2f} s", flush=True)
         lines += [
             "",
-            f"Flat-sat (scenarios/flatsat.toml: Basilisk + C++ SBC with the PowerPC FSW under "
-            f"qemu-ppc + ground station, {flat[2]} ticks at maximum pace) versus its spacecraft "
-            "alone (the same Basilisk configuration stepped from Python, wheels at 0 V)",
+            "Distributed versus single process, at maximum pace (wall time of the ticking; "
+            "× = distributed over single process):",
             "",
-            "| variant | wall (s) | µs/tick | × alone |",
-            "|---|---:|---:|---:|",
-            f"| Basilisk alone | {flat[1]:.2f} | {flat[1] / flat[2] * 1e6:.0f} | 1.00 |",
-            f"| flat-sat, ticking | {flat[0]:.2f} | {flat[0] / flat[2] * 1e6:.0f} | "
-            f"{flat[0] / flat[1]:.2f} |",
+            "- flat-sat: scenarios/flatsat.toml (Basilisk + C++ SBC node with the PowerPC FSW "
+            "under qemu-ppc + ground station + viz listener) versus its spacecraft alone (the "
+            "same Basilisk configuration stepped from Python as many ticks, wheels at 0 V: the "
+            "emulated FSW and the ground have no single-process counterpart);",
+            "- closed loop: scenarios/bsk_closed_loop.toml (Basilisk spacecraft node + Basilisk "
+            "flight-algorithm node) versus the same modules in one Basilisk simulation with the "
+            "same one-tick exchange delay (`nodes/basilisk/reference.closed_loop`).",
+            "",
+            "| run | ticks | distributed (s) | µs/tick | single process (s) | µs/tick | × |",
+            "|---|---:|---:|---:|---:|---:|---:|",
         ]
+        for k, v in runs.items():
+            if v is None:
+                lines.append(f"| {k} | — | failed | | | | |")
+                continue
+            lines.append(
+                f"| {k} | {v[2]} | {v[0]:.2f} | {v[0] / v[2] * 1e6:.0f} | {v[1]:.2f} | "
+                f"{v[1] / v[2] * 1e6:.0f} | {v[0] / v[1]:.2f} |"
+            )
+        good = [v for k, v in runs.items() if k.startswith("flat-sat") and v]
+        flat = min(good, key=lambda v: v[0]) if good else None
+        loops = [v for k, v in runs.items() if k.startswith("closed loop") and v]
+        loop = min(loops, key=lambda v: v[0]) if loops else None
     lines += [
         "",
         f"Machine load: load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
@@ -346,6 +394,12 @@ def main() -> None:
         verdicts.append(
             f"- target flat-sat ≤ 3× single-process Basilisk: {r:.1f}× — "
             f"{'pass' if r <= 3 else 'MISS'}"
+        )
+    if "flatsat" in parts and loop:
+        r = loop[0] / loop[1]
+        verdicts.append(
+            f"- (beside it) Basilisk closed loop distributed ≤ 3× the same in one process: "
+            f"{r:.1f}× — {'pass' if r <= 3 else 'MISS'}"
         )
     if verdicts:
         lines += [""] + verdicts
