@@ -640,7 +640,7 @@ def test_external_cpp_node_over_unix_notices_a_dead_controller_at_once(cpp, tmp_
         ctl.wait()
     assert a.wait(20) == 4  # EXIT_CONTROLLER_LOST
     err = a.stderr.read()
-    assert f"controller at {addr} closed the control link (controller lost)" in err, err
+    assert f"controller at {addr} closed the link (controller lost)" in err, err
     assert "no heartbeat" not in err
 
 

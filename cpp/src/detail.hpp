@@ -219,7 +219,7 @@ class UnixLink {
 
   private:
     LinkClosed closed(const char* how) const {
-        return LinkClosed("controller at " + address_ + " closed the control link" + how +
+        return LinkClosed("controller at " + address_ + " closed the link" + how +
                           " (controller lost)");
     }
 

@@ -127,8 +127,7 @@ TEST(UnixLink, TheEndOfTheLinkIsReadableAndThenLinkClosed) {
         link.recv();
         FAIL() << "no LinkClosed";
     } catch (const LinkClosed& e) {
-        EXPECT_NE(std::string(e.what()).find(s.address() + " closed the control link"),
-                  std::string::npos)
+        EXPECT_NE(std::string(e.what()).find(s.address() + " closed the link"), std::string::npos)
             << e.what();
     }
     EXPECT_THROW(link.send("x"), LinkClosed);  // and writing to it, without SIGPIPE
@@ -248,7 +247,7 @@ TEST(UnixDelegate, RegistersOverTheLinkAndAHangUpIsTheControllerLost) {
     ASSERT_TRUE(env.ParseFromString(registered));
     EXPECT_TRUE(env.has_register_()) << env.DebugString();
     EXPECT_EQ(env.register_().name(), "a");
-    EXPECT_NE(d.error().find("closed the control link"), std::string::npos) << d.error();
+    EXPECT_NE(d.error().find("closed the link"), std::string::npos) << d.error();
     EXPECT_EQ(r.reason.rfind("aborted: ", 0), 0u) << r.reason;
 }
 
