@@ -214,6 +214,8 @@ class AsyncRouter(Router):
         self._app_running = False
         self._app_error: Exception | None = None
         self._waiting_for: int | None = None
+        self._until = None  # wait_until's condition, evaluated by the Delegate at each tick
+        self._until_hit = False
         self._first_out_done = False
 
     def main(self) -> None:
@@ -273,13 +275,25 @@ class AsyncRouter(Router):
 
     def _idle(self) -> bool:
         return not self._app_running or (
-            self._waiting_for is not None and self._waiting_for > self.sim_time_ns
+            self._waiting_for is not None
+            and self._waiting_for > self.sim_time_ns
+            and not self._until_hit
         )
 
     def step(self, t_ns: int, dt_ns: int) -> None:
         with self._cv:
             self.sim_time_ns = t_ns + dt_ns
-            self._cv.notify_all()
+            w = self._waiting_for
+            if w is not None and w > self.sim_time_ns and not self._until_hit:
+                if self._until is not None:
+                    try:
+                        self._until_hit = bool(self._until())
+                    except Exception:  # noqa: BLE001 - the application evaluates it again
+                        self._until_hit = True
+                if not self._until_hit:
+                    w = None  # its wait goes on: no wake-up (a thread hand-over per tick)
+            if w is not None or self._waiting_for is None:
+                self._cv.notify_all()
             if self.lockstep and not self._cv.wait_for(self._idle, self.idle_wait_s):
                 _log.warning(
                     "application not idle %.1f s after t=%d ns; tocking anyway (lock-step lost)",
@@ -294,15 +308,25 @@ class AsyncRouter(Router):
             self.finished = reason
             self._cv.notify_all()
 
-    def wait_until(self, t_ns: int, timeout: float | None = None) -> bool:
-        """Block until sim time reaches ``t_ns``; False if the run finished first or timed out."""
+    def wait_until(self, t_ns: int, timeout: float | None = None, until=None) -> bool:
+        """Block until sim time reaches ``t_ns``; False if the run finished first or timed out.
+
+        ``until``: a condition the Delegate evaluates at each tick boundary before ``t_ns``
+        (on its thread, after the tick's messages); the wait ends at the first tick where it
+        holds (True is returned). A polling loop "check, wait one tick" thus becomes one wait,
+        without a hand-over to this thread and back every tick — and it ends at the same tick.
+        One application thread waits at a time."""
         with self._cv:
-            self._waiting_for = t_ns
+            self._waiting_for, self._until, self._until_hit = t_ns, until, False
             self._cv.notify_all()
             try:
                 ok = self._cv.wait_for(
-                    lambda: self.sim_time_ns >= t_ns or self.finished is not None, timeout
+                    lambda: (
+                        self.sim_time_ns >= t_ns or self._until_hit or self.finished is not None
+                    ),
+                    timeout,
                 )
+                hit = self._until_hit
             finally:
-                self._waiting_for = None
-            return bool(ok) and self.sim_time_ns >= t_ns
+                self._waiting_for, self._until, self._until_hit = None, None, False
+            return bool(ok) and (self.sim_time_ns >= t_ns or hit)

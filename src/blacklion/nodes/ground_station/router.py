@@ -8,7 +8,8 @@
 - Uplink: ``ground.send`` validates and encodes with the MDB (refused commands never leave) and
   the packets go out the next tick as one CcsdsPackets on ``uplink``.
 - Time: the procedure waits in sim time (AsyncRouter.wait_until); lock-step makes it act at the
-  same tick on every run.
+  same tick on every run. ``ground.wait_for`` leaves its per-tick check to the Delegate thread
+  (``until``), so a polling procedure is woken only at the tick where it has something to do.
 - ``<node>.procedure`` (ProcedureLog) carries the procedure's log lines and state. A failed
   procedure is published as FAILED, then (``abort_on_failure``, the default) fails the node with
   the procedure's error, the tick after.
@@ -32,6 +33,38 @@ from blacklion.sim.v1.ground_pb2 import (
 from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
 
 _log = logging.getLogger("blacklion.ground_station")
+
+
+class _NodeGround(HeadlessGround):
+    """``wait_for`` as Ground's (check, then wait a tick, until it holds or times out), with
+    the per-tick check done by the node's Delegate thread: the procedure thread sleeps until the
+    tick where the condition holds or the deadline passes, then runs Ground's own loop there, so
+    it returns the same value (or raises the same timeout) at the same tick, without a
+    hand-over to it and back on every polled tick. The predicate must be a pure function of
+    the value (it is called on the Delegate's thread too)."""
+
+    def wait_for(self, parameter, predicate, timeout_s):
+        deadline = self.now_s() + timeout_s  # as Ground.wait_for computes it
+
+        def due() -> bool:
+            v = self.value(parameter)
+            return (v is not None and predicate(v)) or self.now_s() >= deadline - 1e-9
+
+        self._due = due
+        try:
+            return super().wait_for(parameter, predicate, timeout_s)
+        finally:
+            self._due = None
+
+    def wait_until(self, t_s: float) -> None:
+        due = getattr(self, "_due", None)
+        if due is None:
+            return super().wait_until(t_s)
+        # Ground.wait_for asks for the next tick; wait until the tick where it has work
+        if not self.clock.wait_until_s(float("inf"), until=due):
+            raise ProcedureError(
+                f"the run ended at t = {self.now_s():.3f} s, before t = {t_s:.3f} s"
+            )
 
 
 class GroundStationRouter(AsyncRouter):
@@ -62,7 +95,7 @@ class GroundStationRouter(AsyncRouter):
         self._failed: str | None = None
         self._tm_time_ns = 0
         self._failed_at_ns = 1 << 62
-        self.ground = HeadlessGround(
+        self.ground = _NodeGround(
             self.mdb,
             self.telemetry,
             self,
@@ -75,10 +108,13 @@ class GroundStationRouter(AsyncRouter):
     def now_s(self) -> float:
         return (self.sim_time_ns - self.start_ns) / 1e9
 
-    def wait_until_s(self, t_s: float) -> bool:
-        # sim time moves in ticks: wake at the first tick boundary at or after t_s
+    def wait_until_s(self, t_s: float, until=None) -> bool:
+        # sim time moves in ticks: wake at the first tick boundary at or after t_s (or at the
+        # first tick where ``until`` holds: AsyncRouter.wait_until)
+        if t_s == float("inf"):
+            return self.wait_until(1 << 62, until=until)
         k = -(-round(t_s * 1e9) // self.dt_ns)
-        return self.wait_until(self.start_ns + max(k, 0) * self.dt_ns)
+        return self.wait_until(self.start_ns + max(k, 0) * self.dt_ns, until=until)
 
     def _queue_uplink(self, packet: bytes) -> None:
         with self._lock:
