@@ -195,7 +195,8 @@ def main() -> None:
         for p, med, mean in ph.rows():
             lines.append(f"| {n} | {p} | {med:.1f} | {mean:.1f} |")
             total_med += med
-        lines.append(f"| {n} | **all (CPU µs/tick)** | {total_med:.1f} | {cpu:.1f} |")
+        total = "**all** (sum of medians; process CPU µs/tick)"
+        lines.append(f"| {n} | {total} | {total_med:.1f} | {cpu:.1f} |")
         notes.append(
             f"- {n}: {compared} published messages compared with the recording: "
             + ("identical" if not bad else f"{len(bad)} ticks differ (first {bad[:5]})")
