@@ -8,7 +8,7 @@ All in one run on one machine, so the ratios compare like with like:
 - the floor: raw ZeroMQ REQ/REP round trip (64 bytes, echo in a child process), tcp and ipc;
 - ring: N nodes, each publishing one 64-byte value per step to its neighbour, lock-stepped:
   Black Lion (null nodes, batched ticks, over tcp, ipc and unix — the control link on a plain
-  Unix socket — and "unix+spin", unix with controller.spin_us = SPIN (--spin, default 200);
+  Unix socket — and "unix+spin", unix with controller.spin_us = SPIN (--spin, default 100);
   "plain ipc" is the protocol without batched ticks, BLACKLION_BATCHED=0, for the
   before/after), HELICS (zmq and ipc cores; Python federates in
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
@@ -17,7 +17,7 @@ All in one run on one machine, so the ratios compare like with like:
 - scale: Black Lion null-node rings up to 256 nodes, cost per tick per node;
 - flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
   the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
-  Basilisk simulation; each as shipped (tcp) and over unix+spin;
+  Basilisk simulation; each over tcp and over unix+spin;
 - protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
 
 µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
@@ -81,7 +81,7 @@ def blacklion_us_per_step(
     return summary["tick_wall_s"] / steps * 1e6
 
 
-SPIN_US = 200.0  # --spin: controller.spin_us of the "unix+spin" runs
+SPIN_US = 100.0  # --spin: controller.spin_us of the "unix+spin" runs
 BEST = "Black Lion unix+spin"  # the configuration for a local run at maximum pace
 
 FRAMEWORKS = {
@@ -324,7 +324,7 @@ def main() -> None:
     flat = None
     if "flatsat" in parts:
         runs = {}
-        for label, t, spin in (("as shipped (tcp)", None, 0), ("unix+spin", "unix", SPIN_US)):
+        for label, t, spin in (("tcp", "tcp", 0), ("unix+spin", "unix", SPIN_US)):
             runs["flat-sat " + label] = measure(f"flatsat {label}", flatsat_s, t, spin)
             runs["closed loop " + label] = measure(f"closed loop {label}", closed_loop_s, t, spin)
         for k, v in runs.items():
