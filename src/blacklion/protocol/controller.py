@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections import deque
+from operator import itemgetter
 
 from google.protobuf import descriptor_pb2
 
@@ -24,6 +25,7 @@ from blacklion.protocol.machine import Link, ProtocolError, Role, State
 from blacklion.v1 import control_pb2, data_pb2, debug_pb2
 
 E = control_pb2  # error codes
+_BY_PUBLISHER_SEQ = itemgetter(0, 1)  # record order of (publisher, seq, envelope)
 
 
 def node_seed(scenario_seed: int, index: int) -> int:
@@ -77,20 +79,20 @@ class RunPlan:
 # --- actions for the I/O loop ------------------------------------------------------------
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Send:
     identity: bytes
     data: bytes
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Forward:
     frames: list[bytes]
     to_nodes: bool = True  # lossless backend
     to_listeners: bool = True  # lossy listener backend
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Record:
     tick: int
     envelopes: list[bytes]  # serialized DataEnvelope, deterministic order
@@ -102,12 +104,12 @@ class Schema:
     topology: dict
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class TickDone:
     tick: int
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Log:
     text: str
 
@@ -228,6 +230,13 @@ class ControllerCore:
         self._topics: dict[bytes, list] | None = None
         self._pub_names: dict[str, list[str]] = {}
         self._listener_busy: set[str] = set()
+        self._parts: list[Session] | None = None  # participants(), sorted; None: sessions changed
+        self._plan_nodes = {n.name: n for n in plan.nodes}  # name -> NodePlan, for lookups
+        self._handlers = {  # Control.body field -> handler (on_control)
+            f: getattr(self, "_on_" + f)
+            for f in (x.name for x in control_pb2.Control.DESCRIPTOR.oneofs_by_name["body"].fields)
+            if hasattr(self, "_on_" + f)
+        }
         self.ticking_started_at: float | None = None
         self.ticking_ended_at: float | None = None
         self.ticks_done = 0
@@ -303,7 +312,13 @@ class ControllerCore:
         return [s for s in self.sessions.values() if s.state is not State.CLOSED]
 
     def participants(self) -> list[Session]:
-        return sorted(self.sessions.values(), key=lambda s: s.name)
+        return list(self._participants())
+
+    def _participants(self) -> list[Session]:
+        """The sessions sorted by name, kept until a registration changes them (read-only)."""
+        if self._parts is None or len(self._parts) != len(self.sessions):
+            self._parts = sorted(self.sessions.values(), key=lambda s: s.name)
+        return self._parts
 
     @property
     def done(self) -> bool:
@@ -457,7 +472,10 @@ class ControllerCore:
         if field == "error":
             self._fail_node(s, f"failed: {msg.message}")
             return
-        getattr(self, "_on_" + field)(s, msg, now)
+        h = self._handlers.get(field)
+        if h is None:
+            h = getattr(self, "_on_" + field)
+        h(s, msg, now)
 
     def _register(self, identity: bytes, msg, now: float) -> None:
         if msg.protocol_version != wire.PROTOCOL_VERSION:
@@ -479,6 +497,7 @@ class ControllerCore:
         if old is not None and old.state is State.CLOSED and self._can_join():
             del self.by_identity[old.identity]  # a dropped node comes back
             del self.sessions[msg.name]
+            self._parts = None
         if msg.name in self.sessions:
             return self._refuse(
                 identity,
@@ -524,6 +543,7 @@ class ControllerCore:
         s.batched = msg.batched and kind != "listener"
         s.link.received("register")
         self.sessions[s.name] = s
+        self._parts = None
         self.by_identity[identity] = s.name
         self.has_listeners = self.has_listeners or kind == "listener"
         self._log(f"registered {s.name} ({kind}, {s.language}, pid {s.pid})")
@@ -834,11 +854,17 @@ class ControllerCore:
     # --- data plane ---------------------------------------------------------------------
 
     def on_data(
-        self, frames: list[bytes], now: float, peer: str | None = None, sender: str | None = None
+        self,
+        frames: list[bytes],
+        now: float,
+        peer: str | None = None,
+        sender: str | None = None,
+        _hold: bool = False,
     ) -> None:
         """One message from the frontend SUB (``peer``: its CURVE User-Id, if any), or
         (``sender``) one frame that node's Tock carried: then only its own data or EndOfTick
-        of the next tick is accepted."""
+        of the next tick is accepted. ``_hold`` (``_on_tock``, no fault armed): hold an
+        accepted frame for the batched subscribers' next Tick at once (``_forward_held``)."""
         self.now = now
         if peer is not None and not self._rate_ok(
             b"data:" + peer.encode(), now, self.plan.max_data_rate
@@ -899,6 +925,8 @@ class ControllerCore:
                     msg.publisher,
                     *self.faults.on_eot(msg, frames, exp, self._pub_names[msg.publisher]),
                 )
+            elif _hold:
+                self._forward_held(frames, False)
             else:
                 self.actions.append(Forward(frames, to_listeners=False))
             if msg.tick == self.tick:
@@ -943,7 +971,10 @@ class ControllerCore:
             )
         else:
             self._batches.setdefault(msg.tick, []).append((msg.publisher, msg.seq, frames[1]))
-            self.actions.append(Forward(frames))
+            if _hold:
+                self._forward_held(frames, True)
+            else:
+                self.actions.append(Forward(frames))
         if msg.tick == self.tick:
             self._maybe_tick_done(now)
 
@@ -999,31 +1030,35 @@ class ControllerCore:
             self._stale_eot(pub, self.tick)
         plain = wire.encode_control(tick=t)  # the same bytes for every node without held data
         held, self._held = self._held, {}
-        for s in self.participants():
-            if s.state is State.CLOSED or s.name in self._joining:
+        joining, pending, send = self._joining, self._pending_tock, self._send_bytes
+        for s in self._participants():
+            if s.state is State.CLOSED or s.name in joining:
                 continue  # dropped, or waiting for the boundary to join
             if s.kind == "listener":
                 if s.state is State.READY:  # a busy listener skips ticks; it never slows the run
-                    self._send_bytes(s, "tick", plain)
+                    send(s, "tick", plain)
                 continue
-            self._pending_tock.add(s.name)
+            pending.add(s.name)
             frames = held.get(s.name)
             if frames:
-                tb = control_pb2.Tick()
+                c = control_pb2.Control()  # Tick and its frames built in place, encoded once
+                tb = c.tick
                 tb.CopyFrom(t)
                 add = tb.frames.add
                 for topic, body in frames:
                     add(topic=topic, body=body)
-                self._send(s, "tick", tb)
+                send(s, "tick", c.SerializeToString())
             else:
-                self._send_bytes(s, "tick", plain)
+                send(s, "tick", plain)
         self._tick_sent_at = now
         self._tick_deadline = self._next_tock_deadline()
         self._tick_sent = True
         self._maybe_tick_done(now)
 
     def _tock_limit(self, name: str) -> float:
-        p = self.plan.node(name)
+        if len(self._plan_nodes) != len(self.plan.nodes):
+            self._plan_nodes = {n.name: n for n in self.plan.nodes}
+        p = self._plan_nodes.get(name)
         return p.tock_timeout_s if p is not None and p.tock_timeout_s else self.plan.tock_timeout_s
 
     def _next_tock_deadline(self) -> float | None:
@@ -1048,9 +1083,14 @@ class ControllerCore:
                 return self._fail_node(s, "sent data in a Tock without Welcome.batched")
             start = len(self.actions)
             self.stats["tock_frames"] += len(msg.frames)
+            # no fault armed: each accepted frame goes straight to the held frames (_hold);
+            # else the injector's forwards are queued first, then held (_hold_forwards)
+            hold = not self.faults.armed
+            peer, on_data = self._peer, self.on_data
             for f in msg.frames:
-                self.on_data([f.topic, f.body], now, self._peer, sender=s.name)
-            self._hold_forwards(start)
+                on_data([f.topic, f.body], now, peer, sender=s.name, _hold=hold)
+            if not hold:
+                self._hold_forwards(start)
         s.ticks += 1
         s.step_ns_last = msg.step_ns
         s.step_ns_total += msg.step_ns
@@ -1080,6 +1120,19 @@ class ControllerCore:
             self._topics = m
         return self._topics
 
+    def _forward_held(self, frames: list[bytes], to_listeners: bool) -> None:
+        """``Forward(frames, to_listeners=...)`` of a frame a Tock carried, held at once: what
+        ``_hold_forwards`` would make of it."""
+        batched, plain = self._topic_map().get(frames[0], ((), False))
+        held = self._held
+        for name in batched:
+            h = held.get(name)
+            if h is None:
+                held[name] = [frames]
+            else:
+                h.append(frames)
+        self.actions.append(Forward(frames, plain, to_listeners))
+
     def _hold_forwards(self, start: int) -> None:
         """Forwards queued since ``start`` (frames a Tock carried): batched subscribers get
         them in their next Tick; the backend only carries them for plain subscribers."""
@@ -1100,7 +1153,7 @@ class ControllerCore:
         rec = self.faults.take_record(self.tick)
         if rec is not None:  # what the faults changed in this tick, beside what they changed
             batch.append((FAULT_RECORD_PUBLISHER, 0, rec))
-        batch = sorted(batch, key=lambda r: (r[0], r[1]))
+        batch.sort(key=_BY_PUBLISHER_SEQ)
         self._expect.pop(self.tick, None)
         self._got.pop(self.tick, None)
         self._seqs.pop(self.tick, None)

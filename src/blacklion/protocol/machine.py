@@ -50,10 +50,16 @@ class State(enum.Enum):
     FINISHING = "finishing"  # controller sent Finish
     CLOSED = "closed"  # FinishDone or Error
 
+    # members are singletons: hash by identity in C, not Enum's Python-level hash of the name
+    # (the state is looked up on every control message)
+    __hash__ = object.__hash__
+
 
 class Role(enum.Enum):
     NODE = "node"
     CONTROLLER = "controller"
+
+    __hash__ = object.__hash__
 
 
 N, C = Role.NODE, Role.CONTROLLER
@@ -114,21 +120,37 @@ def allowed(state: State, sender: Role) -> list[str]:
     return sorted(m for (s, r, m) in TRANSITIONS if s is state and r is sender)
 
 
+#: ``TRANSITIONS`` regrouped for the per-message lookups of ``Link``: sender -> state ->
+#: message -> next state. Derived, never edited: ``TRANSITIONS`` stays the one table.
+_MOVES: dict[Role, dict[State, dict[str, State]]] = {r: {s: {} for s in State} for r in Role}
+for (_s, _r, _m), _n in TRANSITIONS.items():
+    _MOVES[_r][_s][_m] = _n
+del _s, _r, _m, _n
+
+
 class Link:
     """The state of one control link, advanced by both what is sent and what is received."""
 
-    __slots__ = ("state", "me")
+    __slots__ = ("state", "me", "_out", "_in")
 
     def __init__(self, me: Role):
         self.me = me
         self.state = State.IDLE
+        self._out = _MOVES[me]
+        self._in = _MOVES[C if me is N else N]
 
     @property
     def peer(self) -> Role:
         return C if self.me is N else N
 
     def sent(self, message: str) -> None:
-        self.state = next_state(self.state, self.me, message)
+        nxt = self._out[self.state].get(message)
+        if nxt is None:
+            nxt = next_state(self.state, self.me, message)  # raises ProtocolError
+        self.state = nxt
 
     def received(self, message: str) -> None:
-        self.state = next_state(self.state, self.peer, message)
+        nxt = self._in[self.state].get(message)
+        if nxt is None:
+            nxt = next_state(self.state, self.peer, message)  # raises ProtocolError
+        self.state = nxt

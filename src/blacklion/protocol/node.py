@@ -123,7 +123,7 @@ class ReadyConfirmed:
     """Our probe came back through the broker: both data paths are live."""
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Message:
     """One received data message, decoded envelope plus raw payload."""
 
@@ -135,6 +135,13 @@ class Message:
     type: str
     payload: bytes
     count: int = 1
+
+
+_EMPTY: dict = {}  # read-only stand-in for a missing per-tick table
+
+
+def _seq(m: Message) -> int:
+    return m.seq
 
 
 class NodeCore:
@@ -177,6 +184,11 @@ class NodeCore:
         # tick -> publisher -> [Message]; tick -> set of publishers whose EOT arrived
         self._data: dict[int, dict[str, list[Message]]] = defaultdict(lambda: defaultdict(list))
         self._eot: dict[int, dict[str, data_pb2.EndOfTick]] = defaultdict(dict)
+        # tick -> (name, publisher) -> [messages held, count announced by the first of them]; tick -> the
+        # (publisher, seq) held: completeness and duplicates without rescanning the buckets
+        self._held: dict[int, dict[tuple[str, str], list[int]]] = defaultdict(dict)
+        self._seqs: dict[int, set[tuple[str, int]]] = defaultdict(set)
+        self._topics: dict[str, bytes] = {}  # publish name -> data topic
         self._delivered = -1  # last tick whose data was handed out
         self.stats = {"stale": 0, "rejected": 0, "unexpected": 0, "duplicate": 0}
 
@@ -234,14 +246,17 @@ class NodeCore:
     def tock(self, step_ns: int = 0, frames=()) -> bytes:
         """``frames``: the next tick's data frames (from ``publish_tick``), batched nodes only."""
         published, self.published = self.published, 0
-        t = control_pb2.Tock(tick=self.tick or 0, published=published, step_ns=step_ns)
+        if frames and not self.batched:
+            raise ProtocolError("data in a Tock needs Welcome.batched")
+        self.link.sent("tock")
+        c = control_pb2.Control()  # built in place: no second copy as in encode_control
+        t = c.tock
+        t.tick, t.published, t.step_ns = self.tick or 0, published, step_ns
         if frames:
-            if not self.batched:
-                raise ProtocolError("data in a Tock needs Welcome.batched")
             add = t.frames.add
             for topic, body in frames:
                 add(topic=topic, body=body)
-        return self._send("tock", t)
+        return c.SerializeToString()
 
     def finish_done(self) -> bytes:
         return self._send("finish_done", control_pb2.FinishDone())
@@ -276,6 +291,20 @@ class NodeCore:
             raise NodeProtocolError(
                 control_pb2.ERROR_CODE_BAD_MESSAGE, f"from controller: {exc}"
             ) from None
+        if field == "tick":  # the steady state: first
+            self.tick = k = msg.tick
+            self.sim_time_ns = t_ns = msg.sim_time_ns
+            self.dt_ns = dt = msg.dt_ns
+            frames = msg.frames
+            if frames:
+                if not self.batched:
+                    raise NodeProtocolError(
+                        control_pb2.ERROR_CODE_BAD_MESSAGE, "data in a Tick without Welcome.batched"
+                    )
+                receive = self.receive_data
+                for f in frames:
+                    receive([f.topic, f.body])
+            return TickStarted(k, t_ns, dt, msg.hold)
         if field == "welcome":
             if msg.protocol_version != wire.PROTOCOL_VERSION:
                 raise NodeProtocolError(
@@ -312,22 +341,11 @@ class NodeCore:
             self._ready = False  # a rematch (a node joined): prove the new paths again
             self.publish_names = sorted(msg.publish)
             self._publish_set = set(self.publish_names)
+            self._topics = {n: wire.data_topic(n) for n in self.publish_names}
             self.subscribe = {s.name: s.publisher for s in msg.subscribe}
             self.upstream = sorted(msg.upstream)
             self.stale.clear()  # the new wiring: a dropped publisher is either back or gone
             return ReadyCheckRequested(self.publish_names, dict(self.subscribe), self.upstream)
-        if field == "tick":
-            self.tick = msg.tick
-            self.sim_time_ns = msg.sim_time_ns
-            self.dt_ns = msg.dt_ns
-            if msg.frames:
-                if not self.batched:
-                    raise NodeProtocolError(
-                        control_pb2.ERROR_CODE_BAD_MESSAGE, "data in a Tick without Welcome.batched"
-                    )
-                for f in msg.frames:
-                    self.receive_data([f.topic, f.body])
-            return TickStarted(msg.tick, msg.sim_time_ns, msg.dt_ns, msg.hold)
         if field == "finish":
             return FinishRequested(msg.reason)
         if field == "inspect":
@@ -375,16 +393,18 @@ class NodeCore:
             raise ProtocolError(f"tick {k} is not publishable now (current {self.tick})")
         if not self.publish_names:
             return []
-        items = [it for it in items if it[0] in self._publish_set]
-        counts: dict[str, int] = defaultdict(int)
-        for name, _, _ in items:
-            counts[name] += 1
+        pset = self._publish_set
+        items = [it for it in items if it[0] in pset]
+        counts: dict[str, int] = {}
+        for it in items:
+            counts[it[0]] = counts.get(it[0], 0) + 1
         t_ns = self.sim_time_ns + (k - self.tick) * self.dt_ns
         frames = []
+        topics, me, envelope = self._topics, self.name, data_pb2.DataEnvelope
         for seq, (name, type_name, payload) in enumerate(items):
-            env = data_pb2.DataEnvelope(
+            env = envelope(
                 name=name,
-                publisher=self.name,
+                publisher=me,
                 tick=k,
                 sim_time_ns=t_ns,
                 seq=seq,
@@ -392,7 +412,8 @@ class NodeCore:
                 payload=payload,
                 count=counts[name],
             )
-            frames.append([wire.data_topic(name), env.SerializeToString(deterministic=True)])
+            topic = topics.get(name) or wire.data_topic(name)
+            frames.append([topic, env.SerializeToString(deterministic=True)])
         if len(counts) < len(self.publish_names):
             eot = data_pb2.EndOfTick(publisher=self.name, tick=k)
             for n in self.publish_names:
@@ -430,29 +451,29 @@ class NodeCore:
                 )
                 self.newly_stale.append(msg.publisher)
             return None
-        m = Message(
-            msg.name,
-            msg.publisher,
-            msg.tick,
-            msg.sim_time_ns,
-            msg.seq,
-            msg.type,
-            msg.payload,
-            msg.count,
-        )
+        name, pub, k = msg.name, msg.publisher, msg.tick
+        m = Message(name, pub, k, msg.sim_time_ns, msg.seq, msg.type, msg.payload, msg.count)
         if self.kind == "listener":
             return m
-        if self.subscribe.get(m.name) != m.publisher:
+        if self.subscribe.get(name) != pub:
             self.stats["unexpected"] += 1
             return None
-        if m.tick <= self._delivered:
+        if k <= self._delivered:
             self.stats["stale"] += 1
             return None
-        bucket = self._data[m.tick][m.publisher]
-        if any(x.seq == m.seq for x in bucket):
+        seqs = self._seqs[k]
+        key = (pub, m.seq)
+        if key in seqs:
             self.stats["duplicate"] += 1
             return None
-        bucket.append(m)
+        seqs.add(key)
+        self._data[k][pub].append(m)
+        held = self._held[k]
+        h = held.get((name, pub))
+        if h is None:
+            held[name, pub] = [1, m.count]
+        else:
+            h[0] += 1
         return None
 
     def tick_data(self) -> list[Message] | None:
@@ -465,29 +486,36 @@ class NodeCore:
         k = self.tick
         if k is None or k <= self._delivered:
             return None
-        eots = self._eot.get(k, {})
-        by_pub = self._data.get(k, {})
+        eots = self._eot.get(k, _EMPTY)
+        held = self._held.get(k, _EMPTY)
         for name, pub in self.subscribe.items():
-            msgs = [m for m in by_pub.get(pub, ()) if m.name == name]
-            if pub in eots and eots[pub].stale:
-                expected = len(msgs)  # the publisher was dropped: what arrived is all there is
-            elif pub in eots:
-                expected = next((c.count for c in eots[pub].counts if c.name == name), 0)
-            elif msgs:
-                expected = msgs[0].count
+            h = held.get((name, pub))  # [messages of name held, count the first one announced]
+            n = h[0] if h is not None else 0
+            e = eots.get(pub)
+            if e is not None and e.stale:
+                expected = n  # the publisher was dropped: what arrived is all there is
+            elif e is not None:
+                expected = next((c.count for c in e.counts if c.name == name), 0)
+            elif n:
+                expected = h[1]
             else:
                 return None
-            if len(msgs) > expected:
+            if n > expected:
                 raise NodeProtocolError(
                     control_pb2.ERROR_CODE_DATA_LOSS,
-                    f"tick {k}: {len(msgs)} messages {name!r} from {pub!r}, {expected} announced",
+                    f"tick {k}: {n} messages {name!r} from {pub!r}, {expected} announced",
                 )
-            if len(msgs) < expected:
+            if n < expected:
                 return None
-        by_pub = self._data.pop(k, {})
+        by_pub = self._data.pop(k, _EMPTY)
         self._eot.pop(k, None)
+        self._held.pop(k, None)
+        self._seqs.pop(k, None)
         self._delivered = k
+        if len(by_pub) == 1:
+            (msgs,) = by_pub.values()
+            return sorted(msgs, key=_seq) if len(msgs) > 1 else list(msgs)
         out: list[Message] = []
         for pub in sorted(by_pub):
-            out.extend(sorted(by_pub[pub], key=lambda m: m.seq))
+            out.extend(sorted(by_pub[pub], key=_seq))
         return out
