@@ -25,7 +25,8 @@ from blacklion.protocol.machine import Link, ProtocolError, Role, State
 from blacklion.v1 import control_pb2, data_pb2, debug_pb2
 
 E = control_pb2  # error codes
-_BY_PUBLISHER_SEQ = itemgetter(0, 1)  # record order of (publisher, seq, envelope)
+_BY_PUBLISHER_SEQ = itemgetter(0, 1)
+_EMPTY: dict = {}  # read-only stand-in for a missing per-tick table  # record order of (publisher, seq, envelope)
 
 
 def node_seed(scenario_seed: int, index: int) -> int:
@@ -423,7 +424,17 @@ class ControllerCore:
             return
         self._peer = peer
         self.now = now
-        if not self._rate_ok(identity, now):
+        b = self._buckets.get(identity)
+        if b is not None:  # _rate_ok inlined for a known connection (every message of a run)
+            rate = self.plan.max_control_rate
+            tokens = b[0] + (now - b[1]) * rate
+            b[0] = rate if tokens > rate else tokens
+            b[1] = now
+            if b[0] < 1.0:
+                self.stats["rate_limited"] += 1
+                return
+            b[0] -= 1.0
+        elif not self._rate_ok(identity, now):
             self.stats["rate_limited"] += 1
             return
         name = self.by_identity.get(identity)
@@ -932,50 +943,65 @@ class ControllerCore:
             if msg.tick == self.tick:
                 self._maybe_tick_done(now)
             return
-        prov = self.providers.get(msg.name)
+        self._take_envelope(msg, frames, now, _hold)
+
+    def _take_envelope(self, msg, frames: list[bytes], now: float, _hold: bool) -> None:
+        """A data envelope that passed ``on_data``'s checks of its source: check it against
+        the wiring and the tick's counts, record and forward (or hold) it."""
+        name, pub, k, count = msg.name, msg.publisher, msg.tick, msg.count
+        prov = self.providers.get(name)
+        t = self.tick
         if (
             prov is None
-            or prov[0] != msg.publisher
-            or msg.publisher in self._stale
+            or prov[0] != pub
+            or pub in self._stale
             or prov[1] != msg.type
-            or msg.tick not in (self.tick, self.tick + 1)
-            or msg.count < 1
+            or (k != t and k != t + 1)
+            or count < 1
         ):
             self.stats["rejected_data"] += 1
             return
-        seqs = self._seqs.setdefault(msg.tick, set())
-        if (msg.publisher, msg.seq) in seqs:
+        seqs = self._seqs.get(k)
+        if seqs is None:
+            seqs = self._seqs[k] = set()
+        key = (pub, msg.seq)
+        if key in seqs:
             self.stats["rejected_data"] += 1  # a duplicate never counts towards completion
             return
-        got = self._got.setdefault(msg.tick, {}).setdefault(msg.publisher, {})
-        if got.get(msg.name, 0) >= msg.count:
+        got_k = self._got.get(k)
+        if got_k is None:
+            got_k = self._got[k] = {}
+        got = got_k.get(pub)
+        if got is None:
+            got = got_k[pub] = {}
+        n = got.get(name, 0)
+        if n >= count:
             self.stats["rejected_data"] += 1  # more than announced: a duplicate or a forgery
             return
-        got[msg.name] = got.get(msg.name, 0) + 1
-        seqs.add((msg.publisher, msg.seq))
-        self._expect.setdefault(msg.tick, {}).setdefault(msg.publisher, {}).setdefault(
-            msg.name, msg.count
-        )
+        got[name] = n + 1
+        seqs.add(key)
+        exp_k = self._expect.get(k)
+        if exp_k is None:
+            exp_k = self._expect[k] = {}
+        exp = exp_k.get(pub)
+        if exp is None:
+            exp = exp_k[pub] = {}
+        if name not in exp:
+            exp[name] = count
         fi = self.faults
-        if fi.armed and (msg.name in fi.names or msg.publisher in fi.watch):
-            self._faulted(
-                msg.tick,
-                msg.publisher,
-                *fi.on_envelope(
-                    msg,
-                    frames,
-                    self._expect[msg.tick][msg.publisher],
-                    got,
-                    self._pub_names[msg.publisher],
-                ),
-            )
+        if fi.armed and (name in fi.names or pub in fi.watch):
+            self._faulted(k, pub, *fi.on_envelope(msg, frames, exp, got, self._pub_names[pub]))
         else:
-            self._batches.setdefault(msg.tick, []).append((msg.publisher, msg.seq, frames[1]))
+            batch = self._batches.get(k)
+            if batch is None:
+                self._batches[k] = [(pub, key[1], frames[1])]
+            else:
+                batch.append((pub, key[1], frames[1]))
             if _hold:
                 self._forward_held(frames, True)
             else:
                 self.actions.append(Forward(frames))
-        if msg.tick == self.tick:
+        if k == t:
             self._maybe_tick_done(now)
 
     def _faulted(self, tick: int, pub: str, record, forward) -> None:
@@ -988,14 +1014,18 @@ class ControllerCore:
 
     def _incomplete(self) -> list[str]:
         """Publishers whose tick data has not all arrived."""
-        exp, got = self._expect.get(self.tick, {}), self._got.get(self.tick, {})
+        exp, got = self._expect.get(self.tick, _EMPTY), self._got.get(self.tick, _EMPTY)
+        stale = self._stale
         out = []
-        for pub in self.publishers:
-            if pub in self._stale:
+        for pub, names in self._pub_names.items():  # built from self.publishers: same order
+            if pub in stale:
                 continue
-            e, g = exp.get(pub, {}), got.get(pub, {})
-            if any(n not in e or g.get(n, 0) != e[n] for n in self._pub_names[pub]):
-                out.append(pub)
+            e, g = exp.get(pub, _EMPTY), got.get(pub, _EMPTY)
+            for n in names:
+                c = e.get(n)
+                if c is None or g.get(n, 0) != c:
+                    out.append(pub)
+                    break
         return out
 
     # --- ticking ------------------------------------------------------------------------
@@ -1026,9 +1056,10 @@ class ControllerCore:
             hold=self._hold_sent,
         )
         self._pending_tock = set()
-        for pub in sorted(self._stale):
-            self._stale_eot(pub, self.tick)
-        plain = wire.encode_control(tick=t)  # the same bytes for every node without held data
+        if self._stale:
+            for pub in sorted(self._stale):
+                self._stale_eot(pub, self.tick)
+        plain = None  # encoded once, at the first node without held data: the same bytes for all
         held, self._held = self._held, {}
         joining, pending, send = self._joining, self._pending_tock, self._send_bytes
         for s in self._participants():
@@ -1036,6 +1067,8 @@ class ControllerCore:
                 continue  # dropped, or waiting for the boundary to join
             if s.kind == "listener":
                 if s.state is State.READY:  # a busy listener skips ticks; it never slows the run
+                    if plain is None:
+                        plain = wire.encode_control(tick=t)
                     send(s, "tick", plain)
                 continue
             pending.add(s.name)
@@ -1049,6 +1082,8 @@ class ControllerCore:
                     add(topic=topic, body=body)
                 send(s, "tick", c.SerializeToString())
             else:
+                if plain is None:
+                    plain = wire.encode_control(tick=t)
                 send(s, "tick", plain)
         self._tick_sent_at = now
         self._tick_deadline = self._next_tock_deadline()
@@ -1063,6 +1098,8 @@ class ControllerCore:
 
     def _next_tock_deadline(self) -> float | None:
         """When the first node still owing this tick something runs out of time."""
+        if self._pending_tock and not any(n.tock_timeout_s for n in self.plan.nodes):
+            return self._tick_sent_at + self.plan.tock_timeout_s  # one limit for every node
         owing = self._pending_tock | set(self._incomplete())
         if not owing:
             return None
@@ -1086,9 +1123,24 @@ class ControllerCore:
             # no fault armed: each accepted frame goes straight to the held frames (_hold);
             # else the injector's forwards are queued first, then held (_hold_forwards)
             hold = not self.faults.armed
-            peer, on_data = self._peer, self.on_data
+            peer, on_data, name = self._peer, self.on_data, s.name
+            fast = hold and peer is None and self.phase == "ticking"
             for f in msg.frames:
-                on_data([f.topic, f.body], now, peer, sender=s.name, _hold=hold)
+                topic = f.topic
+                if fast and topic.endswith(b"\x00") and not topic.startswith(b"\x01"):
+                    # on_data's path for a data envelope from this Tock, without the detours
+                    frames = [topic, f.body]
+                    try:
+                        env = wire.parse_envelope(topic, frames[1])
+                    except wire.FrameError:
+                        self.stats["rejected_data"] += 1
+                        continue
+                    if env.publisher != name or env.tick != self.tick + 1:
+                        self.stats["rejected_data"] += 1
+                        continue
+                    self._take_envelope(env, frames, now, True)
+                else:
+                    on_data([topic, f.body], now, peer, sender=name, _hold=hold)
             if not hold:
                 self._hold_forwards(start)
         s.ticks += 1

@@ -82,7 +82,7 @@ class ReadyCheckRequested:
     upstream: list[str]
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class TickStarted:
     tick: int
     sim_time_ns: int
@@ -301,9 +301,18 @@ class NodeCore:
                     raise NodeProtocolError(
                         control_pb2.ERROR_CODE_BAD_MESSAGE, "data in a Tick without Welcome.batched"
                     )
-                receive = self.receive_data
+                receive, take = self.receive_data, self._take
                 for f in frames:
-                    receive([f.topic, f.body])
+                    topic = f.topic
+                    if topic.endswith(b"\x00") and not topic.startswith(b"\x01"):
+                        try:  # a data envelope: receive_data without the classification
+                            env = wire.parse_envelope(topic, f.body)
+                        except wire.FrameError:
+                            self.stats["rejected"] += 1
+                            continue
+                        take(env)
+                    else:
+                        receive([topic, f.body])
             return TickStarted(k, t_ns, dt, msg.hold)
         if field == "welcome":
             if msg.protocol_version != wire.PROTOCOL_VERSION:
@@ -386,10 +395,11 @@ class NodeCore:
         Names this node is not matched for are skipped. Each envelope carries the number of
         messages of its name in the tick; an EndOfTick follows when some matched name has none.
         """
-        if self.state is not State.TICKING:
+        if self.link.state is not State.TICKING:
             raise ProtocolError(f"publish outside a tick (state {self.state.value})")
-        k = self.tick if tick is None else tick
-        if k not in (self.tick, self.tick + 1) or k <= self._published_through:
+        cur = self.tick
+        k = cur if tick is None else tick
+        if (k != cur and k != cur + 1) or k <= self._published_through:
             raise ProtocolError(f"tick {k} is not publishable now (current {self.tick})")
         if not self.publish_names:
             return []
@@ -451,6 +461,10 @@ class NodeCore:
                 )
                 self.newly_stale.append(msg.publisher)
             return None
+        return self._take(msg)
+
+    def _take(self, msg):
+        """A parsed data envelope (``receive_data``): a Message for listeners, else held."""
         name, pub, k = msg.name, msg.publisher, msg.tick
         m = Message(name, pub, k, msg.sim_time_ns, msg.seq, msg.type, msg.payload, msg.count)
         if self.kind == "listener":

@@ -60,6 +60,7 @@ class MemoryBus:
         self.plan = plan
         self.now = 0.0
         self.nodes = {n.name: n for n in nodes}
+        self._listeners = any(n.kind == "listener" for n in nodes)
         self.identity = {n.name: f"id-{n.name}".encode() for n in nodes}
         self.by_identity = {v: k for k, v in self.identity.items()}
         self.to_controller: list[tuple[bytes, bytes]] = []
@@ -89,6 +90,8 @@ class MemoryBus:
                 if node is not None:
                     self._node_control(node, a.data)
             elif isinstance(a, cc.Forward):
+                if not a.to_nodes and not (a.to_listeners and self._listeners):
+                    continue  # held for batched Ticks, no listener: nobody to deliver to
                 for n in self.nodes.values():
                     listener = n.kind == "listener"
                     if (listener and a.to_listeners) or (not listener and a.to_nodes):

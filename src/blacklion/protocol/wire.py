@@ -40,6 +40,9 @@ KIND_TO_PB = {
 PB_TO_KIND = {v: k for k, v in KIND_TO_PB.items()}
 
 
+_Control, _DataEnvelope = control_pb2.Control, data_pb2.DataEnvelope
+
+
 class FrameError(ValueError):
     """A frame that does not follow the documented layout."""
 
@@ -66,9 +69,8 @@ def encode_control(**body) -> bytes:
 
 def decode_control(data: bytes) -> tuple[str, object]:
     """bytes -> (oneof field name, message). Raises FrameError if undecodable or empty."""
-    msg = control_pb2.Control()
     try:
-        msg.ParseFromString(data)
+        msg = _Control.FromString(data)
     except (DecodeError, RuntimeError, ValueError) as exc:
         raise FrameError(f"undecodable control frame ({len(data)} bytes): {exc}") from None
     field = msg.WhichOneof("body")
@@ -102,6 +104,18 @@ def ready_topic(node: str) -> bytes:
     return READY_PREFIX + node.encode() + b"\x00"
 
 
+def parse_envelope(topic: bytes, body: bytes):
+    """The ``DataEnvelope`` of a data topic (``name\\0``, not a protocol topic: the caller
+    has checked that); raises FrameError if undecodable or if topic and name disagree."""
+    try:
+        env = _DataEnvelope.FromString(body)
+    except (DecodeError, RuntimeError, ValueError) as exc:
+        raise FrameError(f"undecodable data body ({len(body)} bytes): {exc}") from None
+    if topic[:-1] != env.name.encode():
+        raise FrameError(f"topic {topic[:-1][:64]!r} differs from envelope name {env.name[:64]!r}")
+    return env
+
+
 def parse_frames(frames: list[bytes]):
     """Classify a received data-plane message.
 
@@ -114,29 +128,25 @@ def parse_frames(frames: list[bytes]):
     topic, body = frames
     if not topic.endswith(b"\x00"):
         raise FrameError("topic does not end with NUL")
+    if not topic.startswith(b"\x01"):  # a data envelope: the common case first
+        return "data", parse_envelope(topic, body)
     try:
-        if topic.startswith(b"\x01"):
-            for prefix, kind, cls in (
-                (EOT_PREFIX, "eot", data_pb2.EndOfTick),
-                (HELLO_PREFIX, "hello", data_pb2.Probe),
-                (READY_PREFIX, "ready", data_pb2.Probe),
-            ):
-                if topic.startswith(prefix):
-                    msg = cls()
-                    msg.ParseFromString(body)
-                    who = msg.publisher if kind == "eot" else msg.node
-                    if topic[len(prefix) : -1] != who.encode():
-                        raise FrameError(
-                            f"{kind} topic names {topic[len(prefix) : -1]!r}, body {who!r}"
-                        )
-                    return kind, msg
-            raise FrameError(f"unknown protocol topic {topic[:16]!r}")
-        env = data_pb2.DataEnvelope()
-        env.ParseFromString(body)
+        for prefix, kind, cls in (
+            (EOT_PREFIX, "eot", data_pb2.EndOfTick),
+            (HELLO_PREFIX, "hello", data_pb2.Probe),
+            (READY_PREFIX, "ready", data_pb2.Probe),
+        ):
+            if topic.startswith(prefix):
+                msg = cls()
+                msg.ParseFromString(body)
+                who = msg.publisher if kind == "eot" else msg.node
+                if topic[len(prefix) : -1] != who.encode():
+                    raise FrameError(
+                        f"{kind} topic names {topic[len(prefix) : -1]!r}, body {who!r}"
+                    )
+                return kind, msg
+        raise FrameError(f"unknown protocol topic {topic[:16]!r}")
     except (DecodeError, RuntimeError, ValueError) as exc:
         if isinstance(exc, FrameError):
             raise
         raise FrameError(f"undecodable data body ({len(body)} bytes): {exc}") from None
-    if topic[:-1] != env.name.encode():
-        raise FrameError(f"topic {topic[:-1][:64]!r} differs from envelope name {env.name[:64]!r}")
-    return "data", env
