@@ -826,3 +826,56 @@ def test_tock_frames_count_against_the_curve_keys_data_rate():
     c.on_control(bus.identity["n0"], [wire.encode_control(tock=tock)], bus.now, "n0")
     # one bucket per key, shared by the frontend and the Tock: 5 tokens, 1 spent before
     assert c.stats["rate_limited"] - before == 10 - 4
+
+
+def test_a_node_checks_the_frames_of_a_tick_like_its_sub():
+    """Tick.frames take the node's data path (issue 9 fast path): a bad or duplicate frame
+    is counted and dropped, a good one counts towards the tick, an EndOfTick completes it."""
+    from blacklion.protocol.node import NodeCore
+
+    core = NodeCore("b", "sync", batched=True)
+    core.register()
+
+    def ctl(**body):
+        return core.receive_control(wire.encode_control(**body))
+
+    ctl(welcome=control_pb2.Welcome(protocol_version=wire.PROTOCOL_VERSION, batched=True))
+    ctl(initialize=control_pb2.Initialize(dt_ns=100, ticks=3))
+    core.initialize_done()
+    ctl(desired_names_request=control_pb2.DesiredNamesRequest())
+    core.desired_names(["a.x", "a.y"])
+    ctl(match_request=control_pb2.MatchRequest(names=["a.x", "a.y"]))
+    core.match_reply({})
+    rc = control_pb2.ReadyCheck(upstream=["a"])
+    rc.subscribe.add(name="a.x", publisher="a")
+    rc.subscribe.add(name="a.y", publisher="a")
+    ctl(ready_check=rc)
+    core.receive_data([wire.ready_topic("b"), data_pb2.Probe(node="b").SerializeToString()])
+    core.ready_done()
+
+    def env(name, seq, publisher="a"):
+        e = data_pb2.DataEnvelope(
+            name=name, publisher=publisher, tick=0, seq=seq, type=T, payload=b"p", count=1
+        )
+        return e.SerializeToString()
+
+    eot = data_pb2.EndOfTick(publisher="a", tick=0)
+    eot.counts.add(name="a.x", count=1)
+    eot.counts.add(name="a.y", count=0)
+    tick = control_pb2.Tick(tick=0, dt_ns=100)
+    for topic, body in [
+        (b"a.x\x00", env("a.x", 0)),
+        (b"a.x\x00", env("a.x", 0)),  # the same frame again
+        (b"a.y\x00", env("a.x", 1)),  # topic and name differ
+        (b"a.x\x00", b"\xff\xff"),  # not an envelope
+        (b"a.x", env("a.x", 2)),  # no NUL
+        (b"a.x\x00", env("a.x", 3, publisher="c")),  # not our publisher of a.x
+    ]:
+        tick.frames.add(topic=topic, body=body)
+    ev = ctl(tick=tick)
+    assert ev.tick == 0
+    assert core.stats == {"stale": 0, "rejected": 3, "unexpected": 1, "duplicate": 1}
+    assert core.tick_data() is None  # a.y: no message and no EndOfTick yet
+    core.receive_data([wire.eot_topic("a"), eot.SerializeToString()])
+    msgs = core.tick_data()
+    assert [(m.name, m.seq, m.payload) for m in msgs] == [("a.x", 0, b"p")]

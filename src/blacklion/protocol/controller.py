@@ -420,7 +420,7 @@ class ControllerCore:
     ) -> None:
         """One message from the ROUTER socket: ``frames`` without the identity frame.
         ``peer`` is the CURVE User-Id (the bound node name, or ``key:…``), if any."""
-        if self.done:
+        if self.phase == "done":
             return
         self._peer = peer
         self.now = now
@@ -1063,10 +1063,11 @@ class ControllerCore:
         held, self._held = self._held, {}
         joining, pending, send = self._joining, self._pending_tock, self._send_bytes
         for s in self._participants():
-            if s.state is State.CLOSED or s.name in joining:
+            state = s.link.state
+            if state is State.CLOSED or s.name in joining:
                 continue  # dropped, or waiting for the boundary to join
             if s.kind == "listener":
-                if s.state is State.READY:  # a busy listener skips ticks; it never slows the run
+                if state is State.READY:  # a busy listener skips ticks; it never slows the run
                     if plain is None:
                         plain = wire.encode_control(tick=t)
                     send(s, "tick", plain)
@@ -1114,18 +1115,19 @@ class ControllerCore:
             return
         if msg.tick != self.tick:
             return self._fail_node(s, f"answered Tock({msg.tick}) to Tick({self.tick})")
-        if msg.frames:
+        carried = msg.frames
+        if carried:
             if not s.batched:
                 self.stats["rejected_control"] += 1
                 return self._fail_node(s, "sent data in a Tock without Welcome.batched")
             start = len(self.actions)
-            self.stats["tock_frames"] += len(msg.frames)
+            self.stats["tock_frames"] += len(carried)
             # no fault armed: each accepted frame goes straight to the held frames (_hold);
             # else the injector's forwards are queued first, then held (_hold_forwards)
             hold = not self.faults.armed
             peer, on_data, name = self._peer, self.on_data, s.name
             fast = hold and peer is None and self.phase == "ticking"
-            for f in msg.frames:
+            for f in carried:
                 topic = f.topic
                 if fast and topic.endswith(b"\x00") and not topic.startswith(b"\x01"):
                     # on_data's path for a data envelope from this Tock, without the detours
@@ -1144,9 +1146,10 @@ class ControllerCore:
             if not hold:
                 self._hold_forwards(start)
         s.ticks += 1
-        s.step_ns_last = msg.step_ns
-        s.step_ns_total += msg.step_ns
-        s.step_ns_max = max(s.step_ns_max, msg.step_ns)
+        s.step_ns_last = step_ns = msg.step_ns
+        s.step_ns_total += step_ns
+        if step_ns > s.step_ns_max:
+            s.step_ns_max = step_ns
         self._pending_tock.discard(s.name)
         self._maybe_tick_done(now)
 
@@ -1175,7 +1178,10 @@ class ControllerCore:
     def _forward_held(self, frames: list[bytes], to_listeners: bool) -> None:
         """``Forward(frames, to_listeners=...)`` of a frame a Tock carried, held at once: what
         ``_hold_forwards`` would make of it."""
-        batched, plain = self._topic_map().get(frames[0], ((), False))
+        topics = self._topics
+        if topics is None:
+            topics = self._topic_map()
+        batched, plain = topics.get(frames[0], ((), False))
         held = self._held
         for name in batched:
             h = held.get(name)
@@ -1227,9 +1233,12 @@ class ControllerCore:
         self._next_tick(now)
 
     def _next_tick(self, now):
-        if self._scripted_pokes(now):
+        # the guards skip two calls that have nothing to do in a plain run
+        if (self._poke_script or self._poke_queue) and self._scripted_pokes(now):
             return
-        if self._halt_here():
+        if (
+            self._halt_request is not None or self._run_until is not None or self._bps.at_tick
+        ) and self._halt_here():
             return self._halt(now)
         if self.plan.pace:
             due = self.ticking_started_at + (self.tick * self.plan.dt_ns / 1e9) / self.plan.pace

@@ -403,11 +403,19 @@ class NodeCore:
             raise ProtocolError(f"tick {k} is not publishable now (current {self.tick})")
         if not self.publish_names:
             return []
+        if not isinstance(items, list):
+            items = list(items)  # any iterable: walked twice below
         pset = self._publish_set
-        items = [it for it in items if it[0] in pset]
         counts: dict[str, int] = {}
+        skipped = False
         for it in items:
-            counts[it[0]] = counts.get(it[0], 0) + 1
+            n = it[0]
+            if n in pset:
+                counts[n] = counts.get(n, 0) + 1
+            else:
+                skipped = True
+        if skipped:
+            items = [it for it in items if it[0] in pset]
         t_ns = self.sim_time_ns + (k - self.tick) * self.dt_ns
         frames = []
         topics, me, envelope = self._topics, self.name, data_pb2.DataEnvelope

@@ -190,8 +190,12 @@ class MemoryBus:
             queues.append("ctl")
         if self.frontend:
             queues.append("front")
-        queues += [n.name for n in self.nodes.values() if n.inbox]
-        stepping = [n for n in self.nodes.values() if n.pending_tick is not None]
+        stepping = []
+        for n in self.nodes.values():  # one pass: the same lists, in the same order
+            if n.inbox:
+                queues.append(n.name)
+            if n.pending_tick is not None:
+                stepping.append(n)
         if not queues:
             for n in stepping:
                 if self._node_try_step(n):
