@@ -25,8 +25,8 @@ from blacklion.protocol.machine import Link, ProtocolError, Role, State
 from blacklion.v1 import control_pb2, data_pb2, debug_pb2
 
 E = control_pb2  # error codes
-_BY_PUBLISHER_SEQ = itemgetter(0, 1)
-_EMPTY: dict = {}  # read-only stand-in for a missing per-tick table  # record order of (publisher, seq, envelope)
+_BY_PUBLISHER_SEQ = itemgetter(0, 1)  # record order of (publisher, seq, envelope)
+_EMPTY: dict = {}  # read-only stand-in for a missing per-tick table
 
 
 def node_seed(scenario_seed: int, index: int) -> int:

@@ -184,7 +184,7 @@ class NodeCore:
         # tick -> publisher -> [Message]; tick -> set of publishers whose EOT arrived
         self._data: dict[int, dict[str, list[Message]]] = defaultdict(lambda: defaultdict(list))
         self._eot: dict[int, dict[str, data_pb2.EndOfTick]] = defaultdict(dict)
-        # tick -> (name, publisher) -> [messages held, count announced by the first of them]; tick -> the
+        # tick -> (name, publisher) -> [messages held, count the first one announced]; tick ->
         # (publisher, seq) held: completeness and duplicates without rescanning the buckets
         self._held: dict[int, dict[tuple[str, str], list[int]]] = defaultdict(dict)
         self._seqs: dict[int, set[tuple[str, int]]] = defaultdict(set)
@@ -248,7 +248,6 @@ class NodeCore:
         published, self.published = self.published, 0
         if frames and not self.batched:
             raise ProtocolError("data in a Tock needs Welcome.batched")
-        self.link.sent("tock")
         c = control_pb2.Control()  # built in place: no second copy as in encode_control
         t = c.tock
         t.tick, t.published, t.step_ns = self.tick or 0, published, step_ns
@@ -256,6 +255,7 @@ class NodeCore:
             add = t.frames.add
             for topic, body in frames:
                 add(topic=topic, body=body)
+        self.link.sent("tock")
         return c.SerializeToString()
 
     def finish_done(self) -> bytes:
