@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections import deque
+from operator import itemgetter
 
 from google.protobuf import descriptor_pb2
 
@@ -24,6 +25,8 @@ from blacklion.protocol.machine import Link, ProtocolError, Role, State
 from blacklion.v1 import control_pb2, data_pb2, debug_pb2
 
 E = control_pb2  # error codes
+_BY_PUBLISHER_SEQ = itemgetter(0, 1)  # record order of (publisher, seq, envelope)
+_EMPTY: dict = {}  # read-only stand-in for a missing per-tick table
 
 
 def node_seed(scenario_seed: int, index: int) -> int:
@@ -77,20 +80,20 @@ class RunPlan:
 # --- actions for the I/O loop ------------------------------------------------------------
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Send:
     identity: bytes
     data: bytes
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Forward:
     frames: list[bytes]
     to_nodes: bool = True  # lossless backend
     to_listeners: bool = True  # lossy listener backend
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Record:
     tick: int
     envelopes: list[bytes]  # serialized DataEnvelope, deterministic order
@@ -102,12 +105,12 @@ class Schema:
     topology: dict
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class TickDone:
     tick: int
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(slots=True)
 class Log:
     text: str
 
@@ -228,6 +231,13 @@ class ControllerCore:
         self._topics: dict[bytes, list] | None = None
         self._pub_names: dict[str, list[str]] = {}
         self._listener_busy: set[str] = set()
+        self._parts: list[Session] | None = None  # participants(), sorted; None: sessions changed
+        self._plan_nodes = {n.name: n for n in plan.nodes}  # name -> NodePlan, for lookups
+        self._handlers = {  # Control.body field -> handler (on_control)
+            f: getattr(self, "_on_" + f)
+            for f in (x.name for x in control_pb2.Control.DESCRIPTOR.oneofs_by_name["body"].fields)
+            if hasattr(self, "_on_" + f)
+        }
         self.ticking_started_at: float | None = None
         self.ticking_ended_at: float | None = None
         self.ticks_done = 0
@@ -303,7 +313,13 @@ class ControllerCore:
         return [s for s in self.sessions.values() if s.state is not State.CLOSED]
 
     def participants(self) -> list[Session]:
-        return sorted(self.sessions.values(), key=lambda s: s.name)
+        return list(self._participants())
+
+    def _participants(self) -> list[Session]:
+        """The sessions sorted by name, kept until a registration changes them (read-only)."""
+        if self._parts is None or len(self._parts) != len(self.sessions):
+            self._parts = sorted(self.sessions.values(), key=lambda s: s.name)
+        return self._parts
 
     @property
     def done(self) -> bool:
@@ -404,11 +420,21 @@ class ControllerCore:
     ) -> None:
         """One message from the ROUTER socket: ``frames`` without the identity frame.
         ``peer`` is the CURVE User-Id (the bound node name, or ``key:…``), if any."""
-        if self.done:
+        if self.phase == "done":
             return
         self._peer = peer
         self.now = now
-        if not self._rate_ok(identity, now):
+        b = self._buckets.get(identity)
+        if b is not None:  # _rate_ok inlined for a known connection (every message of a run)
+            rate = self.plan.max_control_rate
+            tokens = b[0] + (now - b[1]) * rate
+            b[0] = rate if tokens > rate else tokens
+            b[1] = now
+            if b[0] < 1.0:
+                self.stats["rate_limited"] += 1
+                return
+            b[0] -= 1.0
+        elif not self._rate_ok(identity, now):
             self.stats["rate_limited"] += 1
             return
         name = self.by_identity.get(identity)
@@ -457,7 +483,10 @@ class ControllerCore:
         if field == "error":
             self._fail_node(s, f"failed: {msg.message}")
             return
-        getattr(self, "_on_" + field)(s, msg, now)
+        h = self._handlers.get(field)
+        if h is None:
+            h = getattr(self, "_on_" + field)
+        h(s, msg, now)
 
     def _register(self, identity: bytes, msg, now: float) -> None:
         if msg.protocol_version != wire.PROTOCOL_VERSION:
@@ -479,6 +508,7 @@ class ControllerCore:
         if old is not None and old.state is State.CLOSED and self._can_join():
             del self.by_identity[old.identity]  # a dropped node comes back
             del self.sessions[msg.name]
+            self._parts = None
         if msg.name in self.sessions:
             return self._refuse(
                 identity,
@@ -524,6 +554,7 @@ class ControllerCore:
         s.batched = msg.batched and kind != "listener"
         s.link.received("register")
         self.sessions[s.name] = s
+        self._parts = None
         self.by_identity[identity] = s.name
         self.has_listeners = self.has_listeners or kind == "listener"
         self._log(f"registered {s.name} ({kind}, {s.language}, pid {s.pid})")
@@ -834,11 +865,17 @@ class ControllerCore:
     # --- data plane ---------------------------------------------------------------------
 
     def on_data(
-        self, frames: list[bytes], now: float, peer: str | None = None, sender: str | None = None
+        self,
+        frames: list[bytes],
+        now: float,
+        peer: str | None = None,
+        sender: str | None = None,
+        _hold: bool = False,
     ) -> None:
         """One message from the frontend SUB (``peer``: its CURVE User-Id, if any), or
         (``sender``) one frame that node's Tock carried: then only its own data or EndOfTick
-        of the next tick is accepted."""
+        of the next tick is accepted. ``_hold`` (``_on_tock``, no fault armed): hold an
+        accepted frame for the batched subscribers' next Tick at once (``_forward_held``)."""
         self.now = now
         if peer is not None and not self._rate_ok(
             b"data:" + peer.encode(), now, self.plan.max_data_rate
@@ -899,52 +936,72 @@ class ControllerCore:
                     msg.publisher,
                     *self.faults.on_eot(msg, frames, exp, self._pub_names[msg.publisher]),
                 )
+            elif _hold:
+                self._forward_held(frames, False)
             else:
                 self.actions.append(Forward(frames, to_listeners=False))
             if msg.tick == self.tick:
                 self._maybe_tick_done(now)
             return
-        prov = self.providers.get(msg.name)
+        self._take_envelope(msg, frames, now, _hold)
+
+    def _take_envelope(self, msg, frames: list[bytes], now: float, _hold: bool) -> None:
+        """A data envelope that passed ``on_data``'s checks of its source: check it against
+        the wiring and the tick's counts, record and forward (or hold) it."""
+        name, pub, k, count = msg.name, msg.publisher, msg.tick, msg.count
+        prov = self.providers.get(name)
+        t = self.tick
         if (
             prov is None
-            or prov[0] != msg.publisher
-            or msg.publisher in self._stale
+            or prov[0] != pub
+            or pub in self._stale
             or prov[1] != msg.type
-            or msg.tick not in (self.tick, self.tick + 1)
-            or msg.count < 1
+            or (k != t and k != t + 1)
+            or count < 1
         ):
             self.stats["rejected_data"] += 1
             return
-        seqs = self._seqs.setdefault(msg.tick, set())
-        if (msg.publisher, msg.seq) in seqs:
+        seqs = self._seqs.get(k)
+        if seqs is None:
+            seqs = self._seqs[k] = set()
+        key = (pub, msg.seq)
+        if key in seqs:
             self.stats["rejected_data"] += 1  # a duplicate never counts towards completion
             return
-        got = self._got.setdefault(msg.tick, {}).setdefault(msg.publisher, {})
-        if got.get(msg.name, 0) >= msg.count:
+        got_k = self._got.get(k)
+        if got_k is None:
+            got_k = self._got[k] = {}
+        got = got_k.get(pub)
+        if got is None:
+            got = got_k[pub] = {}
+        n = got.get(name, 0)
+        if n >= count:
             self.stats["rejected_data"] += 1  # more than announced: a duplicate or a forgery
             return
-        got[msg.name] = got.get(msg.name, 0) + 1
-        seqs.add((msg.publisher, msg.seq))
-        self._expect.setdefault(msg.tick, {}).setdefault(msg.publisher, {}).setdefault(
-            msg.name, msg.count
-        )
+        got[name] = n + 1
+        seqs.add(key)
+        exp_k = self._expect.get(k)
+        if exp_k is None:
+            exp_k = self._expect[k] = {}
+        exp = exp_k.get(pub)
+        if exp is None:
+            exp = exp_k[pub] = {}
+        if name not in exp:
+            exp[name] = count
         fi = self.faults
-        if fi.armed and (msg.name in fi.names or msg.publisher in fi.watch):
-            self._faulted(
-                msg.tick,
-                msg.publisher,
-                *fi.on_envelope(
-                    msg,
-                    frames,
-                    self._expect[msg.tick][msg.publisher],
-                    got,
-                    self._pub_names[msg.publisher],
-                ),
-            )
+        if fi.armed and (name in fi.names or pub in fi.watch):
+            self._faulted(k, pub, *fi.on_envelope(msg, frames, exp, got, self._pub_names[pub]))
         else:
-            self._batches.setdefault(msg.tick, []).append((msg.publisher, msg.seq, frames[1]))
-            self.actions.append(Forward(frames))
-        if msg.tick == self.tick:
+            batch = self._batches.get(k)
+            if batch is None:
+                self._batches[k] = [(pub, key[1], frames[1])]
+            else:
+                batch.append((pub, key[1], frames[1]))
+            if _hold:
+                self._forward_held(frames, True)
+            else:
+                self.actions.append(Forward(frames))
+        if k == t:
             self._maybe_tick_done(now)
 
     def _faulted(self, tick: int, pub: str, record, forward) -> None:
@@ -957,14 +1014,18 @@ class ControllerCore:
 
     def _incomplete(self) -> list[str]:
         """Publishers whose tick data has not all arrived."""
-        exp, got = self._expect.get(self.tick, {}), self._got.get(self.tick, {})
+        exp, got = self._expect.get(self.tick, _EMPTY), self._got.get(self.tick, _EMPTY)
+        stale = self._stale
         out = []
-        for pub in self.publishers:
-            if pub in self._stale:
+        for pub, names in self._pub_names.items():  # built from self.publishers: same order
+            if pub in stale:
                 continue
-            e, g = exp.get(pub, {}), got.get(pub, {})
-            if any(n not in e or g.get(n, 0) != e[n] for n in self._pub_names[pub]):
-                out.append(pub)
+            e, g = exp.get(pub, _EMPTY), got.get(pub, _EMPTY)
+            for n in names:
+                c = e.get(n)
+                if c is None or g.get(n, 0) != c:
+                    out.append(pub)
+                    break
         return out
 
     # --- ticking ------------------------------------------------------------------------
@@ -995,39 +1056,51 @@ class ControllerCore:
             hold=self._hold_sent,
         )
         self._pending_tock = set()
-        for pub in sorted(self._stale):
-            self._stale_eot(pub, self.tick)
-        plain = wire.encode_control(tick=t)  # the same bytes for every node without held data
+        if self._stale:
+            for pub in sorted(self._stale):
+                self._stale_eot(pub, self.tick)
+        plain = None  # encoded once, at the first node without held data: the same bytes for all
         held, self._held = self._held, {}
-        for s in self.participants():
-            if s.state is State.CLOSED or s.name in self._joining:
+        joining, pending, send = self._joining, self._pending_tock, self._send_bytes
+        for s in self._participants():
+            state = s.link.state
+            if state is State.CLOSED or s.name in joining:
                 continue  # dropped, or waiting for the boundary to join
             if s.kind == "listener":
-                if s.state is State.READY:  # a busy listener skips ticks; it never slows the run
-                    self._send_bytes(s, "tick", plain)
+                if state is State.READY:  # a busy listener skips ticks; it never slows the run
+                    if plain is None:
+                        plain = wire.encode_control(tick=t)
+                    send(s, "tick", plain)
                 continue
-            self._pending_tock.add(s.name)
+            pending.add(s.name)
             frames = held.get(s.name)
             if frames:
-                tb = control_pb2.Tick()
+                c = control_pb2.Control()  # Tick and its frames built in place, encoded once
+                tb = c.tick
                 tb.CopyFrom(t)
                 add = tb.frames.add
                 for topic, body in frames:
                     add(topic=topic, body=body)
-                self._send(s, "tick", tb)
+                send(s, "tick", c.SerializeToString())
             else:
-                self._send_bytes(s, "tick", plain)
+                if plain is None:
+                    plain = wire.encode_control(tick=t)
+                send(s, "tick", plain)
         self._tick_sent_at = now
         self._tick_deadline = self._next_tock_deadline()
         self._tick_sent = True
         self._maybe_tick_done(now)
 
     def _tock_limit(self, name: str) -> float:
-        p = self.plan.node(name)
+        if len(self._plan_nodes) != len(self.plan.nodes):
+            self._plan_nodes = {n.name: n for n in self.plan.nodes}
+        p = self._plan_nodes.get(name)
         return p.tock_timeout_s if p is not None and p.tock_timeout_s else self.plan.tock_timeout_s
 
     def _next_tock_deadline(self) -> float | None:
         """When the first node still owing this tick something runs out of time."""
+        if self._pending_tock and not any(n.tock_timeout_s for n in self.plan.nodes):
+            return self._tick_sent_at + self.plan.tock_timeout_s  # one limit for every node
         owing = self._pending_tock | set(self._incomplete())
         if not owing:
             return None
@@ -1042,19 +1115,41 @@ class ControllerCore:
             return
         if msg.tick != self.tick:
             return self._fail_node(s, f"answered Tock({msg.tick}) to Tick({self.tick})")
-        if msg.frames:
+        carried = msg.frames
+        if carried:
             if not s.batched:
                 self.stats["rejected_control"] += 1
                 return self._fail_node(s, "sent data in a Tock without Welcome.batched")
             start = len(self.actions)
-            self.stats["tock_frames"] += len(msg.frames)
-            for f in msg.frames:
-                self.on_data([f.topic, f.body], now, self._peer, sender=s.name)
-            self._hold_forwards(start)
+            self.stats["tock_frames"] += len(carried)
+            # no fault armed: each accepted frame goes straight to the held frames (_hold);
+            # else the injector's forwards are queued first, then held (_hold_forwards)
+            hold = not self.faults.armed
+            peer, on_data, name = self._peer, self.on_data, s.name
+            fast = hold and peer is None and self.phase == "ticking"
+            for f in carried:
+                topic = f.topic
+                if fast and topic.endswith(b"\x00") and not topic.startswith(b"\x01"):
+                    # on_data's path for a data envelope from this Tock, without the detours
+                    frames = [topic, f.body]
+                    try:
+                        env = wire.parse_envelope(topic, frames[1])
+                    except wire.FrameError:
+                        self.stats["rejected_data"] += 1
+                        continue
+                    if env.publisher != name or env.tick != self.tick + 1:
+                        self.stats["rejected_data"] += 1
+                        continue
+                    self._take_envelope(env, frames, now, True)
+                else:
+                    on_data([topic, f.body], now, peer, sender=name, _hold=hold)
+            if not hold:
+                self._hold_forwards(start)
         s.ticks += 1
-        s.step_ns_last = msg.step_ns
-        s.step_ns_total += msg.step_ns
-        s.step_ns_max = max(s.step_ns_max, msg.step_ns)
+        s.step_ns_last = step_ns = msg.step_ns
+        s.step_ns_total += step_ns
+        if step_ns > s.step_ns_max:
+            s.step_ns_max = step_ns
         self._pending_tock.discard(s.name)
         self._maybe_tick_done(now)
 
@@ -1080,6 +1175,22 @@ class ControllerCore:
             self._topics = m
         return self._topics
 
+    def _forward_held(self, frames: list[bytes], to_listeners: bool) -> None:
+        """``Forward(frames, to_listeners=...)`` of a frame a Tock carried, held at once: what
+        ``_hold_forwards`` would make of it."""
+        topics = self._topics
+        if topics is None:
+            topics = self._topic_map()
+        batched, plain = topics.get(frames[0], ((), False))
+        held = self._held
+        for name in batched:
+            h = held.get(name)
+            if h is None:
+                held[name] = [frames]
+            else:
+                h.append(frames)
+        self.actions.append(Forward(frames, plain, to_listeners))
+
     def _hold_forwards(self, start: int) -> None:
         """Forwards queued since ``start`` (frames a Tock carried): batched subscribers get
         them in their next Tick; the backend only carries them for plain subscribers."""
@@ -1100,7 +1211,7 @@ class ControllerCore:
         rec = self.faults.take_record(self.tick)
         if rec is not None:  # what the faults changed in this tick, beside what they changed
             batch.append((FAULT_RECORD_PUBLISHER, 0, rec))
-        batch = sorted(batch, key=lambda r: (r[0], r[1]))
+        batch.sort(key=_BY_PUBLISHER_SEQ)
         self._expect.pop(self.tick, None)
         self._got.pop(self.tick, None)
         self._seqs.pop(self.tick, None)
@@ -1122,9 +1233,12 @@ class ControllerCore:
         self._next_tick(now)
 
     def _next_tick(self, now):
-        if self._scripted_pokes(now):
+        # the guards skip two calls that have nothing to do in a plain run
+        if (self._poke_script or self._poke_queue) and self._scripted_pokes(now):
             return
-        if self._halt_here():
+        if (
+            self._halt_request is not None or self._run_until is not None or self._bps.at_tick
+        ) and self._halt_here():
             return self._halt(now)
         if self.plan.pace:
             due = self.ticking_started_at + (self.tick * self.plan.dt_ns / 1e9) / self.plan.pace
