@@ -34,6 +34,7 @@ import platform
 import resource
 import statistics
 import time
+from pathlib import Path
 
 import zmq
 from _common import emit, run_nodes
@@ -41,6 +42,7 @@ from _peers import helics_us_per_step, mosaik_us_per_step
 from null_nodes import raw_round_trip_us
 
 PAYLOAD = 64
+CPP_NULL_NODE = Path(__file__).resolve().parent.parent / "build" / "cpp" / "blacklion-null-node"
 
 
 def ring(n: int) -> list[tuple[int, int]]:
@@ -56,15 +58,14 @@ def fan_in(n: int) -> list[tuple[int, int]]:
 
 
 def blacklion_us_per_step(
-    n: int, edges, transport: str, steps: int, batched=True, spin_us: float = 0
+    n: int, edges, transport: str, steps: int, batched=True, spin_us: float = 0, cpp=False
 ) -> float:
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
+    if cpp and not CPP_NULL_NODE.exists():
+        raise SystemExit(f"{CPP_NULL_NODE} is missing: make cpp")
+    kind = {"command": [str(CPP_NULL_NODE)]} if cpp else {"type": "null"}
     nodes = [
-        {
-            "name": f"n{i}",
-            "type": "null",
-            "config": {"payload_bytes": PAYLOAD, "subscribe": subs[i]},
-        }
+        {"name": f"n{i}", **kind, "config": {"payload_bytes": PAYLOAD, "subscribe": subs[i]}}
         for i in range(n)
     ]
     old = os.environ.get("BLACKLION_BATCHED")
@@ -90,6 +91,11 @@ FRAMEWORKS = {
     "Black Lion ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s),
     "Black Lion unix": lambda n, e, s: blacklion_us_per_step(n, e, "unix", s),
     BEST: lambda n, e, s: blacklion_us_per_step(n, e, "unix", s, spin_us=SPIN_US),
+    # for information: the same with the C++ Delegate's null node (HELICS's Python federates
+    # run their protocol in HELICS's C++ core; these run theirs in Black Lion's C++ library)
+    BEST + " C++ nodes": lambda n, e, s: blacklion_us_per_step(
+        n, e, "unix", s, spin_us=SPIN_US, cpp=True
+    ),
     "HELICS zmq": lambda n, e, s: helics_us_per_step(n, e, "zmq", s),
     "HELICS ipc": lambda n, e, s: helics_us_per_step(n, e, "ipc", s),
     "mosaik": lambda n, e, s: mosaik_us_per_step(n, e, s),
