@@ -102,11 +102,11 @@ FRAMEWORKS = {
 }
 
 
-def measure(label: str, fn, *args) -> float | None:
+def measure(label: str, fn, *args, **kw) -> float | None:
     """µs/step, or None (printed, and shown as "failed" in the table) if the run failed:
     one framework's failure must not lose the rest of the run."""
     try:
-        return fn(*args)
+        return fn(*args, **kw)
     except (SystemExit, Exception) as exc:  # noqa: BLE001 - reported, the run goes on
         print(f"{label}: FAILED: {exc}", flush=True)
         return None

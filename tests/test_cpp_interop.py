@@ -605,11 +605,14 @@ def _wait_recorded(run_dir, ticks=1, timeout=30):
         time.sleep(0.05)
 
 
-def test_external_cpp_node_notices_a_dead_controller_by_heartbeat(cpp, tmp_path):
+def _kill_the_controller_of_an_external_cpp_node(tmp_path, **kw):
+    """An external C++ node ticking with `blacklion controller`, which is then SIGKILLed:
+    returns (the node's process, the controller address, when the kill happened)."""
     ctl, addr = external_controller(
         tmp_path,
         '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n',
         top=PACED,
+        **kw,
     )
     try:
         a = cpp_proc("--controller", addr, "--name", "a")
@@ -617,7 +620,11 @@ def test_external_cpp_node_notices_a_dead_controller_by_heartbeat(cpp, tmp_path)
     finally:
         ctl.kill()
         ctl.wait()
-    t0 = time.monotonic()
+    return a, addr, time.monotonic()
+
+
+def test_external_cpp_node_notices_a_dead_controller_by_heartbeat(cpp, tmp_path):
+    a, _, t0 = _kill_the_controller_of_an_external_cpp_node(tmp_path)
     assert a.wait(20) == 4  # EXIT_CONTROLLER_LOST, long before the 65 s idle timeout
     assert time.monotonic() - t0 < 10
     assert "no heartbeat" in a.stderr.read()
@@ -625,19 +632,8 @@ def test_external_cpp_node_notices_a_dead_controller_by_heartbeat(cpp, tmp_path)
 
 def test_external_cpp_node_over_unix_notices_a_dead_controller_at_once(cpp, tmp_path):
     """Over the unix link the end of the socket is news: no heartbeat timeout to wait for."""
-    ctl, addr = external_controller(
-        tmp_path,
-        '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n',
-        top=PACED,
-        transport="unix",
-    )
+    a, addr, _ = _kill_the_controller_of_an_external_cpp_node(tmp_path, transport="unix")
     assert addr.startswith("unix://") and addr.endswith("/control.sock")
-    try:
-        a = cpp_proc("--controller", addr, "--name", "a")
-        _wait_recorded(tmp_path / "run")
-    finally:
-        ctl.kill()
-        ctl.wait()
     assert a.wait(20) == 4  # EXIT_CONTROLLER_LOST
     err = a.stderr.read()
     assert f"controller at {addr} closed the link (controller lost)" in err, err
