@@ -306,7 +306,7 @@ def main() -> None:
                     spin_us=spin,
                 )
                 rows.append((n, label, us))
-                print(f"scale N={n} {t}: {cell(us)} µs/tick", flush=True)
+                print(f"scale N={n} {label}: {cell(us)} µs/tick", flush=True)
         lines += [
             "",
             f"Scale, Black Lion null-node ring (Python nodes, batched ticks), {a.scale_steps} "
