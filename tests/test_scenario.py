@@ -48,7 +48,11 @@ def test_good_scenario_loads_with_exact_integer_time(write_scenario):
         (GOOD.replace('name = "a"', 'name = "bad name"'), "nodes[0].name", "invalid node name"),
         ("pace = 'warp'\n" + GOOD, "pace", "'max' or a positive real-time factor"),
         ("pace = 0\n" + GOOD, "pace", "positive"),
-        (TOP + "[controller]\ntransport = 'udp'\n" + NODES, "controller.transport", "tcp, ipc, unix"),
+        (
+            TOP + "[controller]\ntransport = 'udp'\n" + NODES,
+            "controller.transport",
+            "tcp, ipc, unix",
+        ),
         (TOP + "[controller]\nport = 70000\n" + NODES, "controller.port", "0..65535"),
         (
             TOP + "[controller]\ntock_timout = 1\n" + NODES,
