@@ -303,6 +303,30 @@ def test_listener_is_never_waited_for():
     assert bus.done.status == "completed"
 
 
+def test_a_fast_listener_gets_at_most_one_tick_per_listener_tick_s():
+    nodes = ring(2) + [MemoryNode("viz", "listener", wants=["n0.out", "n1.out"])]
+    bus = MemoryBus(plan(nodes, ticks=40, listener_tick_s=0.02), nodes)
+    got = []
+    orig = bus._node_control
+
+    def control(node, data):
+        if node.name == "viz" and wire.decode_control(data)[0] == "tick":
+            got.append((bus.now, wire.decode_control(data)[1].tick))
+        orig(node, data)
+
+    bus._node_control = control
+    start(bus)
+    while bus.step():
+        bus.advance_time(0.0005)  # ~10 bus steps per tick: ~5 ms of wall time per tick
+    bus.advance_time(0.0005)
+    assert bus.done.status == "completed"
+    assert all(n.ticks_done == list(range(40)) for n in nodes[:2])  # the run is not thinned
+    ticks = [k for _, k in got]
+    assert ticks[0] == 0 and 4 <= len(ticks) <= 15  # 40 ticks of ~5 ms: one Tick per 20 ms
+    assert all(b - a >= 0.02 - 1e-9 for (a, _), (b, _) in zip(got, got[1:], strict=False))
+    assert all(n.received for n in nodes[:2])
+
+
 def test_conflicting_publishers_abort_with_both_named():
     nodes = [
         MemoryNode("a", provides={"x": T}),

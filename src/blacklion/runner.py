@@ -134,6 +134,11 @@ def node_env(
     return env
 
 
+#: listeners get a Tick at most every 20 ms of wall time (50/s: enough to show the run, and
+#: at maximum pace the controller saves a send and the listener a wake-up on most ticks)
+LISTENER_TICK_S = 0.02
+
+
 def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
     c = scenario.controller
     return cc.RunPlan(
@@ -155,6 +160,7 @@ def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
         seed=scenario.seed,
         pace=scenario.pace,
         tock_timeout_s=c.tock_timeout_s,
+        listener_tick_s=LISTENER_TICK_S,
         register_timeout_s=c.register_timeout_s,
         phase_timeout_s=c.phase_timeout_s,
         finish_timeout_s=c.finish_timeout_s,

@@ -298,12 +298,18 @@ class Controller:
                 unix.drop(fd)
 
     def _execute(self, core: cc.ControllerCore) -> None:
+        """Carry out the core's actions. What no node waits for — the recording, live checks,
+        listener data, progress — goes after the sends of the same batch, so the next Tick
+        leaves before the controller writes the last tick (the recording's order is the same)."""
         acts = core.actions
         unix = self.unix
+        later = []
         while acts:
             a = acts.popleft()
             t = type(a)
-            if t is cc.Send:
+            if t is cc.Record or t is cc.TickDone:
+                later.append(a)
+            elif t is cc.Send:
                 if unix is not None and a.identity.startswith(_UNIX):
                     fd = unix.send(a.identity, a.data)
                     if fd is not None and self._poller is not None:
@@ -317,17 +323,7 @@ class Controller:
                 if a.to_nodes:
                     self.backend.send_multipart(a.frames)
                 if a.to_listeners and core.has_listeners:
-                    try:
-                        self.listeners.send_multipart(a.frames, _NOBLOCK)
-                    except zmq.Again:
-                        pass
-            elif t is cc.Record:
-                self.recorder.write_tick(a.envelopes)
-                if self.on_record is not None:
-                    self.on_record(a.tick, a.envelopes)
-            elif t is cc.TickDone:
-                if self.on_progress:
-                    self.on_progress(core, time.monotonic())
+                    later.append(a)
             elif t is cc.Schema:
                 (self.run_dir / "schema.binpb").write_bytes(a.descriptor_set)
                 (self.run_dir / "topology.json").write_text(
@@ -339,6 +335,19 @@ class Controller:
                 self.ctl.reply(a.token, a.reply)
             elif t is cc.Done:
                 pass
+        for a in later:
+            t = type(a)
+            if t is cc.Forward:
+                try:
+                    self.listeners.send_multipart(a.frames, _NOBLOCK)
+                except zmq.Again:
+                    pass
+            elif t is cc.Record:
+                self.recorder.write_tick(a.envelopes)
+                if self.on_record is not None:
+                    self.on_record(a.tick, a.envelopes)
+            elif self.on_progress:  # TickDone
+                self.on_progress(core, time.monotonic())
 
     def close(self) -> None:
         for s in (self.control, self.frontend, self.backend, self.listeners):

@@ -62,6 +62,7 @@ class RunPlan:
     max_data_rate: float = 200000.0  # data frames per second per CURVE key (peer)
     bound_names: set[str] = dataclasses.field(default_factory=set)  # names tied to one key
     heartbeat_interval_s: float = 1.0
+    listener_tick_s: float = 0.0  # a listener gets a Tick at most this often (its data: all)
     heartbeat_timeout_s: float = 5.0
     record_names: list[str] = dataclasses.field(default_factory=list)
     breakpoints: list = dataclasses.field(default_factory=list)  # breakpoints.Breakpoint
@@ -153,6 +154,7 @@ class Session:
     batched: bool = False  # Register.batched accepted: Tick/Tock carry data (docs/protocol.md)
     last_sent: float = 0.0
     last_heard: float = 0.0
+    tick_sent_at: float = float("-inf")  # listeners: when the last Tick went to it (wall)
 
     @property
     def state(self) -> State:
@@ -229,6 +231,7 @@ class ControllerCore:
         # subscriber; topic -> ([batched subscribers], any plain subscriber?)
         self._held: dict[str, list[list[bytes]]] = {}
         self._topics: dict[bytes, list] | None = None
+        self._listener_topics: frozenset[bytes] | None = None  # data topics listeners want
         self._pub_names: dict[str, list[str]] = {}
         self._listener_busy: set[str] = set()
         self._parts: list[Session] | None = None  # participants(), sorted; None: sessions changed
@@ -786,6 +789,7 @@ class ControllerCore:
 
     def _start_ready(self, now):
         self._topics = None  # the wiring may change (a rematch): batched routing follows
+        self._listener_topics = None
         topo = self.topology()
         for n, who in topo["unmatched"].items():
             self._log(f"warning: nobody publishes {n!r} (wanted by {', '.join(who)})")
@@ -997,10 +1001,11 @@ class ControllerCore:
                 self._batches[k] = [(pub, key[1], frames[1])]
             else:
                 batch.append((pub, key[1], frames[1]))
+            to_listeners = self.has_listeners and self._listeners_want(frames[0])
             if _hold:
-                self._forward_held(frames, True)
+                self._forward_held(frames, to_listeners)
             else:
-                self.actions.append(Forward(frames))
+                self.actions.append(Forward(frames, True, to_listeners))
         if k == t:
             self._maybe_tick_done(now)
 
@@ -1067,7 +1072,10 @@ class ControllerCore:
             if state is State.CLOSED or s.name in joining:
                 continue  # dropped, or waiting for the boundary to join
             if s.kind == "listener":
-                if state is State.READY:  # a busy listener skips ticks; it never slows the run
+                # a busy listener skips ticks, and a fast one gets at most one Tick per
+                # plan.listener_tick_s of wall time: it shows the run, it never slows it
+                if state is State.READY and now - s.tick_sent_at >= self.plan.listener_tick_s:
+                    s.tick_sent_at = now
                     if plain is None:
                         plain = wire.encode_control(tick=t)
                     send(s, "tick", plain)
@@ -1174,6 +1182,19 @@ class ControllerCore:
                         e[1] = True
             self._topics = m
         return self._topics
+
+    def _listeners_want(self, topic: bytes) -> bool:
+        """Whether some listener subscribed to this data topic: the others are not sent to
+        the listener backend at all (a send costs the controller µs even when the PUB drops it)."""
+        lt = self._listener_topics
+        if lt is None:
+            lt = self._listener_topics = frozenset(
+                wire.data_topic(n)
+                for x in self.sessions.values()
+                if x.kind == "listener" and x.state is not State.CLOSED
+                for n in x.wants
+            )
+        return topic in lt
 
     def _forward_held(self, frames: list[bytes], to_listeners: bool) -> None:
         """``Forward(frames, to_listeners=...)`` of a frame a Tock carried, held at once: what
