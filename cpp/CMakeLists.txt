@@ -105,7 +105,9 @@ add_custom_command(
 blacklion_protoc(BLACKLION_SIM_PROTO_SRCS blacklion/sim/v1/spacecraft.proto)
 add_executable(blacklion-sbc-node nodes/sbc_node.cpp ${BLACKLION_SIM_PROTO_SRCS}
                "${BLACKLION_FSW_HEADER}" "${BLACKLION_FSW_REGISTERS}")
-target_include_directories(blacklion-sbc-node PRIVATE "${BLACKLION_GEN_DIR}")
+# src/ for detail.hpp's Spinner: the node waits for the FSW's ack like the Delegate waits
+target_include_directories(blacklion-sbc-node PRIVATE "${BLACKLION_GEN_DIR}"
+                                                      "${CMAKE_CURRENT_SOURCE_DIR}/src")
 target_link_libraries(blacklion-sbc-node PRIVATE blacklion nlohmann_json::nlohmann_json)
 target_compile_options(blacklion-sbc-node PRIVATE -Wall -Wextra)
 

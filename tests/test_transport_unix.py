@@ -135,8 +135,9 @@ def test_spinner_catches_a_ready_wait_and_adapts_its_budget(monkeypatch):
     sp = ux.Spinner(1000)
     assert sp.spin(lambda: True) and sp.budget_s == pytest.approx(1e-3)
     tries = []
-    assert not sp.spin(lambda: tries.append(1))  # never ready: gives up after ~1 ms
-    assert len(tries) > 1
+    t0 = time.perf_counter()
+    assert not sp.spin(lambda: tries.append(1))  # never ready: gives up after the budget
+    assert tries and time.perf_counter() - t0 >= 1e-3
     sp.blocked()  # the block ended at once: a little more spinning would have caught it
     assert sp.budget_s == pytest.approx(1e-3)
     assert not sp.spin(lambda: False)

@@ -40,6 +40,7 @@
 #include <fstream>
 #include <map>
 #include <optional>
+#include <poll.h>
 #include <signal.h>
 #include <sstream>
 #include <stdexcept>
@@ -58,6 +59,7 @@
 #include <blacklion/delegate.hpp>
 
 #include "blacklion/sim/v1/spacecraft.pb.h"
+#include "detail.hpp"
 #include "fsw/datasheet_gen.h"
 #include "fsw/registers_gen.h"
 
@@ -638,6 +640,7 @@ class SbcRouter : public blacklion::Router {
         close(ack[1]);
         bell_ = bell[1];
         ack_ = ack[0];
+        fcntl(ack_, F_SETFL, fcntl(ack_, F_GETFL) | O_NONBLOCK);  // read after poll, or spinning
     }
 
     void write_sensors() {
@@ -690,10 +693,23 @@ class SbcRouter : public blacklion::Router {
         const char c = 'c';
         char a = 0;
         if (write(bell_, &c, 1) != 1) throw sys_error("the FSW stopped (doorbell)");
-        ssize_t r;
-        do {
+        // spin (BLACKLION_SPIN_US) for the ack before blocking: the FSW's cycle is ~100 µs of
+        // emulated CPU, and waking this process from a blocking read costs as much again
+        ssize_t r = -1;
+        const bool caught = ack_spinner_.spin([&] {
             r = read(ack_, &a, 1);
-        } while (r < 0 && errno == EINTR);
+            return r >= 0 || (errno != EAGAIN && errno != EINTR);
+        });
+        if (!caught) {
+            pollfd p{ack_, POLLIN, 0};
+            do {
+                r = poll(&p, 1, -1);
+            } while (r < 0 && errno == EINTR);
+            do {
+                r = read(ack_, &a, 1);
+            } while (r < 0 && errno == EINTR);
+            ack_spinner_.blocked();
+        }
         if (r != 1 || a != 'c') throw std::runtime_error("the FSW stopped: " + reap());
         ++cycles_;
         // drain the downlink queue into whole packets
@@ -768,6 +784,7 @@ class SbcRouter : public blacklion::Router {
     std::int64_t start_ns_ = 0;
     bool remove_regfile_ = false, have_out_ = false;
     int reg_fd_ = -1, bell_ = -1, ack_ = -1;
+    blacklion::detail::Spinner ack_spinner_{blacklion::detail::spin_us_from_env()};
     pid_t child_ = -1;
     std::uint64_t cycles_ = 0;
     Registers regs_;

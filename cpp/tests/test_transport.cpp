@@ -168,14 +168,16 @@ TEST(Spinner, ZeroNeverSpins) {
 }
 
 TEST(Spinner, ReturnsWhenReadyAndGivesUpAfterTheBudget) {
-    Spinner sp(200);
-    EXPECT_EQ(sp.max(), microseconds(200));
+    Spinner sp(1e6);  // a second: ample even if every yield waits for a loaded machine
+    EXPECT_EQ(sp.max(), microseconds(1000000));
     int calls = 0;
     EXPECT_TRUE(sp.spin([&] { return ++calls == 3; }));
     EXPECT_EQ(calls, 3);
+    Spinner quick(200);
+    EXPECT_EQ(quick.max(), microseconds(200));
     const auto t0 = Spinner::Clock::now();
-    EXPECT_FALSE(sp.spin([] { return false; }));
-    EXPECT_GE(sp.gave_up() - t0, microseconds(200));  // it spun the whole budget
+    EXPECT_FALSE(quick.spin([] { return false; }));
+    EXPECT_GE(quick.gave_up() - t0, microseconds(200));  // it spun the whole budget
 }
 
 TEST(Spinner, BudgetHalvesAfterLongBlocksDownToOneSixtyFourthAndRecovers) {
