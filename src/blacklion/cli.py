@@ -210,7 +210,9 @@ def main(argv=None) -> int:
     q.add_argument(
         "--controller",
         default=os.environ.get("BLACKLION_CONTROLLER"),
-        help="the controller's control endpoint, e.g. tcp://host:5570 (default $BLACKLION_CONTROLLER)",
+        help="the controller's control endpoint, e.g. tcp://host:5570, ipc://DIR/control or "
+        "unix://DIR/control.sock (endpoints.json in the run directory; default "
+        "$BLACKLION_CONTROLLER); BLACKLION_SPIN_US sets the node's spin budget",
     )
     q.add_argument(
         "--name", default=os.environ.get("BLACKLION_NODE_NAME"), help="default $BLACKLION_NODE_NAME"
