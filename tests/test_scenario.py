@@ -55,6 +55,17 @@ def test_good_scenario_loads_with_exact_integer_time(write_scenario):
         ),
         (TOP + "[controller]\nport = 70000\n" + NODES, "controller.port", "0..65535"),
         (
+            TOP + "[controller]\ntransport = 'unix'\n" + NODES + "host = 'pi@board'\n",
+            "nodes[0].host",
+            "transport unix reaches nodes on this machine only",
+        ),
+        (
+            TOP + "[controller]\ntransport = 'unix'\n[security]\ncurve = true\n" + NODES,
+            "controller.transport",
+            "the unix control link has no CURVE",
+        ),
+        (TOP + "[controller]\nspin_us = -1\n" + NODES, "controller.spin_us", "0..1000000"),
+        (
             TOP + "[controller]\ntock_timout = 1\n" + NODES,
             "controller.tock_timout",
             "did you mean 'tock_timeout'",
