@@ -210,6 +210,12 @@ class Controller:
             poller.register(unix_fd, zmq.POLLIN)
         spinner = ux.Spinner(self.spin_us)
         recorder = self.recorder
+        polled = [()]
+
+        def ready():  # the spinner's test: anything to read now? (kept in polled[0])
+            polled[0] = poller.poll(0)
+            return polled[0]
+
         next_poll = t_start
         try:
             self._execute(core)
@@ -217,25 +223,16 @@ class Controller:
                 now = time.monotonic()
                 dl = core.deadline()
                 timeout = 100 if dl is None else max(0, min(100, int((dl - now) * 1000) + 1))
-                events = None
-                if timeout and spinner.max_s:  # spin a little before sleeping (unix.py)
-
-                    def ready():
-                        nonlocal events
-                        events = poller.poll(0)
-                        return events
-
-                    if not spinner.spin(ready):
-                        recorder.flush()  # idle now: the recording reaches the disk
-                        events = poller.poll(timeout)
-                        spinner.blocked()
-                elif timeout and recorder.dirty:
+                # spin a little before sleeping (unix.py); without spinning, one look first
+                # if the recording has something to flush
+                if not timeout:
                     events = poller.poll(0)
-                    if not events:
-                        recorder.flush()  # idle now: the recording reaches the disk
-                        events = poller.poll(timeout)
+                elif spinner.spin(ready) if spinner.max_s else recorder.dirty and ready():
+                    events = polled[0]
                 else:
+                    recorder.flush()  # idle now: the recording reaches the disk
                     events = poller.poll(timeout)
+                    spinner.blocked()
                 now = time.monotonic()
                 for sock, ev in events:
                     if sock is ctl_sock:
