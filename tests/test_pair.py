@@ -467,12 +467,15 @@ def test_control_floods_are_rate_limited_per_connection():
     assert bus.run().status == "completed"  # the real node was never throttled
 
 
-def test_an_optional_node_joins_mid_run_and_everybody_is_rematched():
+def _join_mid_run(batched=False):
+    """a -> b -> late -> a, 10 ticks; the optional ``late`` registers while tick 4 is under
+    way and the run goes to its end. Returns (bus, [a, b], late)."""
+    kw = {"early_publish": True, "batched": batched}
     nodes = [
-        MemoryNode("a", wants=["late.out"], provides={"a.out": T}, early_publish=True),
-        MemoryNode("b", wants=["a.out"], provides={"b.out": T}, early_publish=True),
+        MemoryNode("a", wants=["late.out"], provides={"a.out": T}, **kw),
+        MemoryNode("b", wants=["a.out"], provides={"b.out": T}, **kw),
     ]
-    late = MemoryNode("late", wants=["b.out"], provides={"late.out": T}, early_publish=True)
+    late = MemoryNode("late", wants=["b.out"], provides={"late.out": T}, **kw)
     p = plan(nodes + [late], ticks=10)
     p.nodes[2].required = p.nodes[2].wait = False
     bus = MemoryBus(p, nodes + [late])
@@ -484,6 +487,11 @@ def test_an_optional_node_joins_mid_run_and_everybody_is_rematched():
     bus._send_up(late, late.core.register())  # joins while tick 4 is under way
     while bus.step():
         pass
+    return bus, nodes, late
+
+
+def test_an_optional_node_joins_mid_run_and_everybody_is_rematched():
+    bus, nodes, late = _join_mid_run()
     assert bus.done.status == "completed", bus.done
     first = late.ticks_done[0]
     assert 4 < first < 10 and late.ticks_done == list(range(first, 10))
@@ -769,26 +777,7 @@ def test_batched_ticks_give_the_same_run_as_plain_ones_whatever_the_order():
 
 
 def test_batched_node_joins_mid_run():
-    nodes = [
-        MemoryNode(
-            "a", wants=["late.out"], provides={"a.out": T}, early_publish=True, batched=True
-        ),
-        MemoryNode("b", wants=["a.out"], provides={"b.out": T}, early_publish=True, batched=True),
-    ]
-    late = MemoryNode(
-        "late", wants=["b.out"], provides={"late.out": T}, early_publish=True, batched=True
-    )
-    p = plan(nodes + [late], ticks=10)
-    p.nodes[2].required = p.nodes[2].wait = False
-    bus = MemoryBus(p, nodes + [late])
-    bus._controller_actions()
-    for n in nodes:
-        bus._send_up(n, n.core.register())
-    while bus.step() and nodes[0].ticks_done[-1:] != [3]:
-        pass
-    bus._send_up(late, late.core.register())
-    while bus.step():
-        pass
+    bus, nodes, late = _join_mid_run(batched=True)
     assert bus.done.status == "completed", bus.done
     first = late.ticks_done[0]
     assert [m.tick for m in nodes[0].received] == list(range(first, 10))
