@@ -72,8 +72,9 @@ ground/mdb/blacklion.xml: fsw/datasheet.toml src/blacklion/ground/xtce.py $(VENV
 # C++ library, null node, test nodes and GoogleTest tests in build/cpp (incremental), then ctest
 # (unit tests and the install + find_package consumer test). The generated protobuf code comes
 # from proto/ at build time, into build/cpp/gen.
-cpp: deps cpp-format-check
-	@test -f $(CPP_BUILD)/CMakeCache.txt || cmake -S cpp -B $(CPP_BUILD)
+cpp: deps venv cpp-format-check
+	@test -f $(CPP_BUILD)/CMakeCache.txt && grep -q '^Python3_EXECUTABLE:.*$(abspath $(PY))' \
+	  $(CPP_BUILD)/CMakeCache.txt || cmake -S cpp -B $(CPP_BUILD) -DPython3_EXECUTABLE=$(abspath $(PY))
 	cmake --build $(CPP_BUILD) -j2
 	cd $(CPP_BUILD) && ctest --output-on-failure -j2
 

@@ -11,6 +11,7 @@ endif()
 set(CMAKE_POSITION_INDEPENDENT_CODE ON)
 
 option(BLACKLION_BUILD_TESTS "Build the GoogleTest tests and the test nodes" ON)
+option(BLACKLION_BUILD_PYTHON "Build the Python extension modules (cpp/python, pybind11)" ON)
 set(BLACKLION_PROTO_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../proto" CACHE PATH
     "The repository's proto/ folder (the one source of truth of the messages)")
 
@@ -79,7 +80,11 @@ target_compile_options(blacklion-null-node PRIVATE -Wall -Wextra)
 # --- the SBC node: the flight software under qemu-ppc (cpp/nodes/sbc_node.cpp) -------------
 # Register addresses: fsw/datasheet.toml -> gen/fsw/datasheet_gen.h by fsw/tools/gen_header.py
 # (standard library only), the same generator and header as the FSW's own build.
-find_package(Python3 3.11 REQUIRED COMPONENTS Interpreter)
+if(BLACKLION_BUILD_PYTHON)  # the extension modules (cpp/python) need the headers too
+  find_package(Python3 3.11 REQUIRED COMPONENTS Interpreter Development.Module)
+else()
+  find_package(Python3 3.11 REQUIRED COMPONENTS Interpreter)
+endif()
 set(BLACKLION_FSW_DIR "${CMAKE_CURRENT_SOURCE_DIR}/../fsw")
 set(BLACKLION_FSW_HEADER "${BLACKLION_GEN_DIR}/fsw/datasheet_gen.h")
 add_custom_command(
@@ -136,6 +141,21 @@ write_basic_package_version_file("${CMAKE_CURRENT_BINARY_DIR}/blacklionConfigVer
 install(FILES "${CMAKE_CURRENT_BINARY_DIR}/blacklionConfig.cmake"
               "${CMAKE_CURRENT_BINARY_DIR}/blacklionConfigVersion.cmake"
   DESTINATION "${BLACKLION_CMAKE_DIR}")
+
+# --- Python extension modules (cpp/python): the compiled paths the Python side loads ----------
+# pybind11 comes from the venv (pip, pyproject's dev extra); -DPython3_EXECUTABLE=.venv/bin/python
+if(BLACKLION_BUILD_PYTHON)
+  execute_process(COMMAND "${Python3_EXECUTABLE}" -m pybind11 --cmakedir
+    OUTPUT_VARIABLE BLACKLION_PYBIND11_DIR OUTPUT_STRIP_TRAILING_WHITESPACE
+    RESULT_VARIABLE BLACKLION_PYBIND11_RC)
+  if(NOT BLACKLION_PYBIND11_RC EQUAL 0)
+    message(FATAL_ERROR "pybind11 is not installed for ${Python3_EXECUTABLE}: pip install pybind11 "
+                        "(or -DBLACKLION_BUILD_PYTHON=OFF)")
+  endif()
+  set(pybind11_DIR "${BLACKLION_PYBIND11_DIR}")
+  find_package(pybind11 CONFIG REQUIRED)
+  add_subdirectory(python)
+endif()
 
 if(BLACKLION_BUILD_TESTS)
   enable_testing()

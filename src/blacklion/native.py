@@ -1,0 +1,54 @@
+"""The compiled paths: Python extension modules built from ``cpp/python`` (``make cpp``).
+
+They live in the build tree (``build/cpp/python``), not in the package: ``load`` finds them
+there, or in ``$BLACKLION_NATIVE_DIR``, and says how to build them when they are missing.
+"""
+
+from __future__ import annotations
+
+import importlib.machinery
+import importlib.util
+import os
+import sys
+from pathlib import Path
+
+_BUILD = Path(__file__).resolve().parents[2] / "build" / "cpp" / "python"
+_loaded: dict[str, object] = {}
+
+
+class NativeMissing(ImportError):
+    """An extension module is not built (or not found)."""
+
+
+def search_dirs() -> list[Path]:
+    env = os.environ.get("BLACKLION_NATIVE_DIR")
+    return ([Path(env)] if env else []) + [_BUILD]
+
+
+def load(name: str):
+    """The extension module ``name`` (e.g. ``"_tick_engine"``), imported once."""
+    mod = _loaded.get(name)
+    if mod is not None:
+        return mod
+    for d in search_dirs():
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            path = d / (name + suffix)
+            if path.exists():
+                spec = importlib.util.spec_from_file_location(f"blacklion.{name}", path)
+                mod = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(mod)
+                sys.modules[spec.name] = mod
+                _loaded[name] = mod
+                return mod
+    where = ", ".join(str(d) for d in search_dirs())
+    raise NativeMissing(
+        f"the compiled module {name} is not built (looked in {where}): run `make cpp`"
+    )
+
+
+def available(name: str) -> bool:
+    try:
+        load(name)
+    except NativeMissing:
+        return False
+    return True
