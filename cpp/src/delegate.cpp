@@ -48,9 +48,15 @@ struct Terminated : std::runtime_error {
 
 // The node's own code failed.
 struct RouterFailure : std::runtime_error {
-    RouterFailure(const std::string& where, const std::string& text)
-        : std::runtime_error(text), where(where) {}
+    RouterFailure(const std::string& where, const std::string& text, std::string summary = "",
+                  std::string report = "")
+        : std::runtime_error(text),
+          where(where),
+          summary(summary.empty() ? text : std::move(summary)),
+          report(std::move(report)) {}
     std::string where;
+    std::string summary;  // for finish("aborted: ...")
+    std::string report;   // CallbackError::report(), else ""
 };
 
 std::string seconds(milliseconds ms) {
@@ -152,8 +158,8 @@ struct Delegate::Impl {
           kind(o.kind.value_or(r.kind())),
           name(std::move(n)),
           controller(std::move(c)),
-          core(name, kind, LANGUAGE, host_name(), static_cast<std::uint32_t>(getpid()), true,
-               env_batched()),
+          core(name, kind, o.language.value_or(LANGUAGE), host_name(),
+               static_cast<std::uint32_t>(getpid()), true, env_batched()),
           curve(std::move(o.curve)),
           connect_timeout(o.connect_timeout),
           exit_grace(o.exit_grace),
@@ -201,6 +207,8 @@ struct Delegate::Impl {
     auto call(const char* where, F&& f) -> decltype(f()) {
         try {
             return f();
+        } catch (const CallbackError& e) {
+            throw RouterFailure(where, e.report(), e.what(), e.report());
         } catch (const std::exception& e) {
             throw RouterFailure(where, detail::describe(e));
         } catch (...) {
@@ -426,11 +434,12 @@ struct Delegate::Impl {
             finish_router("aborted: terminated");
         } catch (const RouterFailure& e) {
             error = e.what();
-            std::string text = std::string(e.what()) + "\n  in Router::" + e.where;
+            std::string text =
+                !e.report.empty() ? e.report : std::string(e.what()) + "\n  in Router::" + e.where;
             log("ERROR", "router failed:\n" + text);
             try_send_error(v1::ERROR_CODE_NODE_FAILURE, text);
             exit_code = EXIT_NODE_FAILURE;
-            finish_router(std::string("aborted: ") + e.what());
+            finish_router("aborted: " + e.summary);
         } catch (const std::exception& e) {  // our own bug or a socket error: still a failure
             error = detail::describe(e);
             log("ERROR", "delegate failed: " + error);

@@ -69,6 +69,12 @@ def _node(args) -> int:
             file=sys.stderr,
         )
         return EXIT_USAGE
+    if args.engine not in ("python", "cpp"):  # from $BLACKLION_ENGINE
+        print(
+            f"blacklion node: BLACKLION_ENGINE must be python or cpp (got {args.engine!r})",
+            file=sys.stderr,
+        )
+        return EXIT_USAGE
     spec = args.router
     if args.type:
         if args.type not in REGISTRY:
@@ -96,6 +102,21 @@ def _node(args) -> int:
     except security.KeyError_ as exc:
         print(f"blacklion node: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    if args.engine == "cpp":
+        from blacklion import cpp_engine, native
+
+        try:
+            return cpp_engine.run_cpp_delegate(
+                router,
+                args.controller,
+                args.name,
+                kind=args.kind,
+                connect_timeout_s=args.timeout,
+                curve=curve,
+            )
+        except (native.NativeMissing, cpp_engine.EngineError) as exc:
+            print(f"blacklion node: --engine cpp: {exc}", file=sys.stderr)
+            return EXIT_FAILED
     d = Delegate(
         router,
         args.name,
@@ -222,6 +243,13 @@ def main(argv=None) -> int:
     g.add_argument("--type", help="a registered node type (e.g. null)")
     q.add_argument("--kind", choices=["sync", "async", "listener"])
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the controller")
+    q.add_argument(
+        "--engine",
+        choices=["python", "cpp"],  # scenario.ENGINES
+        default=os.environ.get("BLACKLION_ENGINE") or "python",
+        help="the Delegate under the Router: python, or cpp (the C++ Delegate, built by "
+        "`make cpp`; sync and listener routers); default $BLACKLION_ENGINE, else python",
+    )
     q.add_argument(
         "--server-key",
         help="CURVE: the controller's public key, Z85 or .key file (default $BLACKLION_CURVE_SERVER_KEY)",

@@ -591,6 +591,11 @@ def run_node(router, name: str | None = None, controller: str | None = None, **k
         from blacklion import security
 
         kw["curve"] = security.client_curve()  # from the runner's environment, if any
+    if os.environ.get("BLACKLION_ENGINE") == "cpp":  # the node's engine (cpp_engine.py)
+        from blacklion.cpp_engine import run_cpp_delegate
+
+        kw.pop("context", None)
+        sys.exit(run_cpp_delegate(router, controller, name, **kw))
     d = Delegate(router, name, controller, **kw)
     sys.exit(run_delegate(d))
 

@@ -19,6 +19,8 @@ from blacklion.protocol.wire import check_name
 from blacklion.transports import TRANSPORTS
 
 KINDS = ("sync", "async", "listener")
+#: the Delegate a Python node runs on (its `engine`; cpp_engine.py for "cpp")
+ENGINES = ("python", "cpp")
 
 
 class ScenarioError(ValueError):
@@ -51,6 +53,7 @@ class NodeSpec:
     remote_python: str | None = None  # the interpreter there (default: this one's path)
     inject_delay_ms: float = 0.0
     inject_subscribe_delay_ms: float = 0.0
+    engine: str = "python"  # the Delegate under a Python Router: "python" or "cpp" (C++)
 
     @property
     def launched(self) -> bool:
@@ -476,6 +479,19 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
                 raise ScenarioError(source, t.f(f"env.{k}"), f"must be a string (got {v!r})")
         n.env = env
         n.cwd = t.get("cwd", str)
+        n.engine = t.get("engine", str, default="python")
+        if n.engine not in ENGINES:
+            raise ScenarioError(
+                source,
+                t.f("engine"),
+                f"must be one of {', '.join(repr(e) for e in ENGINES)} (got {n.engine!r})",
+            )
+        if n.engine != "python" and n.external:
+            raise ScenarioError(
+                source,
+                t.f("engine"),
+                "an external node is started by hand: give it `blacklion node --engine cpp`",
+            )
         n.inject_delay_ms = float(t.get("inject_delay_ms", (int, float), default=0))
         n.inject_subscribe_delay_ms = float(
             t.get("inject_subscribe_delay_ms", (int, float), default=0)

@@ -54,6 +54,9 @@ struct DelegateOptions {
     // many µs (adaptive: cpp/README.md, "Transports and waiting"). Default: BLACKLION_SPIN_US,
     // else 0 (block at once).
     std::optional<double> spin_us{};
+    // What Register tells the controller the node is written in (summary.json "language");
+    // default "c++17 (<compiler>)".
+    std::optional<std::string> language{};
 };
 
 // Make SIGTERM end a run cleanly: every Delegate of the process stops waiting, calls

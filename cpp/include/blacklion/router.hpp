@@ -48,6 +48,20 @@ class VariableError : public std::runtime_error {
     using std::runtime_error::runtime_error;
 };
 
+// A callback failure that brings its own report, thrown by bindings of other languages (the
+// Python engine: src/blacklion/cpp_engine.py): what() is the one line finish() gets
+// ("aborted: <what>"), report() the text (a Python traceback) sent in Error{NODE_FAILURE} and
+// logged, in place of "<type>: <what>\n  in Router::<callback>".
+class CallbackError : public std::runtime_error {
+  public:
+    CallbackError(const std::string& summary, std::string report)
+        : std::runtime_error(summary), report_(std::move(report)) {}
+    const std::string& report() const { return report_; }
+
+  private:
+    std::string report_;
+};
+
 // A named variable blacklion ctl may read and write while the run is halted (docs/debugging.md).
 // `get` returns the value as text; `set` parses text (throwing VariableError for a bad value)
 // and writes it; an empty `set` makes the variable read-only.
