@@ -52,7 +52,7 @@ struct Bridge {
 // (what the Python Delegate sends and passes to finish). Called with the GIL held.
 blacklion::CallbackError callback_error(Bridge& b, py::error_already_set& e) {
     try {
-        auto t = b.failure(e.value()).cast<std::pair<std::string, std::string>>();
+        auto t = b.failure(e.value(), e.trace()).cast<std::pair<std::string, std::string>>();
         return blacklion::CallbackError(t.first, t.second);
     } catch (py::error_already_set&) {
         return blacklion::CallbackError(e.what(), e.what());
