@@ -15,7 +15,8 @@ from blacklion.examples.v1.oscillator_pb2 import MassState
 class Reporter(Router):
     """Publishes ``<name>.x`` = tick; subscribes to config["subscribe"]; at finish writes what
     it received (tick, name, publisher, value) to config["report"]. config["fail_at"] /
-    ["hang_at"] / ["kill_at"] make it raise, hang or SIGKILL itself in that tick's step;
+    ["hang_at"] / ["kill_at"] make it raise, hang or SIGKILL itself in that tick's step
+    (["slow_at"]: take 150 ms);
     config["spawn"] starts a long-lived child first (for the orphan test)."""
 
     def initialize(self, ctx):
@@ -42,6 +43,8 @@ class Reporter(Router):
             raise RuntimeError(f"boom at tick {self.tick}")
         if self.tick == self.cfg.get("hang_at"):
             time.sleep(3600)
+        if self.tick == self.cfg.get("slow_at"):
+            time.sleep(0.15)  # one slow step (longer than the tick engine's slice)
         if self.tick == self.cfg.get("kill_at"):
             os.kill(os.getpid(), signal.SIGKILL)
         self.tick += 1

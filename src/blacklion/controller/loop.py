@@ -16,6 +16,7 @@ from pathlib import Path
 
 import zmq
 
+from blacklion import native
 from blacklion.protocol import controller as cc
 from blacklion.recording import RecordingWriter
 from blacklion.transports import TRANSPORTS
@@ -29,6 +30,19 @@ LISTENER_HWM = 1000  # messages queued per listener before the broker drops for 
 _NOBLOCK, _EVENTS, _POLLIN = int(zmq.NOBLOCK), int(zmq.EVENTS), int(zmq.POLLIN)
 _POLLOUT = int(zmq.POLLOUT)
 _UNIX = ux.IDENTITY_PREFIX
+ENGINE_SLICE_S = 0.01  # the tick engine runs this long, then the loop looks at everything else
+
+
+def tick_engine():
+    """The compiled tick engine (cpp/python/tick_engine_module.cpp), or None: not built, or
+    turned off with BLACKLION_TICK_ENGINE=0 (the same run, every tick in Python)."""
+    if os.environ.get("BLACKLION_TICK_ENGINE", "1") == "0":
+        return None
+    try:
+        return native.load("_tick_engine")
+    except native.NativeMissing as exc:
+        log.info("%s; every tick runs in Python", exc)
+        return None
 
 
 def _bind(sock: zmq.Socket, endpoint: str) -> str:
@@ -197,6 +211,8 @@ class Controller:
         self.recorder = RecordingWriter(self.run_dir / "recording.blr")
         t_start = time.monotonic()
         core = self.core = cc.ControllerCore(self.plan, t_start)
+        self.engine = tick_engine() if self.unix else None
+        core.engine = self.engine is not None
         poller = self._poller = zmq.Poller()
         poller.register(self.control, zmq.POLLIN)
         poller.register(self.frontend, zmq.POLLIN)
@@ -223,6 +239,8 @@ class Controller:
                 now = time.monotonic()
                 dl = core.deadline()
                 timeout = 100 if dl is None else max(0, min(100, int((dl - now) * 1000) + 1))
+                if core.at_boundary:
+                    timeout = 0  # a look at the other sockets, then the tick engine again
                 # spin a little before sleeping (unix.py); without spinning, one look first
                 # if the recording has something to flush
                 if not timeout:
@@ -265,6 +283,9 @@ class Controller:
                     if self.on_poll:
                         self.on_poll(now)
                 self._execute(core)
+                if core.at_boundary:
+                    self._run_engine(core)
+                    self._execute(core)
         finally:
             end = time.monotonic()
             self.wall_s = end - t_start
@@ -273,6 +294,46 @@ class Controller:
             self._execute(core)
             self.recorder.close()
         return core
+
+    def _run_engine(self, core: cc.ControllerCore) -> None:
+        """Plain ticks from this boundary, in the compiled tick engine, for at most
+        ENGINE_SLICE_S; then the core takes over where it stopped (``engine_adopt``)."""
+        now = time.monotonic()
+        args = core.engine_args(now, now + ENGINE_SLICE_S)
+        unix = self.unix
+        conns = [unix.by_identity.get(i) for i in args["identities"]]
+        if any(c is None or c.outbuf for c in conns):
+            core.engine_declined(now)  # a node gone, or output still queued: tick here
+            return
+        args["fds"] = [c.sock.fileno() for c in conns]
+        args["inbuf"] = [bytes(c.inbuf) for c in conns]
+        args["spin_us"] = self.spin_us
+        args["max_frame"] = unix.max_frame_bytes
+        res = self.engine.run_ticks(args)
+        for c, r in zip(conns, res["sessions"], strict=True):
+            c.inbuf[:] = r["inbuf"]
+            if r["outbuf"]:
+                c.outbuf += r["outbuf"]
+                self._poller.modify(c.sock.fileno(), zmq.POLLIN | zmq.POLLOUT)
+        if res["listener_frames"] and core.has_listeners:
+            for frames in res["listener_frames"]:
+                try:
+                    self.listeners.send_multipart(list(frames), _NOBLOCK)
+                except zmq.Again:
+                    pass
+        now = time.monotonic()
+        core.engine_adopt(args, res, now)
+        # what the engine left unread (after an unusual frame), then the hang-ups
+        for c in conns:
+            if c.inbuf:
+                fd = c.sock.fileno()
+                identity, frames, open_ = unix.parse(fd)
+                self._unix_frames(core, fd, identity, frames, open_, now)
+        for i in res["eof"]:
+            fd = args["fds"][i]
+            if fd in unix.by_fd:
+                self._poller.unregister(fd)
+                unix.drop(fd)
 
     def _unix_event(self, core: cc.ControllerCore, fd: int, ev: int, now: float) -> None:
         """A unix-link descriptor is ready: a new connection, frames, room to write, or EOF."""
@@ -286,13 +347,19 @@ class Controller:
         if ev & ~_POLLOUT:
             rejected = unix.rejected
             identity, frames, open_ = unix.read(fd)
-            for f in frames:
-                core.on_control(identity, [f], now)
-            if unix.rejected != rejected:  # an oversized frame: the link is dropped
-                core.stats["rejected_control"] += unix.rejected - rejected
-            if not open_:  # like a DEALER going away: the core learns it from the process
-                poller.unregister(fd)  # watch or a timeout
-                unix.drop(fd)
+            self._unix_frames(core, fd, identity, frames, open_, now, rejected)
+
+    def _unix_frames(self, core, fd, identity, frames, open_, now, rejected=None) -> None:
+        unix = self.unix
+        if rejected is None:
+            rejected = unix.rejected
+        for f in frames:
+            core.on_control(identity, [f], now)
+        if unix.rejected != rejected:  # an oversized frame: the link is dropped
+            core.stats["rejected_control"] += unix.rejected - rejected
+        if not open_:  # like a DEALER going away: the core learns it from the process
+            self._poller.unregister(fd)  # watch or a timeout
+            unix.drop(fd)
 
     def _execute(self, core: cc.ControllerCore) -> None:
         """Carry out the core's actions. What no node waits for — the recording, live checks,

@@ -209,9 +209,12 @@ class ControllerCore:
             "protocol_frames": 0,
             "tock_frames": 0,  # data frames that came inside Tocks (batched ticks)
             "rate_limited": 0,
+            "engine_ticks": 0,  # ticks the compiled tick engine ran (engine_adopt)
         }
         self._buckets: dict[bytes, list[float]] = {}  # identity -> [tokens, last refill]
         self._peer: str | None = None  # CURVE User-Id of the control message being handled
+        self.engine = False  # the I/O loop has the tick engine: plain ticks go to it
+        self.at_boundary = False  # the next Tick is the tick engine's to send (engine_args)
         self.providers: dict[str, tuple[str, str]] = {}  # name -> (publisher, type)
         self.publishers: list[str] = []
         self.tick = 0
@@ -1049,7 +1052,9 @@ class ControllerCore:
             return self._halt(now)
         self._send_tick(now)
 
-    def _send_tick(self, now):
+    def _send_tick(self, now, transmit: bool = True):
+        """Send Tick(self.tick) to every node (and a listener that is due one). ``transmit``
+        False: the tick engine sent it; only the state changes (``engine_adopt``)."""
         self._next_tick_at = None
         self.sim_time_ns = self.plan.start_time_ns + self.tick * self.plan.dt_ns
         self._hold_sent = bool(self._joining)
@@ -1072,6 +1077,8 @@ class ControllerCore:
             if state is State.CLOSED or s.name in joining:
                 continue  # dropped, or waiting for the boundary to join
             if s.kind == "listener":
+                if not transmit:
+                    continue
                 # a busy listener skips ticks, and a fast one gets at most one Tick per
                 # plan.listener_tick_s of wall time: it shows the run, it never slows it
                 if state is State.READY and now - s.tick_sent_at >= self.plan.listener_tick_s:
@@ -1082,7 +1089,10 @@ class ControllerCore:
                 continue
             pending.add(s.name)
             frames = held.get(s.name)
-            if frames:
+            if not transmit:
+                s.link.sent("tick")
+                s.last_sent = now
+            elif frames:
                 c = control_pb2.Control()  # Tick and its frames built in place, encoded once
                 tb = c.tick
                 tb.CopyFrom(t)
@@ -1266,7 +1276,148 @@ class ControllerCore:
             if due > now:
                 self._next_tick_at = due
                 return
+        elif self.engine and self._plain(now):
+            self.at_boundary = True  # the I/O loop hands the coming ticks to the tick engine
+            return
         self._send_tick(now)
+
+    # --- the tick engine (cpp/python/tick_engine_module.cpp, docs/transports.md) -------------
+
+    def _plain(self, now: float) -> bool:
+        """At a boundary: are the next ticks plain ones, which the tick engine does exactly
+        as this core would? Every node batched on the unix link and READY, this tick's data
+        all in (it came early, inside the Tocks), no listener due a Tick, and nothing that
+        decides per tick: faults, breakpoints, scripted pokes, joins, stale publishers."""
+        if (
+            self._joining
+            or self._stale
+            or self.faults.armed
+            or self._bps.bps
+            or self._poke_queue
+            or self._peer is not None
+        ):
+            return False
+        for s in self._participants():
+            st = s.link.state
+            if not s.identity.startswith(b"unix:"):
+                return False
+            if s.kind == "listener":
+                if st is State.READY:
+                    if now - s.tick_sent_at >= self.plan.listener_tick_s:
+                        return False  # a Python tick sends it
+                elif st is not State.TICKING:
+                    return False
+            elif st is not State.READY or not s.batched:
+                return False
+        return not self._incomplete()
+
+    def engine_args(self, now: float, until: float) -> dict | None:
+        """What ``_tick_engine.run_ticks`` needs to run ticks from this boundary until
+        ``until`` (monotonic s): the sessions in participant order and this tick's data."""
+        self.at_boundary = False
+        parts = self._participants()
+        index = {s.name: i for i, s in enumerate(parts)}
+        topics = self._topic_map()
+        t = self.tick
+        stop = self.plan.ticks
+        if self._poke_script:
+            stop = min(stop, min(self._poke_script))
+        return {
+            "names": [s.name for s in parts],
+            "identities": [s.identity for s in parts],
+            "listener": [s.kind == "listener" for s in parts],
+            "listener_busy": [
+                s.kind == "listener" and s.link.state is State.TICKING for s in parts
+            ],
+            "held": [[tuple(f) for f in self._held.get(s.name, ())] for s in parts],
+            "buckets": [tuple(self._buckets.get(s.identity, (0.0, now))) for s in parts],
+            "providers": {n: (index[p[0]], p[1]) for n, p in self.providers.items()},
+            "pub_names": {index[p]: list(ns) for p, ns in self._pub_names.items()},
+            "topics": {tp: [index[n] for n in e[0]] for tp, e in topics.items() if e[0]},
+            "listener_topics": self._listener_topic_list(),
+            "data": [(index[p], q, "", 0, b) for p, q, b in self._batches.get(t, ())],
+            "tick": t,
+            "ticks_end": stop,
+            "start_ns": self.plan.start_time_ns,
+            "dt_ns": self.plan.dt_ns,
+            "until": until,
+            "tock_timeout_s": self.plan.tock_timeout_s,
+            "rate": self.plan.max_control_rate,
+        }
+
+    def _listener_topic_list(self) -> list[bytes]:
+        if not self.has_listeners:
+            return []
+        self._listeners_want(b"")  # builds self._listener_topics
+        return list(self._listener_topics)
+
+    def engine_declined(self, now: float) -> None:
+        """The I/O loop cannot run the engine now (e.g. output still queued): tick here."""
+        self._send_tick(now)
+
+    def engine_adopt(self, args: dict, res: dict, now: float) -> None:
+        """Take over where the tick engine stopped: its completed ticks (records, counters),
+        then — if it stopped inside a tick — that Tick as sent, and every frame received
+        since, replayed through ``on_control`` (which decides what the engine would not)."""
+        parts = self._participants()
+        first, t = args["tick"], res["tick"]
+        for i, r in enumerate(res["sessions"]):
+            s = parts[i]
+            if r["last_heard"] >= 0:
+                s.last_heard = r["last_heard"]
+            if r["last_sent"] >= 0:
+                s.last_sent = r["last_sent"]
+            self._buckets[s.identity] = list(r["bucket"])
+            if s.kind == "listener":
+                for _ in range(r["listener_tocks"]):
+                    s.link.received("tock")
+                    s.ticks += 1
+                continue
+            s.ticks += r["ticks"]
+            if r["ticks"]:
+                s.step_ns_last = r["step_last"]
+                s.step_ns_total += r["step_total"]
+                s.step_ns_max = max(s.step_ns_max, r["step_max"])
+        self.stats["engine_ticks"] += t - first
+        self.stats["tock_frames"] += res["tock_frames"]
+        self.stats["messages_recorded"] += res["messages_recorded"]
+        for k, envelopes in enumerate(res["records"], first):
+            self.actions.append(Record(k, envelopes))
+        if t > first:
+            self.actions.append(TickDone(t - 1))
+            for table in (self._expect, self._got, self._batches, self._seqs, self._eot_seen):
+                table.pop(first, None)
+            names = [s.name for s in parts]
+            exp, got, seqs, batch = {}, {}, set(), []
+            for pub, name, count in res["expect"]:
+                exp.setdefault(names[pub], {})[name] = count
+            for pub, seq, name, _count, body in res["data"]:
+                g = got.setdefault(names[pub], {})
+                g[name] = g.get(name, 0) + 1
+                seqs.add((names[pub], seq))
+                batch.append((names[pub], seq, body))
+            self._expect[t], self._got[t], self._seqs[t] = exp, got, seqs
+            if batch:
+                self._batches[t] = batch
+            if res["eot_seen"]:
+                self._eot_seen[t] = {names[i] for i in res["eot_seen"]}
+            self._held = {
+                parts[i].name: [list(f) for f in r["held"]]
+                for i, r in enumerate(res["sessions"])
+                if r["held"]
+            }
+            self.tick = self.ticks_done = t
+            self.sim_time_ns = self.plan.start_time_ns + t * self.plan.dt_ns
+        if res["mid"]:  # Tick(t) went out: the state as it was then, then what came since
+            self._send_tick(res["tick_sent_at"], transmit=False)
+            for i, frame in res["replay"]:
+                self.on_control(parts[i].identity, [frame], now)
+            return
+        if self.tick >= self.plan.ticks:
+            self.ticking_ended_at = now
+            self._start_finish(now, "completed")
+            return
+        self._next_tick(now)
 
     def _start_finish(self, now, status):
         self.phase = "finishing"

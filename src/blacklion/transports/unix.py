@@ -233,6 +233,14 @@ class UnixControlServer:
             buf += chunk
             if len(chunk) < (1 << 16):
                 break
+        return self._frames(c, open_)
+
+    def parse(self, fd: int) -> tuple[bytes, list[bytes], bool]:
+        """The complete frames already buffered for ``fd`` (the tick engine left them)."""
+        return self._frames(self.by_fd[fd], True)
+
+    def _frames(self, c: _Conn, open_: bool) -> tuple[bytes, list[bytes], bool]:
+        buf = c.inbuf
         frames = []
         pos = 0
         while len(buf) - pos >= 4:

@@ -1,0 +1,503 @@
+// _tick_engine: the controller's steady-state tick loop, compiled (docs/transports.md,
+// "The tick engine").
+//
+// Theory of operation. src/blacklion/protocol/controller.py (ControllerCore) holds every rule
+// of a run. In the steady state of a run at maximum pace over the unix control link — every
+// node batched, data early inside the Tocks, no faults, breakpoints, pokes, joins or stale
+// publishers — a tick is always the same: send each node its Tick with the frames it
+// subscribed to, read one Tock per node, check and file the data frames the Tocks carry, write
+// the tick's records. The core hands such ticks here, at a tick boundary, for at most a few
+// milliseconds of wall time (run_ticks). This loop does exactly what the core would do for
+// them, on the descriptors themselves, without the GIL.
+//
+// It never decides anything the core would decide differently: the first frame that is not a
+// plain Tock of the current tick with well-formed, expected data (an Error, a heartbeat, a
+// duplicate, a frame of the wrong tick, garbage), a hang-up, a full socket or the Tock
+// timeout stops it in the middle of that tick. It then returns the tick's state as it was
+// when the Tick went out plus every frame received since, in order; the core replays those
+// frames through its own on_control, so the run goes on exactly as if the engine had never
+// run (the replay is the one path that decides rejections, failures and errors).
+// Completed ticks are returned as their records and counters, which the core adopts.
+#include <algorithm>
+#include <cerrno>
+#include <cstdint>
+#include <cstring>
+#include <map>
+#include <poll.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+#include <set>
+#include <string>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+#include <unordered_map>
+#include <utility>
+#include <vector>
+
+#include "blacklion/v1/control.pb.h"
+#include "blacklion/v1/data.pb.h"
+#include "blacklion/wire.hpp"
+#include "detail.hpp"
+
+namespace py = pybind11;
+namespace v1 = blacklion::v1;
+using Bytes = std::string;
+using Frame = std::pair<Bytes, Bytes>;  // (topic, body)
+
+namespace {
+
+constexpr double SLOW_TICK_S = 0.05;  // past `until`, a tick still waiting goes to the core
+
+double monotonic() {  // time.monotonic()'s clock
+    timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return static_cast<double>(ts.tv_sec) + static_cast<double>(ts.tv_nsec) * 1e-9;
+}
+
+struct Entry {  // one data envelope of a tick: what the core files in _batches/_expect/_got
+    int pub;
+    std::int64_t seq;
+    Bytes name;
+    std::uint32_t count;
+    Bytes body;
+};
+
+struct TickData {  // the data of one tick, as it arrives
+    std::vector<Entry> entries;
+    std::map<std::pair<int, Bytes>, std::uint32_t> expect;  // (publisher, name) -> count
+    std::map<std::pair<int, Bytes>, std::uint32_t> got;
+    std::set<std::pair<int, std::int64_t>> seqs;
+    std::set<int> eot_seen;
+    void clear() {
+        entries.clear();
+        expect.clear();
+        got.clear();
+        seqs.clear();
+        eot_seen.clear();
+    }
+};
+
+struct Session {
+    int fd = -1;
+    Bytes name;
+    bool listener = false;
+    bool listener_busy = false;  // its Tick is out: one Tock may come
+    Bytes inbuf;
+    Bytes outbuf;  // unsent bytes of this tick's Tick (a full socket)
+    std::vector<Frame> held;
+    // committed at each completed tick
+    std::int64_t ticks = 0, step_last = -1, step_total = 0, step_max = 0;
+    double last_heard = -1, last_sent = -1;
+    std::int64_t listener_tocks = 0;
+    double tokens = 0, refill = 0;
+};
+
+struct Engine {
+    std::vector<Session> s;
+    std::unordered_map<Bytes, std::pair<int, Bytes>> providers;  // name -> (publisher, type)
+    std::map<int, std::vector<Bytes>> pub_names;
+    std::unordered_map<Bytes, std::vector<int>> topics;  // topic -> batched subscribers
+    std::set<Bytes> listener_topics;
+    std::int64_t tick = 0, ticks_end = 0, start_ns = 0, dt_ns = 0;
+    double until = 0, tock_timeout_s = 5, rate = 20000, spin_us = 0;
+    std::uint32_t max_frame = 0;
+    TickData cur;  // data of `tick` (complete at a boundary)
+    // results
+    std::vector<std::vector<Bytes>> records;
+    std::vector<std::pair<int, Bytes>> replay;  // mid-tick: (session, frame) in order
+    std::vector<int> eof;
+    bool mid = false;
+    double tick_sent_at = 0;
+    std::int64_t tock_frames = 0, recorded = 0, rate_limited = 0;
+    std::vector<Frame> listener_out;
+    Bytes stop_reason;
+
+    bool complete(const TickData& d) const {  // ControllerCore._incomplete() is empty
+        for (const auto& [pub, names] : pub_names) {
+            for (const auto& n : names) {
+                auto e = d.expect.find({pub, n});
+                if (e == d.expect.end()) return false;
+                auto g = d.got.find({pub, n});
+                if ((g == d.got.end() ? 0u : g->second) != e->second) return false;
+            }
+        }
+        return true;
+    }
+
+    // One frame written with the 4-byte big-endian length; false: the socket is full.
+    bool send_frame(Session& x, const Bytes& data) {
+        Bytes msg(4, '\0');
+        const auto n = static_cast<std::uint32_t>(data.size());
+        msg[0] = static_cast<char>(n >> 24);
+        msg[1] = static_cast<char>(n >> 16);
+        msg[2] = static_cast<char>(n >> 8);
+        msg[3] = static_cast<char>(n);
+        msg += data;
+        std::size_t off = 0;
+        while (off < msg.size()) {
+            ssize_t k = ::send(x.fd, msg.data() + off, msg.size() - off, MSG_NOSIGNAL);
+            if (k < 0) {
+                if (errno == EINTR) continue;
+                if (errno == EAGAIN || errno == EWOULDBLOCK) {
+                    x.outbuf.assign(msg, off, Bytes::npos);
+                    return false;
+                }
+                return true;  // gone: like the core's send, the hang-up tells
+            }
+            off += static_cast<std::size_t>(k);
+        }
+        return true;
+    }
+
+    // Classify and file one Tock frame of a node; false: not the plain case (stop, replay).
+    bool take_tock(int i, const v1::Tock& tock, TickData& next, std::vector<Frame>* lis_out,
+                   std::vector<std::vector<Frame>>& next_held) {
+        static thread_local v1::DataEnvelope env;
+        static thread_local v1::EndOfTick eot;
+        if (static_cast<std::int64_t>(tock.tick()) != tick) return false;
+        for (const auto& f : tock.frames()) {
+            const Bytes& topic = f.topic();
+            if (topic.empty() || topic.back() != '\0') return false;
+            if (topic[0] != '\x01') {
+                if (!env.ParseFromString(f.body())) return false;
+                if (topic.compare(0, topic.size() - 1, env.name()) != 0) return false;
+                auto p = providers.find(env.name());
+                if (env.publisher() != s[i].name ||
+                    static_cast<std::int64_t>(env.tick()) != tick + 1 || p == providers.end() ||
+                    p->second.first != i || p->second.second != env.type() || env.count() < 1)
+                    return false;
+                if (!next.seqs.insert({i, static_cast<std::int64_t>(env.seq())}).second)
+                    return false;
+                auto& g = next.got[{i, env.name()}];
+                if (g >= env.count()) return false;
+                g += 1;
+                next.expect.emplace(std::make_pair(i, env.name()), env.count());
+                next.entries.push_back(
+                    {i, static_cast<std::int64_t>(env.seq()), env.name(), env.count(), f.body()});
+                if (lis_out && listener_topics.count(topic)) lis_out->push_back({topic, f.body()});
+            } else if (topic.rfind(blacklion::EOT_PREFIX, 0) == 0) {
+                if (!eot.ParseFromString(f.body())) return false;
+                if (topic.compare(blacklion::EOT_PREFIX.size(),
+                                  topic.size() - 1 - blacklion::EOT_PREFIX.size(),
+                                  eot.publisher()) != 0)
+                    return false;
+                if (eot.publisher() != s[i].name ||
+                    static_cast<std::int64_t>(eot.tick()) != tick + 1 || !pub_names.count(i) ||
+                    !next.eot_seen.insert(i).second)
+                    return false;
+                for (const auto& c : eot.counts())
+                    next.expect[{i, c.name()}] = c.count();
+            } else {
+                return false;
+            }
+            auto t = topics.find(topic);
+            if (t != topics.end())
+                for (int sub : t->second)
+                    next_held[sub].push_back({topic, f.body()});
+        }
+        return true;
+    }
+
+    void run() {
+        blacklion::detail::Spinner spinner(spin_us);
+        v1::Control ctl, tick_msg;
+        std::vector<pollfd> pfds(s.size());
+        for (std::size_t i = 0; i < s.size(); ++i)
+            pfds[i] = {s[i].fd, POLLIN, 0};
+        TickData next;
+        std::vector<std::vector<Frame>> next_held(s.size());
+        std::vector<Frame> lis_tick;  // listener frames of the tick
+        std::vector<std::int64_t> lis_tocks(s.size());
+        std::vector<char> pending(s.size());
+        std::vector<std::int64_t> step(s.size());
+        while (true) {
+            const double now = monotonic();
+            if (tick >= ticks_end || now >= until) return;  // a boundary: the core goes on
+            // --- send Tick(tick), the frames each node subscribed to inside it ----------
+            const std::int64_t sim = start_ns + tick * dt_ns;
+            bool full = false;
+            std::size_t n_pending = 0;
+            for (std::size_t i = 0; i < s.size(); ++i) {
+                Session& x = s[i];
+                pending[i] = 0;
+                if (x.listener) continue;
+                tick_msg.Clear();
+                auto* t = tick_msg.mutable_tick();
+                t->set_tick(static_cast<std::uint64_t>(tick));
+                t->set_sim_time_ns(sim);
+                t->set_dt_ns(dt_ns);
+                for (const auto& [topic, body] : x.held) {
+                    auto* fr = t->add_frames();
+                    fr->set_topic(topic);
+                    fr->set_body(body);
+                }
+                if (!send_frame(x, tick_msg.SerializeAsString())) full = true;
+                x.last_sent = now;
+                pending[i] = 1;
+                ++n_pending;
+            }
+            tick_sent_at = now;
+            mid = true;  // from here until the tick completes
+            if (full) {  // the core finishes the sends (POLLOUT) and the tick
+                stop_reason = "a control socket is full";
+                return;
+            }
+            // --- read one Tock per node --------------------------------------------------
+            next.clear();
+            for (auto& h : next_held)
+                h.clear();
+            lis_tick.clear();
+            std::fill(lis_tocks.begin(), lis_tocks.end(), 0);
+            std::vector<std::pair<double, double>> buckets(s.size());
+            for (std::size_t i = 0; i < s.size(); ++i)
+                buckets[i] = {s[i].tokens, s[i].refill};
+            const double deadline = now + tock_timeout_s;
+            const double slow = until + SLOW_TICK_S;  // a slow tick goes back to the core
+            std::int64_t frames_in = 0;
+            std::vector<double> heard(s.size(), -1);
+            std::size_t replay_start = replay.size();
+            auto stop = [&](const char* why) {
+                stop_reason = why;
+                for (std::size_t i = 0; i < s.size(); ++i)  // the replay refills them itself
+                    s[i].tokens = buckets[i].first, s[i].refill = buckets[i].second;
+            };
+            while (n_pending) {
+                auto any = [&] { return ::poll(pfds.data(), pfds.size(), 0) > 0; };
+                if (!spinner.spin(any)) {
+                    const double t = monotonic();
+                    if (t >= deadline) return stop("the Tock timeout");
+                    if (t >= slow) return stop("a slow tick");
+                    int ms = static_cast<int>((std::min(deadline, slow) - t) * 1000) + 1;
+                    int r = ::poll(pfds.data(), pfds.size(), ms);
+                    spinner.blocked();
+                    if (r == 0) continue;
+                    if (r < 0 && errno != EINTR) return stop("poll failed");
+                }
+                const double t_read = monotonic();
+                for (std::size_t i = 0; i < s.size(); ++i) {
+                    if (!pfds[i].revents) continue;
+                    Session& x = s[i];
+                    char buf[1 << 16];
+                    bool gone = false;
+                    while (true) {
+                        ssize_t k = ::recv(x.fd, buf, sizeof buf, MSG_DONTWAIT);
+                        if (k > 0) {
+                            x.inbuf.append(buf, static_cast<std::size_t>(k));
+                            if (k < static_cast<ssize_t>(sizeof buf)) break;
+                            continue;
+                        }
+                        if (k < 0 && errno == EINTR) continue;
+                        if (k < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) break;
+                        gone = true;  // hang-up (or a broken socket)
+                        break;
+                    }
+                    std::size_t pos = 0;
+                    bool ok = true;
+                    while (ok && x.inbuf.size() - pos >= 4) {
+                        const auto* h =
+                            reinterpret_cast<const unsigned char*>(x.inbuf.data() + pos);
+                        const std::uint32_t n = (std::uint32_t{h[0]} << 24) |
+                                                (std::uint32_t{h[1]} << 16) |
+                                                (std::uint32_t{h[2]} << 8) | h[3];
+                        if (n > max_frame) {
+                            ok = false;  // the core's reader rejects it and drops the link
+                            break;
+                        }
+                        if (x.inbuf.size() - pos - 4 < n) break;
+                        Bytes frame = x.inbuf.substr(pos + 4, n);
+                        pos += 4 + n;
+                        replay.emplace_back(static_cast<int>(i), frame);
+                        heard[i] = t_read;
+                        // the core's token bucket (ControllerCore.on_control)
+                        double tokens = x.tokens + (t_read - x.refill) * rate;
+                        x.tokens = tokens > rate ? rate : tokens;
+                        x.refill = t_read;
+                        if (x.tokens < 1.0) {
+                            ok = false;
+                            break;
+                        }
+                        x.tokens -= 1.0;
+                        if (!ctl.ParseFromString(frame) || !ctl.has_tock()) {
+                            ok = false;
+                            break;
+                        }
+                        if (x.listener) {
+                            if (!x.listener_busy || lis_tocks[i]) {
+                                ok = false;
+                                break;
+                            }
+                            lis_tocks[i] = 1;
+                            continue;
+                        }
+                        if (!pending[i] ||
+                            !take_tock(static_cast<int>(i), ctl.tock(), next,
+                                       listener_topics.empty() ? nullptr : &lis_tick, next_held)) {
+                            ok = false;
+                            break;
+                        }
+                        pending[i] = 0;
+                        --n_pending;
+                        frames_in += ctl.tock().frames_size();
+                        step[i] = static_cast<std::int64_t>(ctl.tock().step_ns());
+                    }
+                    x.inbuf.erase(0, pos);
+                    if (!ok) return stop("a frame for the core");
+                    if (gone) {
+                        eof.push_back(static_cast<int>(i));
+                        return stop("a node hung up");
+                    }
+                }
+            }
+            // --- the tick is complete: commit it ----------------------------------------
+            std::sort(cur.entries.begin(), cur.entries.end(),
+                      [this](const Entry& a, const Entry& b) {
+                          return s[a.pub].name != s[b.pub].name ? s[a.pub].name < s[b.pub].name
+                                                                : a.seq < b.seq;
+                      });
+            std::vector<Bytes> rec;
+            rec.reserve(cur.entries.size());
+            for (auto& e : cur.entries)
+                rec.push_back(std::move(e.body));
+            recorded += static_cast<std::int64_t>(rec.size());
+            records.push_back(std::move(rec));
+            for (std::size_t i = 0; i < s.size(); ++i) {
+                Session& x = s[i];
+                if (heard[i] >= 0) x.last_heard = heard[i];
+                if (x.listener) {
+                    if (lis_tocks[i]) x.listener_tocks += 1, x.listener_busy = false;
+                    continue;
+                }
+                x.ticks += 1;
+                x.step_last = step[i];
+                x.step_total += step[i];
+                if (step[i] > x.step_max) x.step_max = step[i];
+                x.held.swap(next_held[i]);
+            }
+            tock_frames += frames_in;
+            replay.resize(replay_start);
+            listener_out.insert(listener_out.end(), lis_tick.begin(), lis_tick.end());
+            cur = std::move(next);
+            next = TickData();
+            ++tick;
+            mid = false;
+            if (!complete(cur)) return;  // the next tick's data is not all in: the core waits
+        }
+    }
+};
+
+py::dict run_ticks(py::dict a) {
+    Engine e;
+    auto names = a["names"].cast<std::vector<std::string>>();
+    auto fds = a["fds"].cast<std::vector<int>>();
+    auto listener = a["listener"].cast<std::vector<bool>>();
+    auto busy = a["listener_busy"].cast<std::vector<bool>>();
+    auto inbuf = a["inbuf"].cast<std::vector<py::bytes>>();
+    auto held = a["held"].cast<std::vector<std::vector<std::pair<py::bytes, py::bytes>>>>();
+    auto buckets = a["buckets"].cast<std::vector<std::pair<double, double>>>();
+    e.s.resize(names.size());
+    for (std::size_t i = 0; i < names.size(); ++i) {
+        Session& x = e.s[i];
+        x.name = names[i];
+        x.fd = fds[i];
+        x.listener = listener[i];
+        x.listener_busy = busy[i];
+        x.inbuf = inbuf[i];
+        for (auto& [t, b] : held[i])
+            x.held.push_back({Bytes(t), Bytes(b)});
+        x.tokens = buckets[i].first;
+        x.refill = buckets[i].second;
+    }
+    for (auto [k, v] : a["providers"].cast<py::dict>()) {
+        auto pv = v.cast<std::pair<int, std::string>>();
+        e.providers[k.cast<std::string>()] = pv;
+    }
+    for (auto [k, v] : a["pub_names"].cast<py::dict>())
+        e.pub_names[k.cast<int>()] = v.cast<std::vector<std::string>>();
+    for (auto [k, v] : a["topics"].cast<py::dict>())
+        e.topics[Bytes(k.cast<py::bytes>())] = v.cast<std::vector<int>>();
+    for (auto t : a["listener_topics"])
+        e.listener_topics.insert(Bytes(t.cast<py::bytes>()));
+    for (auto item : a["data"]) {  // (publisher, seq, name, count, body) of `tick`
+        auto t = item.cast<py::tuple>();
+        Entry en{t[0].cast<int>(), t[1].cast<std::int64_t>(), t[2].cast<std::string>(),
+                 t[3].cast<std::uint32_t>(), Bytes(t[4].cast<py::bytes>())};
+        e.cur.entries.push_back(std::move(en));
+    }
+    e.tick = a["tick"].cast<std::int64_t>();
+    e.ticks_end = a["ticks_end"].cast<std::int64_t>();
+    e.start_ns = a["start_ns"].cast<std::int64_t>();
+    e.dt_ns = a["dt_ns"].cast<std::int64_t>();
+    e.until = a["until"].cast<double>();
+    e.tock_timeout_s = a["tock_timeout_s"].cast<double>();
+    e.rate = a["rate"].cast<double>();
+    e.spin_us = a["spin_us"].cast<double>();
+    e.max_frame = a["max_frame"].cast<std::uint32_t>();
+    {
+        py::gil_scoped_release nogil;
+        e.run();
+    }
+    py::dict out;
+    py::list records;
+    for (auto& r : e.records) {
+        py::list l;
+        for (auto& b : r)
+            l.append(py::bytes(b));
+        records.append(l);
+    }
+    out["records"] = records;
+    out["tick"] = e.tick;
+    out["mid"] = e.mid;
+    out["tick_sent_at"] = e.tick_sent_at;
+    out["stop"] = e.stop_reason;
+    py::list data;
+    for (auto& en : e.cur.entries)
+        data.append(py::make_tuple(en.pub, en.seq, en.name, en.count, py::bytes(en.body)));
+    out["data"] = data;
+    py::list expect;
+    for (auto& [k, c] : e.cur.expect)
+        expect.append(py::make_tuple(k.first, k.second, c));
+    out["expect"] = expect;
+    out["eot_seen"] = std::vector<int>(e.cur.eot_seen.begin(), e.cur.eot_seen.end());
+    py::list sessions;
+    for (auto& x : e.s) {
+        py::list h;
+        for (auto& [t, b] : x.held)
+            h.append(py::make_tuple(py::bytes(t), py::bytes(b)));
+        py::dict d;
+        d["held"] = h;
+        d["inbuf"] = py::bytes(x.inbuf);
+        d["outbuf"] = py::bytes(x.outbuf);
+        d["ticks"] = x.ticks;
+        d["step_last"] = x.step_last;
+        d["step_total"] = x.step_total;
+        d["step_max"] = x.step_max;
+        d["last_heard"] = x.last_heard;
+        d["last_sent"] = x.last_sent;
+        d["listener_tocks"] = x.listener_tocks;
+        d["bucket"] = py::make_tuple(x.tokens, x.refill);
+        sessions.append(d);
+    }
+    out["sessions"] = sessions;
+    py::list replay;
+    for (auto& [i, f] : e.replay)
+        replay.append(py::make_tuple(i, py::bytes(f)));
+    out["replay"] = replay;
+    out["eof"] = e.eof;
+    out["tock_frames"] = e.tock_frames;
+    out["messages_recorded"] = e.recorded;
+    py::list lis;
+    for (auto& [t, b] : e.listener_out)
+        lis.append(py::make_tuple(py::bytes(t), py::bytes(b)));
+    out["listener_frames"] = lis;
+    return out;
+}
+
+}  // namespace
+
+PYBIND11_MODULE(_tick_engine, m) {
+    m.doc() = "The controller's steady-state tick loop, compiled (see the file's header).";
+    m.def("run_ticks", &run_ticks, py::arg("args"),
+          "Run plain ticks from a boundary until args['until'] (monotonic s) or an unusual "
+          "frame; returns what the ControllerCore adopts (protocol/engine.py).");
+}

@@ -1,0 +1,149 @@
+"""The compiled tick engine (cpp/python/tick_engine_module.cpp): every run over unix gives the
+same recording, counters and node reports with it as without it (BLACKLION_TICK_ENGINE=0),
+also when it has to hand a tick back to the Python core in the middle (a failure, a slow
+step, a listener, an async node)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from conftest import ROOT
+from test_runs import go, node, oscillators, scen
+
+from blacklion import native, recording
+
+pytestmark = pytest.mark.skipif(
+    not native.available("_tick_engine"), reason="the tick engine is not built: make cpp"
+)
+CPP_NULL = ROOT / "build" / "cpp" / "blacklion-null-node"
+SAME = ("messages_recorded", "tock_frames", "rejected_control", "rejected_data", "rate_limited")
+
+
+def twice(fn, *args, **kw):
+    """``fn`` with the engine (default) and without it: [(result..., stats)] for both."""
+    out = []
+    for engine in ("1", "0"):
+        os.environ["BLACKLION_TICK_ENGINE"] = engine
+        try:
+            out.append(fn(*args, name=f"engine{engine}", **kw))
+        finally:
+            del os.environ["BLACKLION_TICK_ENGINE"]
+    return out
+
+
+def stats(run_dir: Path) -> dict:
+    return json.loads((run_dir / "summary.json").read_text())["stats"]
+
+
+@pytest.mark.parametrize("spin_us", [0, 200])
+def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, spin_us):
+    (fast, fast_dir), (slow, slow_dir) = twice(oscillators, tmp_path, "unix", spin_us=spin_us)
+    assert fast == slow and len(fast) > 10_000
+    a, b = stats(fast_dir), stats(slow_dir)
+    assert a["engine_ticks"] > 150 and b["engine_ticks"] == 0  # 200 ticks; a few in Python
+    assert {k: a[k] for k in SAME} == {k: b[k] for k in SAME}
+    nodes = lambda d: {  # noqa: E731
+        n: v["ticks"] for n, v in json.loads((d / "summary.json").read_text())["nodes"].items()
+    }
+    assert nodes(fast_dir) == nodes(slow_dir)
+
+
+def _ring(tmp_path, name, extra_nodes=(), **b_config):
+    nodes = [
+        node("a", subscribe=["b.x", "ground.cmd"], report=str(tmp_path / f"{name}-a.json")),
+        node("b", subscribe=["a.x"], report=str(tmp_path / f"{name}-b.json"), **b_config),
+        *extra_nodes,
+    ]
+    s = scen(tmp_path, "unix", nodes, dt=0.01, duration=3.0)
+    summary, run_dir = go(s, tmp_path, name)
+    reports = {
+        n: json.loads((tmp_path / f"{name}-{n}.json").read_text())
+        for n in ("a", "b")
+        if (tmp_path / f"{name}-{n}.json").exists()
+    }
+    return summary, run_dir, reports
+
+
+def test_listener_and_async_node_with_the_engine(tmp_path):
+    """Listener Ticks and the async ground's commands go through the Python core's ticks; the
+    others run in the engine, and nothing differs."""
+
+    def run(tmp_path, name):
+        extra = [
+            node("viz", "routers_for_tests:Viz", subscribe=["a.x", "b.x"],
+                 report=str(tmp_path / f"{name}-viz.json")),
+            node("ground", "routers_for_tests:Ground", subscribe=["a.x"], at_s=[0.5, 2.2],
+                 report=str(tmp_path / f"{name}-g.json")),
+        ]  # fmt: skip
+        summary, run_dir, reports = _ring(tmp_path, name, extra)
+        assert summary["status"] == "completed", summary["error"]
+        viz = json.loads((tmp_path / f"{name}-viz.json").read_text())
+        assert viz["reason"] == "completed" and viz["count"] > 0
+        return (run_dir / "recording.blr").read_bytes(), reports, run_dir
+
+    (rec1, rep1, d1), (rec0, rep0, d0) = twice(run, tmp_path)
+    assert rec1 == rec0 and rep1 == rep0
+    assert [g[3] for g in rep1["a"]["got"] if g[1] == "ground.cmd"] == [0.0, 1.0]
+    assert stats(d1)["engine_ticks"] > 100
+
+
+def test_a_failure_mid_run_hands_the_tick_back(tmp_path):
+    """b raises in tick 120's step: its Error reaches the engine, which stops; the core
+    replays the tick and drops b (on_failure = continue) exactly as without the engine."""
+
+    def run(tmp_path, name):
+        nodes = [
+            node("a", subscribe=["b.x"], report=str(tmp_path / f"{name}-a.json")),
+            node("b", subscribe=["a.x"], fail_at=120).replace(
+                "\nenv", '\non_failure = "continue"\nenv', 1
+            ),
+        ]
+        summary, run_dir = go(scen(tmp_path, "unix", nodes, dt=0.01, duration=3.0), tmp_path, name)
+        assert summary["status"] == "completed", summary["error"]
+        assert list(summary["dropped_nodes"]) == ["b"]
+        a = json.loads((tmp_path / f"{name}-a.json").read_text())
+        return (run_dir / "recording.blr").read_bytes(), a, run_dir
+
+    (rec1, a1, d1), (rec0, a0, d0) = twice(run, tmp_path)
+    assert rec1 == rec0 and a1 == a0
+    assert a1["ticks"] == 300 and a1["stale"][1:] == [["b.x"], "b"]
+    # ticks 0..120: tick 120's b.x came early, inside b's Tock of tick 119
+    assert list(recording.load(d1)["b.x"]["tick"]) == list(range(121))
+    assert 0 < stats(d1)["engine_ticks"] < 120
+
+
+def test_a_slow_step_hands_the_tick_back(tmp_path):
+    """A 150 ms step outlasts the engine's slice: the core takes the tick over mid-way
+    (replaying the Tocks that came) and the engine resumes at the next boundary."""
+
+    def run(tmp_path, name):
+        summary, run_dir, reports = _ring(tmp_path, name, slow_at=100)
+        assert summary["status"] == "completed", summary["error"]
+        return (run_dir / "recording.blr").read_bytes(), reports, run_dir
+
+    (rec1, rep1, d1), (rec0, rep0, d0) = twice(run, tmp_path)
+    assert rec1 == rec0 and rep1 == rep0
+    assert [g[0] for g in rep1["b"]["got"]] == list(range(300))
+    assert stats(d1)["engine_ticks"] > 250
+
+
+@pytest.mark.skipif(not CPP_NULL.exists(), reason="make cpp")
+def test_cpp_and_python_null_nodes_with_the_engine(tmp_path):
+    def run(tmp_path, name):
+        nodes = "".join(
+            f'[[nodes]]\nname = "n{i}"\n'
+            + (f'command = ["{CPP_NULL}"]\n' if i % 2 else 'type = "null"\n')
+            + f'config = {{ subscribe = ["n{(i - 1) % 4}.out"], payload_bytes = 64 }}\n'
+            for i in range(4)
+        )
+        s = scen(tmp_path, "unix", [nodes], dt=0.001, duration=2.0, controller="spin_us = 100")
+        summary, run_dir = go(s, tmp_path, name)
+        assert summary["status"] == "completed", summary["error"]
+        return (run_dir / "recording.blr").read_bytes(), run_dir
+
+    (rec1, d1), (rec0, d0) = twice(run, tmp_path)
+    assert rec1 == rec0 and len(recording.load(d1)["n0.out"]) == 2000
+    assert stats(d1)["engine_ticks"] > 1900
