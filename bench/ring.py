@@ -58,12 +58,20 @@ def fan_in(n: int) -> list[tuple[int, int]]:
 
 
 def blacklion_us_per_step(
-    n: int, edges, transport: str, steps: int, batched=True, spin_us: float = 0, cpp=False
+    n: int,
+    edges,
+    transport: str,
+    steps: int,
+    batched=True,
+    spin_us: float = 0,
+    cpp=False,
+    engine: str = "python",
 ) -> float:
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
     if cpp and not CPP_NULL_NODE.exists():
         raise SystemExit(f"{CPP_NULL_NODE} is missing: make cpp")
-    kind = {"command": [str(CPP_NULL_NODE)]} if cpp else {"type": "null"}
+    # engine: the Delegate under the Python null node (engine = "cpp": the C++ one)
+    kind = {"command": [str(CPP_NULL_NODE)]} if cpp else {"type": "null", "engine": engine}
     nodes = [
         {"name": f"n{i}", **kind, "config": {"payload_bytes": PAYLOAD, "subscribe": subs[i]}}
         for i in range(n)
@@ -95,6 +103,11 @@ FRAMEWORKS = {
     # run their protocol in HELICS's C++ core; these run theirs in Black Lion's C++ library)
     BEST + " C++ nodes": lambda n, e, s: blacklion_us_per_step(
         n, e, "unix", s, spin_us=SPIN_US, cpp=True
+    ),
+    # the Python null node on the C++ Delegate (engine = "cpp", src/blacklion/cpp_engine.py):
+    # like for like with HELICS's Python federates, Python callbacks on a C++ protocol
+    BEST + " engine cpp": lambda n, e, s: blacklion_us_per_step(
+        n, e, "unix", s, spin_us=SPIN_US, engine="cpp"
     ),
     "HELICS zmq": lambda n, e, s: helics_us_per_step(n, e, "zmq", s),
     "HELICS ipc": lambda n, e, s: helics_us_per_step(n, e, "ipc", s),
