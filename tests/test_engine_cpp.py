@@ -272,3 +272,36 @@ def test_sigterm_ends_a_cpp_engine_node_cleanly(cpp_engine, tmp_path):
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["nodes"]["a"]["exit_code"] == 143, summary["nodes"]
     assert json.loads(rep.read_text())["reason"] == "aborted: terminated"
+
+
+def test_peek_and_poke_a_router_on_the_cpp_engine(cpp_engine, tmp_path, procs):
+    """The C++ Delegate answers blacklion ctl's vars/peek/poke from the Python Router's
+    variables, with the same texts (errors too) as the Python Delegate; the same pokes give the
+    same recording on both engines."""
+    from test_ctl import finish
+    from test_peek_poke import PY_A, positions, run_halted
+
+    blobs = {}
+    for engine in ("python", "cpp"):
+        node_a = PY_A.replace('name = "a"\n', f'name = "a"\nengine = "{engine}"\n')
+        c, p, out = run_halted(tmp_path, procs, f"pp-{engine}", node_a, ticks=20)
+        vs = {v["name"]: v for v in c("vars", node="a")["variables"]}
+        assert vs["x"] == {"name": "x", "type": "float64", "value": "10.0", "writable": True}
+        assert vs["ticks"]["writable"] is False and vs["n"]["type"] == "int64"
+        assert c("peek", node="a", variable="x")["value"] == "10.0"
+        assert c("poke", node="a", variable="x", value="100")["value"] == "100.0"
+        assert c("poke", node="a", variable="x", value="abc")["error"] == (
+            "bad value type: variable 'x' is float64, 'abc' is not a float64"
+        )
+        assert c("poke", node="a", variable="ticks", value="1")["error"] == (
+            "variable 'ticks' is read-only"
+        )
+        assert c("peek", node="a", variable="y")["error"].startswith("no variable 'y'")
+        assert c("resume")["ok"]
+        assert finish(p)["rc"] == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert ("(engine cpp)" in summary["nodes"]["a"]["language"]) == (engine == "cpp")
+        x = positions(out)
+        assert x[10] == 10.0 and x[11] == 101.0 and x[19] == 109.0
+        blobs[engine] = (out / "recording.blr").read_bytes()
+    assert blobs["cpp"] == blobs["python"]
