@@ -300,6 +300,8 @@ class Controller:
         ENGINE_SLICE_S; then the core takes over where it stopped (``engine_adopt``)."""
         now = time.monotonic()
         args = core.engine_args(now, now + ENGINE_SLICE_S)
+        if args is None:
+            return
         unix = self.unix
         conns = [unix.by_identity.get(i) for i in args["identities"]]
         if any(c is None or c.outbuf for c in conns):

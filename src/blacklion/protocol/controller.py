@@ -1313,8 +1313,13 @@ class ControllerCore:
 
     def engine_args(self, now: float, until: float) -> dict | None:
         """What ``_tick_engine.run_ticks`` needs to run ticks from this boundary until
-        ``until`` (monotonic s): the sessions in participant order and this tick's data."""
+        ``until`` (monotonic s): the sessions in participant order and this tick's data.
+        None if something changed since the boundary was reached (a ctl request, a node
+        gone): then this core has gone on itself."""
         self.at_boundary = False
+        if not self._plain(now):
+            self._next_tick(now)
+            return None
         parts = self._participants()
         index = {s.name: i for i, s in enumerate(parts)}
         topics = self._topic_map()
@@ -1330,7 +1335,10 @@ class ControllerCore:
                 s.kind == "listener" and s.link.state is State.TICKING for s in parts
             ],
             "held": [[tuple(f) for f in self._held.get(s.name, ())] for s in parts],
-            "buckets": [tuple(self._buckets.get(s.identity, (0.0, now))) for s in parts],
+            "buckets": [
+                tuple(self._buckets.get(s.identity, (self.plan.max_control_rate, now)))
+                for s in parts
+            ],
             "providers": {n: (index[p[0]], p[1]) for n, p in self.providers.items()},
             "pub_names": {index[p]: list(ns) for p, ns in self._pub_names.items()},
             "topics": {tp: [index[n] for n in e[0]] for tp, e in topics.items() if e[0]},
