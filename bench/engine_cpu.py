@@ -6,7 +6,7 @@ on the C++ Delegate (engine = "cpp", src/blacklion/cpp_engine.py).
 A ring of N null nodes (64-byte blob to the neighbour, batched ticks) over unix, without
 spinning (the cost of the protocol itself) and with spin_us 100 (bench/ring.py's best
 configuration; spinning waiters burn CPU by design). Each node is the null node's router with
-a stopwatch (``CpuNull``): getrusage(RUSAGE_SELF) user+system CPU of the node process from its
+a stopwatch (``CpuNull``): getrusage(RUSAGE_SELF) user and system CPU of the node process from its
 first route_out to finish, over the ticks it stepped, so start-up and set-up are left out.
 Median over the nodes and --repeat runs.
 """
@@ -31,9 +31,9 @@ BENCH = Path(__file__).resolve().parent
 ENGINES = ("python", "cpp")
 
 
-def _cpu_s() -> float:
+def _cpu_s() -> tuple[float, float]:
     r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+    return r.ru_utime, r.ru_stime
 
 
 class CpuNull(NullRouter):
@@ -56,12 +56,13 @@ class CpuNull(NullRouter):
         self.steps += 1
 
     def finish(self, reason):
+        (u0, s0), (u1, s1) = self.cpu0 or (0.0, 0.0), _cpu_s()
         with open(self.report, "w") as f:
-            json.dump({"cpu_s": _cpu_s() - (self.cpu0 or 0.0), "steps": self.steps}, f)
+            json.dump({"user_s": u1 - u0, "sys_s": s1 - s0, "steps": self.steps}, f)
 
 
-def ring_cpu(n: int, engine: str, ticks: int, spin_us: float) -> tuple[list[float], float]:
-    """(CPU µs per tick of each node, wall µs per tick) of one ring run."""
+def ring_cpu(n: int, engine: str, ticks: int, spin_us: float) -> tuple[list[tuple], float]:
+    """((user, system) CPU µs per tick of each node, wall µs per tick) of one ring run."""
     with tempfile.TemporaryDirectory() as d:
         nodes = [
             {
@@ -79,7 +80,8 @@ def ring_cpu(n: int, engine: str, ticks: int, spin_us: float) -> tuple[list[floa
         ]
         summary = run_nodes(f"cpu{n}", nodes, ticks, "unix", {"spin_us": spin_us})
         reps = [json.loads(Path(f"{d}/n{i}.json").read_text()) for i in range(n)]
-    return [r["cpu_s"] / r["steps"] * 1e6 for r in reps], summary["tick_wall_s"] / ticks * 1e6
+    per_tick = [(r["user_s"] / r["steps"] * 1e6, r["sys_s"] / r["steps"] * 1e6) for r in reps]
+    return per_tick, summary["tick_wall_s"] / ticks * 1e6
 
 
 def main() -> None:
@@ -100,10 +102,13 @@ def main() -> None:
                     c, w = ring_cpu(n, engine, a.ticks, spin)
                     cpu += c
                     wall.append(w)
-                rows.append((spin, n, engine, statistics.median(cpu), statistics.median(wall)))
+                user = statistics.median(u for u, _ in cpu)
+                system = statistics.median(s for _, s in cpu)
+                total = statistics.median(u + s for u, s in cpu)
+                rows.append((spin, n, engine, total, user, system, statistics.median(wall)))
                 print(
-                    f"spin_us {spin:g} N={n} engine {engine}: {rows[-1][3]:.1f} µs CPU/node/tick, "
-                    f"{rows[-1][4]:.0f} µs/tick",
+                    f"spin_us {spin:g} N={n} engine {engine}: {total:.1f} µs CPU/node/tick "
+                    f"(user {user:.1f}, system {system:.1f}), {rows[-1][-1]:.0f} µs/tick",
                     flush=True,
                 )
     lines = [
@@ -115,9 +120,12 @@ def main() -> None:
         f"process per tick (first route_out to finish; median over nodes and {a.repeat} runs), "
         "and the run's µs per tick",
         "",
-        "| spin_us | N | engine | CPU µs/node/tick | µs/tick |",
-        "|---:|---:|---|---:|---:|",
-    ] + [f"| {s:g} | {n} | {e} | {c:.1f} | {w:.0f} |" for s, n, e, c, w in rows]
+        "| spin_us | N | engine | CPU µs/node/tick | user | system | µs/tick |",
+        "|---:|---:|---|---:|---:|---:|---:|",
+    ] + [
+        f"| {s:g} | {n} | {e} | {c:.1f} | {u:.1f} | {y:.1f} | {w:.0f} |"
+        for s, n, e, c, u, y, w in rows
+    ]
     lines += [
         "",
         f"Machine load: load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
