@@ -1,6 +1,6 @@
 // The unix transport's control link (framing, connect, the end of the link) and the adaptive
 // Spinner of src/blacklion/transports/unix.py, on real Unix sockets; and a Delegate over the
-// link against a test-double controller that hangs up.
+// link against a test-double controller that hangs up, or whose Router fails at initialize.
 #include <atomic>
 #include <chrono>
 #include <cstdlib>
@@ -268,4 +268,82 @@ TEST(UnixDelegate, NoCurveAndNoControllerAreTheControllerLost) {
     EXPECT_NE(nobody.error().find("cannot connect to unix:///tmp/blacklion-nobody-here.sock"),
               std::string::npos)
         << nobody.error();
+}
+
+namespace {
+// Fails in initialize: with a CallbackError (a binding's failure, e.g. the Python engine's),
+// or with a plain exception.
+struct FailsAtInitialize : blacklion::Router {
+    explicit FailsAtInitialize(bool own_report) : own_report(own_report) {}
+    void initialize(const blacklion::NodeContext&) override {
+        if (own_report) {
+            throw blacklion::CallbackError("ValueError: bad config",
+                                           "Traceback (most recent call last):\n  File \"x.py\", "
+                                           "line 1, in initialize\nValueError: bad config");
+        }
+        throw std::runtime_error("bad config");
+    }
+    void finish(const std::string& r) override { reason = r; }
+    bool own_report;
+    std::string reason;
+};
+
+// The controller's half over the unix link: Welcome, Initialize, then the node's next frame.
+blacklion::v1::Control run_to_the_answer_of_initialize(blacklion::Router& r, int& exit_code) {
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    blacklion::v1::Control answer;
+    std::thread controller([&] {
+        s.accept_one();
+        auto next = [&] {
+            unsigned char h[4];
+            EXPECT_EQ(recv(s.peer, h, 4, MSG_WAITALL), 4);
+            const std::size_t n = (std::size_t{h[0]} << 24) | (h[1] << 16) | (h[2] << 8) | h[3];
+            return s.read_raw(n);
+        };
+        next();  // Register
+        blacklion::v1::Welcome w;
+        w.set_protocol_version(blacklion::PROTOCOL_VERSION);
+        w.set_run_id("r");
+        s.write_raw(frame(blacklion::encode_control(w)));
+        blacklion::v1::Initialize init;
+        init.set_frontend("ipc:///tmp/blacklion-test-nobody-front");
+        init.set_backend("ipc:///tmp/blacklion-test-nobody-back");
+        init.set_dt_ns(100);
+        init.set_ticks(5);
+        s.write_raw(frame(blacklion::encode_control(init)));
+        EXPECT_TRUE(answer.ParseFromString(next()));
+    });
+    blacklion::DelegateOptions o;
+    o.connect_timeout = milliseconds(20000);
+    o.exit_grace = milliseconds(0);
+    blacklion::Delegate d(r, "a", s.address(), o);
+    exit_code = d.run();
+    controller.join();
+    return answer;
+}
+}  // namespace
+
+TEST(UnixDelegate, ACallbackErrorSendsItsReportAndFinishesWithItsSummary) {
+    FailsAtInitialize r(true);
+    int code = -1;
+    auto answer = run_to_the_answer_of_initialize(r, code);
+    EXPECT_EQ(code, blacklion::EXIT_NODE_FAILURE);
+    ASSERT_TRUE(answer.has_error()) << answer.DebugString();
+    EXPECT_EQ(answer.error().code(), blacklion::v1::ERROR_CODE_NODE_FAILURE);
+    EXPECT_EQ(answer.error().message(),
+              "Traceback (most recent call last):\n  File \"x.py\", line 1, in initialize\n"
+              "ValueError: bad config");
+    EXPECT_EQ(r.reason, "aborted: ValueError: bad config");
+}
+
+TEST(UnixDelegate, AnyOtherExceptionSendsItsTypeAndTheCallback) {
+    FailsAtInitialize r(false);
+    int code = -1;
+    auto answer = run_to_the_answer_of_initialize(r, code);
+    EXPECT_EQ(code, blacklion::EXIT_NODE_FAILURE);
+    ASSERT_TRUE(answer.has_error()) << answer.DebugString();
+    EXPECT_EQ(answer.error().message(), "std::runtime_error: bad config\n  in Router::initialize");
+    EXPECT_EQ(r.reason, "aborted: std::runtime_error: bad config");
 }
