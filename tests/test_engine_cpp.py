@@ -223,9 +223,17 @@ def test_the_runner_starts_a_cpp_engine_node_with_engine_cpp(tmp_path):
     cmd = runner.node_command(s.nodes[0], "tcp://127.0.0.1:1")
     assert cmd[cmd.index("--engine") + 1] == "cpp"
     assert runner.node_env(s.nodes[0], s, "tcp://127.0.0.1:1")["BLACKLION_ENGINE"] == "cpp"
+    # unset: the environment's (BLACKLION_ENGINE, else python); a set "python" wins over it
     p.write_text('dt = 0.1\nduration = 1\n[[nodes]]\nname = "a"\ntype = "null"\n')
     s = scenario.load(p)
+    assert s.nodes[0].engine is None
     assert "--engine" not in runner.node_command(s.nodes[0], "tcp://127.0.0.1:1")
+    p.write_text(
+        'dt = 0.1\nduration = 1\n[[nodes]]\nname = "a"\ntype = "null"\nengine = "python"\n'
+    )
+    s = scenario.load(p)
+    cmd = runner.node_command(s.nodes[0], "tcp://127.0.0.1:1")
+    assert cmd[cmd.index("--engine") + 1] == "python"
 
 
 def test_sigterm_ends_a_cpp_engine_node_cleanly(cpp_engine, tmp_path):

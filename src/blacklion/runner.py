@@ -105,7 +105,7 @@ def node_command(spec: NodeSpec, controller: str) -> list[str]:
         "--name",
         spec.name,
     ]
-    if spec.engine != "python":  # the C++ Delegate under the Python Router (cpp_engine.py)
+    if spec.engine:  # "cpp": the C++ Delegate under the Python Router (cpp_engine.py)
         base += ["--engine", spec.engine]
     if spec.router:
         return base + ["--router", spec.router] + (["--kind", spec.kind] if spec.kind else [])
@@ -127,7 +127,7 @@ def node_env(
         p for p in (str(scenario.base_dir), env.get("PYTHONPATH", "")) if p
     )
     env["PYTHONUNBUFFERED"] = "1"
-    if spec.engine != "python" and "BLACKLION_ENGINE" not in spec.env:
+    if spec.engine and "BLACKLION_ENGINE" not in spec.env:
         env["BLACKLION_ENGINE"] = spec.engine  # also for a program of its own (run_node)
     if scenario.controller.spin_us and "BLACKLION_SPIN_US" not in spec.env:
         env["BLACKLION_SPIN_US"] = f"{scenario.controller.spin_us:g}"

@@ -53,7 +53,8 @@ class NodeSpec:
     remote_python: str | None = None  # the interpreter there (default: this one's path)
     inject_delay_ms: float = 0.0
     inject_subscribe_delay_ms: float = 0.0
-    engine: str = "python"  # the Delegate under a Python Router: "python" or "cpp" (C++)
+    # the Delegate under a Python Router: "python" or "cpp"; None: $BLACKLION_ENGINE, else python
+    engine: str | None = None
 
     @property
     def launched(self) -> bool:
@@ -479,14 +480,14 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
                 raise ScenarioError(source, t.f(f"env.{k}"), f"must be a string (got {v!r})")
         n.env = env
         n.cwd = t.get("cwd", str)
-        n.engine = t.get("engine", str, default="python")
-        if n.engine not in ENGINES:
+        n.engine = t.get("engine", str)
+        if n.engine is not None and n.engine not in ENGINES:
             raise ScenarioError(
                 source,
                 t.f("engine"),
                 f"must be one of {', '.join(repr(e) for e in ENGINES)} (got {n.engine!r})",
             )
-        if n.engine != "python" and n.external:
+        if n.engine is not None and n.external:
             raise ScenarioError(
                 source,
                 t.f("engine"),
