@@ -114,7 +114,7 @@ def _node(args) -> int:
                 connect_timeout_s=args.timeout,
                 curve=curve,
             )
-        except (native.NativeMissing, cpp_engine.EngineError) as exc:
+        except native.NativeMissing as exc:
             print(f"blacklion node: --engine cpp: {exc}", file=sys.stderr)
             return EXIT_FAILED
     d = Delegate(

@@ -21,7 +21,6 @@ only ``_tick_engine``. (The fix: libblacklion as one shared library under both m
 from __future__ import annotations
 
 import json
-import logging
 import sys
 import threading
 import traceback
@@ -30,16 +29,6 @@ from blacklion import native
 from blacklion.delegate import class_for_type, descriptor_set_for
 from blacklion.protocol.node import Message
 from blacklion.router import AsyncRouter, NodeContext, Router, VariableError
-
-log = logging.getLogger("blacklion.cpp_engine")
-
-#: the engine (scenario.ENGINES) of a node that does not say: the runner sets it for the nodes
-#: it starts, so a program of its own calling ``run_node`` runs on the node's engine too
-ENGINE_ENV = "BLACKLION_ENGINE"
-
-
-class EngineError(RuntimeError):
-    """The router cannot run on the C++ Delegate."""
 
 
 class _Bridge:
