@@ -313,3 +313,29 @@ def test_peek_and_poke_a_router_on_the_cpp_engine(cpp_engine, tmp_path, procs):
         assert x[10] == 10.0 and x[11] == 101.0 and x[19] == 109.0
         blobs[engine] = (out / "recording.blr").read_bytes()
     assert blobs["cpp"] == blobs["python"]
+
+
+def test_without_the_compiled_module_the_node_says_to_build_it(tmp_path):
+    code = (
+        "import sys, pathlib, blacklion.native as n; n._BUILD = pathlib.Path('/nonexistent'); "
+        "from blacklion.cli import main; sys.exit(main(['node', '--controller', "
+        "'tcp://127.0.0.1:1', '--name', 'a', '--type', 'null', '--engine', 'cpp']))"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "BLACKLION_NATIVE_DIR"}
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert r.returncode == 1
+    assert "--engine cpp: the compiled module _delegate is not built" in r.stderr, r.stderr
+    assert "run `make cpp`" in r.stderr
+
+
+def test_a_bad_blacklion_engine_is_a_usage_error():
+    r = subprocess.run(
+        [sys.executable, "-m", "blacklion", "node", "--controller", "tcp://127.0.0.1:1",
+         "--name", "a", "--type", "null"],
+        capture_output=True, text=True, timeout=60,
+        env={**os.environ, "BLACKLION_ENGINE": "rust"},
+    )  # fmt: skip
+    assert r.returncode == 2
+    assert "BLACKLION_ENGINE must be python or cpp (got 'rust')" in r.stderr, r.stderr
