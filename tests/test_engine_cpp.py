@@ -27,12 +27,11 @@ def cpp_engine():
     """The extension module _delegate, built (incrementally) if needed."""
     if not (BUILD / "CMakeCache.txt").exists():
         _cmake("-S", str(ROOT / "cpp"), "-B", str(BUILD), f"-DPython3_EXECUTABLE={sys.executable}")
-    _cmake("--build", str(BUILD), "-j2", "--target", "_delegate")
-    # looked for, not imported: this process runs the controller, whose compiled path
-    # (_tick_engine) cannot share a process with _delegate yet (both register libblacklion's
-    # protobuf files; cpp_engine.py, "Known issue")
-    built = [p for d in native.search_dirs() for p in d.glob("_delegate.*.so")]
-    assert built, native.search_dirs()
+    _cmake("--build", str(BUILD), "-j2", "--target", "_delegate", "_tick_engine")
+    # imported in this process, which also runs controllers with _tick_engine: both sit on
+    # one shared libblacklion_python.so (cpp/python/CMakeLists.txt)
+    native.load("_delegate")
+    native.load("_tick_engine")
 
 
 def _cmake(*args):

@@ -10,12 +10,6 @@ Messages cross as bytes and type names, never as Python protobuf objects: ``_Bri
 ``route_out``'s messages and decodes ``route_in``'s with the classes of ``wants`` (as the Python
 Delegate does), and hands the C++ side each class's FileDescriptorSet, from which it builds the
 descriptors its type checks and MatchReply need.
-
-Known issue: ``_delegate`` and the controller's ``_tick_engine`` cannot be loaded into one
-process: each links libblacklion statically, so each registers its generated protobuf files
-(``blacklion/v1/*.proto``) with the one shared libprotobuf, and the second aborts the process
-("File already exists in database"). A node process loads only ``_delegate``; a controller
-only ``_tick_engine``. (The fix: libblacklion as one shared library under both modules.)
 """
 
 from __future__ import annotations
