@@ -66,6 +66,7 @@ def blacklion_us_per_step(
     spin_us: float = 0,
     cpp=False,
     engine: str = "python",
+    tick_engine: bool = True,
 ) -> float:
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
     if cpp and not CPP_NULL_NODE.exists():
@@ -76,15 +77,20 @@ def blacklion_us_per_step(
         {"name": f"n{i}", **kind, "config": {"payload_bytes": PAYLOAD, "subscribe": subs[i]}}
         for i in range(n)
     ]
-    old = os.environ.get("BLACKLION_BATCHED")
-    os.environ["BLACKLION_BATCHED"] = "1" if batched else "0"  # the nodes inherit it
+    env = {
+        "BLACKLION_BATCHED": "1" if batched else "0",  # the nodes inherit it
+        "BLACKLION_TICK_ENGINE": "1" if tick_engine else "0",  # read by the controller (here)
+    }
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
     try:
         summary = run_nodes(f"bench{n}", nodes, steps, transport, {"spin_us": spin_us})
     finally:
-        if old is None:
-            del os.environ["BLACKLION_BATCHED"]
-        else:
-            os.environ["BLACKLION_BATCHED"] = old
+        for k, v in old.items():
+            if v is None:
+                del os.environ[k]
+            else:
+                os.environ[k] = v
     if batched != (summary["stats"]["tock_frames"] > 0 or not edges or steps < 2):
         raise SystemExit(f"bench{n}: batched={batched} but tock_frames={summary['stats']}")
     return summary["tick_wall_s"] / steps * 1e6
@@ -99,6 +105,11 @@ FRAMEWORKS = {
     "Black Lion ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s),
     "Black Lion unix": lambda n, e, s: blacklion_us_per_step(n, e, "unix", s),
     BEST: lambda n, e, s: blacklion_us_per_step(n, e, "unix", s, spin_us=SPIN_US),
+    # before/after the controller's compiled tick engine (docs/transports.md): every tick in
+    # the Python ControllerCore
+    BEST + " Python ticks": lambda n, e, s: blacklion_us_per_step(
+        n, e, "unix", s, spin_us=SPIN_US, tick_engine=False
+    ),
     # for information: the same with the C++ Delegate's null node (HELICS's Python federates
     # run their protocol in HELICS's C++ core; these run theirs in Black Lion's C++ library)
     BEST + " C++ nodes": lambda n, e, s: blacklion_us_per_step(
@@ -241,6 +252,11 @@ def main() -> None:
     SPIN_US = a.spin
     parts = a.only.split(",")
     fws = [f for f in a.frameworks.split(",") if f]
+    if any(f.startswith("HELICS") for f in fws):
+        # before the controller loads Black Lion's compiled modules (with the system's
+        # libstdc++): the helics wheel's library needs symbols of a newer one, found only
+        # when it is loaded first
+        import helics  # noqa: F401
     fd_limit = raise_fd_limit()
     load0 = os.getloadavg()[0]
     t_start = time.time()
@@ -384,7 +400,9 @@ def main() -> None:
         "(builds and test suites), so absolute numbers drift; compare ratios within this run.",
     ]
     verdicts = []
-    bl_configs = ("unix+spin", "unix", "ipc", "tcp")
+    # the Python null node on the C++ Delegate first: Python callbacks over a compiled
+    # protocol, like HELICS's Python federates; then on the Python Delegate, C++ nodes, others
+    bl_configs = ("unix+spin engine cpp", "unix+spin", "unix+spin C++ nodes", "unix", "ipc", "tcp")
     if any((f"Black Lion {t}", 4) in ring_us for t in bl_configs):
         for t in bl_configs:
             bl = ring_us.get((f"Black Lion {t}", 4))
