@@ -1,4 +1,5 @@
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -19,6 +20,29 @@ def write_scenario(tmp_path):
         return p
 
     return write
+
+
+CPP_BUILD = ROOT / "build" / "cpp"
+
+
+def build_cpp(*targets: str) -> Path:
+    """build/cpp configured (with this Python, for the extension modules) if it is not, then
+    built incrementally (``targets``: only those); a failure fails the test with its output."""
+    if not (CPP_BUILD / "CMakeCache.txt").exists():
+        _cmake(
+            "-S", str(ROOT / "cpp"), "-B", str(CPP_BUILD), f"-DPython3_EXECUTABLE={sys.executable}"
+        )
+    _cmake("--build", str(CPP_BUILD), "-j2", *(["--target", *targets] if targets else []))
+    return CPP_BUILD
+
+
+def _cmake(*args):
+    try:
+        r = subprocess.run(["cmake", *args], capture_output=True, text=True, timeout=900)
+    except FileNotFoundError:
+        pytest.fail("cmake not found: run `make deps cpp` (Debian packages in the Makefile)")
+    if r.returncode != 0:
+        pytest.fail(f"cmake {' '.join(args)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
 
 
 def pythonpath_env() -> str:

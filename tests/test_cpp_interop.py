@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, TESTS
+from conftest import ROOT, TESTS, build_cpp
 from google.protobuf import descriptor_pool, json_format, message_factory
 
 from blacklion import recording, runner, scenario
@@ -41,21 +41,10 @@ TRANSPORTS = ["tcp", "ipc", "unix"]
 @pytest.fixture(scope="session")
 def cpp():
     """The C++ build, configured and built (incrementally) if needed."""
-    if not (BUILD / "CMakeCache.txt").exists():
-        _cmake("-S", str(ROOT / "cpp"), "-B", str(BUILD))
-    _cmake("--build", str(BUILD), "-j2")
+    build_cpp()
     for exe in (NULL_NODE, TEST_NODE, GTEST):
         assert exe.is_file(), f"{exe} was not built"
     return BUILD
-
-
-def _cmake(*args):
-    try:
-        r = subprocess.run(["cmake", *args], capture_output=True, text=True, timeout=900)
-    except FileNotFoundError:
-        pytest.fail("cmake not found: run `make deps cpp` (Debian packages in the Makefile)")
-    if r.returncode != 0:
-        pytest.fail(f"cmake {' '.join(args)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
 
 
 def _load(name):

@@ -13,7 +13,7 @@ import sys
 import time
 
 import pytest
-from conftest import ROOT, TESTS
+from conftest import ROOT, TESTS, build_cpp
 from google.protobuf import descriptor_pb2
 
 from blacklion import native, recording, runner, scenario
@@ -25,22 +25,11 @@ BUILD = ROOT / "build" / "cpp"
 @pytest.fixture(scope="session")
 def cpp_engine():
     """The extension module _delegate, built (incrementally) if needed."""
-    if not (BUILD / "CMakeCache.txt").exists():
-        _cmake("-S", str(ROOT / "cpp"), "-B", str(BUILD), f"-DPython3_EXECUTABLE={sys.executable}")
-    _cmake("--build", str(BUILD), "-j2", "--target", "_delegate", "_tick_engine")
+    build_cpp("_delegate", "_tick_engine")
     # imported in this process, which also runs controllers with _tick_engine: both sit on
     # one shared libblacklion_python.so (cpp/python/CMakeLists.txt)
     native.load("_delegate")
     native.load("_tick_engine")
-
-
-def _cmake(*args):
-    try:
-        r = subprocess.run(["cmake", *args], capture_output=True, text=True, timeout=900)
-    except FileNotFoundError:
-        pytest.fail("cmake not found: run `make deps cpp` (Debian packages in the Makefile)")
-    if r.returncode != 0:
-        pytest.fail(f"cmake {' '.join(args)} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}")
 
 
 def _inline(d):

@@ -20,9 +20,9 @@ import threading
 import traceback
 
 from blacklion import native
-from blacklion.delegate import class_for_type, descriptor_set_for
+from blacklion.delegate import OnAThread, class_for_type, descriptor_set_for, publishes_early
 from blacklion.protocol.node import Message
-from blacklion.router import AsyncRouter, NodeContext, Router, VariableError
+from blacklion.router import NodeContext, Router, VariableError
 
 
 class _Bridge:
@@ -120,7 +120,7 @@ class _Bridge:
         return f"{type(exc).__name__}: {exc}"
 
 
-class CppDelegate:
+class CppDelegate(OnAThread):
     """Runs one node on the C++ Delegate; the interface of ``delegate.Delegate`` that
     ``run_delegate`` and ``AsyncRouter.run_with`` use (run, start, join, initialized)."""
 
@@ -143,9 +143,7 @@ class CppDelegate:
         self.thread: threading.Thread | None = None
         self.initialized = threading.Event()  # set once router.initialize() has returned
         self._finish_called = False
-        early = self.kind == "sync" or (
-            self.kind == "async" and isinstance(router, AsyncRouter) and router.lockstep
-        )
+        early = publishes_early(self.kind, router)
         keys = None
         if curve is not None:
             keys = tuple(k.decode() for k in (curve.server_public, curve.public, curve.secret))
@@ -167,16 +165,6 @@ class CppDelegate:
     def run(self) -> int:
         """Take part in one run from registration to Finish; returns the process exit code."""
         self.exit_code = self._node.run()
-        return self.exit_code
-
-    def start(self) -> threading.Thread:
-        self.thread = threading.Thread(target=self.run, name=f"delegate-{self.name}", daemon=True)
-        self.thread.start()
-        return self.thread
-
-    def join(self, timeout: float | None = None) -> int | None:
-        if self.thread:
-            self.thread.join(timeout)
         return self.exit_code
 
 

@@ -74,7 +74,35 @@ def class_for_type(type_name: str):
         return None
 
 
-class Delegate:
+def publishes_early(kind: str, router) -> bool:
+    """Whether a node sends tick k+1's data right after stepping tick k (protocol/node.py):
+    sync nodes, and lock-stepped async routers — their application is idle after the step,
+    so nothing it sends can change before the next Tick. The same rule on either engine."""
+    return kind == "sync" or (
+        kind == "async" and isinstance(router, AsyncRouter) and router.lockstep
+    )
+
+
+class OnAThread:
+    """``start`` runs ``run`` on a daemon thread (an AsyncRouter's Delegate); ``join``
+    waits for it and gives the exit code. Shared by both engines' Delegates."""
+
+    name: str
+    exit_code: int | None
+    thread: threading.Thread | None
+
+    def start(self) -> threading.Thread:
+        self.thread = threading.Thread(target=self.run, name=f"delegate-{self.name}", daemon=True)
+        self.thread.start()
+        return self.thread
+
+    def join(self, timeout: float | None = None) -> int | None:
+        if self.thread:
+            self.thread.join(timeout)
+        return self.exit_code
+
+
+class Delegate(OnAThread):
     """Runs one node. ``run()`` blocks (sync and listener nodes); ``start()`` runs the same loop
     on a background thread (async nodes, the paper's "communication on its own thread")."""
 
@@ -112,12 +140,7 @@ class Delegate:
         self.ticks = 0
         self._hb_interval = self._hb_timeout = 0.0  # set by Welcome; 0 = no heartbeats
         self._last_sent = self._last_heard = time.monotonic()
-        # sync nodes send tick k+1's data right after stepping tick k (see protocol/node.py);
-        # so do lock-stepped async routers: their application is idle after the step, so
-        # nothing it sends can change before the next Tick
-        self.early_publish = self.kind == "sync" or (
-            self.kind == "async" and isinstance(router, AsyncRouter) and router.lockstep
-        )
+        self.early_publish = publishes_early(self.kind, router)
         self.error: str | None = None
         self.thread: threading.Thread | None = None
         self.initialized = threading.Event()  # set once router.initialize() has returned
@@ -132,16 +155,6 @@ class Delegate:
         self._spinner = ux.Spinner(ux.spin_us_from_env())
 
     # --- public ---------------------------------------------------------------------------
-
-    def start(self) -> threading.Thread:
-        self.thread = threading.Thread(target=self.run, name=f"delegate-{self.name}", daemon=True)
-        self.thread.start()
-        return self.thread
-
-    def join(self, timeout: float | None = None) -> int | None:
-        if self.thread:
-            self.thread.join(timeout)
-        return self.exit_code
 
     def run(self) -> int:
         """Take part in one run from registration to Finish; returns the process exit code."""
