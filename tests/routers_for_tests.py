@@ -9,6 +9,7 @@ import subprocess
 import time
 
 from blacklion import AsyncRouter, Router
+from blacklion.bench.v1.null_pb2 import Blob
 from blacklion.examples.v1.oscillator_pb2 import MassState
 
 
@@ -168,3 +169,20 @@ class HangingCounter(Counter):
 
     def variables(self):
         return {**super().variables(), "hang": (lambda: time.sleep(3600), None)}
+
+
+class Swelling(Router):
+    """Publishes ``<name>.blob`` (64 bytes) each tick, and at tick config["big_at"] a 100 kB one
+    (sent early, inside the Tock of the tick before): for the oversized-frame tests."""
+
+    def initialize(self, ctx):
+        self.cfg, self.name, self.tick = ctx.config, ctx.name, 0
+        self.provides = {f"{ctx.name}.blob": Blob}
+        self.wants = {n: Blob for n in self.cfg.get("subscribe", [])}
+
+    def route_out(self, t_ns):
+        big = self.tick == self.cfg.get("big_at")
+        return {f"{self.name}.blob": Blob(data=bytes(100_000 if big else 64))}
+
+    def step(self, t_ns, dt_ns):
+        self.tick += 1

@@ -147,3 +147,28 @@ def test_cpp_and_python_null_nodes_with_the_engine(tmp_path):
     (rec1, d1), (rec0, d0) = twice(run, tmp_path)
     assert rec1 == rec0 and len(recording.load(d1)["n0.out"]) == 2000
     assert stats(d1)["engine_ticks"] > 1900
+
+
+def test_an_oversized_tock_inside_the_engine_fails_the_node_as_without_it(tmp_path):
+    """a's Tock of tick 149 carries a 100 kB message, above max_frame_bytes: the engine stops at
+    its length, the core's reader rejects the frame and drops the link, and the run fails naming
+    a — with the same recording and counters as without the engine."""
+
+    def run(tmp_path, name):
+        nodes = [
+            node("a", "routers_for_tests:Swelling", subscribe=["b.blob"], big_at=150),
+            node("b", "routers_for_tests:Swelling", subscribe=["a.blob"]),
+        ]
+        s = scen(
+            tmp_path, "unix", nodes, dt=0.01, duration=3.0, controller="max_frame_bytes = 4096"
+        )
+        summary, run_dir = go(s, tmp_path, name)
+        return summary, (run_dir / "recording.blr").read_bytes(), run_dir
+
+    (s1, rec1, d1), (s0, rec0, d0) = twice(run, tmp_path)
+    for s in (s1, s0):
+        assert s["status"] == "failed" and "'a'" in s["error"], s["error"]
+        assert s["stats"]["rejected_control"] == 1, (s1["stats"], s0["stats"])
+    assert rec1 == rec0 and s1["ticks"] == s0["ticks"] == 149
+    assert len(recording.load(d1)["a.blob"]) == 149
+    assert 100 < stats(d1)["engine_ticks"] < 149

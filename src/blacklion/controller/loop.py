@@ -329,8 +329,9 @@ class Controller:
         for c in conns:
             if c.inbuf:
                 fd = c.sock.fileno()
+                rejected = unix.rejected
                 identity, frames, open_ = unix.parse(fd)
-                self._unix_frames(core, fd, identity, frames, open_, now)
+                self._unix_frames(core, fd, identity, frames, open_, now, rejected)
         for i in res["eof"]:
             fd = args["fds"][i]
             if fd in unix.by_fd:
@@ -351,10 +352,9 @@ class Controller:
             identity, frames, open_ = unix.read(fd)
             self._unix_frames(core, fd, identity, frames, open_, now, rejected)
 
-    def _unix_frames(self, core, fd, identity, frames, open_, now, rejected=None) -> None:
+    def _unix_frames(self, core, fd, identity, frames, open_, now, rejected: int) -> None:
+        """Frames read from a unix link; ``rejected``: the reader's count before that read."""
         unix = self.unix
-        if rejected is None:
-            rejected = unix.rejected
         for f in frames:
             core.on_control(identity, [f], now)
         if unix.rejected != rejected:  # an oversized frame: the link is dropped
