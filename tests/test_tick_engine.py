@@ -172,3 +172,52 @@ def test_an_oversized_tock_inside_the_engine_fails_the_node_as_without_it(tmp_pa
     assert rec1 == rec0 and s1["ticks"] == s0["ticks"] == 149
     assert len(recording.load(d1)["a.blob"]) == 149
     assert 100 < stats(d1)["engine_ticks"] < 149
+
+
+def test_a_live_halt_lands_between_engine_slices(tmp_path, procs):
+    """blacklion ctl halt while the engine runs the ticks (unix, maximum pace): the halt lands
+    at a tick boundary within a slice, step and resume work, and the recording equals an
+    uninterrupted run's."""
+    from test_ctl import connect, finish, scenario, start
+
+    path = scenario(tmp_path, "live", ticks=20000, transport="unix")
+    out = tmp_path / "live-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    c.wait(lambda st: st.get("phase") == "ticking" and st["tick"] > 200, 60, "ticking")
+    assert c("halt")["ok"]
+    st = c.wait_halted()
+    k = st["tick"]
+    assert 200 < k < 20000 and set(st["nodes"].values()) == {"ready"}
+    assert c("step", n=3)["ok"]
+    assert c.wait_halted()["tick"] == k + 3
+    assert c("resume")["ok"]
+    res = finish(p, 120)
+    assert res["rc"] == 0, res["stderr"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] == 20000 and summary["stats"]["engine_ticks"] > 19000
+
+    plain = tmp_path / "plain-run"
+    p2 = start(path, plain)
+    procs.append(p2)
+    assert finish(p2, 120)["rc"] == 0
+    assert (out / "recording.blr").read_bytes() == (plain / "recording.blr").read_bytes()
+
+
+def test_a_rate_limited_tock_inside_the_engine_is_dropped_and_counted(tmp_path):
+    """max_control_rate far below the tick rate: the engine stops at the first frame over the
+    budget, and the core drops and counts it; the lost Tock then fails the run at the Tock
+    timeout, naming the node — as without the engine."""
+
+    def run(tmp_path, name):
+        nodes = [node("a", subscribe=["b.x"]), node("b", subscribe=["a.x"])]
+        extra = "max_control_rate = 300"
+        s = scen(tmp_path, "unix", nodes, dt=0.001, duration=5.0, controller=extra)
+        return go(s, tmp_path, name)[0]
+
+    for summary in twice(run, tmp_path):
+        assert summary["status"] == "failed", summary["error"]
+        assert "no Tock from" in summary["error"], summary["error"]
+        assert summary["stats"]["rate_limited"] >= 1
+        assert 250 < summary["ticks"] < 1000  # the 300-token bucket ran out, then the refill

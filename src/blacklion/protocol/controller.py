@@ -1294,6 +1294,7 @@ class ControllerCore:
             or self.faults.armed
             or self._bps.bps
             or self._poke_queue
+            or self._halt_request is not None  # blacklion ctl halt: at this boundary
             or self._peer is not None
         ):
             return False
@@ -1317,6 +1318,8 @@ class ControllerCore:
         None if something changed since the boundary was reached (a ctl request, a node
         gone): then this core has gone on itself."""
         self.at_boundary = False
+        if self.halted or self.phase != "ticking":
+            return None  # halted at this boundary since (ctl halt), or the run has ended
         if not self._plain(now):
             self._next_tick(now)
             return None
@@ -1324,9 +1327,11 @@ class ControllerCore:
         index = {s.name: i for i, s in enumerate(parts)}
         topics = self._topic_map()
         t = self.tick
-        stop = self.plan.ticks
+        stop = self.plan.ticks  # the engine stops before a tick that decides something
         if self._poke_script:
             stop = min(stop, min(self._poke_script))
+        if self._run_until is not None:  # blacklion ctl step N: halt again before that tick
+            stop = min(stop, self._run_until)
         return {
             "names": [s.name for s in parts],
             "identities": [s.identity for s in parts],
@@ -1579,6 +1584,7 @@ class ControllerCore:
 
     def _halt(self, now: float) -> None:
         self.halted = True
+        self.at_boundary = False  # not the tick engine's either
         self.stats["halts"] = self.stats.get("halts", 0) + 1
         self.halt_reason, self._halt_request = self._halt_request or "halted", None
         self._run_until = None
