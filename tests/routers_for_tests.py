@@ -69,7 +69,7 @@ class Reporter(Router):
 
 
 class Viz(Router):
-    """A listener that counts what it sees."""
+    """A listener that counts what it sees (config["fail_after"]: raise in that many-th step)."""
 
     kind = "listener"
 
@@ -86,6 +86,8 @@ class Viz(Router):
 
     def step(self, t_ns, dt_ns):
         self.ticks += 1
+        if self.ticks == self.cfg.get("fail_after"):
+            raise RuntimeError(f"listener gives up after {self.ticks} ticks")
 
     def finish(self, reason):
         with open(self.cfg["report"], "w") as f:

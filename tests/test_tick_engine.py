@@ -51,13 +51,13 @@ def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, spin_us):
     assert nodes(fast_dir) == nodes(slow_dir)
 
 
-def _ring(tmp_path, name, extra_nodes=(), **b_config):
+def _ring(tmp_path, name, extra_nodes=(), duration=3.0, **b_config):
     nodes = [
         node("a", subscribe=["b.x", "ground.cmd"], report=str(tmp_path / f"{name}-a.json")),
         node("b", subscribe=["a.x"], report=str(tmp_path / f"{name}-b.json"), **b_config),
         *extra_nodes,
     ]
-    s = scen(tmp_path, "unix", nodes, dt=0.01, duration=3.0)
+    s = scen(tmp_path, "unix", nodes, dt=0.01, duration=duration)
     summary, run_dir = go(s, tmp_path, name)
     reports = {
         n: json.loads((tmp_path / f"{name}-{n}.json").read_text())
@@ -221,3 +221,22 @@ def test_a_rate_limited_tock_inside_the_engine_is_dropped_and_counted(tmp_path):
         assert "no Tock from" in summary["error"], summary["error"]
         assert summary["stats"]["rate_limited"] >= 1
         assert 250 < summary["ticks"] < 1000  # the 300-token bucket ran out, then the refill
+
+
+def test_the_engine_goes_on_without_a_failed_listener(tmp_path):
+    """The viz listener raises in its 3rd step (its Ticks come at most every 20 ms) and is
+    dropped; the engine runs the rest of the run without it, and the recording and the nodes'
+    reports are those of a run without the engine."""
+
+    def run(tmp_path, name):
+        viz = node("viz", "routers_for_tests:Viz", subscribe=["a.x"], fail_after=3,
+                   report=str(tmp_path / f"{name}-viz.json"))  # fmt: skip
+        viz = viz.replace("\nenv", '\nrequired = false\non_failure = "continue"\nenv', 1)
+        summary, run_dir, reports = _ring(tmp_path, name, [viz], duration=30.0)
+        assert summary["status"] == "completed", summary["error"]
+        assert summary["nodes"]["viz"]["status"] == "failed", summary["nodes"]["viz"]
+        return (run_dir / "recording.blr").read_bytes(), reports, run_dir
+
+    (rec1, rep1, d1), (rec0, rep0, d0) = twice(run, tmp_path)
+    assert rec1 == rec0 and rep1 == rep0
+    assert stats(d1)["engine_ticks"] > 2500  # of 3000

@@ -1300,6 +1300,8 @@ class ControllerCore:
             return False
         for s in self._participants():
             st = s.link.state
+            if st is State.CLOSED:
+                continue  # a dropped listener or subscriber: no longer ticked
             if not s.identity.startswith(b"unix:"):
                 return False
             if s.kind == "listener":
@@ -1323,7 +1325,7 @@ class ControllerCore:
         if not self._plain(now):
             self._next_tick(now)
             return None
-        parts = self._participants()
+        parts = [s for s in self._participants() if s.state is not State.CLOSED]
         index = {s.name: i for i, s in enumerate(parts)}
         topics = self._topic_map()
         t = self.tick
@@ -1344,12 +1346,17 @@ class ControllerCore:
                 tuple(self._buckets.get(s.identity, (self.plan.max_control_rate, now)))
                 for s in parts
             ],
-            "providers": {n: (index[p[0]], p[1]) for n, p in self.providers.items()},
-            "pub_names": {index[p]: list(ns) for p, ns in self._pub_names.items()},
-            "topics": {tp: [index[n] for n in e[0]] for tp, e in topics.items() if e[0]},
+            "providers": {
+                n: (index[p[0]], p[1]) for n, p in self.providers.items() if p[0] in index
+            },
+            "pub_names": {index[p]: list(ns) for p, ns in self._pub_names.items() if p in index},
+            "topics": {
+                tp: [index[n] for n in e[0] if n in index] for tp, e in topics.items() if e[0]
+            },
             "listener_topics": self._listener_topic_list(),
             "data": [(index[p], q, "", 0, b) for p, q, b in self._batches.get(t, ())],
             "tick": t,
+            "sessions": parts,  # for engine_adopt (the engine reads the lists above)
             "ticks_end": stop,
             "start_ns": self.plan.start_time_ns,
             "dt_ns": self.plan.dt_ns,
@@ -1372,7 +1379,7 @@ class ControllerCore:
         """Take over where the tick engine stopped: its completed ticks (records, counters),
         then — if it stopped inside a tick — that Tick as sent, and every frame received
         since, replayed through ``on_control`` (which decides what the engine would not)."""
-        parts = self._participants()
+        parts = args["sessions"]
         first, t = args["tick"], res["tick"]
         for i, r in enumerate(res["sessions"]):
             s = parts[i]
