@@ -15,6 +15,7 @@ import time
 import pytest
 from conftest import ROOT, TESTS, build_cpp
 from google.protobuf import descriptor_pb2
+from test_cpp_interop import run as interop_run
 
 from blacklion import native, recording, runner, scenario
 
@@ -50,15 +51,8 @@ def null_node(name, engine, **config):
 
 
 def run(tmp_path, transport, nodes, name="run", dt=0.01, duration=2.0, controller=""):
-    text = (
-        f"dt = {dt}\nduration = {duration}\nseed = 3\n"
-        f'[controller]\ntransport = "{transport}"\nport = 0\ntock_timeout = 5\n'
-        f"register_timeout = 20\n{controller}\n" + "".join(nodes)
-    )
-    p = tmp_path / f"{name}.toml"
-    p.write_text(text)
-    summary = runner.run(scenario.load(p), tmp_path / name, quiet=True)
-    return summary, tmp_path / name
+    """test_cpp_interop's run, with this file's shorter ticks."""
+    return interop_run(tmp_path, transport, nodes, name, dt, duration, controller=controller)
 
 
 def ring(tmp_path, engines, tag):
