@@ -109,7 +109,7 @@ struct Engine {
     std::vector<int> eof;
     bool mid = false;
     double tick_sent_at = 0;
-    std::int64_t tock_frames = 0, recorded = 0, rate_limited = 0;
+    std::int64_t tock_frames = 0;
     std::vector<Frame> listener_out;
     Bytes stop_reason;
 
@@ -127,13 +127,7 @@ struct Engine {
 
     // One frame written with the 4-byte big-endian length; false: the socket is full.
     bool send_frame(Session& x, const Bytes& data) {
-        Bytes msg(4, '\0');
-        const auto n = static_cast<std::uint32_t>(data.size());
-        msg[0] = static_cast<char>(n >> 24);
-        msg[1] = static_cast<char>(n >> 16);
-        msg[2] = static_cast<char>(n >> 8);
-        msg[3] = static_cast<char>(n);
-        msg += data;
+        const Bytes msg = blacklion::detail::with_length(data);
         std::size_t off = 0;
         while (off < msg.size()) {
             ssize_t k = ::send(x.fd, msg.data() + off, msg.size() - off, MSG_NOSIGNAL);
@@ -256,7 +250,6 @@ struct Engine {
             const double slow = until + SLOW_TICK_S;  // a slow tick goes back to the core
             std::int64_t frames_in = 0;
             std::vector<double> heard(s.size(), -1);
-            std::size_t replay_start = replay.size();
             auto stop = [&](const char* why) {
                 stop_reason = why;
                 for (std::size_t i = 0; i < s.size(); ++i)  // the replay refills them itself
@@ -295,11 +288,8 @@ struct Engine {
                     std::size_t pos = 0;
                     bool ok = true;
                     while (ok && x.inbuf.size() - pos >= 4) {
-                        const auto* h =
-                            reinterpret_cast<const unsigned char*>(x.inbuf.data() + pos);
-                        const std::uint32_t n = (std::uint32_t{h[0]} << 24) |
-                                                (std::uint32_t{h[1]} << 16) |
-                                                (std::uint32_t{h[2]} << 8) | h[3];
+                        const std::uint32_t n = blacklion::detail::frame_length(
+                            reinterpret_cast<const unsigned char*>(x.inbuf.data() + pos));
                         if (n > max_frame) {
                             ok = false;  // the core's reader rejects it and drops the link
                             break;
@@ -359,7 +349,6 @@ struct Engine {
             rec.reserve(cur.entries.size());
             for (auto& e : cur.entries)
                 rec.push_back(std::move(e.body));
-            recorded += static_cast<std::int64_t>(rec.size());
             records.push_back(std::move(rec));
             for (std::size_t i = 0; i < s.size(); ++i) {
                 Session& x = s[i];
@@ -375,10 +364,9 @@ struct Engine {
                 x.held.swap(next_held[i]);
             }
             tock_frames += frames_in;
-            replay.resize(replay_start);
+            replay.clear();  // every frame of the tick was taken
             listener_out.insert(listener_out.end(), lis_tick.begin(), lis_tick.end());
-            cur = std::move(next);
-            next = TickData();
+            cur = std::move(next);  // `next` is cleared at the next tick's start
             ++tick;
             mid = false;
             if (!complete(cur)) return;  // the next tick's data is not all in: the core waits
@@ -485,7 +473,6 @@ py::dict run_ticks(py::dict a) {
     out["replay"] = replay;
     out["eof"] = e.eof;
     out["tock_frames"] = e.tock_frames;
-    out["messages_recorded"] = e.recorded;
     py::list lis;
     for (auto& [t, b] : e.listener_out)
         lis.append(py::make_tuple(py::bytes(t), py::bytes(b)));

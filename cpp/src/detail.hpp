@@ -118,6 +118,24 @@ struct LinkClosed : std::runtime_error {
     using std::runtime_error::runtime_error;
 };
 
+// Framing of the unix control link: a 4-byte big-endian length, then the frame.
+inline std::string with_length(const std::string& data) {
+    const auto n = static_cast<std::uint32_t>(data.size());
+    std::string msg;
+    msg.reserve(4 + data.size());
+    msg.push_back(static_cast<char>(n >> 24));
+    msg.push_back(static_cast<char>(n >> 16));
+    msg.push_back(static_cast<char>(n >> 8));
+    msg.push_back(static_cast<char>(n));
+    msg += data;
+    return msg;
+}
+// The length in a frame's 4-byte header.
+inline std::uint32_t frame_length(const unsigned char* h) {
+    return (std::uint32_t{h[0]} << 24) | (std::uint32_t{h[1]} << 16) | (std::uint32_t{h[2]} << 8) |
+           std::uint32_t{h[3]};
+}
+
 // connect() did not succeed within the timeout.
 struct ConnectFailed : std::runtime_error {
     using std::runtime_error::runtime_error;
@@ -174,14 +192,7 @@ class UnixLink {
     const std::string& address() const { return address_; }
 
     void send(const std::string& data) {
-        const auto n = static_cast<std::uint32_t>(data.size());
-        std::string msg;
-        msg.reserve(4 + data.size());
-        msg.push_back(static_cast<char>(n >> 24));
-        msg.push_back(static_cast<char>(n >> 16));
-        msg.push_back(static_cast<char>(n >> 8));
-        msg.push_back(static_cast<char>(n));
-        msg += data;
+        const std::string msg = with_length(data);
         const char* p = msg.data();
         std::size_t left = msg.size();
         while (left) {
@@ -210,8 +221,7 @@ class UnixLink {
     std::string recv() {
         unsigned char h[4];
         if (!read_exact(reinterpret_cast<char*>(h), 4)) throw closed("");
-        const std::uint32_t n = (std::uint32_t{h[0]} << 24) | (std::uint32_t{h[1]} << 16) |
-                                (std::uint32_t{h[2]} << 8) | std::uint32_t{h[3]};
+        const std::uint32_t n = frame_length(h);
         std::string body(n, '\0');
         if (n && !read_exact(body.data(), n)) throw closed(" mid-frame");
         return body;

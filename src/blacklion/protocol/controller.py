@@ -1198,13 +1198,19 @@ class ControllerCore:
         the listener backend at all (a send costs the controller µs even when the PUB drops it)."""
         lt = self._listener_topics
         if lt is None:
-            lt = self._listener_topics = frozenset(
+            lt = self._listener_topic_set()
+        return topic in lt
+
+    def _listener_topic_set(self) -> frozenset[bytes]:
+        """The data topics live listeners want (kept until the wiring changes)."""
+        if self._listener_topics is None:
+            self._listener_topics = frozenset(
                 wire.data_topic(n)
                 for x in self.sessions.values()
                 if x.kind == "listener" and x.state is not State.CLOSED
                 for n in x.wants
             )
-        return topic in lt
+        return self._listener_topics
 
     def _forward_held(self, frames: list[bytes], to_listeners: bool) -> None:
         """``Forward(frames, to_listeners=...)`` of a frame a Tock carried, held at once: what
@@ -1256,6 +1262,10 @@ class ControllerCore:
         self.tick += 1
         self.sim_time_ns = self.plan.start_time_ns + self.tick * self.plan.dt_ns
         self._tick_deadline = None
+        self._tick_boundary(now)
+
+    def _tick_boundary(self, now):
+        """Every tick before self.tick is done: finish, join, or go on to the next one."""
         if self.tick >= self.plan.ticks:
             self.ticking_ended_at = now
             return self._start_finish(now, "completed")
@@ -1353,7 +1363,7 @@ class ControllerCore:
             "topics": {
                 tp: [index[n] for n in e[0] if n in index] for tp, e in topics.items() if e[0]
             },
-            "listener_topics": self._listener_topic_list(),
+            "listener_topics": list(self._listener_topic_set()) if self.has_listeners else [],
             "data": [(index[p], q, "", 0, b) for p, q, b in self._batches.get(t, ())],
             "tick": t,
             "sessions": parts,  # for engine_adopt (the engine reads the lists above)
@@ -1364,12 +1374,6 @@ class ControllerCore:
             "tock_timeout_s": self.plan.tock_timeout_s,
             "rate": self.plan.max_control_rate,
         }
-
-    def _listener_topic_list(self) -> list[bytes]:
-        if not self.has_listeners:
-            return []
-        self._listeners_want(b"")  # builds self._listener_topics
-        return list(self._listener_topics)
 
     def engine_declined(self, now: float) -> None:
         """The I/O loop cannot run the engine now (e.g. output still queued): tick here."""
@@ -1400,9 +1404,9 @@ class ControllerCore:
                 s.step_ns_max = max(s.step_ns_max, r["step_max"])
         self.stats["engine_ticks"] += t - first
         self.stats["tock_frames"] += res["tock_frames"]
-        self.stats["messages_recorded"] += res["messages_recorded"]
         for k, envelopes in enumerate(res["records"], first):
             self.actions.append(Record(k, envelopes))
+            self.stats["messages_recorded"] += len(envelopes)
         if t > first:
             self.actions.append(TickDone(t - 1))
             for table in (self._expect, self._got, self._batches, self._seqs, self._eot_seen):
@@ -1433,11 +1437,7 @@ class ControllerCore:
             for i, frame in res["replay"]:
                 self.on_control(parts[i].identity, [frame], now)
             return
-        if self.tick >= self.plan.ticks:
-            self.ticking_ended_at = now
-            self._start_finish(now, "completed")
-            return
-        self._next_tick(now)
+        self._tick_boundary(now)
 
     def _start_finish(self, now, status):
         self.phase = "finishing"
