@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import tempfile
+import time
 from pathlib import Path
 
 from blacklion import runner, scenario
@@ -44,3 +46,11 @@ def emit(lines: list[str], record: str | None) -> None:
     if record:
         with open(record, "a") as f:
             f.write("\n" + text + "\n")
+
+
+def machine_load(load0: float, t0: float) -> str:
+    """The load average at the start (``load0``) and now, and the seconds since ``t0``."""
+    return (
+        f"Machine load: load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
+        f"end ({time.time() - t0:.0f} s)"
+    )

@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import emit, run_nodes
+from _common import emit, machine_load, run_nodes
 
 from blacklion.nodes.null.router import NullRouter
 
@@ -128,8 +128,7 @@ def main() -> None:
     ]
     lines += [
         "",
-        f"Machine load: load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
-        f"end ({time.time() - t0:.0f} s).",
+        machine_load(load0, t0) + ".",
     ]
     emit(lines, a.record)
 

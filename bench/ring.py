@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 import zmq
-from _common import emit, run_nodes
+from _common import emit, machine_load, run_nodes
 from _peers import helics_us_per_step, mosaik_us_per_step
 from null_nodes import raw_round_trip_us
 
@@ -395,8 +395,7 @@ def main() -> None:
         loop = min(loops, key=lambda v: v[0]) if loops else None
     lines += [
         "",
-        f"Machine load: load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the "
-        f"end ({time.time() - t_start:.0f} s); the machine is shared with other work "
+        machine_load(load0, t_start) + "; the machine is shared with other work "
         "(builds and test suites), so absolute numbers drift; compare ratios within this run.",
     ]
     verdicts = []

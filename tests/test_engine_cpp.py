@@ -16,6 +16,8 @@ import pytest
 from conftest import ROOT, TESTS, build_cpp
 from google.protobuf import descriptor_pb2
 from test_cpp_interop import run as interop_run
+from test_runs import _toml_inline
+from test_runs import node as runs_node
 
 from blacklion import native, recording, runner, scenario
 
@@ -33,21 +35,12 @@ def cpp_engine():
     native.load("_tick_engine")
 
 
-def _inline(d):
-    return "{ " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in d.items()) + " }"
-
-
 def node(name, engine, router="routers_for_tests:Reporter", kind=None, **config):
-    lines = [f'[[nodes]]\nname = "{name}"\nrouter = "{router}"\nengine = "{engine}"', ENV]
-    if kind:
-        lines.append(f'kind = "{kind}"')
-    if config:
-        lines.append("config = " + _inline(config))
-    return "\n".join(lines) + "\n"
+    return runs_node(name, router, kind, table=f'engine = "{engine}"', **config)
 
 
 def null_node(name, engine, **config):
-    return f'[[nodes]]\nname = "{name}"\ntype = "null"\nengine = "{engine}"\nconfig = {_inline(config)}\n'
+    return f'[[nodes]]\nname = "{name}"\ntype = "null"\nengine = "{engine}"\nconfig = {_toml_inline(config)}\n'
 
 
 def run(tmp_path, transport, nodes, name="run", dt=0.01, duration=2.0, controller=""):

@@ -16,10 +16,13 @@ TRANSPORTS = ["tcp", "ipc", "unix"]
 ENV = f'env = {{ PYTHONPATH = "{TESTS}" }}'
 
 
-def node(name, router="routers_for_tests:Reporter", kind=None, **config):
+def node(name, router="routers_for_tests:Reporter", kind=None, table="", **config):
+    """One [[nodes]] table; ``table``: more of its lines (e.g. 'on_failure = "continue"')."""
     lines = [f'[[nodes]]\nname = "{name}"\nrouter = "{router}"', ENV]
     if kind:
         lines.append(f'kind = "{kind}"')
+    if table:
+        lines.append(table)
     if config:
         lines.append("config = " + _toml_inline(config))
     return "\n".join(lines) + "\n"

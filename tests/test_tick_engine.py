@@ -97,9 +97,7 @@ def test_a_failure_mid_run_hands_the_tick_back(tmp_path):
     def run(tmp_path, name):
         nodes = [
             node("a", subscribe=["b.x"], report=str(tmp_path / f"{name}-a.json")),
-            node("b", subscribe=["a.x"], fail_at=120).replace(
-                "\nenv", '\non_failure = "continue"\nenv', 1
-            ),
+            node("b", subscribe=["a.x"], fail_at=120, table='on_failure = "continue"'),
         ]
         summary, run_dir = go(scen(tmp_path, "unix", nodes, dt=0.01, duration=3.0), tmp_path, name)
         assert summary["status"] == "completed", summary["error"]
@@ -230,8 +228,8 @@ def test_the_engine_goes_on_without_a_failed_listener(tmp_path):
 
     def run(tmp_path, name):
         viz = node("viz", "routers_for_tests:Viz", subscribe=["a.x"], fail_after=3,
+                   table='required = false\non_failure = "continue"',
                    report=str(tmp_path / f"{name}-viz.json"))  # fmt: skip
-        viz = viz.replace("\nenv", '\nrequired = false\non_failure = "continue"\nenv', 1)
         summary, run_dir, reports = _ring(tmp_path, name, [viz], duration=30.0)
         assert summary["status"] == "completed", summary["error"]
         assert summary["nodes"]["viz"]["status"] == "failed", summary["nodes"]["viz"]
