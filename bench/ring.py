@@ -212,7 +212,8 @@ def flatsat_s(transport: str | None = None, spin_us: float = 0) -> tuple[float, 
 def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple[float, float, int]:
     """scenarios/bsk_closed_loop.toml (Basilisk spacecraft + Basilisk's flight algorithms, two
     nodes) at maximum pace, and the same modules in ONE Basilisk simulation with the same
-    one-tick exchange delay (``reference.closed_loop``, which also reads the state each tick)."""
+    one-tick exchange delay (``reference.closed_loop``, which also reads the state each tick):
+    the tick loops alone on both sides, set-up and imports left out."""
     from blacklion.nodes.basilisk import reference
     from blacklion.protocol.controller import node_seed
 
@@ -220,9 +221,10 @@ def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple[flo
     ticks, dt = summary["ticks"], summary["dt_ns"]
     i_sc, spec = next((i, n) for i, n in enumerate(sc.nodes) if n.type == "basilisk")
     fsw = next(n for n in sc.nodes if n.type == "bsk_fsw")
-    t0 = time.perf_counter()
-    reference.closed_loop(dict(spec.config), dict(fsw.config), dt, ticks, node_seed(sc.seed, i_sc))
-    return summary["tick_wall_s"], time.perf_counter() - t0, ticks
+    timing = {}
+    seed = node_seed(sc.seed, i_sc)
+    reference.closed_loop(dict(spec.config), dict(fsw.config), dt, ticks, seed, timing=timing)
+    return summary["tick_wall_s"], timing["ticking_s"], ticks
 
 
 def raise_fd_limit() -> int:

@@ -330,3 +330,51 @@ def test_star_tracker_body_attitude_equals_basilisks_dcm_route():
         got = ep_to_mrp(ep_multiply([q_cb[0], -q_cb[1], -q_cb[2], -q_cb[3]], list(q)))
         assert np.allclose(got, expected, rtol=0, atol=1e-12)
         assert np.linalg.norm(got) <= 1 + 1e-12
+
+
+def _basilisk_own_run_to(sim, t_ns):
+    """Basilisk's own way to run to t_ns: the progress bar, the events and the worker thread."""
+    sim.ConfigureStopTime(t_ns)
+    sim.ExecuteSimulation()
+
+
+def test_run_to_on_this_thread_equals_basilisks_execute_simulation(monkeypatch):
+    """sim.run_to steps on the calling thread (SingleStepProcesses) instead of Basilisk's
+    worker thread: every output, of the spacecraft alone and of spacecraft + flight software
+    in two processes, must be bit for bit what ExecuteSimulation gives."""
+    from blacklion.nodes.basilisk import reference, sim
+    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
+
+    flatsat = scenario.load(ROOT / "scenarios" / "flatsat.toml")
+    cfg = sc_config.parse(dict(next(n for n in flatsat.nodes if n.type == "basilisk").config))
+    dt = 100_000_000
+
+    def spacecraft_run():
+        s = SpacecraftSim(cfg, dt, derive_seeds(3, SpacecraftModel.seeds_needed(cfg)))
+        s.initialize()
+        rows = []
+        for k in range(300):
+            s.model.set_voltage([math.sin(k / 7) * 5, -2.0, 0.5 * k % 3, 1.0], k * dt)
+            s.step_to((k + 1) * dt)
+            m = s.model
+            rows.append(
+                (m.truth(), m.wheel_state(), m.sun_b(), m.star_tracker(0), m.star_tracker(1))
+                + (m.rate((k + 1) * dt),)
+            )
+        return rows
+
+    loop = scenario.load(ROOT / "scenarios" / "bsk_closed_loop.toml")
+    sc_spec = next(n for n in loop.nodes if n.type == "basilisk")
+    fsw_spec = next(n for n in loop.nodes if n.type == "bsk_fsw")
+
+    def closed_loop_run():
+        r = reference.closed_loop(dict(sc_spec.config), dict(fsw_spec.config), dt, 300, 5)
+        return {k: v.tobytes() for k, v in r.items()}
+
+    mine = spacecraft_run(), closed_loop_run()
+    monkeypatch.setattr(sim, "run_to", _basilisk_own_run_to)
+    theirs = spacecraft_run(), closed_loop_run()
+    assert mine[0] == theirs[0]
+    assert mine[1] == theirs[1]
+    # and the states moved (the comparison is not between two constant runs)
+    assert mine[0][0][1]["speed_rad_s"] != mine[0][-1][1]["speed_rad_s"]

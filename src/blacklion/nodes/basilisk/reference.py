@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,14 +76,17 @@ def closed_loop(
     ticks: int,
     seed: int,
     exchange_delay: bool = True,
+    timing: dict | None = None,
 ) -> dict:
-    """Per tick k, the state at t_k; ``voltage_v``: the voltage applied over tick k."""
+    """Per tick k, the state at t_k; ``voltage_v``: the voltage applied over tick k.
+    ``timing``, if given, gets ``ticking_s``: the wall time of the tick loop alone (what a
+    run's ``tick_wall_s`` is compared with: imports and set-up left out of both)."""
     from Basilisk.architecture import messaging
     from Basilisk.simulation import simpleNav
     from Basilisk.utilities import SimulationBaseClass
 
     from blacklion.nodes.basilisk.config import check_task_period
-    from blacklion.nodes.basilisk.sim import SpacecraftModel, derive_seeds
+    from blacklion.nodes.basilisk.sim import SpacecraftModel, derive_seeds, run_to
     from blacklion.nodes.bsk_fsw.config import check_task_period as fsw_period
     from blacklion.nodes.bsk_fsw.config import parse as parse_fsw
     from blacklion.nodes.bsk_fsw.fsw import FswModel
@@ -116,10 +120,10 @@ def closed_loop(
 
     rows = []
     pending = [0.0] * n  # exchange delay: what the FSW computed in the previous tick
+    t0 = time.perf_counter()
     for k in range(ticks):
         t = k * dt_ns
-        sim.ConfigureStopTime(t)
-        sim.ExecuteSimulation()  # dynamics up to t, then the FSW at t
+        run_to(sim, t)  # dynamics up to t, then the FSW at t
         row = _row(sc)
         if exchange_delay:
             row["voltage_v"] = pending
@@ -129,6 +133,8 @@ def closed_loop(
         else:
             row["voltage_v"] = f.voltages()
         rows.append(row)
+    if timing is not None:
+        timing["ticking_s"] = time.perf_counter() - t0
     return _stack(rows)
 
 

@@ -343,14 +343,27 @@ class SpacecraftSim:
     def step_to(self, t_ns: int) -> None:
         if t_ns % self.period_ns or t_ns < self.time_ns:
             raise ValueError(f"step_to({t_ns}): not a later multiple of {self.period_ns} ns")
-        sim = self.sim
-        sim.ConfigureStopTime(t_ns)
-        if sim.eventMap:
-            sim.ExecuteSimulation()
-        else:
-            # what ExecuteSimulation does when there are no events (this class adds none),
-            # without its per-call progress bar and event bookkeeping (~30% of a 0.1 s step)
-            total = sim.TotalSim
-            while total.NextTaskTime <= t_ns:
-                total.StepUntilStop(t_ns, -1)
+        run_to(self.sim, t_ns)
         self.time_ns = t_ns
+
+
+def run_to(sim, t_ns: int) -> None:
+    """Run every task call of ``sim`` (a ``SimBaseClass``) up to and including ``t_ns``:
+    ``ConfigureStopTime(t_ns)`` + ``ExecuteSimulation()``, the same calls in the same order,
+    bit for bit, but on the calling thread when the simulation has no events and one thread.
+
+    ``ExecuteSimulation`` builds a progress bar and walks the event list on every call, then
+    ``SimModel.StepUntilStop`` hands the step to Basilisk's worker thread and blocks until it
+    hands it back: two thread wake-ups per step, which on a machine whose idle cores halt
+    cost more than the step itself (docs/flatsat.md, "Performance"). ``SingleStepProcesses``
+    runs the same process list, by priority, on this thread."""
+    sim.ConfigureStopTime(t_ns)
+    total = sim.TotalSim
+    if sim.eventMap:
+        sim.ExecuteSimulation()
+    elif total.getThreadCount() != 1:
+        while total.NextTaskTime <= t_ns:  # processes on several threads: Basilisk's own way
+            total.StepUntilStop(t_ns, -1)
+    else:
+        while total.NextTaskTime <= t_ns:
+            total.SingleStepProcesses(-1)

@@ -32,6 +32,7 @@ class FswRouter(Router):
         from Basilisk.architecture import messaging
         from Basilisk.utilities import SimulationBaseClass
 
+        from blacklion.nodes.basilisk.sim import run_to
         from blacklion.nodes.bsk_fsw.fsw import FswModel
 
         self.cfg = cfg = parse(ctx.config, f"node {ctx.name}", "config")
@@ -58,6 +59,7 @@ class FswRouter(Router):
 
         self.messaging = messaging
         self.sim = SimulationBaseClass.SimBaseClass()
+        self._run_to = run_to  # the FSW task calls on this thread (basilisk.sim.run_to)
         proc = self.sim.CreateNewProcess("fsw")
         proc.addTask(self.sim.CreateNewTask("fswTask", self.period_ns))
         self.nav = messaging.NavAttMsgPayload()
@@ -146,8 +148,7 @@ class FswRouter(Router):
         self.nav_msg.write(self.nav, bsk_t)
         self.speeds_msg.write(self.speeds, bsk_t)
         self.sun_msg.write(self.sun, bsk_t)
-        self.sim.ConfigureStopTime(bsk_t)
-        self.sim.ExecuteSimulation()
+        self._run_to(self.sim, bsk_t)
         self.computed = (
             t_ns,
             self.model.voltages(),
