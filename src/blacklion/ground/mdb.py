@@ -10,6 +10,16 @@ out of range or not in its enumeration is refused (``CommandRefused``) before an
 The telemetry side is LASP's space-packet-parser on the same file. A packet that does not decode
 (unknown APID, length field disagreeing with the bytes, a size other than its container's)
 raises ``DecodeError`` with the reason; callers count it and keep the raw bytes.
+
+Decoding a packet with space-packet-parser costs ~90 µs (it walks the container tree parameter by
+parameter), most of the ground station's per-tick cost. So each concrete container whose
+encodings are plain (unsigned header bit fields, then whole-byte big-endian integers, IEEE
+floats and enumerations, no calibrators) is also compiled into a ``_Plan``: one
+``struct.Struct`` and the container's restriction criteria, made from the same XTCE at load
+time. A packet the plan decodes gives the same ``Decoded``, value for value and in the same
+order, as space-packet-parser (tests/test_ground_decode.py holds the two equal); anything the
+plan does not cover (criteria that fail, a value outside its enumeration, a container it could
+not compile) goes to space-packet-parser, so errors and their messages are its own.
 """
 
 from __future__ import annotations
@@ -76,6 +86,37 @@ class MetaCommand:
     arguments: dict[str, ArgType]  # its own (not inherited)
     entries: list[Entry]
     description: str = ""
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """One concrete container compiled for ``struct`` (see the module docstring)."""
+
+    name: str
+    head_bytes: int  # the bit-field part (the primary header), decoded from one integer
+    head: tuple[tuple[str, int, int], ...]  # (parameter, right shift, mask)
+    body: struct.Struct  # the whole-byte rest, from head_bytes to the end
+    body_parameters: tuple[str, ...]
+    criteria: tuple[tuple[str, int], ...]  # (parameter, raw value) every packet must have
+    skip: int  # body values before the container's own (the secondary header)
+    apis: tuple[str, ...]  # API names of the container's own parameters, in order
+    enums: tuple[tuple[str, dict[int, str]], ...]  # (API name, raw -> label)
+    seconds: int  # indices in the body of TM_SECONDS and TM_SUBSECONDS
+    subseconds: int
+
+
+_STRUCT = {  # (kind, bits, signed) -> struct format character, big-endian
+    ("integer", 8, False): "B",
+    ("integer", 16, False): "H",
+    ("integer", 32, False): "I",
+    ("integer", 64, False): "Q",
+    ("integer", 8, True): "b",
+    ("integer", 16, True): "h",
+    ("integer", 32, True): "i",
+    ("integer", 64, True): "q",
+    ("float", 32, True): "f",
+    ("float", 64, True): "d",
+}
 
 
 @dataclass
@@ -235,14 +276,19 @@ class MissionDatabase:
                 if a.get("nameSpace") == xtce.ALIAS_NS:
                     self.api_names[p.get("name")] = a.get("alias")
         bits = {}  # parameter type -> size in bits
+        plain = {}  # parameter type -> (kind, bits, signed, labels) the _Plan can decode
         for t in _child(tm, "ParameterTypeSet"):
             enc = _child(t, "IntegerDataEncoding")
             enc = enc if enc is not None else _child(t, "FloatDataEncoding")
             if enc is None:
                 raise MdbError(f"{self.path}: parameter type {t.get('name')} unsupported")
             bits[t.get("name")] = int(enc.get("sizeInBits"))
+            plain[t.get("name")] = _plain_type(t, enc)
         param_bits = {
             p.get("name"): bits[p.get("parameterTypeRef")] for p in _child(tm, "ParameterSet")
+        }
+        param_type = {
+            p.get("name"): plain[p.get("parameterTypeRef")] for p in _child(tm, "ParameterSet")
         }
         containers = {
             c.get("name"): c for c in _children(_child(tm, "ContainerSet"), "SequenceContainer")
@@ -267,6 +313,77 @@ class MissionDatabase:
             self.packet_parameters[c.get("name")] = [
                 e.get("parameterRef") for e in _child(c, "EntryList")
             ]
+        self._plans: dict[str, _Plan] = {}
+        for name in self.packet_parameters:
+            plan = self._compile(containers, name, param_type)
+            if plan is not None:
+                self._plans[name] = plan
+
+    def _compile(self, containers, name: str, param_type) -> _Plan | None:
+        """The ``_Plan`` of concrete container ``name``, or None if its layout is not plain."""
+        chain, criteria = [], []
+        c = containers[name]
+        while c is not None:
+            chain.append(c)
+            bc = _child(c, "BaseContainer")
+            for cmp in bc.iter() if bc is not None else []:
+                if _local(cmp.tag) == "Comparison":
+                    if cmp.get("comparisonOperator", "==") != "==" or (
+                        cmp.get("useCalibratedValue", "true") != "false"
+                    ):
+                        return None
+                    criteria.append((cmp.get("parameterRef"), int(cmp.get("value"), 0)))
+            c = containers[bc.get("containerRef")] if bc is not None else None
+        entries = [e for c in chain[::-1] for e in _child(c, "EntryList")]
+        if any(_local(e.tag) != "ParameterRefEntry" or len(e) for e in entries):
+            return None  # locations, repeats, include conditions: space-packet-parser's
+        params = [e.get("parameterRef") for e in entries]
+        if any(param_type[p] is None for p in params):
+            return None
+        # the head: unsigned integers up to the first byte boundary after which every entry
+        # is a whole-byte struct field
+        pos, cut = 0, 0
+        for i, p in enumerate(params):
+            kind, width, signed, _ = param_type[p]
+            if (kind, width, signed) not in _STRUCT or pos % 8:
+                cut = i + 1
+            pos += width
+        head_bits = sum(param_type[p][1] for p in params[:cut])
+        if head_bits % 8 or any(
+            param_type[p][0] == "float" or param_type[p][2] for p in params[:cut]
+        ):
+            return None
+        head, at = [], head_bits
+        for p in params[:cut]:
+            width = param_type[p][1]
+            at -= width
+            head.append((p, at, (1 << width) - 1))
+        body = params[cut:]
+        own = self.packet_parameters[name]
+        if body[len(body) - len(own) :] != own or not {"TM_SECONDS", "TM_SUBSECONDS"} <= set(body):
+            return None
+        if {p for p, _ in criteria} - set(params[:cut]):
+            return None  # criteria on body fields: leave them to space-packet-parser
+        fmt = ">" + "".join(_STRUCT[param_type[p][:3]] for p in body)
+        apis = tuple(self.api_names.get(k, f"{name}.{k}") for k in own)
+        enums = tuple(
+            (api, param_type[k][3])
+            for api, k in zip(apis, own, strict=True)
+            if param_type[k][3] is not None
+        )
+        return _Plan(
+            name,
+            head_bits // 8,
+            tuple(head),
+            struct.Struct(fmt),
+            tuple(body),
+            tuple(criteria),
+            len(body) - len(own),
+            apis,
+            enums,
+            body.index("TM_SECONDS"),
+            body.index("TM_SUBSECONDS"),
+        )
 
     # ---- telecommands --------------------------------------------------------------------
     def _chain(self, name: str) -> list[MetaCommand]:
@@ -413,6 +530,11 @@ class MissionDatabase:
             raise DecodeError(
                 f"{name}: {len(packet)} bytes, the XTCE says {self.packet_bytes[name]}"
             )
+        plan = self._plans.get(name)
+        if plan is not None:
+            d = _run_plan(plan, apid, w1 & 0x3FFF, packet)
+            if d is not None:
+                return d
         try:
             p = self.definition.parse_bytes(bytes(packet))
         except (UnrecognizedPacketTypeError, ValueError) as exc:
@@ -431,6 +553,15 @@ class MissionDatabase:
             name, apid, w1 & 0x3FFF, int(p["TM_SECONDS"]), int(p["TM_SUBSECONDS"]), values, raw
         )
 
+    def decode_slow(self, packet: bytes) -> Decoded:
+        """``decode`` with space-packet-parser only (the reference the compiled plans are tested
+        against)."""
+        plans, self._plans = self._plans, {}
+        try:
+            return self.decode(packet)
+        finally:
+            self._plans = plans
+
     def parameters(self) -> list[str]:
         """Every telemetry parameter by API name."""
         out = []
@@ -438,3 +569,48 @@ class MissionDatabase:
             out += [self.api_names.get(k, f"{name}.{k}") for k in params]
             out += [f"{name}.seconds", f"{name}.subseconds"]
         return out
+
+
+def _plain_type(t, enc) -> tuple[str, int, bool, dict[int, str] | None] | None:
+    """(kind, bits, signed, labels) of a parameter type a ``_Plan`` decodes as space-packet-
+    parser does, or None (calibrators, other byte orders or encodings)."""
+    kind = _local(t.tag).removesuffix("ParameterType").lower()
+    width = int(enc.get("sizeInBits"))
+    if len(enc) or enc.get("byteOrder", "mostSignificantByteFirst") != "mostSignificantByteFirst":
+        return None
+    if kind == "float":
+        if enc.get("encoding", "IEEE754_1985") != "IEEE754_1985" or width not in (32, 64):
+            return None
+        return ("float", width, True, None)
+    if kind not in ("integer", "enumerated") or _local(enc.tag) != "IntegerDataEncoding":
+        return None
+    encoding = enc.get("encoding", "unsigned")
+    if encoding not in ("unsigned", "twosComplement"):
+        return None
+    labels = None
+    if kind == "enumerated":
+        labels = {int(e.get("value")): e.get("label") for e in _child(t, "EnumerationList")}
+    return ("integer", width, encoding == "twosComplement", labels)
+
+
+def _run_plan(plan: _Plan, apid: int, seq: int, packet) -> Decoded | None:
+    """``packet`` decoded by ``plan``, or None where space-packet-parser must decide."""
+    if plan.head:
+        h = int.from_bytes(packet[: plan.head_bytes], "big")
+        head = {p: h >> shift & mask for p, shift, mask in plan.head}
+        for p, v in plan.criteria:
+            if head[p] != v:
+                return None
+    vals = plan.body.unpack_from(packet, plan.head_bytes)
+    raw = dict(zip(plan.apis, vals[plan.skip :], strict=True))
+    values = raw.copy()
+    for api, labels in plan.enums:
+        label = labels.get(raw[api])
+        if label is None:
+            return None
+        values[api] = label
+    seconds, subseconds = vals[plan.seconds], vals[plan.subseconds]
+    name = plan.name
+    values[f"{name}.seconds"] = raw[f"{name}.seconds"] = seconds
+    values[f"{name}.subseconds"] = raw[f"{name}.subseconds"] = subseconds
+    return Decoded(name, apid, seq, seconds, subseconds, values, raw)
