@@ -17,7 +17,7 @@ All in one run on one machine, so the ratios compare like with like:
 - scale: Black Lion null-node rings up to 256 nodes, cost per tick per node;
 - flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
   the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
-  Basilisk simulation; each over tcp and over unix+spin;
+  Basilisk simulation; each over tcp, unix and unix+spin;
 - protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
 
 µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
@@ -361,7 +361,11 @@ def main() -> None:
     flat = None
     if "flatsat" in parts:
         runs = {}
-        for label, t, spin in (("tcp", "tcp", 0), ("unix+spin", "unix", SPIN_US)):
+        for label, t, spin in (
+            ("tcp", "tcp", 0),
+            ("unix", "unix", 0),
+            ("unix+spin", "unix", SPIN_US),
+        ):
             runs["flat-sat " + label] = measure(f"flatsat {label}", flatsat_s, t, spin)
             runs["closed loop " + label] = measure(f"closed loop {label}", closed_loop_s, t, spin)
         for k, v in runs.items():

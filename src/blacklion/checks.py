@@ -28,6 +28,7 @@ from typing import Any
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from blacklion.protocol.faults import CCSDS_TYPE, FaultSpecError, parse_path
+from blacklion.timeline import decode_telecommand
 from blacklion.v1 import data_pb2
 
 MODES = ("always", "eventually", "never")
@@ -329,8 +330,6 @@ class Sample:
 
 
 def decode_telemetry(msg) -> list[dict]:
-    from blacklion.fsw.datasheet import DatasheetError
-
     ds = _datasheet()
     out = []
     for p in msg.packet:
@@ -338,7 +337,7 @@ def decode_telemetry(msg) -> list[dict]:
             continue
         try:
             out.extend(ds.decode_packets(bytes(p)))
-        except (DatasheetError, Exception):  # noqa: BLE001 - a corrupted packet is skipped
+        except Exception:  # noqa: BLE001 - a corrupted packet (DatasheetError, ...) is skipped
             continue
     return out
 
@@ -498,8 +497,6 @@ class Checker:
                     self._decide(st, "failed", t, r if isinstance(r, str) else "callback said no")
 
     def _commands(self, msg, t: int) -> None:
-        from blacklion.timeline import decode_telecommand
-
         for p in msg.packet:
             tc = decode_telecommand(bytes(p))
             if tc is None or tc["command"] is None or tc["problem"] is not None:

@@ -29,6 +29,20 @@ LISTENER_HWM = 1000  # messages queued per listener before the broker drops for 
 # plain ints: pyzmq's enum flags cost a few µs per call on the hot path
 _NOBLOCK, _EVENTS, _POLLIN = int(zmq.NOBLOCK), int(zmq.EVENTS), int(zmq.POLLIN)
 _POLLOUT = int(zmq.POLLOUT)
+_MORE = int(zmq.NOBLOCK | zmq.SNDMORE)
+_SEND_FRAME = zmq.backend.Socket.send  # the compiled send under pyzmq's sugar Socket.send
+
+
+def _send_nowait(sock: zmq.Socket, frames) -> None:
+    """``sock.send_multipart(frames, NOBLOCK)`` for the broker's PUB sockets, without the sugar
+    layer: per frame it ORs enum flags and checks copy thresholds in Python, ~3 µs per
+    message against ~0.5 here, and the listener socket gets every message of every tick. A PUB
+    socket drops instead of blocking, and a message's frames go together or not at all."""
+    last = len(frames) - 1
+    for i, f in enumerate(frames):
+        _SEND_FRAME(sock, f, _MORE if i < last else _NOBLOCK)
+
+
 _UNIX = ux.IDENTITY_PREFIX
 ENGINE_SLICE_S = 0.01  # the tick engine runs this long, then the loop looks at everything else
 
@@ -320,7 +334,7 @@ class Controller:
         if res["listener_frames"] and core.has_listeners:
             for frames in res["listener_frames"]:
                 try:
-                    self.listeners.send_multipart(list(frames), _NOBLOCK)
+                    _send_nowait(self.listeners, frames)
                 except zmq.Again:
                     pass
         now = time.monotonic()
@@ -405,7 +419,7 @@ class Controller:
             t = type(a)
             if t is cc.Forward:
                 try:
-                    self.listeners.send_multipart(a.frames, _NOBLOCK)
+                    _send_nowait(self.listeners, a.frames)
                 except zmq.Again:
                     pass
             elif t is cc.Record:

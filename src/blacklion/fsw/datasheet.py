@@ -14,6 +14,7 @@ import os
 import struct
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -103,13 +104,32 @@ class TelemetryPacket:
     description: str
     fields: list[Field]
 
-    @property
+    @cached_property
     def length(self) -> int:
         return self.fields[-1].offset + self.fields[-1].size
 
-    @property
+    @cached_property
     def fmt(self) -> str:
         return ">" + "".join(TYPES[f.type][0] * f.count for f in self.fields)
+
+    @cached_property
+    def _layout(self) -> tuple[struct.Struct, tuple[tuple[str, int, int], ...]]:
+        """The body's Struct and (field, first value, count) per field: computed once, as
+        decode_packets runs per tick in live checks (a third of its cost was this)."""
+        at, out = 0, []
+        for f in self.fields:
+            out.append((f.name, at, f.count))
+            at += f.count
+        return struct.Struct(self.fmt), tuple(out)
+
+    def decode_body(self, data, offset: int) -> dict[str, Any]:
+        """The fields of one packet whose body starts at ``offset``: scalars, or lists."""
+        body, layout = self._layout
+        vals = body.unpack_from(data, offset)
+        return {
+            name: vals[at] if count == 1 else list(vals[at : at + count])
+            for name, at, count in layout
+        }
 
 
 TC_HEADER_BYTES = PRIMARY_HEADER_BYTES + 2
@@ -175,9 +195,13 @@ class Datasheet:
         return bytes(body)
 
     # ---- telemetry -----------------------------------------------------------------------
+    @cached_property
+    def _tm_by_apid(self) -> dict[int, TelemetryPacket]:
+        return {p.apid: p for p in self.telemetry.values()}
+
     def decode_packets(self, data: bytes) -> list[dict[str, Any]]:
         """Split concatenated telemetry packets and decode the known ones."""
-        by_apid = {p.apid: p for p in self.telemetry.values()}
+        by_apid = self._tm_by_apid
         out, i = [], 0
         while i + TM_HEADER_BYTES <= len(data):
             w0, w1, ln = struct.unpack_from(">HHH", data, i)
@@ -197,10 +221,7 @@ class Datasheet:
                 if total != p.length:
                     raise DatasheetError(f"{p.name}: {total} bytes, datasheet says {p.length}")
                 pkt["name"] = p.name
-                vals = iter(struct.unpack_from(p.fmt, data, i + TM_HEADER_BYTES))
-                for f in p.fields:
-                    v = [next(vals) for _ in range(f.count)]
-                    pkt[f.name] = v[0] if f.count == 1 else v
+                pkt.update(p.decode_body(data, i + TM_HEADER_BYTES))
             out.append(pkt)
             i += total
         return out
