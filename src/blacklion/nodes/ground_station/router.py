@@ -2,7 +2,8 @@
 (``ground/procedures/*.py``) through the procedure API on the XTCE mission database.
 
 - Downlink: every CcsdsPackets message named in ``downlink`` is decoded on arrival (in
-  route_in, on the Delegate thread) with space-packet-parser; the latest values feed the
+  route_in, on the Delegate thread) by the MDB (``ground/mdb.py``: the container's compiled
+  plan, else space-packet-parser); the latest values feed the
   procedure, and ``<node>.telemetry`` (GroundTelemetry) publishes, the next tick, what was
   decoded, the packets that were not (raw, with the reason) and the running counts.
 - Uplink: ``ground.send`` validates and encodes with the MDB (refused commands never leave) and
