@@ -17,7 +17,8 @@ class Reporter(Router):
     """Publishes ``<name>.x`` = tick; subscribes to config["subscribe"]; at finish writes what
     it received (tick, name, publisher, value) to config["report"]. config["fail_at"] /
     ["hang_at"] / ["kill_at"] make it raise, hang or SIGKILL itself in that tick's step
-    (["slow_at"]: take 150 ms);
+    (["slow_at"]: take 150 ms); config["slow_finish"] = [marker, seconds]: at finish, write
+    the marker file, then take that long;
     config["spawn"] starts a long-lived child first (for the orphan test)."""
 
     def initialize(self, ctx):
@@ -54,6 +55,11 @@ class Reporter(Router):
         self.stale_seen = [self.tick, names, publisher]
 
     def finish(self, reason):
+        if self.cfg.get("slow_finish"):
+            marker, seconds = self.cfg["slow_finish"]
+            with open(marker, "w") as f:
+                f.write(reason)
+            time.sleep(seconds)
         if self.cfg.get("report"):
             with open(self.cfg["report"], "w") as f:
                 json.dump(

@@ -472,6 +472,38 @@ def test_controller_killed_nodes_exit_and_recording_reads_back(tmp_path):
     assert "KILLED: its controller" in out and "a.x" in out
 
 
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_second_sigterm_while_the_nodes_stop_still_leaves_the_summary(tmp_path, transport):
+    """SIGTERM, and another while the runner waits for its nodes to finish (a batch's death
+    can deliver two): the runner still stops every node and writes an "aborted" summary."""
+    import signal
+    import time
+
+    marker = tmp_path / "finishing"
+    nodes = [node("a", slow_finish=[str(marker), 2.0]), node("b", subscribe=["a.x"])]
+    p = tmp_path / "s.toml"
+    p.write_text(open(_paced(tmp_path, transport, nodes).source).read())
+    run_dir = tmp_path / "run"
+    runner_proc = bl("run", str(p), "--out", str(run_dir), "--quiet")
+    pids = _wait_json(run_dir / "pids.json")
+    deadline = time.monotonic() + 60
+    while json.loads((run_dir / "summary.json").read_text()).get("ticks", 0) < 3:
+        assert time.monotonic() < deadline and runner_proc.poll() is None
+        time.sleep(0.05)
+    runner_proc.send_signal(signal.SIGTERM)
+    while not marker.exists():  # node a is in its finish: the runner waits for it to exit
+        assert time.monotonic() < deadline and runner_proc.poll() is None
+        time.sleep(0.02)
+    runner_proc.send_signal(signal.SIGTERM)
+    assert runner_proc.wait(30) == 130, runner_proc.stderr.read()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "aborted" and summary["error"] == "interrupted by SIGTERM"
+    code = summary["nodes"]["a"]["exit_code"]
+    assert code is not None and code >= 0, code  # it ended by itself after its slow finish
+    for name in ("a", "b"):
+        assert not alive(pids["nodes"][name]), f"node {name} left behind"
+
+
 def _wait_json(path, timeout=30):
     import time
 

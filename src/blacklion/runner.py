@@ -484,24 +484,34 @@ def run(
 
         (run_dir / "logs" / "controller-traceback.txt").write_text(traceback.format_exc())
     finally:
-        for sig, h in old_handlers.items():
-            signal.signal(sig, h)
-        exit_codes = _stop(procs, grace_s=scenario.controller.finish_timeout_s)
-        for lf in logs:
-            lf.close()
+        # our handlers stay until summary.json is written: a second SIGTERM or Ctrl-C while the
+        # nodes stop (a batch's death can deliver two) must not kill the runner between its
+        # nodes and its summary; stopping is bounded by finish_timeout + 2 s
         try:
-            ctl.close()
-        except Exception:  # noqa: BLE001
-            pass
-    summary = build_summary(scenario, run_dir, run_id, ctl, core, status, error, exit_codes, procs)
-    summary["restarts"] = restarts
-    if core is not None:
-        summary["faults"] = core.faults.list()
-    if checker is not None:
-        end = ctl.core.ticks_done * scenario.dt_ns if ctl.core else 0
-        summary["checks"] = checker.finish(end)
-        summary["checks_failed"] = sum(1 for c in summary["checks"] if not c["passed"])
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            exit_codes = _stop(procs, grace_s=scenario.controller.finish_timeout_s)
+            for lf in logs:
+                lf.close()
+            try:
+                ctl.close()
+            except Exception:  # noqa: BLE001
+                pass
+        except BaseException:
+            _restore(old_handlers)
+            raise
+    try:
+        summary = build_summary(
+            scenario, run_dir, run_id, ctl, core, status, error, exit_codes, procs
+        )
+        summary["restarts"] = restarts
+        if core is not None:
+            summary["faults"] = core.faults.list()
+        if checker is not None:
+            end = ctl.core.ticks_done * scenario.dt_ns if ctl.core else 0
+            summary["checks"] = checker.finish(end)
+            summary["checks_failed"] = sum(1 for c in summary["checks"] if not c["passed"])
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    finally:
+        _restore(old_handlers)
     print(
         f"[blacklion] {summary['status']}: {summary['ticks']} ticks, sim {summary['sim_time_ns'] / 1e9:g} s in "
         f"{summary['wall_s']:.2f} s wall ({summary['ticks_per_s']:.0f} ticks/s), "
@@ -523,6 +533,11 @@ def _loopback(host: str) -> bool:
     from blacklion.scenario import is_loopback
 
     return is_loopback(host)
+
+
+def _restore(handlers: dict) -> None:
+    for sig, h in handlers.items():
+        signal.signal(sig, h)
 
 
 def threading_main() -> bool:
