@@ -266,4 +266,6 @@ normal = { mean = 3.0, std = 0.0 }
     s = mc.build(spec)
     assert s.name == "osc_light" and s.seed == 7 and s.ticks == 50
     assert s.nodes[0].config == {"me": "m1", "other": "m2", "x0_m": 3.0, "mass_kg": 0.5}
-    assert s.controller.port == 0  # parallel runs take free ports
+    # parallel runs do not collide: each on its own Unix socket (the local default), or on a
+    # free port over tcp
+    assert s.controller.transport == "unix" or s.controller.port == 0

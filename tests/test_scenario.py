@@ -20,7 +20,25 @@ def load(write_scenario, text):
 def test_good_scenario_loads_with_exact_integer_time(write_scenario):
     s = load(write_scenario, GOOD)
     assert s.dt_ns == 100_000_000 and s.ticks == 10 and s.duration_ns == 1_000_000_000
-    assert s.nodes[0].kind == "sync" and s.pace is None and s.controller.transport == "tcp"
+    assert s.nodes[0].kind == "sync" and s.pace is None and s.controller.transport == "unix"
+
+
+@pytest.mark.parametrize(
+    "extra, want",
+    [
+        ("", "unix"),  # every node on this machine: the fastest transport here
+        ("[controller]\nspin_us = 100\n", "unix"),
+        ('[controller]\ntransport = "ipc"\n', "ipc"),
+        ('[controller]\ntransport = "tcp"\n', "tcp"),
+        ("[controller]\nport = 0\n", "tcp"),  # an address chosen: tcp, as it reaches others
+        ('[controller]\nhost = "127.0.0.1"\n', "tcp"),
+        ("[security]\ncurve = true\n", "tcp"),  # the unix link has no CURVE
+        ('[[nodes]]\nname = "b"\nexternal = true\n', "tcp"),  # started by hand, anywhere
+        ('[[nodes]]\nname = "b"\ntype = "null"\nhost = "other"\n', "tcp"),  # over SSH
+    ],
+)
+def test_an_unset_transport_is_unix_when_the_run_is_local(write_scenario, extra, want):
+    assert load(write_scenario, GOOD + extra).controller.transport == want
 
 
 @pytest.mark.parametrize(

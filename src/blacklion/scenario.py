@@ -244,8 +244,10 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
     )
 
     ctl = ControllerSpec()
+    ctl_keys = set()  # controller keys the scenario sets (an unset transport is chosen below)
     if "controller" in data:
         t = _Table(top.get("controller", dict), source, "controller")
+        ctl_keys = set(top.get("controller", dict))
         ctl.transport = t.get("transport", str, default="tcp")
         if ctl.transport not in TRANSPORTS:
             raise ScenarioError(
@@ -499,6 +501,8 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         )
         t.done()
         nodes.append(n)
+    if "transport" not in ctl_keys and _all_local(ctl_keys, sec, nodes):
+        ctl.transport = "unix"
     return Scenario(
         name=name,
         dt_ns=dt_ns,
@@ -517,6 +521,18 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         checks=checks,
         source=source,
         base_dir=base_dir or Path.cwd(),
+    )
+
+
+def _all_local(ctl_keys: set, sec: SecuritySpec, nodes: list) -> bool:
+    """An unset ``controller.transport`` is ``unix`` (the fastest here, docs/transports.md)
+    when the run is on this machine alone: every node started by the runner without ``host``,
+    no CURVE, and no controller address (host, port, advertise) the scenario chose. Anything
+    else keeps ``tcp``, which reaches other machines and nodes started by hand."""
+    return (
+        not sec.curve
+        and not ctl_keys & {"host", "port", "advertise"}
+        and all(not n.host and not n.external for n in nodes)
     )
 
 
