@@ -91,3 +91,27 @@ def test_missing_router_module_is_reported(tmp_path):
     assert r.returncode == 1
     assert "node 'a' exited with code 2 before registering" in r.stderr
     assert "cannot load router 'no_such_mod:X'" in (tmp_path / "run/logs/a.log").read_text()
+
+
+def test_the_local_default_transport_gives_way_to_a_port_or_hand_started_nodes(tmp_path):
+    """A scenario without controller.transport runs its local nodes over unix; `--port` or
+    `blacklion controller` (every node started by hand) mean tcp; `--transport` wins."""
+    import argparse
+
+    from blacklion.cli import _load_scenario
+
+    p = tmp_path / "s.toml"
+    p.write_text('dt = 0.1\nduration = 1\n[[nodes]]\nname = "a"\ntype = "null"\n')
+
+    def transport(launch=True, **kw):
+        a = {"scenario": str(p), "pace": None, "duration": None, "transport": None, "port": None}
+        return _load_scenario(argparse.Namespace(**{**a, **kw}), launch).controller.transport
+
+    assert transport() == "unix"
+    assert transport(port=0) == "tcp"
+    assert transport(launch=False) == "tcp"
+    assert transport(transport="ipc") == transport(launch=False, transport="ipc") == "ipc"
+    r = blacklion("run", str(p), "--out", str(tmp_path / "run"), "--quiet")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["transport"] == "unix" and summary["endpoints"]["control"].startswith("unix://")

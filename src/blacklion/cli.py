@@ -16,10 +16,14 @@ EXIT_FAILED, EXIT_USAGE, EXIT_ABORTED = 1, 2, 130
 EXIT_CHECKS = 3  # the run completed, but a [[checks]] check failed (summary.json "checks")
 
 
-def _load_scenario(args):
+def _load_scenario(args, launch: bool = True):
     from blacklion import scenario as sc
 
     s = sc.load(args.scenario, getattr(args, "variant", None))
+    if s.controller.transport_auto and (args.port is not None or not launch):
+        # the local default (unix) was chosen for nodes the runner starts; a port, or nodes
+        # started by hand (blacklion controller), mean tcp, as before
+        s.controller = dataclasses.replace(s.controller, transport="tcp", transport_auto=False)
     if args.pace is not None:
         s.pace = sc.parse_pace(args.pace)
     if args.duration is not None:
@@ -30,7 +34,9 @@ def _load_scenario(args):
             )
         s.ticks = ns // s.dt_ns
     if args.transport:
-        s.controller = dataclasses.replace(s.controller, transport=args.transport)
+        s.controller = dataclasses.replace(
+            s.controller, transport=args.transport, transport_auto=False
+        )
     if args.port is not None:
         s.controller = dataclasses.replace(s.controller, port=args.port)
     return s
@@ -41,7 +47,7 @@ def _run(args, launch: bool) -> int:
     from blacklion.scenario import ScenarioError
 
     try:
-        s = _load_scenario(args)
+        s = _load_scenario(args, launch)
     except ScenarioError as exc:
         print(f"blacklion: {exc}", file=sys.stderr)
         return EXIT_USAGE

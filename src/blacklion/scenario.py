@@ -76,6 +76,7 @@ class ControllerSpec:
     advertise: str | None = None  # host nodes should use for the data endpoints (default: host)
     allow_insecure: bool = False  # bind a non-loopback address without CURVE
     spin_us: float = 0.0  # waiters poll this long before sleeping (docs/transports.md)
+    transport_auto: bool = False  # transport unset and chosen here (unix: the run is local)
 
 
 @dataclasses.dataclass
@@ -502,7 +503,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         t.done()
         nodes.append(n)
     if "transport" not in ctl_keys and _all_local(ctl_keys, sec, nodes):
-        ctl.transport = "unix"
+        ctl.transport, ctl.transport_auto = "unix", True
     return Scenario(
         name=name,
         dt_ns=dt_ns,
