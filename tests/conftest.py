@@ -10,6 +10,22 @@ ROOT = TESTS.parent
 sys.path.insert(0, str(TESTS))
 
 
+@pytest.fixture(scope="module")
+def ds():
+    """The flight computer's datasheet (fsw/datasheet.toml)."""
+    from blacklion.fsw import datasheet
+
+    return datasheet.load()
+
+
+@pytest.fixture(scope="module")
+def xml_path(tmp_path_factory, ds):
+    """The XTCE mission database generated from ``ds``, in a temporary directory."""
+    from blacklion.ground import xtce
+
+    return xtce.write(tmp_path_factory.mktemp("mdb") / "blacklion.xml", ds)
+
+
 @pytest.fixture
 def write_scenario(tmp_path):
     """Write a scenario TOML into tmp_path (test routers importable by its nodes)."""

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import pytest
 
-from blacklion.fsw import datasheet
 from blacklion.fsw.board import Board
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,11 +45,6 @@ def fsw():
     )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return FSW
-
-
-@pytest.fixture(scope="module")
-def ds():
-    return datasheet.load()
 
 
 def test_native_unit_tests_pass(fsw):

@@ -19,11 +19,6 @@ sys.path.insert(0, str(FSW / "tools"))
 import gen_header  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def ds():
-    return datasheet.load()
-
-
 def test_generated_header_matches_the_datasheet(tmp_path, ds):
     out = tmp_path / "datasheet_gen.h"
     r = subprocess.run([sys.executable, str(GEN), "--out", str(out)], capture_output=True)

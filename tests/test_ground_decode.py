@@ -10,18 +10,7 @@ import struct
 import pytest
 
 from blacklion.fsw import datasheet as dsm
-from blacklion.ground import xtce
 from blacklion.ground.mdb import DecodeError, MissionDatabase
-
-
-@pytest.fixture(scope="module")
-def ds():
-    return dsm.load()
-
-
-@pytest.fixture(scope="module")
-def xml_path(tmp_path_factory, ds):
-    return xtce.write(tmp_path_factory.mktemp("mdb") / "blacklion.xml", ds)
 
 
 @pytest.fixture(scope="module")

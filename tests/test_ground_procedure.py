@@ -27,11 +27,6 @@ PAPER = ROOT / "ground" / "procedures" / "paper_sequence.py"
 
 
 @pytest.fixture(scope="module")
-def ds():
-    return dsm.load()
-
-
-@pytest.fixture(scope="module")
 def mdb(tmp_path_factory, ds):
     return MissionDatabase.load(xtce.write(tmp_path_factory.mktemp("mdb") / "b.xml", ds))
 

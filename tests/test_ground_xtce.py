@@ -8,7 +8,6 @@ import subprocess
 import sys
 import xml.etree.ElementTree as ET
 
-import pytest
 from conftest import ROOT
 
 from blacklion.fsw import datasheet as dsm
@@ -178,16 +177,6 @@ def differences(root: ET.Element, ds: dsm.Datasheet) -> list[str]:
                 ):
                     out.append(f"{c.name}.{a.name}: range {None if r is None else r.attrib}")
     return out
-
-
-@pytest.fixture(scope="module")
-def ds():
-    return dsm.load()
-
-
-@pytest.fixture(scope="module")
-def xml_path(tmp_path_factory, ds):
-    return xtce.write(tmp_path_factory.mktemp("mdb") / "blacklion.xml", ds)
 
 
 def test_generated_file_is_bannered_and_deterministic(ds, xml_path):
