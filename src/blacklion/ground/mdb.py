@@ -93,11 +93,9 @@ class _Plan:
     """One concrete container compiled for ``struct`` (see the module docstring)."""
 
     name: str
-    head_bytes: int  # the bit-field part (the primary header), decoded from one integer
-    head: tuple[tuple[str, int, int], ...]  # (parameter, right shift, mask)
+    head_bytes: int  # the bit-field part (the primary header), read as one integer
+    criteria: tuple[tuple[int, int, int], ...]  # (right shift, mask, raw value) in the head
     body: struct.Struct  # the whole-byte rest, from head_bytes to the end
-    body_parameters: tuple[str, ...]
-    criteria: tuple[tuple[str, int], ...]  # (parameter, raw value) every packet must have
     skip: int  # body values before the container's own (the secondary header)
     apis: tuple[str, ...]  # API names of the container's own parameters, in order
     enums: tuple[tuple[str, dict[int, str]], ...]  # (API name, raw -> label)
@@ -353,19 +351,19 @@ class MissionDatabase:
             param_type[p][0] == "float" or param_type[p][2] for p in params[:cut]
         ):
             return None
-        head, at = [], head_bits
+        field, at = {}, head_bits  # head parameter -> (right shift, mask)
         for p in params[:cut]:
             width = param_type[p][1]
             at -= width
-            head.append((p, at, (1 << width) - 1))
+            field[p] = (at, (1 << width) - 1)
         body = params[cut:]
         own = self.packet_parameters[name]
         if body[len(body) - len(own) :] != own or not {"TM_SECONDS", "TM_SUBSECONDS"} <= set(body):
             return None
-        if {p for p, _ in criteria} - set(params[:cut]):
+        if any(p not in field for p, _ in criteria):
             return None  # criteria on body fields: leave them to space-packet-parser
         fmt = ">" + "".join(_STRUCT[param_type[p][:3]] for p in body)
-        apis = tuple(self.api_names.get(k, f"{name}.{k}") for k in own)
+        apis = tuple(self._api_name(name, k) for k in own)
         enums = tuple(
             (api, param_type[k][3])
             for api, k in zip(apis, own, strict=True)
@@ -374,10 +372,8 @@ class MissionDatabase:
         return _Plan(
             name,
             head_bits // 8,
-            tuple(head),
+            tuple((*field[p], v) for p, v in criteria),
             struct.Struct(fmt),
-            tuple(body),
-            tuple(criteria),
             len(body) - len(own),
             apis,
             enums,
@@ -513,6 +509,14 @@ class MissionDatabase:
     # ---- telemetry -----------------------------------------------------------------------
     def decode(self, packet: bytes) -> Decoded:
         """One telemetry packet -> Decoded; DecodeError says why it does not decode."""
+        return self._decode(packet, self._plans)
+
+    def decode_slow(self, packet: bytes) -> Decoded:
+        """``decode`` with space-packet-parser only (the reference the compiled plans are tested
+        against)."""
+        return self._decode(packet, {})
+
+    def _decode(self, packet: bytes, plans: dict[str, _Plan]) -> Decoded:
         from space_packet_parser.exceptions import UnrecognizedPacketTypeError
 
         if len(packet) < dsm.PRIMARY_HEADER_BYTES:
@@ -530,7 +534,7 @@ class MissionDatabase:
             raise DecodeError(
                 f"{name}: {len(packet)} bytes, the XTCE says {self.packet_bytes[name]}"
             )
-        plan = self._plans.get(name)
+        plan = plans.get(name)
         if plan is not None:
             d = _run_plan(plan, apid, w1 & 0x3FFF, packet)
             if d is not None:
@@ -542,7 +546,7 @@ class MissionDatabase:
         values, raw = {}, {}
         for k in self.packet_parameters[name]:
             v = p[k]
-            api = self.api_names.get(k, f"{name}.{k}")
+            api = self._api_name(name, k)
             values[api] = (
                 str(v) if isinstance(v, str) else (float(v) if isinstance(v, float) else int(v))
             )
@@ -553,20 +557,14 @@ class MissionDatabase:
             name, apid, w1 & 0x3FFF, int(p["TM_SECONDS"]), int(p["TM_SUBSECONDS"]), values, raw
         )
 
-    def decode_slow(self, packet: bytes) -> Decoded:
-        """``decode`` with space-packet-parser only (the reference the compiled plans are tested
-        against)."""
-        plans, self._plans = self._plans, {}
-        try:
-            return self.decode(packet)
-        finally:
-            self._plans = plans
+    def _api_name(self, container: str, parameter: str) -> str:
+        return self.api_names.get(parameter, f"{container}.{parameter}")
 
     def parameters(self) -> list[str]:
         """Every telemetry parameter by API name."""
         out = []
         for name, params in self.packet_parameters.items():
-            out += [self.api_names.get(k, f"{name}.{k}") for k in params]
+            out += [self._api_name(name, k) for k in params]
             out += [f"{name}.seconds", f"{name}.subseconds"]
         return out
 
@@ -595,11 +593,10 @@ def _plain_type(t, enc) -> tuple[str, int, bool, dict[int, str] | None] | None:
 
 def _run_plan(plan: _Plan, apid: int, seq: int, packet) -> Decoded | None:
     """``packet`` decoded by ``plan``, or None where space-packet-parser must decide."""
-    if plan.head:
+    if plan.criteria:
         h = int.from_bytes(packet[: plan.head_bytes], "big")
-        head = {p: h >> shift & mask for p, shift, mask in plan.head}
-        for p, v in plan.criteria:
-            if head[p] != v:
+        for shift, mask, v in plan.criteria:
+            if h >> shift & mask != v:
                 return None
     vals = plan.body.unpack_from(packet, plan.head_bytes)
     raw = dict(zip(plan.apis, vals[plan.skip :], strict=True))
