@@ -247,8 +247,9 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
     ctl = ControllerSpec()
     ctl_keys = set()  # controller keys the scenario sets (an unset transport is chosen below)
     if "controller" in data:
-        t = _Table(top.get("controller", dict), source, "controller")
-        ctl_keys = set(top.get("controller", dict))
+        raw_ctl = top.get("controller", dict)
+        t = _Table(raw_ctl, source, "controller")
+        ctl_keys = set(raw_ctl)
         ctl.transport = t.get("transport", str, default="tcp")
         if ctl.transport not in TRANSPORTS:
             raise ScenarioError(
