@@ -487,7 +487,7 @@ def test_a_second_sigterm_while_the_nodes_stop_still_leaves_the_summary(tmp_path
     runner_proc = bl("run", str(p), "--out", str(run_dir), "--quiet")
     pids = _wait_json(run_dir / "pids.json")
     deadline = time.monotonic() + 60
-    while json.loads((run_dir / "summary.json").read_text()).get("ticks", 0) < 3:
+    while _wait_json(run_dir / "summary.json").get("ticks", 0) < 3:  # it follows pids.json
         assert time.monotonic() < deadline and runner_proc.poll() is None
         time.sleep(0.05)
     runner_proc.send_signal(signal.SIGTERM)
