@@ -17,8 +17,8 @@ class Reporter(Router):
     """Publishes ``<name>.x`` = tick; subscribes to config["subscribe"]; at finish writes what
     it received (tick, name, publisher, value) to config["report"]. config["fail_at"] /
     ["hang_at"] / ["kill_at"] make it raise, hang or SIGKILL itself in that tick's step
-    (["slow_at"]: take 150 ms); config["slow_finish"] = [marker, seconds]: at finish, write
-    the marker file, then take that long;
+    (["slow_at"]: take 150 ms); config["burn_ms"]: use that much CPU in every step;
+    config["slow_finish"] = [marker, seconds]: at finish, write the marker file, then take that long;
     config["spawn"] starts a long-lived child first (for the orphan test)."""
 
     def initialize(self, ctx):
@@ -47,6 +47,10 @@ class Reporter(Router):
             time.sleep(3600)
         if self.tick == self.cfg.get("slow_at"):
             time.sleep(0.15)  # one slow step (longer than the tick engine's slice)
+        if self.cfg.get("burn_ms"):  # CPU time, not wall time: the same on a loaded machine
+            end = time.process_time() + self.cfg["burn_ms"] / 1e3
+            while time.process_time() < end:
+                pass
         if self.tick == self.cfg.get("kill_at"):
             os.kill(os.getpid(), signal.SIGKILL)
         self.tick += 1

@@ -174,14 +174,18 @@ def _inspect(args) -> int:
             f"RTF {summary['real_time_factor']:.1f}x  transport {summary['transport']}"
         )
         print(
-            f"  {'node':<16} {'kind':<9} {'status':<10} {'ticks':>7} {'mean step µs':>13} {'exit':>5}"
+            f"  {'node':<16} {'kind':<9} {'status':<10} {'ticks':>7} {'mean step µs':>13} "
+            f"{'CPU µs/tick':>12} {'exit':>5}"
         )
         for name, n in summary["nodes"].items():
-            ms = n.get("mean_step_us")
+            ms, cpu = n.get("mean_step_us"), n.get("cpu_us_per_tick")
             print(
                 f"  {name:<16} {n.get('kind', ''):<9} {n.get('status', ''):<10} {n.get('ticks', 0) or 0:>7} "
-                f"{'' if ms is None else f'{ms:.1f}':>13} {'' if n.get('exit_code') is None else n['exit_code']:>5}"
+                f"{'' if ms is None else f'{ms:.1f}':>13} {'' if cpu is None else f'{cpu:.0f}':>12} "
+                f"{'' if n.get('exit_code') is None else n['exit_code']:>5}"
             )
+        if summary.get("cpu"):
+            print(f"  controller CPU µs/tick {summary['cpu']['controller_us_per_tick']:.0f}")
         for name, why in summary.get("dropped_nodes", {}).items():
             print(f"  dropped: {name}: {why}")
         for name, n in summary.get("restarts", {}).items():

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from blacklion import security
 from blacklion.controller import Controller, Endpoints
+from blacklion.cpu import CpuMeter
 from blacklion.protocol import controller as cc
 from blacklion.scenario import NodeSpec, Scenario
 
@@ -303,6 +304,7 @@ def run(
     reported: set[str] = set()
     status, error = "failed", ""
     core = None
+    meter = CpuMeter(procs)  # figures only once the loop has called it (on_ticking)
 
     def say(text):
         if not quiet:
@@ -471,6 +473,7 @@ def run(
         ctl.on_poll = on_poll
         if checker is not None:
             ctl.on_record = checker.feed
+        ctl.on_ticking = meter
         if not quiet:
             ctl.on_progress = Progress(scenario)
         if threading_main():
@@ -503,6 +506,12 @@ def run(
             scenario, run_dir, run_id, ctl, core, status, error, exit_codes, procs
         )
         summary["restarts"] = restarts
+        cpu = meter.result()
+        if cpu is not None:  # docs/benchmarks.md, "CPU per tick"
+            summary["cpu"] = {k: cpu[k] for k in ("ticks", "controller_us_per_tick")}
+            for name, us in cpu["nodes"].items():
+                if name in summary["nodes"]:
+                    summary["nodes"][name]["cpu_us_per_tick"] = us
         if core is not None:
             summary["faults"] = core.faults.list()
         if checker is not None:

@@ -154,6 +154,8 @@ class Controller:
         self.on_poll = None  # callable(now) run about every 100 ms (the runner's process watch)
         self.on_progress = None  # callable(core, now) after each tick
         self.on_record = None  # callable(tick, envelopes) after each recorded tick (live checks)
+        self.on_ticking = None  # callable(core, started): the ticking began / ended (cpu.py)
+        self._ticking = 0  # 0 before the ticking, 1 during it, 2 after it
         self.stop_reason: str | None = None  # set (e.g. from a signal handler) to abort the run
         self.wall_s = 0.0
         self.tick_wall_s = 0.0  # from the first Tick to the end
@@ -300,14 +302,29 @@ class Controller:
                 if core.at_boundary:
                     self._run_engine(core)
                     self._execute(core)
+                if self._ticking < 2 and self.on_ticking is not None:
+                    self._watch_ticking(core)
         finally:
             end = time.monotonic()
+            if self._ticking == 1:  # ended without its last tick (failed, aborted)
+                self._ticking = 2
+                self.on_ticking(core, False)
             self.wall_s = end - t_start
             if core.ticking_started_at is not None:
                 self.tick_wall_s = (core.ticking_ended_at or end) - core.ticking_started_at
             self._execute(core)
             self.recorder.close()
         return core
+
+    def _watch_ticking(self, core: cc.ControllerCore) -> None:
+        """``on_ticking`` at the first Tick and right after the last Tock (before the nodes'
+        finish), each once."""
+        if self._ticking == 0 and core.ticking_started_at is not None:
+            self._ticking = 1
+            self.on_ticking(core, True)
+        if self._ticking == 1 and core.ticking_ended_at is not None:
+            self._ticking = 2
+            self.on_ticking(core, False)
 
     def _run_engine(self, core: cc.ControllerCore) -> None:
         """Plain ticks from this boundary, in the compiled tick engine, for at most
