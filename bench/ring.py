@@ -189,7 +189,16 @@ def _scenario_run(name: str, transport: str | None, spin_us: float):
     return sc, summary
 
 
-def flatsat_s(transport: str | None = None, spin_us: float = 0) -> tuple[float, float, int]:
+def cpu_per_tick(summary: dict) -> dict[str, float | None]:
+    """The run's CPU µs per tick: the controller and each node (with what it started, e.g.
+    qemu-ppc under the SBC node), from summary.json (src/blacklion/cpu.py)."""
+    out = {"controller": summary.get("cpu", {}).get("controller_us_per_tick")}
+    for name, n in summary["nodes"].items():
+        out[name] = n.get("cpu_us_per_tick")
+    return out
+
+
+def flatsat_s(transport: str | None = None, spin_us: float = 0) -> tuple:
     """scenarios/flatsat.toml at maximum pace (ticking wall time) and its spacecraft alone:
     the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V."""
     from blacklion.nodes.basilisk.config import parse
@@ -206,10 +215,10 @@ def flatsat_s(transport: str | None = None, spin_us: float = 0) -> tuple[float, 
     for k in range(ticks):
         sim.model.set_voltage(zero, k * dt)
         sim.step_to((k + 1) * dt)
-    return summary["tick_wall_s"], time.perf_counter() - t0, ticks
+    return summary["tick_wall_s"], time.perf_counter() - t0, ticks, cpu_per_tick(summary)
 
 
-def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple[float, float, int]:
+def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple:
     """scenarios/bsk_closed_loop.toml (Basilisk spacecraft + Basilisk's flight algorithms, two
     nodes) at maximum pace, and the same modules in ONE Basilisk simulation with the same
     one-tick exchange delay (``reference.closed_loop``, which also reads the state each tick):
@@ -224,7 +233,7 @@ def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple[flo
     timing = {}
     seed = node_seed(sc.seed, i_sc)
     reference.closed_loop(dict(spec.config), dict(fsw.config), dt, ticks, seed, timing=timing)
-    return summary["tick_wall_s"], timing["ticking_s"], ticks
+    return summary["tick_wall_s"], timing["ticking_s"], ticks, cpu_per_tick(summary)
 
 
 def raise_fd_limit() -> int:
@@ -394,6 +403,27 @@ def main() -> None:
             lines.append(
                 f"| {k} | {v[2]} | {v[0]:.2f} | {v[0] / v[2] * 1e6:.0f} | {v[1]:.2f} | "
                 f"{v[1] / v[2] * 1e6:.0f} | {v[0] / v[1]:.2f} |"
+            )
+        names = sorted({n for v in runs.values() if v for n in v[3]} - {"controller"})
+        lines += [
+            "",
+            "Where the CPU goes (µs of CPU per tick over the ticking, from each run's "
+            "summary.json: every process with what it started; /proc's 10 ms resolution; "
+            "cores = all of it over the tick's wall time, of the machine's "
+            f"{os.cpu_count()}):",
+            "",
+            "| run | controller | " + " | ".join(names) + " | total | cores |",
+            "|---|" + "---:|" * (len(names) + 3),
+        ]
+        for k, v in runs.items():
+            if not v:
+                continue
+            row = [v[3].get("controller")] + [v[3].get(n) for n in names]
+            total = sum(x for x in row if x is not None)
+            lines.append(
+                f"| {k} | "
+                + " | ".join("" if x is None else f"{x:.0f}" for x in row)
+                + f" | {total:.0f} | {total / (v[0] / v[2] * 1e6):.2f} |"
             )
         good = [v for k, v in runs.items() if k.startswith("flat-sat") and v]
         flat = min(good, key=lambda v: v[0]) if good else None
