@@ -17,7 +17,8 @@ All in one run on one machine, so the ratios compare like with like:
 - scale: Black Lion null-node rings up to 256 nodes, cost per tick per node;
 - flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
   the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
-  Basilisk simulation; each over tcp, unix and unix+spin;
+  Basilisk simulation; each over tcp, unix and unix+spin; and the flat-sat's native variant
+  (the FSW's x86-64 build, no qemu-ppc) over unix+spin;
 - protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
 
 µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
@@ -171,14 +172,16 @@ def protocol_cpu_us(n: int, batched: bool, ticks: int = 2000) -> float:
     return (time.process_time() - t0) / ticks / n * 1e6
 
 
-def _scenario_run(name: str, transport: str | None, spin_us: float):
-    """scenarios/NAME.toml at maximum pace over ``transport`` (None: as shipped)."""
+def _scenario_run(name: str, transport: str | None, spin_us: float, variant: str | None = None):
+    """scenarios/NAME.toml (with ``variant`` laid over) at maximum pace over ``transport``
+    (None: as shipped)."""
     import tempfile
     from pathlib import Path
 
     from blacklion import runner, scenario
 
-    sc = scenario.load(Path(__file__).resolve().parent.parent / "scenarios" / f"{name}.toml")
+    path = Path(__file__).resolve().parent.parent / "scenarios" / f"{name}.toml"
+    sc = scenario.load(path, variant)
     if transport:
         sc.controller.transport = transport
     sc.controller.spin_us = spin_us
@@ -198,13 +201,13 @@ def cpu_per_tick(summary: dict) -> dict[str, float | None]:
     return out
 
 
-def flatsat_s(transport: str | None = None, spin_us: float = 0) -> tuple:
+def flatsat_s(transport: str | None = None, spin_us: float = 0, variant: str | None = None):
     """scenarios/flatsat.toml at maximum pace (ticking wall time) and its spacecraft alone:
     the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V."""
     from blacklion.nodes.basilisk.config import parse
     from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
 
-    sc, summary = _scenario_run("flatsat", transport, spin_us)
+    sc, summary = _scenario_run("flatsat", transport, spin_us, variant)
     ticks, dt = summary["ticks"], summary["dt_ns"]
     spec = next(n for n in sc.nodes if n.type == "basilisk")
     cfg = parse(dict(spec.config))
@@ -377,6 +380,10 @@ def main() -> None:
         ):
             runs["flat-sat " + label] = measure(f"flatsat {label}", flatsat_s, t, spin)
             runs["closed loop " + label] = measure(f"closed loop {label}", closed_loop_s, t, spin)
+        # the FSW's x86-64 build instead of qemu-ppc: what emulating the flight computer costs
+        runs["flat-sat native FSW unix+spin"] = measure(
+            "flatsat native", flatsat_s, "unix", SPIN_US, "native"
+        )
         for k, v in runs.items():
             if v:
                 print(f"{k}: {v[0]:.2f} s ticking, single process {v[1]:.2f} s", flush=True)
@@ -391,7 +398,10 @@ def main() -> None:
             "emulated FSW and the ground have no single-process counterpart);",
             "- closed loop: scenarios/bsk_closed_loop.toml (Basilisk spacecraft node + Basilisk "
             "flight-algorithm node) versus the same modules in one Basilisk simulation with the "
-            "same one-tick exchange delay (`nodes/basilisk/reference.closed_loop`).",
+            "same one-tick exchange delay (`nodes/basilisk/reference.closed_loop`);",
+            "- flat-sat native FSW: the scenario's `native` variant, the flight software's "
+            "x86-64 build in the SBC node instead of the PowerPC ELF under qemu-ppc (the same "
+            "recording, tests/test_flatsat.py).",
             "",
             "| run | ticks | distributed (s) | µs/tick | single process (s) | µs/tick | × |",
             "|---|---:|---:|---:|---:|---:|---:|",

@@ -193,3 +193,30 @@ def test_the_yamcs_variant_runs_the_sequence(tmp_path):
     hk = decode_hk(data)
     assert hk[-1]["cmd_accept"] == 1 and hk[-1]["mode"] == 1 and hk[-1]["att_lock"] == 1
     assert (tmp_path / "run" / "gs" / "yamcs.log").exists()
+
+
+def test_the_native_variant_differs_only_in_the_flight_computer():
+    a, b = scenario.load(SCENARIO), scenario.load(SCENARIO, "native")
+    assert [n.name for n in a.nodes] == [n.name for n in b.nodes]
+    for x, y in zip(a.nodes, b.nodes, strict=True):
+        if x.name != "sbc":
+            assert x == y, x.name
+    qemu, native = a.node("sbc").config, b.node("sbc").config
+    assert (qemu["emulator"], native["emulator"]) == (["qemu-ppc"], [])
+    assert (qemu["fsw"], native["fsw"]) == (
+        "fsw/build/ppc/blacklion-fsw",
+        "fsw/build/native/blacklion-fsw",
+    )
+    rest = {k: v for k, v in qemu.items() if k not in ("fsw", "emulator")}
+    assert rest == {k: v for k, v in native.items() if k not in ("fsw", "emulator")}
+    assert (a.dt_ns, a.ticks, a.seed, a.record_names) == (b.dt_ns, b.ticks, b.seed, b.record_names)
+
+
+def test_the_native_build_records_the_powerpc_runs_bits(runs, tmp_path):
+    """The same C source built for x86-64 and run without qemu-ppc: the whole 10-minute
+    recording (telemetry packets, wheel commands, ground traffic) equals the PowerPC run's."""
+    summary = runner.run(scenario.load(SCENARIO, "native"), tmp_path / "run", quiet=True)
+    assert summary["status"] == "completed", summary["error"]
+    assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
+    (a, _), _ = runs[0]
+    assert (tmp_path / "run" / "recording.blr").read_bytes() == (a / "recording.blr").read_bytes()
