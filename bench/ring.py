@@ -435,8 +435,8 @@ def main() -> None:
                 + " | ".join("" if x is None else f"{x:.0f}" for x in row)
                 + f" | {total:.0f} | {total / (v[0] / v[2] * 1e6):.2f} |"
             )
-        good = [v for k, v in runs.items() if k.startswith("flat-sat") and v]
-        flat = min(good, key=lambda v: v[0]) if good else None
+        good = [(k, v) for k, v in runs.items() if k.startswith("flat-sat") and v]
+        flat = min(good, key=lambda kv: kv[1][0]) if good else None  # (its row, its figures)
         loops = [v for k, v in runs.items() if k.startswith("closed loop") and v]
         loop = min(loops, key=lambda v: v[0]) if loops else None
     lines += [
@@ -472,9 +472,10 @@ def main() -> None:
                 f"{'pass' if bl <= 1.5 * floor else 'MISS'}"
             )
     if flat:
-        r = flat[0] / flat[1]
+        row, (dist, single, *_) = flat
+        r = dist / single
         verdicts.append(
-            f"- target flat-sat ≤ 3× single-process Basilisk: {r:.1f}× — "
+            f"- target flat-sat ({row}, the fastest) ≤ 3× single-process Basilisk: {r:.1f}× — "
             f"{'pass' if r <= 3 else 'MISS'}"
         )
     if "flatsat" in parts and loop:
