@@ -182,6 +182,35 @@ def test_telemetry_fields_and_after_a_telecommand():
     assert r["c3"]["status"] == "failed" and "never sent" in r["c3"]["detail"]
 
 
+def test_refs_of_two_messages_and_a_packet_in_one_tick():
+    """The messages of one tick arrive one by one at the same time: each is evaluated with the
+    newest value of every other ref, and a window closes on the first data after its end."""
+    c = checker(
+        {"expect": "{a.x:position_m} <= {b.x:position_m} + {sbc.tm:ADCS_HK.cmd_accept}"},
+        {"expect": "{a.x:position_m} < 10", "until": 0.2},
+        {"expect": "{b.x:position_m} < 2", "until": 0.2},
+    )
+
+    def mass(name, x, k):
+        return env(name, oscillator_pb2.MassState(position_m=x), k)
+
+    c.feed_envelope(mass("a.x", 1.0, 0))  # b.x and the packet not seen yet: not evaluated
+    c.feed_envelope(hk(0, cmd_accept=1))
+    c.feed_envelope(mass("b.x", 0.0, 0))  # 1 <= 0 + 1
+    c.feed_envelope(mass("b.x", 5.0, 1))  # out of the third window at tick 1: fails it
+    c.feed_envelope(mass("a.x", 2.0, 1))  # 2 <= 5 + 1
+    c.feed_envelope(mass("b.x", 1.0, 2))  # t = 0.2: the two windows end; 2 <= 1 + 1
+    c.feed_envelope(hk(2, cmd_accept=0))  # the same tick: 2 > 1 + 0
+    r = c.finish()
+    assert r[0]["status"] == "failed" and r[0]["t_s"] == 0.2, r[0]
+    assert (
+        "sbc.tm:ADCS_HK.cmd_accept = 0" in r[0]["detail"]
+        and "b.x:position_m = 1.0" in r[0]["detail"]
+    )
+    assert r[1]["status"] == "passed" and r[1]["detail"].startswith("held for 2 samples"), r[1]
+    assert r[2]["status"] == "failed" and r[2]["t_s"] == 0.1, r[2]
+
+
 def test_an_expression_that_raises_fails_its_check_only():
     c = checker({"expect": "1 / {a.x:position_m} < 10"}, {"expect": "{a.x:position_m} >= 0"})
     c.feed_envelope(env("a.x", oscillator_pb2.MassState(position_m=0.0), 0))

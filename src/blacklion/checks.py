@@ -113,6 +113,12 @@ class Ref:
     packet: str | None  # telemetry packet name (datasheet) if the path starts with one
     steps: tuple  # the field path after the packet name
 
+    def __post_init__(self):  # hashed for every value filed: once, not per lookup
+        object.__setattr__(self, "_hash", hash((self.message, self.path, self.packet, self.steps)))
+
+    def __hash__(self) -> int:
+        return self._hash
+
     @property
     def text(self) -> str:
         return f"{self.message}:{self.path}"
@@ -353,6 +359,7 @@ def _value(obj, steps):
 class _State:
     def __init__(self, spec: CheckSpec, base_dir):
         self.spec = spec
+        self.refset = frozenset(spec.refs)
         self.status = "pending"
         self.detail = ""
         self.t_s: float | None = None
@@ -404,6 +411,20 @@ class Checker:
                 self._by_message.setdefault(r.message, [])
                 if r not in self._by_message[r.message]:
                     self._by_message[r.message].append(r)
+        # per message: its plain refs (as a set for _evaluate) and its refs by packet name
+        self._plain = {
+            m: frozenset(r for r in refs if r.packet is None)
+            for m, refs in self._by_message.items()
+        }
+        self._packets: dict[str, dict[str, frozenset]] = {}
+        for m, refs in self._by_message.items():
+            for r in refs:
+                if r.packet is not None:
+                    self._packets.setdefault(m, {}).setdefault(r.packet, set()).add(r)
+        for by in self._packets.values():
+            for k in by:
+                by[k] = frozenset(by[k])
+        self._closed_t: int | None = None  # _close_windows ran for this time already
         self._want_commands = any(st.spec.after for st in self.checks)
         self._callbacks = [st for st in self.checks if st.cb is not None]
         self._classes: dict[str, Any] = {}
@@ -464,21 +485,22 @@ class Checker:
         if self._want_commands and is_ccsds:
             self._commands(msg, t)
         if refs:
-            if is_ccsds and any(r.packet for r in refs):
+            packets = self._packets.get(env.name) if is_ccsds else None
+            if packets:
                 for pkt in decode_telemetry(msg):
-                    touched = [r for r in refs if r.packet == pkt.get("name")]
-                    for r in touched:
-                        self.values[r] = _value(pkt, r.steps)
+                    touched = packets.get(pkt.get("name"))
                     if touched:
-                        self._evaluate(set(touched), t)
-            plain = [r for r in refs if r.packet is None]
+                        for r in touched:
+                            self.values[r] = _value(pkt, r.steps)
+                        self._evaluate(touched, t)
+            plain = self._plain[env.name]
             if plain:
                 for r in plain:
                     try:
                         self.values[r] = _value(msg, r.steps)
                     except (AttributeError, IndexError, KeyError):
                         self.values.pop(r, None)
-                self._evaluate(set(plain), t)
+                self._evaluate(plain, t)
         if self._callbacks:
             sample = Sample(env.name, env.publisher, env.tick, t / 1e9, env.type, msg)
             for st in self._callbacks:
@@ -514,6 +536,9 @@ class Checker:
 
     def _close_windows(self, t: int) -> None:
         """Data after a window's end: decide what the window decided."""
+        if t == self._closed_t:  # the tick's other envelopes: nothing new to close
+            return
+        self._closed_t = t
         for st in self.checks:
             if st.status != "pending" or st.window is None or st.cb is not None:
                 continue
@@ -523,7 +548,7 @@ class Checker:
     def _evaluate(self, touched: set, t: int) -> None:
         for st in self.checks:
             spec = st.spec
-            if st.status != "pending" or spec.code is None or not touched & set(spec.refs):
+            if st.status != "pending" or spec.code is None or st.refset.isdisjoint(touched):
                 continue
             if st.window is None or t < st.window[0]:
                 continue
