@@ -414,7 +414,6 @@ def main() -> None:
                 f"| {k} | {v[2]} | {v[0]:.2f} | {v[0] / v[2] * 1e6:.0f} | {v[1]:.2f} | "
                 f"{v[1] / v[2] * 1e6:.0f} | {v[0] / v[1]:.2f} |"
             )
-        names = sorted({n for v in runs.values() if v for n in v[3]} - {"controller"})
         lines += [
             "",
             "Where the CPU goes (µs of CPU per tick over the ticking, from each run's "
@@ -422,17 +421,19 @@ def main() -> None:
             "cores = all of it over the tick's wall time, of the machine's "
             f"{os.cpu_count()}):",
             "",
-            "| run | controller | " + " | ".join(names) + " | total | cores |",
-            "|---|" + "---:|" * (len(names) + 3),
+            "| run | controller | nodes | total | cores |",
+            "|---|---:|---|---:|---:|",
         ]
         for k, v in runs.items():
             if not v:
                 continue
-            row = [v[3].get("controller")] + [v[3].get(n) for n in names]
-            total = sum(x for x in row if x is not None)
+            cpu = v[3]
+            nodes = {n: x for n, x in cpu.items() if n != "controller" and x is not None}
+            total = sum(nodes.values()) + (cpu.get("controller") or 0)
+            ctl = "" if cpu.get("controller") is None else f"{cpu['controller']:.0f}"
             lines.append(
-                f"| {k} | "
-                + " | ".join("" if x is None else f"{x:.0f}" for x in row)
+                f"| {k} | {ctl} | "
+                + ", ".join(f"{n} {x:.0f}" for n, x in nodes.items())
                 + f" | {total:.0f} | {total / (v[0] / v[2] * 1e6):.2f} |"
             )
         good = [(k, v) for k, v in runs.items() if k.startswith("flat-sat") and v]
