@@ -203,7 +203,8 @@ def cpu_per_tick(summary: dict) -> dict[str, float | None]:
 
 def flatsat_s(transport: str | None = None, spin_us: float = 0, variant: str | None = None):
     """scenarios/flatsat.toml at maximum pace (ticking wall time) and its spacecraft alone:
-    the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V."""
+    the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V (the
+    fastest of three: one sample of a quarter second swung 2x on this host)."""
     from blacklion.nodes.basilisk.config import parse
     from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
 
@@ -211,14 +212,17 @@ def flatsat_s(transport: str | None = None, spin_us: float = 0, variant: str | N
     ticks, dt = summary["ticks"], summary["dt_ns"]
     spec = next(n for n in sc.nodes if n.type == "basilisk")
     cfg = parse(dict(spec.config))
-    sim = SpacecraftSim(cfg, dt, derive_seeds(1, SpacecraftModel.seeds_needed(cfg)))
-    sim.initialize()
-    zero = [0.0] * sim.model.n_wheels
-    t0 = time.perf_counter()
-    for k in range(ticks):
-        sim.model.set_voltage(zero, k * dt)
-        sim.step_to((k + 1) * dt)
-    return summary["tick_wall_s"], time.perf_counter() - t0, ticks, cpu_per_tick(summary)
+    best = float("inf")
+    for _ in range(3):
+        sim = SpacecraftSim(cfg, dt, derive_seeds(1, SpacecraftModel.seeds_needed(cfg)))
+        sim.initialize()
+        zero = [0.0] * sim.model.n_wheels
+        t0 = time.perf_counter()
+        for k in range(ticks):
+            sim.model.set_voltage(zero, k * dt)
+            sim.step_to((k + 1) * dt)
+        best = min(best, time.perf_counter() - t0)
+    return summary["tick_wall_s"], best, ticks, cpu_per_tick(summary)
 
 
 def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple:
@@ -394,8 +398,9 @@ def main() -> None:
             "",
             "- flat-sat: scenarios/flatsat.toml (Basilisk + C++ SBC node with the PowerPC FSW "
             "under qemu-ppc + ground station + viz listener) versus its spacecraft alone (the "
-            "same Basilisk configuration stepped from Python as many ticks, wheels at 0 V: the "
-            "emulated FSW and the ground have no single-process counterpart);",
+            "same Basilisk configuration stepped from Python as many ticks, wheels at 0 V, the "
+            "fastest of three: the emulated FSW and the ground have no single-process "
+            "counterpart);",
             "- closed loop: scenarios/bsk_closed_loop.toml (Basilisk spacecraft node + Basilisk "
             "flight-algorithm node) versus the same modules in one Basilisk simulation with the "
             "same one-tick exchange delay (`nodes/basilisk/reference.closed_loop`);",
