@@ -411,19 +411,17 @@ class Checker:
                 self._by_message.setdefault(r.message, [])
                 if r not in self._by_message[r.message]:
                     self._by_message[r.message].append(r)
-        # per message: its plain refs (as a set for _evaluate) and its refs by packet name
-        self._plain = {
-            m: frozenset(r for r in refs if r.packet is None)
-            for m, refs in self._by_message.items()
-        }
+        # per message: its plain refs, and its telemetry refs by packet name (sets, for _evaluate)
+        self._plain: dict[str, frozenset] = {}
         self._packets: dict[str, dict[str, frozenset]] = {}
         for m, refs in self._by_message.items():
+            self._plain[m] = frozenset(r for r in refs if r.packet is None)
+            by: dict[str, set] = {}
             for r in refs:
                 if r.packet is not None:
-                    self._packets.setdefault(m, {}).setdefault(r.packet, set()).add(r)
-        for by in self._packets.values():
-            for k in by:
-                by[k] = frozenset(by[k])
+                    by.setdefault(r.packet, set()).add(r)
+            if by:
+                self._packets[m] = {name: frozenset(rs) for name, rs in by.items()}
         self._closed_t: int | None = None  # _close_windows ran for this time already
         self._want_commands = any(st.spec.after for st in self.checks)
         self._callbacks = [st for st in self.checks if st.cb is not None]
