@@ -44,6 +44,8 @@ def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, spin_us):
     assert fast == slow and len(fast) > 10_000
     a, b = stats(fast_dir), stats(slow_dir)
     assert a["engine_ticks"] > 150 and b["engine_ticks"] == 0  # 200 ticks; a few in Python
+    # slices after the first ran while the slice before was being recorded
+    assert a["engine_slices_overlapped"] > 0 and b["engine_slices_overlapped"] == 0
     assert {k: a[k] for k in SAME} == {k: b[k] for k in SAME}
     nodes = lambda d: {  # noqa: E731
         n: v["ticks"] for n, v in json.loads((d / "summary.json").read_text())["nodes"].items()
@@ -144,7 +146,7 @@ def test_cpp_and_python_null_nodes_with_the_engine(tmp_path):
 
     (rec1, d1), (rec0, d0) = twice(run, tmp_path)
     assert rec1 == rec0 and len(recording.load(d1)["n0.out"]) == 2000
-    assert stats(d1)["engine_ticks"] > 1900
+    assert stats(d1)["engine_ticks"] > 1900 and stats(d1)["engine_slices_overlapped"] > 10
 
 
 def test_an_oversized_tock_inside_the_engine_fails_the_node_as_without_it(tmp_path):

@@ -22,13 +22,16 @@
 #include <cerrno>
 #include <cstdint>
 #include <cstring>
+#include <exception>
 #include <map>
 #include <poll.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 #include <set>
+#include <stdexcept>
 #include <string>
 #include <sys/socket.h>
+#include <thread>
 #include <time.h>
 #include <unistd.h>
 #include <unordered_map>
@@ -374,8 +377,9 @@ struct Engine {
     }
 };
 
-py::dict run_ticks(py::dict a) {
-    Engine e;
+// The arguments, copied into the Engine while the GIL is held: the loop itself never touches
+// a Python object, so it can run on a thread of its own (Slice).
+void parse(Engine& e, py::dict a) {
     auto names = a["names"].cast<std::vector<std::string>>();
     auto fds = a["fds"].cast<std::vector<int>>();
     auto listener = a["listener"].cast<std::vector<bool>>();
@@ -421,10 +425,10 @@ py::dict run_ticks(py::dict a) {
     e.rate = a["rate"].cast<double>();
     e.spin_us = a["spin_us"].cast<double>();
     e.max_frame = a["max_frame"].cast<std::uint32_t>();
-    {
-        py::gil_scoped_release nogil;
-        e.run();
-    }
+}
+
+// What the core adopts (protocol/engine.py), built with the GIL held.
+py::dict result(Engine& e) {
     py::dict out;
     py::list records;
     for (auto& r : e.records) {
@@ -480,6 +484,57 @@ py::dict run_ticks(py::dict a) {
     return out;
 }
 
+py::dict run_ticks(py::dict a) {
+    Engine e;
+    parse(e, a);
+    {
+        py::gil_scoped_release nogil;
+        e.run();
+    }
+    return result(e);
+}
+
+// A slice on its own thread: start() takes the arguments (GIL held) and returns at once; the
+// controller's Python meanwhile writes the previous slice's records, live checks and listener
+// data (controller/loop.py, "_run_engine"); wait() joins (GIL released) and returns what
+// run_ticks would have. The thread touches only the Engine and the node descriptors.
+class Slice {
+  public:
+    explicit Slice(py::dict a) {
+        parse(e_, a);
+        th_ = std::thread([this] {
+            try {
+                e_.run();
+            } catch (...) {
+                error_ = std::current_exception();
+            }
+        });
+    }
+    ~Slice() { join(); }
+    Slice(const Slice&) = delete;
+    Slice& operator=(const Slice&) = delete;
+
+    py::dict wait() {
+        if (waited_) throw std::runtime_error("Slice.wait() called twice");
+        {
+            py::gil_scoped_release nogil;
+            join();
+        }
+        waited_ = true;
+        if (error_) std::rethrow_exception(error_);
+        return result(e_);
+    }
+
+  private:
+    void join() {
+        if (th_.joinable()) th_.join();
+    }
+    Engine e_;
+    std::thread th_;
+    std::exception_ptr error_;
+    bool waited_ = false;
+};
+
 }  // namespace
 
 PYBIND11_MODULE(_tick_engine, m) {
@@ -487,4 +542,9 @@ PYBIND11_MODULE(_tick_engine, m) {
     m.def("run_ticks", &run_ticks, py::arg("args"),
           "Run plain ticks from a boundary until args['until'] (monotonic s) or an unusual "
           "frame; returns what the ControllerCore adopts (protocol/engine.py).");
+    py::class_<Slice>(m, "Slice",
+                      "run_ticks on a thread of its own: the constructor takes the arguments "
+                      "and starts it, wait() returns run_ticks's result.")
+        .def(py::init<py::dict>(), py::arg("args"))
+        .def("wait", &Slice::wait);
 }

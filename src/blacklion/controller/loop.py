@@ -13,6 +13,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import zmq
 
@@ -44,6 +45,14 @@ def _send_nowait(sock: zmq.Socket, frames) -> None:
 
 
 _UNIX = ux.IDENTITY_PREFIX
+
+
+class _ListenerFrames(NamedTuple):
+    """The listener data of one tick-engine slice, sent with the slice's records."""
+
+    frames: list
+
+
 ENGINE_SLICE_S = 0.01  # the tick engine runs this long, then the loop looks at everything else
 
 
@@ -161,6 +170,9 @@ class Controller:
         self.tick_wall_s = 0.0  # from the first Tick to the end
         self.log_lines: list[str] = []
         self.ctl = None  # ctl.CtlServer: the live control channel (blacklion ctl), once bound
+        # what no node waits for (records, live checks, listener data, progress), in order;
+        # after a tick-engine slice it is written while the next slice runs (_run_engine)
+        self._later: list = []
 
     def bind(self) -> dict[str, str]:
         addr = self.endpoints.addresses()
@@ -259,6 +271,8 @@ class Controller:
                     timeout = 0  # a look at the other sockets, then the tick engine again
                 # spin a little before sleeping (unix.py); without spinning, one look first
                 # if the recording has something to flush
+                if timeout and self._later:
+                    self._flush_later(core)  # while the nodes work on a tick of the core's
                 if not timeout:
                     events = poller.poll(0)
                 elif spinner.spin(ready) if spinner.max_s else recorder.dirty and ready():
@@ -298,10 +312,11 @@ class Controller:
                     next_poll = now + 0.1
                     if self.on_poll:
                         self.on_poll(now)
-                self._execute(core)
-                if core.at_boundary:
+                engine_next = core.at_boundary and self.engine is not None
+                self._execute(core, defer=engine_next)
+                if engine_next:
                     self._run_engine(core)
-                    self._execute(core)
+                    self._execute(core, defer=True)
                 if self._ticking < 2 and self.on_ticking is not None:
                     self._watch_ticking(core)
         finally:
@@ -332,28 +347,38 @@ class Controller:
         now = time.monotonic()
         args = core.engine_args(now, now + ENGINE_SLICE_S)
         if args is None:
+            self._flush_later(core)
             return
+        if core.actions:  # a listener's Tick (engine_args): out before the engine starts
+            self._execute(core, defer=True)
         unix = self.unix
         conns = [unix.by_identity.get(i) for i in args["identities"]]
         if any(c is None or c.outbuf for c in conns):
+            self._flush_later(core)
             core.engine_declined(now)  # a node gone, or output still queued: tick here
             return
         args["fds"] = [c.sock.fileno() for c in conns]
         args["inbuf"] = [bytes(c.inbuf) for c in conns]
         args["spin_us"] = self.spin_us
         args["max_frame"] = unix.max_frame_bytes
-        res = self.engine.run_ticks(args)
+        if self._later and not os.environ.get("BL_NOSLICE"):
+            # The slice runs on its own thread (no GIL, only the nodes' descriptors) while
+            # the previous slice's records, checks and listener data are written here.
+            ticks = self.engine.Slice(args)
+            try:
+                self._flush_later(core)
+            finally:
+                res = ticks.wait()
+            core.stats["engine_slices_overlapped"] += 1
+        else:
+            res = self.engine.run_ticks(args)
         for c, r in zip(conns, res["sessions"], strict=True):
             c.inbuf[:] = r["inbuf"]
             if r["outbuf"]:
                 c.outbuf += r["outbuf"]
                 self._poller.modify(c.sock.fileno(), zmq.POLLIN | zmq.POLLOUT)
         if res["listener_frames"] and core.has_listeners:
-            for frames in res["listener_frames"]:
-                try:
-                    _send_nowait(self.listeners, frames)
-                except zmq.Again:
-                    pass
+            self._later.append(_ListenerFrames(res["listener_frames"]))
         now = time.monotonic()
         core.engine_adopt(args, res, now)
         # what the engine left unread (after an unusual frame), then the hang-ups
@@ -394,13 +419,14 @@ class Controller:
             self._poller.unregister(fd)  # watch or a timeout
             unix.drop(fd)
 
-    def _execute(self, core: cc.ControllerCore) -> None:
+    def _execute(self, core: cc.ControllerCore, defer: bool = False) -> None:
         """Carry out the core's actions. What no node waits for — the recording, live checks,
         listener data, progress — goes after the sends of the same batch, so the next Tick
-        leaves before the controller writes the last tick (the recording's order is the same)."""
+        leaves before the controller writes the last tick (the recording's order is the same);
+        with ``defer`` it waits in ``_later`` for the next engine slice (``_run_engine``)."""
         acts = core.actions
         unix = self.unix
-        later = []
+        later = self._later
         while acts:
             a = acts.popleft()
             t = type(a)
@@ -432,6 +458,12 @@ class Controller:
                 self.ctl.reply(a.token, a.reply)
             elif t is cc.Done:
                 pass
+        if not defer:
+            self._flush_later(core)
+
+    def _flush_later(self, core: cc.ControllerCore) -> None:
+        """Write what ``_execute`` put aside, in order."""
+        later, self._later = self._later, []
         for a in later:
             t = type(a)
             if t is cc.Forward:
@@ -439,6 +471,12 @@ class Controller:
                     _send_nowait(self.listeners, a.frames)
                 except zmq.Again:
                     pass
+            elif t is _ListenerFrames:
+                for frames in a.frames:
+                    try:
+                        _send_nowait(self.listeners, frames)
+                    except zmq.Again:
+                        pass
             elif t is cc.Record:
                 self.recorder.write_tick(a.envelopes)
                 if self.on_record is not None:

@@ -210,6 +210,8 @@ class ControllerCore:
             "tock_frames": 0,  # data frames that came inside Tocks (batched ticks)
             "rate_limited": 0,
             "engine_ticks": 0,  # ticks the compiled tick engine ran (engine_adopt)
+            # its slices that ran while the controller wrote the slice before (loop.py)
+            "engine_slices_overlapped": 0,
         }
         self._buckets: dict[bytes, list[float]] = {}  # identity -> [tokens, last refill]
         self._peer: str | None = None  # CURVE User-Id of the control message being handled
@@ -1296,8 +1298,9 @@ class ControllerCore:
     def _plain(self, now: float) -> bool:
         """At a boundary: are the next ticks plain ones, which the tick engine does exactly
         as this core would? Every node batched on the unix link and READY, this tick's data
-        all in (it came early, inside the Tocks), no listener due a Tick, and nothing that
-        decides per tick: faults, breakpoints, scripted pokes, joins, stale publishers."""
+        all in (it came early, inside the Tocks), and nothing that decides per tick: faults,
+        breakpoints, scripted pokes, joins, stale publishers. (A listener due a Tick gets it
+        from ``engine_args``.)"""
         if (
             self._joining
             or self._stale
@@ -1315,10 +1318,7 @@ class ControllerCore:
             if not s.identity.startswith(b"unix:"):
                 return False
             if s.kind == "listener":
-                if st is State.READY:
-                    if now - s.tick_sent_at >= self.plan.listener_tick_s:
-                        return False  # a Python tick sends it
-                elif st is not State.TICKING:
+                if st is not State.READY and st is not State.TICKING:
                     return False
             elif st is not State.READY or not s.batched:
                 return False
@@ -1336,6 +1336,23 @@ class ControllerCore:
             self._next_tick(now)
             return None
         parts = [s for s in self._participants() if s.state is not State.CLOSED]
+        due = [
+            s
+            for s in parts
+            if s.kind == "listener"
+            and s.state is State.READY
+            and now - s.tick_sent_at >= self.plan.listener_tick_s
+        ]
+        if due:  # as _send_tick would: the Tick of this tick (the I/O loop sends it first),
+            tick = control_pb2.Tick(  # and the engine takes the listener's Tock
+                tick=self.tick,
+                sim_time_ns=self.plan.start_time_ns + self.tick * self.plan.dt_ns,
+                dt_ns=self.plan.dt_ns,
+            )
+            data = wire.encode_control(tick=tick)
+            for s in due:
+                s.tick_sent_at = now
+                self._send_bytes(s, "tick", data)
         index = {s.name: i for i, s in enumerate(parts)}
         topics = self._topic_map()
         t = self.tick
