@@ -14,7 +14,8 @@ All in one run on one machine, so the ratios compare like with like:
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
-- scale: Black Lion null-node rings up to 256 nodes, cost per tick per node;
+- scale: Black Lion null-node rings up to 256 nodes (Python nodes; on unix+spin also C++
+  nodes), cost per tick per node;
 - flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
   the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
   Basilisk simulation; each over tcp, unix and unix+spin; and the flat-sat's native variant
@@ -341,8 +342,15 @@ def main() -> None:
         scale = [int(x) for x in a.scale.split(",")]
         rows = []
         for n in scale:
-            for t, spin in (("ipc", 0), ("tcp", 0), ("unix", SPIN_US)):
-                label = f"{t}+spin" if spin else t
+            # the C++ null node beside the Python one: the framework's own cost per node,
+            # without a Python interpreter per node sharing the two cores and their caches
+            for t, spin, cpp in (
+                ("ipc", 0, False),
+                ("tcp", 0, False),
+                ("unix", SPIN_US, False),
+                ("unix", SPIN_US, True),
+            ):
+                label = (f"{t}+spin" if spin else t) + (" C++ nodes" if cpp else "")
                 us = measure(
                     f"scale N={n} {label}",
                     blacklion_us_per_step,
@@ -351,13 +359,14 @@ def main() -> None:
                     t,
                     a.scale_steps,
                     spin_us=spin,
+                    cpp=cpp,
                 )
                 rows.append((n, label, us))
                 print(f"scale N={n} {label}: {cell(us)} µs/tick", flush=True)
         lines += [
             "",
-            f"Scale, Black Lion null-node ring (Python nodes, batched ticks), {a.scale_steps} "
-            f"ticks, open-file limit {fd_limit}",
+            "Scale, Black Lion null-node ring (Python nodes unless C++ nodes, batched ticks), "
+            f"{a.scale_steps} ticks, open-file limit {fd_limit}",
             "",
             "| N | transport | µs/tick | µs per tick per node |",
             "|---:|---|---:|---:|",
@@ -385,9 +394,7 @@ def main() -> None:
             runs["flat-sat " + label] = measure(f"flatsat {label}", flatsat_s, t, spin)
             runs["closed loop " + label] = measure(f"closed loop {label}", closed_loop_s, t, spin)
         # the FSW's x86-64 build instead of qemu-ppc: what emulating the flight computer costs
-        runs["flat-sat native FSW unix+spin"] = measure(
-            "flatsat native", flatsat_s, "unix", SPIN_US, "native"
-        )
+        runs["flat-sat native FSW unix"] = measure("flatsat native", flatsat_s, "unix", 0, "native")
         for k, v in runs.items():
             if v:
                 print(f"{k}: {v[0]:.2f} s ticking, single process {v[1]:.2f} s", flush=True)
