@@ -346,22 +346,20 @@ class Controller:
         ENGINE_SLICE_S; then the core takes over where it stopped (``engine_adopt``)."""
         now = time.monotonic()
         args = core.engine_args(now, now + ENGINE_SLICE_S)
-        if args is None:
-            self._flush_later(core)
-            return
+        if args is None:  # the core ticks itself: its Ticks go out first, and run() writes
+            return  # what is put aside while the nodes work on them
         if core.actions:  # a listener's Tick (engine_args): out before the engine starts
             self._execute(core, defer=True)
         unix = self.unix
         conns = [unix.by_identity.get(i) for i in args["identities"]]
         if any(c is None or c.outbuf for c in conns):
-            self._flush_later(core)
             core.engine_declined(now)  # a node gone, or output still queued: tick here
             return
         args["fds"] = [c.sock.fileno() for c in conns]
         args["inbuf"] = [bytes(c.inbuf) for c in conns]
         args["spin_us"] = self.spin_us
         args["max_frame"] = unix.max_frame_bytes
-        if self._later and not os.environ.get("BL_NOSLICE"):
+        if self._later:
             # The slice runs on its own thread (no GIL, only the nodes' descriptors) while
             # the previous slice's records, checks and listener data are written here.
             ticks = self.engine.Slice(args)
