@@ -61,3 +61,31 @@ def test_summary_has_cpu_per_tick_of_each_node_and_the_controller(tmp_path, tran
     idle = summary["nodes"]["idle"]["cpu_us_per_tick"]
     assert busy >= 3000, summary["nodes"]  # 4 ms per step, less /proc's 10 ms resolution
     assert idle is not None and idle < busy
+
+
+def test_the_ticking_ends_before_any_node_is_told_to_finish(tmp_path, monkeypatch):
+    """The meter reads the nodes' CPU at the last tick's end while every Finish is still queued
+    in the controller: a node that stops a child on Finish (the SBC node and qemu-ppc) could
+    otherwise take the child's CPU out of the tree before it is read."""
+    from blacklion.protocol import controller as cc
+    from blacklion.v1 import control_pb2
+
+    seen = []
+    meter_call = cpu.CpuMeter.__call__
+
+    def call(self, core, started):
+        if not started:
+            queued = [
+                a
+                for a in core.actions
+                if type(a) is cc.Send
+                and control_pb2.Control.FromString(a.data).WhichOneof("body") == "finish"
+            ]
+            seen.append(len(queued))
+        meter_call(self, core, started)
+
+    monkeypatch.setattr(cpu.CpuMeter, "__call__", call)
+    s = scen(tmp_path, "unix", [node("a"), node("b", subscribe=["a.x"])], duration=1.0)
+    summary, _ = go(s, tmp_path)
+    assert summary["status"] == "completed", summary["error"]
+    assert seen == [2]  # read once, with both Finish messages not sent yet

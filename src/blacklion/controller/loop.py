@@ -422,7 +422,9 @@ class Controller:
         listener data, progress — goes after the sends of the same batch, so the next Tick
         leaves before the controller writes the last tick (the recording's order is the same);
         with ``defer`` it waits in ``_later`` for the next engine slice (``_run_engine``)."""
-        acts = core.actions
+        if self._ticking < 2 and self.on_ticking is not None:
+            self._watch_ticking(core)  # before the Finish goes out: the nodes' CPU is read
+        acts = core.actions  # while what they started (qemu-ppc) still runs
         unix = self.unix
         later = self._later
         while acts:
