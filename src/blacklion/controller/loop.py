@@ -13,7 +13,6 @@ import os
 import tempfile
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import zmq
 
@@ -45,13 +44,6 @@ def _send_nowait(sock: zmq.Socket, frames) -> None:
 
 
 _UNIX = ux.IDENTITY_PREFIX
-
-
-class _ListenerFrames(NamedTuple):
-    """The listener data of one tick-engine slice, sent with the slice's records."""
-
-    frames: list
-
 
 ENGINE_SLICE_S = 0.01  # the tick engine runs this long, then the loop looks at everything else
 
@@ -317,8 +309,6 @@ class Controller:
                 if engine_next:
                     self._run_engine(core)
                     self._execute(core, defer=True)
-                if self._ticking < 2 and self.on_ticking is not None:
-                    self._watch_ticking(core)
         finally:
             end = time.monotonic()
             if self._ticking == 1:  # ended without its last tick (failed, aborted)
@@ -375,8 +365,8 @@ class Controller:
             if r["outbuf"]:
                 c.outbuf += r["outbuf"]
                 self._poller.modify(c.sock.fileno(), zmq.POLLIN | zmq.POLLOUT)
-        if res["listener_frames"] and core.has_listeners:
-            self._later.append(_ListenerFrames(res["listener_frames"]))
+        if res["listener_frames"] and core.has_listeners:  # sent with the slice's records
+            self._later += [cc.Forward(list(f), to_nodes=False) for f in res["listener_frames"]]
         now = time.monotonic()
         core.engine_adopt(args, res, now)
         # what the engine left unread (after an unusual frame), then the hang-ups
@@ -471,12 +461,6 @@ class Controller:
                     _send_nowait(self.listeners, a.frames)
                 except zmq.Again:
                     pass
-            elif t is _ListenerFrames:
-                for frames in a.frames:
-                    try:
-                        _send_nowait(self.listeners, frames)
-                    except zmq.Again:
-                        pass
             elif t is cc.Record:
                 self.recorder.write_tick(a.envelopes)
                 if self.on_record is not None:

@@ -1061,12 +1061,7 @@ class ControllerCore:
         self.sim_time_ns = self.plan.start_time_ns + self.tick * self.plan.dt_ns
         self._hold_sent = bool(self._joining)
         self.faults.tick = self.tick
-        t = control_pb2.Tick(
-            tick=self.tick,
-            sim_time_ns=self.sim_time_ns,
-            dt_ns=self.plan.dt_ns,
-            hold=self._hold_sent,
-        )
+        t = self._tick_message(self._hold_sent)
         self._pending_tock = set()
         if self._stale:
             for pub in sorted(self._stale):
@@ -1081,9 +1076,7 @@ class ControllerCore:
             if s.kind == "listener":
                 if not transmit:
                     continue
-                # a busy listener skips ticks, and a fast one gets at most one Tick per
-                # plan.listener_tick_s of wall time: it shows the run, it never slows it
-                if state is State.READY and now - s.tick_sent_at >= self.plan.listener_tick_s:
+                if self._listener_due(s, now):
                     s.tick_sent_at = now
                     if plain is None:
                         plain = wire.encode_control(tick=t)
@@ -1110,6 +1103,20 @@ class ControllerCore:
         self._tick_deadline = self._next_tock_deadline()
         self._tick_sent = True
         self._maybe_tick_done(now)
+
+    def _tick_message(self, hold: bool = False) -> control_pb2.Tick:
+        """Tick(self.tick), without the frames a batched node gets inside it."""
+        return control_pb2.Tick(
+            tick=self.tick,
+            sim_time_ns=self.plan.start_time_ns + self.tick * self.plan.dt_ns,
+            dt_ns=self.plan.dt_ns,
+            hold=hold,
+        )
+
+    def _listener_due(self, s: Session, now: float) -> bool:
+        """A busy listener skips ticks, and a fast one gets at most one Tick per
+        plan.listener_tick_s of wall time: it shows the run, it never slows it."""
+        return s.link.state is State.READY and now - s.tick_sent_at >= self.plan.listener_tick_s
 
     def _tock_limit(self, name: str) -> float:
         if len(self._plan_nodes) != len(self.plan.nodes):
@@ -1336,20 +1343,9 @@ class ControllerCore:
             self._next_tick(now)
             return None
         parts = [s for s in self._participants() if s.state is not State.CLOSED]
-        due = [
-            s
-            for s in parts
-            if s.kind == "listener"
-            and s.state is State.READY
-            and now - s.tick_sent_at >= self.plan.listener_tick_s
-        ]
+        due = [s for s in parts if s.kind == "listener" and self._listener_due(s, now)]
         if due:  # as _send_tick would: the Tick of this tick (the I/O loop sends it first),
-            tick = control_pb2.Tick(  # and the engine takes the listener's Tock
-                tick=self.tick,
-                sim_time_ns=self.plan.start_time_ns + self.tick * self.plan.dt_ns,
-                dt_ns=self.plan.dt_ns,
-            )
-            data = wire.encode_control(tick=tick)
+            data = wire.encode_control(tick=self._tick_message())  # the engine takes the Tock
             for s in due:
                 s.tick_sent_at = now
                 self._send_bytes(s, "tick", data)
