@@ -46,12 +46,24 @@ deps:
 $(PY):
 	python3 -m venv $(VENV)
 
-venv: $(VENV)/.installed
+venv: $(VENV)/.installed $(VENV)/.pyzmq-system
 
-# reinstall whenever pyproject.toml changes (or the environment is broken)
-$(VENV)/.installed: pyproject.toml | $(PY)
+# reinstall whenever pyproject.toml changes (or the environment is broken). pyzmq is built from
+# source (--no-binary, ~20 s, needs deps' compiler and libzmq3-dev), on the system libzmq
+PIP_SYSTEM_ZMQ := --no-binary pyzmq
+$(VENV)/.installed: pyproject.toml | $(PY) deps
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q $(PIP_SYSTEM_ZMQ) -e '.[dev]'
+	touch $@
+
+# pyzmq on the libzmq the compiled modules link, so that the tick engine can drive pyzmq's
+# control socket over tcp and ipc (src/blacklion/native.py, shares_libzmq): pyzmq's binary
+# wheels carry a libzmq of their own (pyzmq.libs/), so a venv that has one gets it rebuilt
+$(VENV)/.pyzmq-system: $(VENV)/.installed
+	@$(PY) -c 'import pathlib, sys, zmq; \
+	  sys.exit(any(pathlib.Path(zmq.__file__).parents[1].glob("pyzmq.libs/libzmq*")))' || \
+	  $(PY) -m pip install -q --force-reinstall --no-deps $(PIP_SYSTEM_ZMQ) \
+	    "pyzmq==$$($(PY) -c 'import zmq; print(zmq.__version__)')"
 	touch $@
 
 # Generated code: never committed, never edited (protoc writes its own banner).
@@ -121,7 +133,7 @@ demo-oscillators: setup
 
 
 bench: setup cpp fsw yamcs
-	$(PY) -m pip install -q -e '.[dev,bench]'
+	$(PY) -m pip install -q $(PIP_SYSTEM_ZMQ) -e '.[dev,bench]'
 	$(PY) bench/null_nodes.py --record docs/benchmarks.md
 	$(PY) bench/ring.py --record docs/benchmarks.md
 	$(PY) bench/basilisk_node.py --record docs/benchmarks.md

@@ -1,7 +1,7 @@
-"""The compiled tick engine (cpp/python/tick_engine_module.cpp): every run over unix gives the
-same recording, counters and node reports with it as without it (BLACKLION_TICK_ENGINE=0),
-also when it has to hand a tick back to the Python core in the middle (a failure, a slow
-step, a listener, an async node)."""
+"""The compiled tick engine (cpp/python/tick_engine_module.cpp): every run over unix, ipc and
+tcp gives the same recording, counters and node reports with it as without it
+(BLACKLION_TICK_ENGINE=0), also when it has to hand a tick back to the Python core in the
+middle (a failure, a slow step, a listener, an async node)."""
 
 from __future__ import annotations
 
@@ -19,6 +19,8 @@ pytestmark = pytest.mark.skipif(
     not native.available("_tick_engine"), reason="the tick engine is not built: make cpp"
 )
 CPP_NULL = ROOT / "build" / "cpp" / "blacklion-null-node"
+# over ipc and tcp the engine drives pyzmq's control ROUTER (pyzmq built on the system libzmq)
+TRANSPORTS = ["unix", "ipc", "tcp"]
 SAME = ("messages_recorded", "tock_frames", "rejected_control", "rejected_data", "rate_limited")
 
 
@@ -38,9 +40,10 @@ def stats(run_dir: Path) -> dict:
     return json.loads((run_dir / "summary.json").read_text())["stats"]
 
 
+@pytest.mark.parametrize("transport", TRANSPORTS)
 @pytest.mark.parametrize("spin_us", [0, 200])
-def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, spin_us):
-    (fast, fast_dir), (slow, slow_dir) = twice(oscillators, tmp_path, "unix", spin_us=spin_us)
+def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, transport, spin_us):
+    (fast, fast_dir), (slow, slow_dir) = twice(oscillators, tmp_path, transport, spin_us=spin_us)
     assert fast == slow and len(fast) > 10_000
     a, b = stats(fast_dir), stats(slow_dir)
     assert a["engine_ticks"] > 150 and b["engine_ticks"] == 0  # 200 ticks; a few in Python
@@ -53,13 +56,13 @@ def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, spin_us):
     assert nodes(fast_dir) == nodes(slow_dir)
 
 
-def _ring(tmp_path, name, extra_nodes=(), duration=3.0, **b_config):
+def _ring(tmp_path, name, transport, extra_nodes=(), duration=3.0, **b_config):
     nodes = [
         node("a", subscribe=["b.x", "ground.cmd"], report=str(tmp_path / f"{name}-a.json")),
         node("b", subscribe=["a.x"], report=str(tmp_path / f"{name}-b.json"), **b_config),
         *extra_nodes,
     ]
-    s = scen(tmp_path, "unix", nodes, dt=0.01, duration=duration)
+    s = scen(tmp_path, transport, nodes, dt=0.01, duration=duration)
     summary, run_dir = go(s, tmp_path, name)
     reports = {
         n: json.loads((tmp_path / f"{name}-{n}.json").read_text())
@@ -69,7 +72,8 @@ def _ring(tmp_path, name, extra_nodes=(), duration=3.0, **b_config):
     return summary, run_dir, reports
 
 
-def test_listener_and_async_node_with_the_engine(tmp_path):
+@pytest.mark.parametrize("transport", ["unix", "ipc"])
+def test_listener_and_async_node_with_the_engine(tmp_path, transport):
     """Listener Ticks and the async ground's commands go through the Python core's ticks; the
     others run in the engine, and nothing differs."""
 
@@ -80,7 +84,7 @@ def test_listener_and_async_node_with_the_engine(tmp_path):
             node("ground", "routers_for_tests:Ground", subscribe=["a.x"], at_s=[0.5, 2.2],
                  report=str(tmp_path / f"{name}-g.json")),
         ]  # fmt: skip
-        summary, run_dir, reports = _ring(tmp_path, name, extra)
+        summary, run_dir, reports = _ring(tmp_path, name, transport, extra)
         assert summary["status"] == "completed", summary["error"]
         viz = json.loads((tmp_path / f"{name}-viz.json").read_text())
         assert viz["reason"] == "completed" and viz["count"] > 0
@@ -92,7 +96,8 @@ def test_listener_and_async_node_with_the_engine(tmp_path):
     assert stats(d1)["engine_ticks"] > 100
 
 
-def test_a_failure_mid_run_hands_the_tick_back(tmp_path):
+@pytest.mark.parametrize("transport", ["unix", "ipc"])
+def test_a_failure_mid_run_hands_the_tick_back(tmp_path, transport):
     """b raises in tick 120's step: its Error reaches the engine, which stops; the core
     replays the tick and drops b (on_failure = continue) exactly as without the engine."""
 
@@ -101,7 +106,8 @@ def test_a_failure_mid_run_hands_the_tick_back(tmp_path):
             node("a", subscribe=["b.x"], report=str(tmp_path / f"{name}-a.json")),
             node("b", subscribe=["a.x"], fail_at=120, table='on_failure = "continue"'),
         ]
-        summary, run_dir = go(scen(tmp_path, "unix", nodes, dt=0.01, duration=3.0), tmp_path, name)
+        s = scen(tmp_path, transport, nodes, dt=0.01, duration=3.0)
+        summary, run_dir = go(s, tmp_path, name)
         assert summary["status"] == "completed", summary["error"]
         assert list(summary["dropped_nodes"]) == ["b"]
         a = json.loads((tmp_path / f"{name}-a.json").read_text())
@@ -115,12 +121,13 @@ def test_a_failure_mid_run_hands_the_tick_back(tmp_path):
     assert 0 < stats(d1)["engine_ticks"] < 120
 
 
-def test_a_slow_step_hands_the_tick_back(tmp_path):
+@pytest.mark.parametrize("transport", ["unix", "ipc"])
+def test_a_slow_step_hands_the_tick_back(tmp_path, transport):
     """A 150 ms step outlasts the engine's slice: the core takes the tick over mid-way
     (replaying the Tocks that came) and the engine resumes at the next boundary."""
 
     def run(tmp_path, name):
-        summary, run_dir, reports = _ring(tmp_path, name, slow_at=100)
+        summary, run_dir, reports = _ring(tmp_path, name, transport, slow_at=100)
         assert summary["status"] == "completed", summary["error"]
         return (run_dir / "recording.blr").read_bytes(), reports, run_dir
 
@@ -131,7 +138,8 @@ def test_a_slow_step_hands_the_tick_back(tmp_path):
 
 
 @pytest.mark.skipif(not CPP_NULL.exists(), reason="make cpp")
-def test_cpp_and_python_null_nodes_with_the_engine(tmp_path):
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_cpp_and_python_null_nodes_with_the_engine(tmp_path, transport):
     def run(tmp_path, name):
         nodes = "".join(
             f'[[nodes]]\nname = "n{i}"\n'
@@ -139,7 +147,7 @@ def test_cpp_and_python_null_nodes_with_the_engine(tmp_path):
             + f'config = {{ subscribe = ["n{(i - 1) % 4}.out"], payload_bytes = 64 }}\n'
             for i in range(4)
         )
-        s = scen(tmp_path, "unix", [nodes], dt=0.001, duration=2.0, controller="spin_us = 100")
+        s = scen(tmp_path, transport, [nodes], dt=0.001, duration=2.0, controller="spin_us = 100")
         summary, run_dir = go(s, tmp_path, name)
         assert summary["status"] == "completed", summary["error"]
         return (run_dir / "recording.blr").read_bytes(), run_dir
@@ -205,7 +213,8 @@ def test_a_live_halt_lands_between_engine_slices(tmp_path, procs):
     assert (out / "recording.blr").read_bytes() == (plain / "recording.blr").read_bytes()
 
 
-def test_a_rate_limited_tock_inside_the_engine_is_dropped_and_counted(tmp_path):
+@pytest.mark.parametrize("transport", ["unix", "ipc"])
+def test_a_rate_limited_tock_inside_the_engine_is_dropped_and_counted(tmp_path, transport):
     """max_control_rate far below the tick rate: the engine stops at the first frame over the
     budget, and the core drops and counts it; the lost Tock then fails the run at the Tock
     timeout, naming the node — as without the engine."""
@@ -213,17 +222,20 @@ def test_a_rate_limited_tock_inside_the_engine_is_dropped_and_counted(tmp_path):
     def run(tmp_path, name):
         nodes = [node("a", subscribe=["b.x"]), node("b", subscribe=["a.x"])]
         extra = "max_control_rate = 300"
-        s = scen(tmp_path, "unix", nodes, dt=0.001, duration=5.0, controller=extra)
+        s = scen(tmp_path, transport, nodes, dt=0.001, duration=5.0, controller=extra)
         return go(s, tmp_path, name)[0]
 
     for summary in twice(run, tmp_path):
         assert summary["status"] == "failed", summary["error"]
         assert "no Tock from" in summary["error"], summary["error"]
         assert summary["stats"]["rate_limited"] >= 1
-        assert 250 < summary["ticks"] < 1000  # the 300-token bucket ran out, then the refill
+        # the 300-token bucket and its refill ran out before the run's 5000 ticks (when depends
+        # on the tick rate: ~430 ticks at 1000 ticks/s, ~1200 at 400)
+        assert 300 < summary["ticks"] < 5000
 
 
-def test_the_engine_goes_on_without_a_failed_listener(tmp_path):
+@pytest.mark.parametrize("transport", ["unix", "ipc"])
+def test_the_engine_goes_on_without_a_failed_listener(tmp_path, transport):
     """The viz listener raises in its 3rd step (its Ticks come at most every 20 ms) and is
     dropped; the engine runs the rest of the run without it, and the recording and the nodes'
     reports are those of a run without the engine."""
@@ -232,7 +244,7 @@ def test_the_engine_goes_on_without_a_failed_listener(tmp_path):
         viz = node("viz", "routers_for_tests:Viz", subscribe=["a.x"], fail_after=3,
                    table='required = false\non_failure = "continue"',
                    report=str(tmp_path / f"{name}-viz.json"))  # fmt: skip
-        summary, run_dir, reports = _ring(tmp_path, name, [viz], duration=30.0)
+        summary, run_dir, reports = _ring(tmp_path, name, transport, [viz], duration=30.0)
         assert summary["status"] == "completed", summary["error"]
         assert summary["nodes"]["viz"]["status"] == "failed", summary["nodes"]["viz"]
         return (run_dir / "recording.blr").read_bytes(), reports, run_dir
@@ -240,3 +252,17 @@ def test_the_engine_goes_on_without_a_failed_listener(tmp_path):
     (rec1, rep1, d1), (rec0, rep0, d0) = twice(run, tmp_path)
     assert rec1 == rec0 and rep1 == rep0
     assert stats(d1)["engine_ticks"] > 2500  # of 3000
+
+
+def test_the_engine_drives_zeromq_only_on_pyzmqs_own_libzmq():
+    """Compiled code may use a socket pyzmq made only if both call one libzmq: a binary
+    pyzmq wheel's bundled copy would take a foreign pointer (native.shares_libzmq)."""
+    engine = native.load("_tick_engine")
+    assert native.shares_libzmq(engine)  # make setup builds pyzmq on the system libzmq
+
+    class Elsewhere:
+        @staticmethod
+        def libzmq_path():
+            return "/opt/other/libzmq.so.5"
+
+    assert not native.shares_libzmq(Elsewhere)

@@ -8,7 +8,9 @@
 // subscribed to, read one Tock per node, check and file the data frames the Tocks carry, write
 // the tick's records. The core hands such ticks here, at a tick boundary, for at most a few
 // milliseconds of wall time (run_ticks). This loop does exactly what the core would do for
-// them, on the descriptors themselves, without the GIL.
+// them, on the descriptors themselves, without the GIL. Over tcp and ipc it drives the
+// controller's ZeroMQ control ROUTER in the same way (args["zmq_socket"]: pyzmq's socket,
+// which must sit on this module's libzmq — libzmq_path(), native.py).
 //
 // It never decides anything the core would decide differently: the first frame that is not a
 // plain Tock of the current tick with well-formed, expected data (an Error, a heartbeat, a
@@ -22,6 +24,7 @@
 #include <cerrno>
 #include <cstdint>
 #include <cstring>
+#include <dlfcn.h>
 #include <exception>
 #include <map>
 #include <poll.h>
@@ -37,6 +40,8 @@
 #include <unordered_map>
 #include <utility>
 #include <vector>
+
+#include <zmq.h>
 
 #include "blacklion/v1/control.pb.h"
 #include "blacklion/v1/data.pb.h"
@@ -82,7 +87,8 @@ struct TickData {  // the data of one tick, as it arrives
 };
 
 struct Session {
-    int fd = -1;
+    int fd = -1;  // the unix link
+    Bytes ident;  // the core's identity of the link (the ROUTER's routing id over ZeroMQ)
     Bytes name;
     bool listener = false;
     bool listener_busy = false;  // its Tick is out: one Tock may come
@@ -98,6 +104,8 @@ struct Session {
 
 struct Engine {
     std::vector<Session> s;
+    void* zsock = nullptr;  // the control ROUTER (tcp, ipc); nullptr: the unix links' fds
+    std::unordered_map<Bytes, int> by_ident;                     // routing id -> session (ZeroMQ)
     std::unordered_map<Bytes, std::pair<int, Bytes>> providers;  // name -> (publisher, type)
     std::map<int, std::vector<Bytes>> pub_names;
     std::unordered_map<Bytes, std::vector<int>> topics;  // topic -> batched subscribers
@@ -108,7 +116,7 @@ struct Engine {
     TickData cur;  // data of `tick` (complete at a boundary)
     // results
     std::vector<std::vector<Bytes>> records;
-    std::vector<std::pair<int, Bytes>> replay;  // mid-tick: (session, frame) in order
+    std::vector<std::pair<Bytes, std::vector<Bytes>>> replay;  // mid-tick: (identity, frames)
     std::vector<int> eof;
     bool mid = false;
     double tick_sent_at = 0;
@@ -129,7 +137,14 @@ struct Engine {
     }
 
     // One frame written with the 4-byte big-endian length; false: the socket is full.
+    // Over ZeroMQ: [routing id, frame], dropped when the peer's queue is full or it is gone,
+    // as the core's send_multipart(NOBLOCK) on a ROUTER without ROUTER_MANDATORY.
     bool send_frame(Session& x, const Bytes& data) {
+        if (zsock) {
+            if (zmq_send(zsock, x.ident.data(), x.ident.size(), ZMQ_SNDMORE | ZMQ_DONTWAIT) >= 0)
+                zmq_send(zsock, data.data(), data.size(), ZMQ_DONTWAIT);
+            return true;
+        }
         const Bytes msg = blacklion::detail::with_length(data);
         std::size_t off = 0;
         while (off < msg.size()) {
@@ -258,19 +273,82 @@ struct Engine {
                 for (std::size_t i = 0; i < s.size(); ++i)  // the replay refills them itself
                     s[i].tokens = buckets[i].first, s[i].refill = buckets[i].second;
             };
+            // One control frame of node i: false if it is not the plain case (it is already
+            // in `replay`, and the core decides it).
+            auto on_frame = [&](std::size_t i, const Bytes& frame, double t_read) {
+                Session& x = s[i];
+                heard[i] = t_read;
+                // the core's token bucket (ControllerCore.on_control)
+                double tokens = x.tokens + (t_read - x.refill) * rate;
+                x.tokens = tokens > rate ? rate : tokens;
+                x.refill = t_read;
+                if (x.tokens < 1.0) return false;
+                x.tokens -= 1.0;
+                if (!ctl.ParseFromString(frame) || !ctl.has_tock()) return false;
+                if (x.listener) {
+                    if (!x.listener_busy || lis_tocks[i]) return false;
+                    lis_tocks[i] = 1;
+                    return true;
+                }
+                if (!pending[i] ||
+                    !take_tock(static_cast<int>(i), ctl.tock(), next,
+                               listener_topics.empty() ? nullptr : &lis_tick, next_held))
+                    return false;
+                pending[i] = 0;
+                --n_pending;
+                frames_in += ctl.tock().frames_size();
+                step[i] = static_cast<std::int64_t>(ctl.tock().step_ns());
+                return true;
+            };
+            zmq_pollitem_t zitem{zsock, 0, ZMQ_POLLIN, 0};
+            auto zmq_readable = [&] {
+                int ev = 0;
+                std::size_t sz = sizeof ev;
+                return zmq_getsockopt(zsock, ZMQ_EVENTS, &ev, &sz) == 0 && (ev & ZMQ_POLLIN);
+            };
             while (n_pending) {
-                auto any = [&] { return ::poll(pfds.data(), pfds.size(), 0) > 0; };
+                auto any = [&] {
+                    return zsock ? zmq_readable() : ::poll(pfds.data(), pfds.size(), 0) > 0;
+                };
                 if (!spinner.spin(any)) {
                     const double t = monotonic();
                     if (t >= deadline) return stop("the Tock timeout");
                     if (t >= slow) return stop("a slow tick");
                     int ms = static_cast<int>((std::min(deadline, slow) - t) * 1000) + 1;
-                    int r = ::poll(pfds.data(), pfds.size(), ms);
+                    int r = zsock ? zmq_poll(&zitem, 1, ms) : ::poll(pfds.data(), pfds.size(), ms);
                     spinner.blocked();
                     if (r == 0) continue;
                     if (r < 0 && errno != EINTR) return stop("poll failed");
                 }
                 const double t_read = monotonic();
+                if (zsock) {  // every message queued: [routing id, frame]
+                    while (zmq_readable()) {
+                        std::vector<Bytes> parts;
+                        int more = 1;
+                        while (more) {
+                            zmq_msg_t m;
+                            zmq_msg_init(&m);
+                            if (zmq_msg_recv(&m, zsock, ZMQ_DONTWAIT) < 0) {
+                                zmq_msg_close(&m);
+                                break;
+                            }
+                            parts.emplace_back(static_cast<const char*>(zmq_msg_data(&m)),
+                                               zmq_msg_size(&m));
+                            more = zmq_msg_more(&m);
+                            zmq_msg_close(&m);
+                        }
+                        if (parts.empty()) break;
+                        Bytes ident = std::move(parts.front());
+                        parts.erase(parts.begin());
+                        auto who = by_ident.find(ident);
+                        replay.emplace_back(std::move(ident), std::move(parts));
+                        const auto& frames = replay.back().second;
+                        if (who == by_ident.end() || frames.size() != 1 ||
+                            !on_frame(static_cast<std::size_t>(who->second), frames[0], t_read))
+                            return stop("a frame for the core");
+                    }
+                    continue;
+                }
                 for (std::size_t i = 0; i < s.size(); ++i) {
                     if (!pfds[i].revents) continue;
                     Session& x = s[i];
@@ -298,41 +376,10 @@ struct Engine {
                             break;
                         }
                         if (x.inbuf.size() - pos - 4 < n) break;
-                        Bytes frame = x.inbuf.substr(pos + 4, n);
+                        replay.emplace_back(x.ident,
+                                            std::vector<Bytes>{x.inbuf.substr(pos + 4, n)});
                         pos += 4 + n;
-                        replay.emplace_back(static_cast<int>(i), frame);
-                        heard[i] = t_read;
-                        // the core's token bucket (ControllerCore.on_control)
-                        double tokens = x.tokens + (t_read - x.refill) * rate;
-                        x.tokens = tokens > rate ? rate : tokens;
-                        x.refill = t_read;
-                        if (x.tokens < 1.0) {
-                            ok = false;
-                            break;
-                        }
-                        x.tokens -= 1.0;
-                        if (!ctl.ParseFromString(frame) || !ctl.has_tock()) {
-                            ok = false;
-                            break;
-                        }
-                        if (x.listener) {
-                            if (!x.listener_busy || lis_tocks[i]) {
-                                ok = false;
-                                break;
-                            }
-                            lis_tocks[i] = 1;
-                            continue;
-                        }
-                        if (!pending[i] ||
-                            !take_tock(static_cast<int>(i), ctl.tock(), next,
-                                       listener_topics.empty() ? nullptr : &lis_tick, next_held)) {
-                            ok = false;
-                            break;
-                        }
-                        pending[i] = 0;
-                        --n_pending;
-                        frames_in += ctl.tock().frames_size();
-                        step[i] = static_cast<std::int64_t>(ctl.tock().step_ns());
+                        ok = on_frame(i, replay.back().second[0], t_read);
                     }
                     x.inbuf.erase(0, pos);
                     if (!ok) return stop("a frame for the core");
@@ -381,7 +428,12 @@ struct Engine {
 // a Python object, so it can run on a thread of its own (Slice).
 void parse(Engine& e, py::dict a) {
     auto names = a["names"].cast<std::vector<std::string>>();
-    auto fds = a["fds"].cast<std::vector<int>>();
+    auto idents = a["identities"].cast<std::vector<py::bytes>>();
+    std::vector<int> fds(names.size(), -1);
+    if (a.contains("zmq_socket"))  // pyzmq's Socket.underlying: the address of its void*
+        e.zsock = reinterpret_cast<void*>(a["zmq_socket"].cast<std::uintptr_t>());
+    else
+        fds = a["fds"].cast<std::vector<int>>();
     auto listener = a["listener"].cast<std::vector<bool>>();
     auto busy = a["listener_busy"].cast<std::vector<bool>>();
     auto inbuf = a["inbuf"].cast<std::vector<py::bytes>>();
@@ -391,7 +443,9 @@ void parse(Engine& e, py::dict a) {
     for (std::size_t i = 0; i < names.size(); ++i) {
         Session& x = e.s[i];
         x.name = names[i];
+        x.ident = idents[i];
         x.fd = fds[i];
+        e.by_ident[x.ident] = static_cast<int>(i);
         x.listener = listener[i];
         x.listener_busy = busy[i];
         x.inbuf = inbuf[i];
@@ -472,8 +526,12 @@ py::dict result(Engine& e) {
     }
     out["sessions"] = sessions;
     py::list replay;
-    for (auto& [i, f] : e.replay)
-        replay.append(py::make_tuple(i, py::bytes(f)));
+    for (auto& [ident, frames] : e.replay) {
+        py::list fl;
+        for (auto& f : frames)
+            fl.append(py::bytes(f));
+        replay.append(py::make_tuple(py::bytes(ident), fl));
+    }
     out["replay"] = replay;
     out["eof"] = e.eof;
     out["tock_frames"] = e.tock_frames;
@@ -547,4 +605,14 @@ PYBIND11_MODULE(_tick_engine, m) {
                       "and starts it, wait() returns run_ticks's result.")
         .def(py::init<py::dict>(), py::arg("args"))
         .def("wait", &Slice::wait);
+    m.def(
+        "libzmq_path",
+        [] {
+            Dl_info info{};
+            if (!dladdr(reinterpret_cast<void*>(&zmq_send), &info) || !info.dli_fname)
+                return Bytes();
+            return Bytes(info.dli_fname);
+        },
+        "The file of the libzmq this module calls: pyzmq must use the same one for the engine "
+        "to drive its control ROUTER (native.py).");
 }

@@ -46,6 +46,23 @@ def load(name: str):
     )
 
 
+def shares_libzmq(module) -> bool:
+    """Do pyzmq and ``module`` (which has ``libzmq_path()``) call one and the same libzmq?
+    Only then may compiled code drive a socket pyzmq made (the tick engine over tcp and ipc).
+    pyzmq's binary wheels carry a libzmq of their own; ``make setup`` builds pyzmq from source
+    against the system's, which the compiled modules link."""
+    import zmq  # noqa: F401  (its libzmq is mapped once it is imported)
+
+    mine = os.path.realpath(module.libzmq_path())
+    mapped = set()
+    with open("/proc/self/maps") as f:  # address perms offset dev inode path
+        for line in f:
+            fields = line.split(None, 5)
+            if len(fields) == 6 and "/libzmq" in fields[5]:
+                mapped.add(os.path.realpath(fields[5].strip()))
+    return mapped == {mine}
+
+
 def available(name: str) -> bool:
     try:
         load(name)

@@ -231,7 +231,13 @@ class Controller:
         self.recorder = RecordingWriter(self.run_dir / "recording.blr")
         t_start = time.monotonic()
         core = self.core = cc.ControllerCore(self.plan, t_start)
-        self.engine = tick_engine() if self.unix else None
+        engine = tick_engine()
+        # over tcp and ipc the engine drives the control ROUTER itself: only with pyzmq on the
+        # engine's libzmq, and without CURVE (each frame's ZAP User-Id is the core's to check)
+        core.engine_zmq = engine is not None and self.curve is None and native.shares_libzmq(engine)
+        if engine is not None and not core.engine_zmq:
+            log.info("the tick engine drives unix links only: pyzmq has a libzmq of its own")
+        self.engine = engine if self.unix or core.engine_zmq else None
         core.engine = self.engine is not None
         poller = self._poller = zmq.Poller()
         poller.register(self.control, zmq.POLLIN)
@@ -341,14 +347,20 @@ class Controller:
         if core.actions:  # a listener's Tick (engine_args): out before the engine starts
             self._execute(core, defer=True)
         unix = self.unix
-        conns = [unix.by_identity.get(i) for i in args["identities"]]
-        if any(c is None or c.outbuf for c in conns):
-            core.engine_declined(now)  # a node gone, or output still queued: tick here
-            return
-        args["fds"] = [c.sock.fileno() for c in conns]
-        args["inbuf"] = [bytes(c.inbuf) for c in conns]
+        conns = []  # the unix links; none over ZeroMQ, where the engine takes the ROUTER
+        if args["identities"][0].startswith(_UNIX):
+            conns = [unix.by_identity.get(i) for i in args["identities"]]
+            if any(c is None or c.outbuf for c in conns):
+                core.engine_declined(now)  # a node gone, or output still queued: tick here
+                return
+            args["fds"] = [c.sock.fileno() for c in conns]
+            args["inbuf"] = [bytes(c.inbuf) for c in conns]
+            args["max_frame"] = unix.max_frame_bytes
+        else:  # the slice alone uses the ROUTER until wait() returns (ZeroMQ's rule)
+            args["zmq_socket"] = self.control.underlying
+            args["inbuf"] = [b""] * len(args["identities"])
+            args["max_frame"] = self.max_frame_bytes  # ZeroMQ's maxmsgsize enforces it
         args["spin_us"] = self.spin_us
-        args["max_frame"] = unix.max_frame_bytes
         if self._later:
             # The slice runs on its own thread (no GIL, only the nodes' descriptors) while
             # the previous slice's records, checks and listener data are written here.
@@ -360,7 +372,7 @@ class Controller:
             core.stats["engine_slices_overlapped"] += 1
         else:
             res = self.engine.run_ticks(args)
-        for c, r in zip(conns, res["sessions"], strict=True):
+        for c, r in zip(conns, res["sessions"], strict=False):
             c.inbuf[:] = r["inbuf"]
             if r["outbuf"]:
                 c.outbuf += r["outbuf"]

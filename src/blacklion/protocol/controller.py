@@ -216,6 +216,7 @@ class ControllerCore:
         self._buckets: dict[bytes, list[float]] = {}  # identity -> [tokens, last refill]
         self._peer: str | None = None  # CURVE User-Id of the control message being handled
         self.engine = False  # the I/O loop has the tick engine: plain ticks go to it
+        self.engine_zmq = False  # ... on ZeroMQ control links too (tcp, ipc), not only unix
         self.at_boundary = False  # the next Tick is the tick engine's to send (engine_args)
         self.providers: dict[str, tuple[str, str]] = {}  # name -> (publisher, type)
         self.publishers: list[str] = []
@@ -1307,7 +1308,8 @@ class ControllerCore:
         as this core would? Every node batched on the unix link and READY, this tick's data
         all in (it came early, inside the Tocks), and nothing that decides per tick: faults,
         breakpoints, scripted pokes, joins, stale publishers. (A listener due a Tick gets it
-        from ``engine_args``.)"""
+        from ``engine_args``.) Every link is a unix one, or, with ``engine_zmq``, every link
+        is on the ZeroMQ ROUTER: the engine drives one kind at a time."""
         if (
             self._joining
             or self._stale
@@ -1318,11 +1320,17 @@ class ControllerCore:
             or self._peer is not None
         ):
             return False
+        unix = None
         for s in self._participants():
             st = s.link.state
             if st is State.CLOSED:
                 continue  # a dropped listener or subscriber: no longer ticked
-            if not s.identity.startswith(b"unix:"):
+            on_unix = s.identity.startswith(b"unix:")
+            if unix is None:
+                unix = on_unix
+                if not unix and not self.engine_zmq:
+                    return False
+            elif on_unix is not unix:
                 return False
             if s.kind == "listener":
                 if st is not State.READY and st is not State.TICKING:
@@ -1447,8 +1455,8 @@ class ControllerCore:
             self.sim_time_ns = self.plan.start_time_ns + t * self.plan.dt_ns
         if res["mid"]:  # Tick(t) went out: the state as it was then, then what came since
             self._send_tick(res["tick_sent_at"], transmit=False)
-            for i, frame in res["replay"]:
-                self.on_control(parts[i].identity, [frame], now)
+            for identity, frames in res["replay"]:
+                self.on_control(identity, frames, now)
             return
         self._tick_boundary(now)
 
