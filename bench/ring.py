@@ -10,7 +10,8 @@ All in one run on one machine, so the ratios compare like with like:
   Black Lion (null nodes, batched ticks, over tcp, ipc and unix — the control link on a plain
   Unix socket — and "unix+spin", unix with controller.spin_us = SPIN (--spin, default 100);
   "plain ipc" is the protocol without batched ticks, BLACKLION_BATCHED=0, for the
-  before/after), HELICS (zmq and ipc cores; Python federates in
+  before/after; "engine cpp" the Python null node on the C++ Delegate, like HELICS's Python
+  federates on HELICS's C++ core), HELICS (zmq and ipc cores; Python federates in
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
@@ -121,6 +122,14 @@ FRAMEWORKS = {
     # like for like with HELICS's Python federates, Python callbacks on a C++ protocol
     BEST + " engine cpp": lambda n, e, s: blacklion_us_per_step(
         n, e, "unix", s, spin_us=SPIN_US, engine="cpp"
+    ),
+    # over ZeroMQ, the same Python null node on the C++ Delegate: the tick engine drives the
+    # control ROUTER (docs/transports.md "Over tcp and ipc")
+    "Black Lion tcp engine cpp": lambda n, e, s: blacklion_us_per_step(
+        n, e, "tcp", s, engine="cpp"
+    ),
+    "Black Lion ipc engine cpp": lambda n, e, s: blacklion_us_per_step(
+        n, e, "ipc", s, engine="cpp"
     ),
     "HELICS zmq": lambda n, e, s: helics_us_per_step(n, e, "zmq", s),
     "HELICS ipc": lambda n, e, s: helics_us_per_step(n, e, "ipc", s),
@@ -460,7 +469,16 @@ def main() -> None:
     verdicts = []
     # the Python null node on the C++ Delegate first: Python callbacks over a compiled
     # protocol, like HELICS's Python federates; then on the Python Delegate, C++ nodes, others
-    bl_configs = ("unix+spin engine cpp", "unix+spin", "unix+spin C++ nodes", "unix", "ipc", "tcp")
+    bl_configs = (
+        "unix+spin engine cpp",
+        "unix+spin",
+        "unix+spin C++ nodes",
+        "unix",
+        "ipc engine cpp",
+        "tcp engine cpp",
+        "ipc",
+        "tcp",
+    )
     if any((f"Black Lion {t}", 4) in ring_us for t in bl_configs):
         for t in bl_configs:
             bl = ring_us.get((f"Black Lion {t}", 4))
