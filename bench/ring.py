@@ -39,6 +39,12 @@ import statistics
 import time
 from pathlib import Path
 
+try:  # HELICS before pyzmq, here and in the spawned federates (which import this file first):
+    # the wheel's libhelics takes newer libstdc++ symbols from the libzmq.so.5 it bundles, and
+    # once pyzmq has loaded the system's libzmq.so.5 (the same soname) the loader reuses that
+    import helics  # noqa: F401
+except ImportError:  # no [bench] extra: the HELICS columns say so
+    pass
 import zmq
 from _common import emit, machine_load, run_nodes
 from _peers import helics_us_per_step, mosaik_us_per_step
@@ -280,11 +286,6 @@ def main() -> None:
     SPIN_US = a.spin
     parts = a.only.split(",")
     fws = [f for f in a.frameworks.split(",") if f]
-    if any(f.startswith("HELICS") for f in fws):
-        # before the controller loads Black Lion's compiled modules (with the system's
-        # libstdc++): the helics wheel's library needs symbols of a newer one, found only
-        # when it is loaded first
-        import helics  # noqa: F401
     fd_limit = raise_fd_limit()
     load0 = os.getloadavg()[0]
     t_start = time.time()
