@@ -266,3 +266,32 @@ def test_the_engine_drives_zeromq_only_on_pyzmqs_own_libzmq():
             return "/opt/other/libzmq.so.5"
 
     assert not native.shares_libzmq(Elsewhere)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_scripted_pokes_between_engine_slices(tmp_path, transport):
+    """[[pokes]] at ticks 100 and 200: the engine stops before each, the core pokes and ticks
+    the tick that carries the poke's record (publisher "controller", which the engine does
+    not file), and the engine takes the ticks after it — the recording of a run without it."""
+    pokes = "".join(
+        f'[[pokes]]\ntick = {t}\nnode = "a"\nvariable = "x"\nvalue = "{v}"\n'
+        for t, v in ((100, "50"), (200, "-5"))
+    )
+
+    def run(tmp_path, name):
+        nodes = [
+            node("a", "routers_for_tests:Counter"),
+            node("b", subscribe=["a.x"], report=str(tmp_path / f"{name}-b.json")),
+        ]
+        s = scen(tmp_path, transport, nodes, dt=0.01, duration=3.0, extra=pokes)
+        summary, run_dir = go(s, tmp_path, name)
+        assert summary["status"] == "completed", summary["error"]
+        return (run_dir / "recording.blr").read_bytes(), run_dir
+
+    (rec1, d1), (rec0, d0) = twice(run, tmp_path)
+    assert rec1 == rec0
+    x = recording.load(d1)["a.x"]
+    # x = tick, poked at the boundaries before ticks 100 and 200; tick k's value is published
+    # inside the Tock of tick k - 1 (batched), so the poke shows one tick later
+    assert list(x["position_m"][x["tick"].isin([100, 101, 200, 201])]) == [100, 51, 150, -4]
+    assert stats(d1)["engine_ticks"] > 250 and stats(d1)["pokes"] == 2

@@ -1337,6 +1337,9 @@ class ControllerCore:
                     return False
             elif st is not State.READY or not s.batched:
                 return False
+        for pub, _seq, _body in self._batches.get(self.tick, ()):
+            if pub == POKE_RECORD_PUBLISHER:  # a poke's record: the engine files node data only
+                return False
         return not self._incomplete()
 
     def engine_args(self, now: float, until: float) -> dict | None:
