@@ -372,7 +372,7 @@ class Controller:
             core.stats["engine_slices_overlapped"] += 1
         else:
             res = self.engine.run_ticks(args)
-        for c, r in zip(conns, res["sessions"], strict=False):
+        for c, r in zip(conns, res["sessions"] if conns else (), strict=True):
             c.inbuf[:] = r["inbuf"]
             if r["outbuf"]:
                 c.outbuf += r["outbuf"]
