@@ -53,7 +53,9 @@ venv: $(VENV)/.installed $(VENV)/.pyzmq-system
 PIP_SYSTEM_ZMQ := --no-binary pyzmq
 $(VENV)/.installed: pyproject.toml | $(PY) deps
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q $(PIP_SYSTEM_ZMQ) -e '.[dev]'
+	$(PY) -m pip install -q $(PIP_SYSTEM_ZMQ) -e '.[dev]' || { \
+	  echo "warning: pyzmq did not build from source; its wheel instead (the tick engine then" \
+	    "drives unix links only)" >&2; $(PY) -m pip install -q -e '.[dev]'; }
 	touch $@
 
 # pyzmq on the libzmq the compiled modules link, so that the tick engine can drive pyzmq's
@@ -63,7 +65,8 @@ $(VENV)/.pyzmq-system: $(VENV)/.installed
 	@$(PY) -c 'import pathlib, sys, zmq; \
 	  sys.exit(any(pathlib.Path(zmq.__file__).parents[1].glob("pyzmq.libs/libzmq*")))' || \
 	  $(PY) -m pip install -q --force-reinstall --no-deps $(PIP_SYSTEM_ZMQ) \
-	    "pyzmq==$$($(PY) -c 'import zmq; print(zmq.__version__)')"
+	    "pyzmq==$$($(PY) -c 'import zmq; print(zmq.__version__)')" || \
+	  echo "warning: pyzmq keeps its wheel's libzmq (the tick engine drives unix links only)" >&2
 	touch $@
 
 # Generated code: never committed, never edited (protoc writes its own banner).
