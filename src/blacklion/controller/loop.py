@@ -235,8 +235,9 @@ class Controller:
         # over tcp and ipc the engine drives the control ROUTER itself: only with pyzmq on the
         # engine's libzmq, and without CURVE (each frame's ZAP User-Id is the core's to check)
         core.engine_zmq = engine is not None and self.curve is None and native.shares_libzmq(engine)
-        if engine is not None and not core.engine_zmq:
-            log.info("the tick engine drives unix links only: pyzmq has a libzmq of its own")
+        if engine is not None and not core.engine_zmq and not self.unix:
+            why = "CURVE" if self.curve is not None else "pyzmq has a libzmq of its own"
+            log.info("the tick engine drives unix links only (%s): every tick in Python", why)
         self.engine = engine if self.unix or core.engine_zmq else None
         core.engine = self.engine is not None
         poller = self._poller = zmq.Poller()
@@ -362,7 +363,7 @@ class Controller:
             args["max_frame"] = self.max_frame_bytes  # ZeroMQ's maxmsgsize enforces it
         args["spin_us"] = self.spin_us
         if self._later:
-            # The slice runs on its own thread (no GIL, only the nodes' descriptors) while
+            # The slice runs on its own thread (no GIL, only the nodes' links) while
             # the previous slice's records, checks and listener data are written here.
             ticks = self.engine.Slice(args)
             try:

@@ -1305,7 +1305,7 @@ class ControllerCore:
 
     def _plain(self, now: float) -> bool:
         """At a boundary: are the next ticks plain ones, which the tick engine does exactly
-        as this core would? Every node batched on the unix link and READY, this tick's data
+        as this core would? Every node batched and READY, this tick's data
         all in (it came early, inside the Tocks), and nothing that decides per tick: faults,
         breakpoints, scripted pokes, joins, stale publishers. (A listener due a Tick gets it
         from ``engine_args``.) Every link is a unix one, or, with ``engine_zmq``, every link
