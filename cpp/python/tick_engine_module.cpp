@@ -429,14 +429,18 @@ struct Engine {
 void parse(Engine& e, py::dict a) {
     auto names = a["names"].cast<std::vector<std::string>>();
     auto idents = a["identities"].cast<std::vector<py::bytes>>();
+    // the unix links' descriptors and unread bytes; over ZeroMQ the ROUTER instead
     std::vector<int> fds(names.size(), -1);
-    if (a.contains("zmq_socket"))  // pyzmq's Socket.underlying: the address of its void*
+    std::vector<py::bytes> inbuf(names.size());
+    if (a.contains("zmq_socket")) {  // pyzmq's Socket.underlying: the address of its void*
         e.zsock = reinterpret_cast<void*>(a["zmq_socket"].cast<std::uintptr_t>());
-    else
+    } else {
         fds = a["fds"].cast<std::vector<int>>();
+        inbuf = a["inbuf"].cast<std::vector<py::bytes>>();
+        e.max_frame = a["max_frame"].cast<std::uint32_t>();
+    }
     auto listener = a["listener"].cast<std::vector<bool>>();
     auto busy = a["listener_busy"].cast<std::vector<bool>>();
-    auto inbuf = a["inbuf"].cast<std::vector<py::bytes>>();
     auto held = a["held"].cast<std::vector<std::vector<std::pair<py::bytes, py::bytes>>>>();
     auto buckets = a["buckets"].cast<std::vector<std::pair<double, double>>>();
     e.s.resize(names.size());
@@ -478,7 +482,6 @@ void parse(Engine& e, py::dict a) {
     e.tock_timeout_s = a["tock_timeout_s"].cast<double>();
     e.rate = a["rate"].cast<double>();
     e.spin_us = a["spin_us"].cast<double>();
-    e.max_frame = a["max_frame"].cast<std::uint32_t>();
 }
 
 // What the core adopts (protocol/engine.py), built with the GIL held.

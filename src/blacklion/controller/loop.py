@@ -356,11 +356,9 @@ class Controller:
                 return
             args["fds"] = [c.sock.fileno() for c in conns]
             args["inbuf"] = [bytes(c.inbuf) for c in conns]
-            args["max_frame"] = unix.max_frame_bytes
+            args["max_frame"] = unix.max_frame_bytes  # over ZeroMQ the sockets' maxmsgsize
         else:  # the slice alone uses the ROUTER until wait() returns (ZeroMQ's rule)
             args["zmq_socket"] = self.control.underlying
-            args["inbuf"] = [b""] * len(args["identities"])
-            args["max_frame"] = self.max_frame_bytes  # ZeroMQ's maxmsgsize enforces it
         args["spin_us"] = self.spin_us
         if self._later:
             # The slice runs on its own thread (no GIL, only the nodes' links) while

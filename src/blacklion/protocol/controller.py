@@ -1328,18 +1328,15 @@ class ControllerCore:
             on_unix = s.identity.startswith(b"unix:")
             if unix is None:
                 unix = on_unix
-                if not unix and not self.engine_zmq:
-                    return False
-            elif on_unix is not unix:
+            if on_unix is not unix or not (on_unix or self.engine_zmq):
                 return False
             if s.kind == "listener":
                 if st is not State.READY and st is not State.TICKING:
                     return False
             elif st is not State.READY or not s.batched:
                 return False
-        for pub, _seq, _body in self._batches.get(self.tick, ()):
-            if pub == POKE_RECORD_PUBLISHER:  # a poke's record: the engine files node data only
-                return False
+        if self._poke_seq[0] == self.tick:  # a poke's record in this tick: the engine files
+            return False  # node data only
         return not self._incomplete()
 
     def engine_args(self, now: float, until: float) -> dict | None:
