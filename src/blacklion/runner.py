@@ -298,6 +298,7 @@ def run(
         curve=curve,
         advertise=c.advertise,
         spin_us=c.spin_us,
+        listener_feed=c.listener_feed,
     )
     procs: dict[str, subprocess.Popen] = {}
     logs = []

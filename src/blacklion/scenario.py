@@ -15,6 +15,7 @@ from decimal import Decimal, InvalidOperation
 from pathlib import Path
 from typing import Any
 
+from blacklion.protocol.feed import FEEDS
 from blacklion.protocol.wire import check_name
 from blacklion.transports import TRANSPORTS
 
@@ -76,6 +77,7 @@ class ControllerSpec:
     advertise: str | None = None  # host nodes should use for the data endpoints (default: host)
     allow_insecure: bool = False  # bind a non-loopback address without CURVE
     spin_us: float = 0.0  # waiters poll this long before sleeping (docs/transports.md)
+    listener_feed: str = "latest"  # "latest": newest per name, every 20 ms; "all" (feed.py)
     transport_auto: bool = False  # transport unset and chosen here (unix: the run is local)
 
 
@@ -294,6 +296,13 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         if not 0 <= ctl.spin_us <= 1e6:
             raise ScenarioError(
                 source, "controller.spin_us", f"must be 0..1000000 µs (got {ctl.spin_us:g})"
+            )
+        ctl.listener_feed = t.get("listener_feed", str, default=ctl.listener_feed)
+        if ctl.listener_feed not in FEEDS:
+            raise ScenarioError(
+                source,
+                "controller.listener_feed",
+                f"must be one of {', '.join(map(repr, FEEDS))} (got {ctl.listener_feed!r})",
             )
         t.done()
     else:

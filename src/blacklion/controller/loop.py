@@ -18,6 +18,7 @@ import zmq
 
 from blacklion import native
 from blacklion.protocol import controller as cc
+from blacklion.protocol.feed import ListenerFeed
 from blacklion.recording import RecordingWriter
 from blacklion.transports import TRANSPORTS
 from blacklion.transports import unix as ux
@@ -137,6 +138,7 @@ class Controller:
         curve=None,
         advertise: str | None = None,
         spin_us: float = 0.0,
+        listener_feed: str = "latest",
     ):
         self.plan = plan
         self.run_dir = Path(run_dir)
@@ -165,6 +167,8 @@ class Controller:
         # what no node waits for (records, live checks, listener data, progress), in order;
         # after a tick-engine slice it is written while the next slice runs (_run_engine)
         self._later: list = []
+        # the listener backend's frames: conflated to the newest of each name (protocol/feed.py)
+        self.feed = ListenerFeed(listener_feed, plan.listener_tick_s)
 
     def bind(self) -> dict[str, str]:
         addr = self.endpoints.addresses()
@@ -270,8 +274,11 @@ class Controller:
                     timeout = 0  # a look at the other sockets, then the tick engine again
                 # spin a little before sleeping (unix.py); without spinning, one look first
                 # if the recording has something to flush
-                if timeout and self._later:
+                if timeout and (self._later or self.feed.held):
                     self._flush_later(core)  # while the nodes work on a tick of the core's
+                    due = self.feed.deadline()
+                    if due is not None:  # held listener data: wake when it is due
+                        timeout = max(1, min(timeout, int((due - now) * 1000) + 1))
                 if not timeout:
                     events = poller.poll(0)
                 elif spinner.spin(ready) if spinner.max_s else recorder.dirty and ready():
@@ -465,19 +472,24 @@ class Controller:
     def _flush_later(self, core: cc.ControllerCore) -> None:
         """Write what ``_execute`` put aside, in order."""
         later, self._later = self._later, []
+        feed = self.feed
         for a in later:
             t = type(a)
             if t is cc.Forward:
-                try:
-                    _send_nowait(self.listeners, a.frames)
-                except zmq.Again:
-                    pass
+                feed.put(a.frames)
             elif t is cc.Record:
                 self.recorder.write_tick(a.envelopes)
                 if self.on_record is not None:
                     self.on_record(a.tick, a.envelopes)
             elif self.on_progress:  # TickDone
                 self.on_progress(core, time.monotonic())
+        if feed.now_list or feed.held:
+            for frames in feed.take(time.monotonic(), force=core.ticking_ended_at is not None):
+                try:
+                    _send_nowait(self.listeners, frames)
+                except zmq.Again:
+                    pass
+            core.stats["listener_conflated"] = feed.conflated
 
     def close(self) -> None:
         for s in (self.control, self.frontend, self.backend, self.listeners):
