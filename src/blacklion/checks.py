@@ -65,6 +65,9 @@ FUNCTIONS = {
     "radians": math.radians,
 }
 CONSTANTS = {"pi": math.pi, "true": True, "false": False}
+# the globals every check expression is evaluated in: built once, not per evaluation (the
+# expressions are checked to be pure, compile_expect, so none can change it)
+_GLOBALS = {"__builtins__": {}, **FUNCTIONS, **CONSTANTS}
 _NODES = (
     ast.Expression,
     ast.BoolOp,
@@ -360,6 +363,7 @@ class _State:
     def __init__(self, spec: CheckSpec, base_dir):
         self.spec = spec
         self.refset = frozenset(spec.refs)
+        self.code = spec.code
         self.status = "pending"
         self.detail = ""
         self.t_s: float | None = None
@@ -464,9 +468,24 @@ class Checker:
 
     def feed(self, tick: int, envelopes: list[bytes]) -> None:
         """One recorded tick (serialized DataEnvelopes, as in the Record action)."""
+        parse, by_message, start = (
+            data_pb2.DataEnvelope.FromString,
+            self._by_message,
+            self.start_time_ns,
+        )
         for raw in envelopes:
-            env = data_pb2.DataEnvelope.FromString(raw)
-            self.feed_envelope(env)
+            env = parse(raw)
+            if (
+                env.name in by_message
+                or self._callbacks
+                or (self._want_commands and env.type == CCSDS_TYPE)
+            ):
+                self.feed_envelope(env)
+                continue
+            # most of a tick's envelopes: nothing refers to them, only their time counts
+            t = self.last_t_ns = env.sim_time_ns - start
+            if t != self._closed_t:
+                self._close_windows(t)
 
     def feed_envelope(self, env) -> None:
         t = env.sim_time_ns - self.start_time_ns
@@ -531,6 +550,11 @@ class Checker:
                     st.cmd_t = t
                     end = t + st.spec.within_ns if st.spec.within_ns is not None else None
                     st.window = (t, end)
+                    # only the first such command opens a window: once every check has its
+                    # own, the uplinks need not be decoded any more
+                    self._want_commands = any(
+                        c.spec.after is not None and c.cmd_t is None for c in self.checks
+                    )
 
     def _close_windows(self, t: int) -> None:
         """Data after a window's end: decide what the window decided."""
@@ -545,8 +569,8 @@ class Checker:
 
     def _evaluate(self, touched: set, t: int) -> None:
         for st in self.checks:
-            spec = st.spec
-            if st.status != "pending" or spec.code is None or st.refset.isdisjoint(touched):
+            spec, code = st.spec, st.code
+            if st.status != "pending" or code is None or st.refset.isdisjoint(touched):
                 continue
             if st.window is None or t < st.window[0]:
                 continue
@@ -556,7 +580,7 @@ class Checker:
                 continue
             env = {f"_r{i}": self.values[r] for i, r in enumerate(spec.refs)}
             try:
-                ok = bool(eval(spec.code, {"__builtins__": {}, **FUNCTIONS, **CONSTANTS}, env))  # noqa: S307 - checked AST
+                ok = bool(eval(code, _GLOBALS, env))  # noqa: S307 - checked AST
             except Exception as exc:  # noqa: BLE001
                 self._decide(st, "failed", t, f"{spec.expect}: {exc!r} with {self._show(spec)}")
                 continue

@@ -128,7 +128,9 @@ class Router:
         return {n: self.provides[n] for n in names if n in self.provides}
 
     def route_out(self, t_ns: int) -> Mapping[str, PbMessage] | Iterable[tuple[str, PbMessage]]:
-        """Messages to publish at the start of the tick at ``t_ns``. Unmatched names are skipped."""
+        """Messages to publish at the start of the tick at ``t_ns``. Unmatched names are skipped.
+        Both Delegates serialize what this returns before they call the router again, so a
+        router may refill the same message objects every tick (cheaper than new ones)."""
         return {}
 
     def route_in(self, name: str, msg: PbMessage, meta) -> None:

@@ -79,55 +79,74 @@ class SpacecraftRouter(Router):
                 import matplotlib.pyplot  # noqa: F401  (import now, not in finish)
             else:
                 _log.warning("config.plot: BLACKLION_RUN_DIR is not set; no plot will be written")
+        self._messages()
         self.sim.initialize()
         if not self.model.hold_views():
             _log.info("Basilisk copies payloads on read: reading each output fresh every tick")
 
+    def _messages(self) -> None:
+        """One message object per output, kept for the run and refilled each tick (both
+        Delegates serialize what route_out returns before they call it again): about twice as
+        cheap as building them anew, and this is on the tick's critical path (the early
+        publish, docs/messages.md)."""
+        names = self.names
+        self._truth = pb.SpacecraftTruth()
+        self._wheel_msg = pb.WheelState()
+        self._sun_msg = pb.SunVector()
+        self._imu_msg = pb.RateMeasurement()
+        self._heads = [pb.StarTrackerMeasurement() for _ in self.head_names]
+        self._css_msg = pb.CoarseSunSensors() if self.cfg.css else None
+        self._out = [
+            (names["truth"], self._truth),
+            (names["rw"], self._wheel_msg),
+            (names["sun"], self._sun_msg),
+            (names["imu"], self._imu_msg),
+            *zip(self.head_names, self._heads, strict=True),
+        ]
+        if self._css_msg is not None:
+            self._out.append((names["css"], self._css_msg))
+
     def route_out(self, t_ns: int):
-        # Each Basilisk payload is read once (one SWIG copy each); the messages are filled
-        # field by field (a new message each tick: the Delegate may keep what it was given),
-        # about three times cheaper than nested keyword constructors.
-        m, names = self.model, self.names
+        # Each Basilisk payload is read once (one SWIG copy each) into the held messages.
+        m = self.model
         bsk_t = t_ns - self.start_ns
         truth = m.truth()
         sigma, omega = truth["sigma_bn"], truth["omega_bn_b_rad_s"]
         if self.plot_dir is not None:  # kept only for the plot
             self.history.append((t_ns, sigma, omega))
-        msg = pb.SpacecraftTruth(sim_time_ns=t_ns)
+        msg = self._truth
+        msg.sim_time_ns = t_ns
         _set3(msg.sigma_bn, sigma)
         _set3(msg.omega_bn_b_rad_s, omega)
         _set3(msg.r_bn_n_m, truth["r_bn_n_m"])
         _set3(msg.v_bn_n_m_s, truth["v_bn_n_m_s"])
-        out = [
-            (names["truth"], msg),
-            (names["rw"], pb.WheelState(sim_time_ns=t_ns, **m.wheel_state())),
-        ]
-        msg = pb.SunVector(sim_time_ns=t_ns)
+        w, msg = m.wheel_state(), self._wheel_msg
+        msg.sim_time_ns = t_ns
+        msg.speed_rad_s[:] = w["speed_rad_s"]
+        msg.motor_torque_n_m[:] = w["motor_torque_n_m"]
+        msg = self._sun_msg
+        msg.sim_time_ns = t_ns
         _set3(msg.sun_b, m.sun_b())
-        out.append((names["sun"], msg))
-        r = m.rate(bsk_t)
+        r, msg = m.rate(bsk_t), self._imu_msg
         valid = r["valid"]
-        msg = pb.RateMeasurement(
-            time_tag_ns=r["time_tag_ns"] + self.start_ns if valid else 0, valid=valid
-        )
+        msg.time_tag_ns = r["time_tag_ns"] + self.start_ns if valid else 0
+        msg.valid = valid
         _set3(msg.omega_pn_p_rad_s, r["omega_pn_p_rad_s"])
         _set3(msg.delta_angle_p_rad, r["delta_angle_p_rad"])
-        out.append((names["imu"], msg))
-        for i, name in enumerate(self.head_names):
+        for i, msg in enumerate(self._heads):
             s = m.star_tracker(i)
-            msg = pb.StarTrackerMeasurement(
-                time_tag_ns=s["time_tag_ns"] + self.start_ns,
-                head=s["head"],
-                valid=s["valid"],
-                sun_angle_rad=s["sun_angle_rad"],
-            )
+            msg.time_tag_ns = s["time_tag_ns"] + self.start_ns
+            msg.head = s["head"]
+            msg.valid = s["valid"]
+            msg.sun_angle_rad = s["sun_angle_rad"]
             q, mq = s["q_cn"], msg.q_cn
             mq.q0, mq.q1, mq.q2, mq.q3 = q[0], q[1], q[2], q[3]
             _set3(msg.sigma_bn, s["sigma_bn"])
-            out.append((name, msg))
-        if self.cfg.css:
-            out.append((names["css"], pb.CoarseSunSensors(sim_time_ns=t_ns, value=m.css_values())))
-        return out
+        if self._css_msg is not None:
+            msg = self._css_msg
+            msg.sim_time_ns = t_ns
+            msg.value[:] = m.css_values()
+        return self._out
 
     def route_in(self, name, msg, meta) -> None:
         if len(msg.voltage_v) != self.n_wheels:

@@ -137,7 +137,12 @@ class SpacecraftModel:
             self.voltage_msg = messaging.ArrayMotorVoltageMsg()
             self._voltage = messaging.ArrayMotorVoltageMsgPayload()
             self._voltage.voltage = [0.0] * self.n_wheels
-            self.voltage_msg.write(self._voltage, 0)
+            # held for the run: ``write()`` makes a new author per call, and assigning the
+            # field through Basilisk's protectSetAttr reads the whole array first (~8 us of
+            # the sc node's tick between them; set_voltage)
+            self._set_voltage_field = type(self._voltage).voltage.fset
+            self._write_voltage = self.voltage_msg.addAuthor()
+            self._write_voltage(self._voltage, 0, 0)
             voltage_in = self.voltage_msg
         self.motor.motorVoltageInMsg.subscribeTo(voltage_in)
         self.wheels.rwMotorCmdInMsg.subscribeTo(self.motor.motorTorqueOutMsg)
@@ -263,8 +268,8 @@ class SpacecraftModel:
         """The wheel voltages applied from now on (until the next call)."""
         if len(voltage_v) != self.n_wheels:
             raise ValueError(f"{len(voltage_v)} wheel voltages for {self.n_wheels} wheels")
-        self._voltage.voltage = [float(v) for v in voltage_v]
-        self.voltage_msg.write(self._voltage, bsk_time_ns)
+        self._set_voltage_field(self._voltage, [float(v) for v in voltage_v])
+        self._write_voltage(self._voltage, 0, bsk_time_ns)  # module ID 0, as write() gives
 
     # -- outputs (Basilisk's own values, at the last executed call) -----------------------
 
