@@ -83,9 +83,16 @@ class YamcsGround(Ground):
 
     @classmethod
     def connect(cls, info: str | Path, **kw) -> YamcsGround:
-        """From the node's ``yamcs.json`` (written in its work directory at start)."""
+        """From the node's ``yamcs.json`` (written in its work directory at start). Waits up to
+        ``first_data_s`` for Yamcs to deliver the subscription's current values (it sends them
+        from its cache, asynchronously), so a procedure's first ``value()`` sees the telemetry
+        of the running mission instead of None."""
         d = json.loads(Path(info).read_text())
-        return cls(d["address"], d["epoch_utc"], instance=d["instance"], **kw)
+        first_data_s = kw.pop("first_data_s", 5.0)
+        ground = cls(d["address"], d["epoch_utc"], instance=d["instance"], **kw)
+        with ground._lock:
+            ground._lock.wait_for(lambda: ground._values, first_data_s)
+        return ground
 
     def close(self, wait: bool = False) -> None:
         """End the subscription and the session. Closing yamcs-client's websocket can take
