@@ -378,3 +378,34 @@ def test_run_to_on_this_thread_equals_basilisks_execute_simulation(monkeypatch):
     assert mine[1] == theirs[1]
     # and the states moved (the comparison is not between two constant runs)
     assert mine[0][0][1]["speed_rad_s"] != mine[0][-1][1]["speed_rad_s"]
+
+
+def test_held_views_read_what_the_readers_read_every_step():
+    """The spacecraft node reads Basilisk's outputs through views held for the run and their
+    getters called on the views' own pointers (SpacecraftModel.hold_views): over steps with
+    changing wheel voltages they must give exactly what fresh reads through the readers give."""
+    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
+
+    cfg = sc_config.parse(
+        {
+            "wheels": {"type": "Honeywell_HR16", "layout": "pyramid"},
+            "star_trackers": [
+                {"name": "st1", "boresight_b": [0, 0, 1]},
+                {"name": "st2", "boresight_b": [0, 1, 1]},
+            ],
+            "css": [{"normal_b": [1, 0, 0]}, {"normal_b": [0, 0, 1], "noise_std": 0.01}],
+        }
+    )
+    seeds = derive_seeds(5, SpacecraftModel.seeds_needed(cfg))
+    held, fresh = (SpacecraftSim(cfg, 50_000_000, seeds) for _ in range(2))
+    for s in (held, fresh):
+        s.initialize()
+    assert held.model.hold_views() is True
+    dt = 100_000_000
+    for k in range(20):
+        for s in (held, fresh):
+            s.model.set_voltage([0.5 * ((k % 5) - 2), 1.0, -0.7, 0.2 * k], k * dt)
+            s.step_to((k + 1) * dt)
+        got, want = held.model._outputs(), fresh.model._outputs()
+        assert got == want, k
+        assert got[0]["sigma_bn"] != [0.0, 0.0, 0.0] and any(got[1]["speed_rad_s"])

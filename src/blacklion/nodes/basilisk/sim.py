@@ -17,6 +17,8 @@ a voltage set before ``step_to(t1)`` from ``t0`` acts exactly over [t0, t1].
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from Basilisk.architecture import messaging
 from Basilisk.simulation import (
@@ -225,29 +227,57 @@ class SpacecraftModel:
         self._sources()
 
     def _sources(self, hold: bool = False) -> None:
-        """How the output methods get each payload: the reader's call (a new SWIG payload view
-        per read, ~3 µs each, a dozen per tick), or with ``hold`` one view per reader, taken
-        once and read for the rest of the run."""
+        """How the output methods read each field: through the reader's call (a new SWIG
+        payload view per read, ~3 µs each, a dozen per tick), or with ``hold`` from one view
+        per reader, taken once and read for the rest of the run, each field by its SWIG getter
+        called on the view's own pointer object (``view.this``) and each reader method on the
+        reader's: the same C function without the proxy's attribute lookups (~1.5 → ~0.5 µs
+        a field, on the spacecraft node's critical path)."""
 
-        def src(reader):
+        def field(reader, name):
             if not hold:
-                return reader
+                return lambda: getattr(reader(), name)
             view = reader()
-            return lambda: view
+            return functools.partial(getattr(type(view), name).fget, view.this)
+
+        def method(obj, name):
+            if not hold:
+                return getattr(obj, name)
+            return functools.partial(getattr(type(obj), name), obj.this)
 
         n = self.n_wheels
-        self._state, self._speeds = src(self.state_out), src(self.speeds_out)
-        self._sun, self._imu = src(self.sun_out), src(self.imu_out)
-        self._wheels = [src(w) for w in self.wheel_outs[:n]]
-        self._st = [src(out) for _, _, out in self.star_trackers]
-        self._bore = [src(b) for b in self.bore_angles]
-        self._css = [src(c) for c in self.css]
+        state = self.state_out
+        self._sigma, self._omega = field(state, "sigma_BN"), field(state, "omega_BN_B")
+        self._r, self._v = field(state, "r_BN_N"), field(state, "v_BN_N")
+        self._speeds = field(self.speeds_out, "wheelSpeeds")
+        self._torques = [field(w, "u_current") for w in self.wheel_outs[:n]]
+        self._sun_hat = field(self.sun_out, "rHat_XB_B")
+        imu = self.imu_out
+        self._imu_w, self._imu_dr = field(imu, "AngVelPlatform"), field(imu, "DRFramePlatform")
+        self._imu_written, self._imu_time = method(imu, "isWritten"), method(imu, "timeWritten")
+        self._st = [
+            (field(out, "qInrtl2Case"), field(out, "timeTag"), method(out, "isWritten"))
+            for _, _, out in self.star_trackers
+        ]
+        self._miss = [field(b, "missAngle") for b in self.bore_angles]
+        self._css_out = [field(c, "OutputData") for c in self.css]
+
+    def _outputs(self) -> list:
+        return [
+            self.truth(),
+            self.wheel_state(),
+            self.sun_b(),
+            self.rate(1),
+            [self.star_tracker(i) for i in range(len(self.star_trackers))],
+            self.css_values(),
+        ]
 
     def hold_views(self) -> bool:
         """Read every output through one payload view held for the run (call once Basilisk is
         initialized). Basilisk's reader call returns a live view of the source message's
-        payload, not a copy: held only if two reads of every reader give the same memory, so a
-        Basilisk that copies keeps reading fresh. Returns whether the views are held."""
+        payload, not a copy: held only if two reads of every reader give the same memory and
+        the held getters read what the reader's own calls read, so a Basilisk that copies (or
+        whose getters take only proxies) keeps reading fresh. Returns whether they are held."""
         readers = [self.state_out, self.speeds_out, self.sun_out, self.imu_out]
         readers += self.wheel_outs[: self.n_wheels] + self.bore_angles + self.css
         readers += [out for _, _, out in self.star_trackers]
@@ -255,8 +285,15 @@ class SpacecraftModel:
             a, b = r(), r()
             if getattr(a, "this", None) is None or int(a.this) != int(b.this):
                 return False
-        self._sources(hold=True)
-        return True
+        fresh = self._outputs()
+        try:
+            self._sources(hold=True)
+            if self._outputs() == fresh:
+                return True
+        except (AttributeError, TypeError):
+            pass
+        self._sources(hold=False)
+        return False
 
     @staticmethod
     def seeds_needed(cfg: SpacecraftConfig) -> int:
@@ -274,33 +311,32 @@ class SpacecraftModel:
     # -- outputs (Basilisk's own values, at the last executed call) -----------------------
 
     def truth(self) -> dict:
-        s = self._state()  # one payload view; its array fields read as lists
         return {
-            "sigma_bn": s.sigma_BN,
-            "omega_bn_b_rad_s": s.omega_BN_B,
-            "r_bn_n_m": s.r_BN_N,
-            "v_bn_n_m_s": s.v_BN_N,
+            "sigma_bn": self._sigma(),  # array fields read as lists
+            "omega_bn_b_rad_s": self._omega(),
+            "r_bn_n_m": self._r(),
+            "v_bn_n_m_s": self._v(),
         }
 
     def wheel_state(self) -> dict:
         return {
-            "speed_rad_s": self._speeds().wheelSpeeds[: self.n_wheels],
-            "motor_torque_n_m": [w().u_current for w in self._wheels],
+            "speed_rad_s": self._speeds()[: self.n_wheels],
+            "motor_torque_n_m": [u() for u in self._torques],
         }
 
     def sun_b(self) -> list[float]:
-        return self._sun().rHat_XB_B
+        return self._sun_hat()
 
     def star_tracker(self, i: int) -> dict:
-        st_cfg, q_bc, out = self.star_trackers[i]
-        m = self._st[i]()
-        q = m.qInrtl2Case
-        sun_angle = self._bore[i]().missAngle
-        written = out.isWritten()
+        st_cfg, q_bc, _ = self.star_trackers[i]
+        q_get, tag, is_written = self._st[i]
+        q = q_get()
+        sun_angle = self._miss[i]()
+        written = is_written()
         sigma = ep_to_mrp(ep_multiply(q_bc, q)) if written else [0.0, 0.0, 0.0]
         return {
             "head": st_cfg.name,
-            "time_tag_ns": int(m.timeTag),
+            "time_tag_ns": int(tag()),
             "valid": bool(written and sun_angle > st_cfg.sun_exclusion_rad),
             "q_cn": q,
             "sigma_bn": sigma,
@@ -310,18 +346,16 @@ class SpacecraftModel:
     def rate(self, bsk_time_ns: int) -> dict:
         """The IMU outputs nothing on its first call (it differences two samples): invalid at
         Basilisk time 0."""
-        out = self.imu_out
-        m = self._imu()
-        valid = bsk_time_ns > 0 and bool(out.isWritten())
+        valid = bsk_time_ns > 0 and bool(self._imu_written())
         return {
-            "time_tag_ns": out.timeWritten() if valid else 0,
+            "time_tag_ns": self._imu_time() if valid else 0,
             "valid": valid,
-            "omega_pn_p_rad_s": m.AngVelPlatform,
-            "delta_angle_p_rad": m.DRFramePlatform,
+            "omega_pn_p_rad_s": self._imu_w(),
+            "delta_angle_p_rad": self._imu_dr(),
         }
 
     def css_values(self) -> list[float]:
-        return [float(c().OutputData) for c in self._css]
+        return [float(c()) for c in self._css_out]
 
 
 class SpacecraftSim:
