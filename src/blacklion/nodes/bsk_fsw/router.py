@@ -68,13 +68,25 @@ class FswRouter(Router):
         self.speeds_msg = messaging.RWSpeedMsg()
         self.sun = messaging.NavAttMsgPayload()
         self.sun_msg = messaging.NavAttMsg()
-        for payload, msg in (
-            (self.nav, self.nav_msg),
-            (self.speeds, self.speeds_msg),
-            (self.sun, self.sun_msg),
-        ):
-            msg.write(payload, 0)
+        # each input written through an author held for the run (a message's write() makes a
+        # new one per call), module ID 0 as write() gives
+        self._inputs = [
+            (payload, msg.addAuthor())
+            for payload, msg in (
+                (self.nav, self.nav_msg),
+                (self.speeds, self.speeds_msg),
+                (self.sun, self.sun_msg),
+            )
+        ]
+        for payload, write in self._inputs:
+            write(payload, 0, 0)
         self.model = FswModel(self.sim, "fswTask", cfg, self.nav_msg, self.speeds_msg, self.sun_msg)
+        # the input fields' SWIG setters: assigning through Basilisk's protectSetAttr reads the
+        # whole field first
+        nav, sun = type(self.nav), type(self.sun)
+        self._set_sigma, self._set_omega = nav.sigma_BN.fset, nav.omega_BN_B.fset
+        self._set_speeds = type(self.speeds).wheelSpeeds.fset
+        self._set_sun, self._set_sun_omega = sun.vehSunPntBdy.fset, sun.omega_BN_B.fset
         self.sim.InitializeSimulation()
         self.have = {"att": False, "rate": False, "speeds": False, "sun": False}
         self.heads: dict[str, tuple[bool, list[float]]] = {}
@@ -103,8 +115,8 @@ class FswRouter(Router):
     def route_in(self, name, msg, meta) -> None:
         sc = self.cfg.spacecraft
         if name == f"{sc}.truth":
-            self.nav.sigma_BN = xyz(msg.sigma_bn)
-            self.nav.omega_BN_B = xyz(msg.omega_bn_b_rad_s)
+            self._set_sigma(self.nav, xyz(msg.sigma_bn))
+            self._set_omega(self.nav, xyz(msg.omega_bn_b_rad_s))
             self.have["att"] = self.have["rate"] = True
         elif name == f"{sc}.rw":
             if len(msg.speed_rad_s) != self.n_wheels:
@@ -112,14 +124,14 @@ class FswRouter(Router):
                     f"{name}: {len(msg.speed_rad_s)} wheel speeds, the FSW knows "
                     f"{self.n_wheels} wheels (config.wheels)"
                 )
-            self.speeds.wheelSpeeds = list(msg.speed_rad_s)
+            self._set_speeds(self.speeds, list(msg.speed_rad_s))
             self.have["speeds"] = True
         elif name == f"{sc}.sun":
-            self.sun.vehSunPntBdy = xyz(msg.sun_b)
+            self._set_sun(self.sun, xyz(msg.sun_b))
             self.have["sun"] = True
         elif name == f"{sc}.imu":
             if msg.valid:  # platform frame taken as the body frame
-                self.nav.omega_BN_B = xyz(msg.omega_pn_p_rad_s)
+                self._set_omega(self.nav, xyz(msg.omega_pn_p_rad_s))
                 self.have["rate"] = True
         else:  # a star tracker head
             self.heads[name.removeprefix(f"{sc}.")] = (msg.valid, xyz(msg.sigma_bn))
@@ -128,7 +140,7 @@ class FswRouter(Router):
         for h in self.cfg.star_trackers:  # the first valid head, in the configured order
             valid, sigma = self.heads.get(h, (False, None))
             if valid:
-                self.nav.sigma_BN = sigma
+                self._set_sigma(self.nav, sigma)
                 self.have["att"] = True
                 return
 
@@ -138,16 +150,15 @@ class FswRouter(Router):
             return
         if self.cfg.nav == "sensors":
             self._select_head()
-        self.sun.omega_BN_B = self.nav.omega_BN_B
+        self._set_sun_omega(self.sun, self.nav.omega_BN_B)
         missing = [k for k in self.needed() if not self.have[k]]
         if missing:
             # no measurement yet (a star tracker blinded, the IMU's first sample): hold
             if self.computed is None:
                 _log.info("t=%d ns: waiting for %s", t_ns, ", ".join(missing))
                 return
-        self.nav_msg.write(self.nav, bsk_t)
-        self.speeds_msg.write(self.speeds, bsk_t)
-        self.sun_msg.write(self.sun, bsk_t)
+        for payload, write in self._inputs:
+            write(payload, 0, bsk_t)
         self._run_to(self.sim, bsk_t)
         self.computed = (
             t_ns,
