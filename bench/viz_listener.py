@@ -3,11 +3,13 @@
     python bench/viz_listener.py [--ticks 1200] [--repeats 3] [--record docs/benchmarks.md]
 
 The open-loop Basilisk scenario (scenarios/bsk_open_loop.toml: voltage-profile player and the
-spacecraft node) at maximum pace, in four configurations, run in turn ``--repeats`` times:
-without a listener; with the viz node and no browser; with one browser stream read as fast as
+spacecraft node) at maximum pace, in five configurations, run in turn ``--repeats`` times:
+without a listener; with the viz node and no browser, on the default (conflated) listener
+feed and on ``listener_feed = "all"`` (every frame); with one browser stream read as fast as
 it comes (a Python SSE client in this process, not a renderer); with two streams that never
 read (stalled browsers). Every run's recording is compared byte for byte with the first run
-without a listener. Wall time varies with the machine's load: compare within one table.
+without a listener; the viz node's CPU per tick is from each run's summary. Wall time varies
+with the machine's load: compare within one table.
 """
 
 from __future__ import annotations
@@ -36,7 +38,13 @@ name = "viz"
 type = "viz"
 required = false
 """
-CONFIGS = ("no listener", "viz, no browser", "viz + 1 reading stream", "viz + 2 stalled streams")
+CONFIGS = (
+    "no listener",
+    "viz, no browser",
+    'viz, no browser, listener_feed = "all"',
+    "viz + 1 reading stream",
+    "viz + 2 stalled streams",
+)
 
 
 def clients(run_dir: Path, kind: str, stop: threading.Event, out: dict) -> None:
@@ -81,6 +89,8 @@ def one_run(config: str, ticks: int) -> tuple[dict, bytes, dict]:
             text += VIZ_NODE
         path.write_text(text)
         s = dataclasses.replace(scenario.load(path), ticks=ticks)
+        if "listener_feed" in config:  # every frame, as before the feed was conflated
+            s.controller.listener_feed = "all"
         run_dir = Path(d) / "run"
         stop, extra = threading.Event(), {}
         t = None
@@ -112,6 +122,7 @@ def main() -> None:
     ap.add_argument("--record", help="append the table to this markdown file")
     a = ap.parse_args()
     walls: dict[str, list[float]] = {c: [] for c in CONFIGS}
+    viz_cpu: dict[str, list[float]] = {c: [] for c in CONFIGS}
     same: dict[str, bool] = {c: True for c in CONFIGS}
     notes: dict[str, str] = {}
     reference = None
@@ -121,6 +132,9 @@ def main() -> None:
             reference = rec if reference is None else reference
             same[c] &= rec == reference
             walls[c].append(summary["tick_wall_s"])
+            cpu = summary["nodes"].get("viz", {}).get("cpu_us_per_tick")
+            if cpu is not None:
+                viz_cpu[c].append(cpu)
             v = extra.get("viz")
             if v and v.get("clients"):
                 st = v["clients"]
@@ -140,14 +154,15 @@ def main() -> None:
         "viz node (docs/viz.md)",
         "",
         "| configuration | tick wall s (median) | min .. max | ticks/s | vs no listener "
-        "| recording | viz node |",
-        "|---|---:|---:|---:|---:|---|---|",
+        "| viz node CPU µs/tick | recording | viz node |",
+        "|---|---:|---:|---:|---:|---:|---|---|",
     ]
     for c in CONFIGS:
         m = statistics.median(walls[c])
+        cpu = f"{statistics.median(viz_cpu[c]):.0f}" if viz_cpu[c] else "–"
         lines.append(
             f"| {c} | {m:.3f} | {min(walls[c]):.3f} .. {max(walls[c]):.3f} | "
-            f"{a.ticks / m:.0f} | {m / base:.2f}× | "
+            f"{a.ticks / m:.0f} | {m / base:.2f}× | {cpu} | "
             f"{'byte-identical' if same[c] else '**differs**'} | {notes.get(c, '')} |"
         )
     emit(lines, a.record)
