@@ -104,6 +104,26 @@ class Viz(Router):
             json.dump({"reason": reason, "count": self.count, "ticks": self.ticks}, f)
 
 
+class Newest(Router):
+    """A listener that keeps, in config["file"], the tick of the newest message it has seen
+    (written at once, replaced atomically: a test reads it while the run goes on)."""
+
+    kind = "listener"
+
+    def initialize(self, ctx):
+        self.path = ctx.config["file"]
+        self.wants = {n: MassState for n in ctx.config.get("subscribe", [])}
+        self.newest = -1
+
+    def route_in(self, name, msg, meta):
+        if meta.tick > self.newest:
+            self.newest = meta.tick
+            tmp = self.path + ".tmp"
+            with open(tmp, "w") as f:
+                f.write(str(meta.tick))
+            os.replace(tmp, self.path)
+
+
 class Ground(AsyncRouter):
     """An event-driven node: sends a command at each sim time in config["at_s"] from its own
     application thread, and reports the telemetry it saw."""

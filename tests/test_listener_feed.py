@@ -4,8 +4,10 @@ every listener Tick period, or every frame ("all"); and in a real run, what each
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
+from conftest import TESTS
 from test_runs import go, node, scen
 
 from blacklion.protocol.feed import ListenerFeed
@@ -83,3 +85,48 @@ def test_a_bad_listener_feed_names_the_field(tmp_path):
 
     with pytest.raises(ScenarioError, match="controller.listener_feed.*'latest', 'all'"):
         scen(tmp_path, "unix", [node("a")], controller='listener_feed = "some"')
+
+
+def test_a_halted_run_still_sends_the_held_data(tmp_path, procs):
+    """At maximum pace the feed holds frames for up to 20 ms. At a breakpoint nothing else
+    wakes the controller, and the held frames must still go out: while the run waits before
+    Tick(20), the listener gets tick 20's data, published early in Tock(19): the state at
+    the halt, what a person pausing a run looks at."""
+    from test_ctl import connect, finish, start
+
+    seen = tmp_path / "seen.txt"
+    text = f"""
+dt = 0.01
+ticks = 40
+seed = 3
+[controller]
+transport = "unix"
+[[breakpoints]]
+at = 0.2
+[[nodes]]
+name = "a"
+router = "routers_for_tests:Counter"
+env = {{ PYTHONPATH = "{TESTS}" }}
+[[nodes]]
+name = "viz"
+router = "routers_for_tests:Newest"
+kind = "listener"
+config = {{ subscribe = ["a.x"], file = "{seen}" }}
+env = {{ PYTHONPATH = "{TESTS}" }}
+"""
+    path = tmp_path / "halt.toml"
+    path.write_text(text)
+    out = tmp_path / "halt-run"
+    p = start(path, out)
+    procs.append(p)
+    c = connect(p, out)
+    assert c.wait_halted()["tick"] == 20
+    deadline = time.monotonic() + 10.0
+    while not (seen.exists() and seen.read_text() == "20"):
+        assert time.monotonic() < deadline, f"the listener saw {seen.read_text()!r} at the halt"
+        time.sleep(0.01)  # polling the listener's file, with a deadline
+    assert c("resume")["ok"]
+    res = finish(p)
+    assert res["rc"] == 0, res["stderr"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
