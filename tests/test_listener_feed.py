@@ -7,7 +7,6 @@ import json
 import time
 
 import pytest
-from conftest import TESTS
 from test_runs import go, node, scen
 
 from blacklion.protocol.feed import ListenerFeed
@@ -92,30 +91,14 @@ def test_a_halted_run_still_sends_the_held_data(tmp_path, procs):
     wakes the controller, and the held frames must still go out: while the run waits before
     Tick(20), the listener gets tick 20's data, published early in Tock(19): the state at
     the halt, what a person pausing a run looks at."""
-    from test_ctl import connect, finish, start
+    from test_ctl import connect, finish, scenario, start
 
     seen = tmp_path / "seen.txt"
-    text = f"""
-dt = 0.01
-ticks = 40
-seed = 3
-[controller]
-transport = "unix"
-[[breakpoints]]
-at = 0.2
-[[nodes]]
-name = "a"
-router = "routers_for_tests:Counter"
-env = {{ PYTHONPATH = "{TESTS}" }}
-[[nodes]]
-name = "viz"
-router = "routers_for_tests:Newest"
-kind = "listener"
-config = {{ subscribe = ["a.x"], file = "{seen}" }}
-env = {{ PYTHONPATH = "{TESTS}" }}
-"""
-    path = tmp_path / "halt.toml"
-    path.write_text(text)
+    path = scenario(tmp_path, "halt", extra="[[breakpoints]]\nat = 0.2\n")  # nodes a and b
+    viz = node(
+        "viz", "routers_for_tests:Newest", kind="listener", subscribe=["a.x"], file=str(seen)
+    )
+    path.write_text(path.read_text() + viz)
     out = tmp_path / "halt-run"
     p = start(path, out)
     procs.append(p)
