@@ -105,8 +105,8 @@ def test_a_halted_run_still_sends_the_held_data(tmp_path, procs):
     c = connect(p, out)
     assert c.wait_halted()["tick"] == 20
     deadline = time.monotonic() + 10.0
-    while not (seen.exists() and seen.read_text() == "20"):
-        assert time.monotonic() < deadline, f"the listener saw {seen.read_text()!r} at the halt"
+    while (newest := seen.read_text() if seen.exists() else None) != "20":
+        assert time.monotonic() < deadline, f"the listener's newest tick at the halt: {newest}"
         time.sleep(0.01)  # polling the listener's file, with a deadline
     assert c("resume")["ok"]
     res = finish(p)
