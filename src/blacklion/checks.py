@@ -468,33 +468,28 @@ class Checker:
 
     def feed(self, tick: int, envelopes: list[bytes]) -> None:
         """One recorded tick (serialized DataEnvelopes, as in the Record action)."""
-        parse, by_message, start = (
-            data_pb2.DataEnvelope.FromString,
-            self._by_message,
-            self.start_time_ns,
-        )
-        for raw in envelopes:
-            env = parse(raw)
+        self._feed(map(data_pb2.DataEnvelope.FromString, envelopes))
+
+    def feed_envelope(self, env) -> None:
+        self._feed((env,))
+
+    def _feed(self, envs) -> None:
+        by_message, start = self._by_message, self.start_time_ns
+        for env in envs:
+            t = self.last_t_ns = env.sim_time_ns - start
+            self._close_windows(t)
+            # decoded only if something refers to it (most of a tick's envelopes: nothing)
             if (
                 env.name in by_message
                 or self._callbacks
                 or (self._want_commands and env.type == CCSDS_TYPE)
             ):
-                self.feed_envelope(env)
-                continue
-            # most of a tick's envelopes: nothing refers to them, only their time counts
-            t = self.last_t_ns = env.sim_time_ns - start
-            if t != self._closed_t:
-                self._close_windows(t)
+                self._take(env, t)
 
-    def feed_envelope(self, env) -> None:
-        t = env.sim_time_ns - self.start_time_ns
-        self.last_t_ns = t
-        self._close_windows(t)
+    def _take(self, env, t: int) -> None:
+        """An envelope some check refers to (or every one, with callbacks): decoded and fed."""
         refs = self._by_message.get(env.name)
         is_ccsds = env.type == CCSDS_TYPE
-        if not (refs or self._callbacks or (self._want_commands and is_ccsds)):
-            return
         cls = self._class(env.type)
         msg = cls.FromString(env.payload) if cls is not None else None
         if msg is None:
