@@ -212,7 +212,7 @@ class ControllerCore:
             "engine_ticks": 0,  # ticks the compiled tick engine ran (engine_adopt)
             # its slices that ran while the controller wrote the slice before (loop.py)
             "engine_slices_overlapped": 0,
-            # listener-feed frames a newer one of the same name replaced (controller/feed.py)
+            # listener-feed frames a newer one of the same name replaced (protocol/feed.py)
             "listener_conflated": 0,
         }
         self._buckets: dict[bytes, list[float]] = {}  # identity -> [tokens, last refill]

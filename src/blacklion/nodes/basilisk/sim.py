@@ -228,11 +228,11 @@ class SpacecraftModel:
 
     def _sources(self, hold: bool = False) -> None:
         """How the output methods read each field: through the reader's call (a new SWIG
-        payload view per read, ~3 µs each, a dozen per tick), or with ``hold`` from one view
-        per reader, taken once and read for the rest of the run, each field by its SWIG getter
-        called on the view's own pointer object (``view.this``) and each reader method on the
-        reader's: the same C function without the proxy's attribute lookups (~1.5 → ~0.5 µs
-        a field, on the spacecraft node's critical path)."""
+        payload view per field read, ~3 µs each, about twenty per tick), or with ``hold`` from
+        one view per reader, taken once and read for the rest of the run, each field by its
+        SWIG getter called on the view's own pointer object (``view.this``) and each reader
+        method on the reader's: the same C function without the proxy's attribute lookups
+        (~1.5 → ~0.5 µs a field, on the spacecraft node's critical path)."""
 
         def field(reader, name):
             if not hold:
