@@ -107,7 +107,7 @@ class SpacecraftRouter(Router):
             self._out.append((names["css"], self._css_msg))
 
     def route_out(self, t_ns: int):
-        # Each Basilisk payload is read once (one SWIG copy each) into the held messages.
+        # Each of Basilisk's output fields read once (SpacecraftModel) into the held messages.
         m = self.model
         bsk_t = t_ns - self.start_ns
         truth = m.truth()
