@@ -294,3 +294,59 @@ def test_config_errors_name_the_file_and_field(tmp_path):
             parse(cfg, src, "config")
         assert str(e.value).startswith(f"{src}: {field}: ") and words in str(e.value), str(e.value)
     assert parse({"procedure": "p.py", "params": {"at_s": 2}}, src).procedure == tmp_path / "p.py"
+
+
+def _station(telemetry=None):
+    """A ground station router with only what _telemetry_message uses (no run)."""
+    from blacklion.nodes.ground_station.router import GroundStationRouter
+    from blacklion.sim.v1.ground_pb2 import GroundTelemetry
+
+    r = GroundStationRouter.__new__(GroundStationRouter)
+    r.telemetry = telemetry or type("T", (), {"decoded_total": 0, "undecoded_total": 0})()
+    r._tm, r._tm_shape, r._tm_time_ns = GroundTelemetry(), None, 0
+    return r
+
+
+def test_refilled_telemetry_is_what_a_fresh_build_gives():
+    """The station refills last tick's GroundTelemetry when the downlink has the same shape;
+    every tick must serialize exactly as a message built anew, through shape changes (a packet
+    more, other parameters, an enumerated value turning numeric, an undecoded packet)."""
+    from blacklion.ground.headless import Undecoded
+    from blacklion.ground.mdb import Decoded
+
+    def hk(seq, mode="MONITOR", lock=1, extra=False):
+        values = {"HK.mode": mode, "HK.lock": lock, "HK.err": 0.25 * seq}
+        raw = {"HK.mode": 2 if mode == "MONITOR" else 7, "HK.lock": lock, "HK.err": 0.25 * seq}
+        if extra:
+            values["HK.more"] = raw["HK.more"] = seq
+        return Decoded("HK", 0x81, seq, 100 + seq, 3 * seq, values, raw)
+
+    ev = Decoded("EVT", 0x82, 9, 1, 2, {"EVT.id": 4}, {"EVT.id": 4})
+    bad = Undecoded(b"\x00\x01", "unknown APID", "sbc.tm")
+    ticks = [
+        ([hk(1)], []),
+        ([hk(2, lock=0)], []),  # refilled: a value back to 0
+        ([hk(3, mode="SUN_POINT")], []),  # refilled: another label
+        ([hk(4, mode=3)], []),  # the enumerated value numeric: built anew
+        ([hk(5, mode=3)], []),
+        ([hk(6)], []),  # and back to a label
+        ([hk(7), ev], []),  # a packet more
+        ([hk(8), ev], []),
+        ([hk(9, extra=True)], []),  # a parameter more
+        ([hk(10)], [bad]),  # an undecoded packet
+        ([hk(11)], []),
+        ([hk(12)], []),
+    ]
+    reused = _station()
+    refills = 0
+    for i, (new, bads) in enumerate(ticks):
+        reused.telemetry.decoded_total = i
+        reused._tm_time_ns = 1000 * i
+        before = reused._tm
+        got = reused._telemetry_message(new, bads).SerializeToString(deterministic=True)
+        refills += reused._tm is before
+        fresh = _station(reused.telemetry)
+        fresh._tm_time_ns = 1000 * i
+        want = fresh._telemetry_message(new, bads).SerializeToString(deterministic=True)
+        assert got == want, f"tick {i}"
+    assert refills == 5  # ticks 1, 2, 4, 7 and 11; the others change shape or follow a bad packet

@@ -95,6 +95,8 @@ class GroundStationRouter(AsyncRouter):
         self._error = ""
         self._failed: str | None = None
         self._tm_time_ns = 0
+        self._tm = GroundTelemetry()  # refilled tick after tick (_telemetry_message)
+        self._tm_shape: list | None = None  # its packets: (name, keys, packet, parameters)
         self._failed_at_ns = 1 << 62
         self.ground = _NodeGround(
             self.mdb,
@@ -184,26 +186,60 @@ class GroundStationRouter(AsyncRouter):
         return out
 
     def _telemetry_message(self, new, bad) -> GroundTelemetry:
-        msg = GroundTelemetry(
-            time_tag_ns=self._tm_time_ns,
-            decoded_total=self.telemetry.decoded_total,
-            undecoded_total=self.telemetry.undecoded_total,
-        )
-        for d in new:
-            p = msg.packet.add(
-                name=d.name, apid=d.apid, seq=d.seq, seconds=d.seconds, subseconds=d.subseconds
-            )
-            # add() fills the repeated field in place: half the cost of building each
-            # GroundParameter and appending (which copies it), ~25 parameters per packet
-            add, raw = p.parameter.add, d.raw
-            for k, v in d.values.items():
-                if isinstance(v, str):
-                    add(name=k, value=raw[k], label=v)
-                else:
-                    add(name=k, value=v)
-        for u in bad:
-            msg.undecoded.append(UndecodedPacket(packet=u.packet, reason=u.reason, source=u.source))
+        """The tick's GroundTelemetry. The downlink repeats one shape (the same packets with the
+        same parameters) tick after tick, so the message of the last tick is refilled in place
+        when the shape holds (setting each held parameter's value: a fifth of building ~25
+        GroundParameters anew, and both Delegates serialize before route_out runs again);
+        anything else, and any undecoded packet, builds it anew."""
+        msg = self._tm
+        if bad or not self._refill(new):
+            msg = self._tm = GroundTelemetry()
+            self._tm_shape = [] if not bad else None
+            for d in new:
+                p = msg.packet.add(
+                    name=d.name, apid=d.apid, seq=d.seq, seconds=d.seconds, subseconds=d.subseconds
+                )
+                # add() fills the repeated field in place: half the cost of building each
+                # GroundParameter and appending (which copies it)
+                add, raw, held = p.parameter.add, d.raw, []
+                for k, v in d.values.items():
+                    if isinstance(v, str):
+                        held.append((add(name=k, value=raw[k], label=v), True))
+                    else:
+                        held.append((add(name=k, value=v), False))
+                if self._tm_shape is not None:
+                    self._tm_shape.append((d.name, tuple(d.values), p, held))
+            for u in bad:
+                msg.undecoded.append(
+                    UndecodedPacket(packet=u.packet, reason=u.reason, source=u.source)
+                )
+        msg.time_tag_ns = self._tm_time_ns
+        msg.decoded_total = self.telemetry.decoded_total
+        msg.undecoded_total = self.telemetry.undecoded_total
         return msg
+
+    def _refill(self, new) -> bool:
+        """Refill the last tick's message with ``new`` if it has the same shape; False (the
+        message half refilled, to be built anew) if not."""
+        shape = self._tm_shape
+        if shape is None or len(shape) != len(new):
+            return False
+        for (name, keys, p, held), d in zip(shape, new, strict=True):
+            values = d.values
+            if d.name != name or tuple(values) != keys:
+                return False
+            p.apid, p.seq, p.seconds, p.subseconds = d.apid, d.seq, d.seconds, d.subseconds
+            raw = d.raw
+            for (param, label), (k, v) in zip(held, values.items(), strict=True):
+                if label:
+                    if not isinstance(v, str):
+                        return False
+                    param.value, param.label = raw[k], v
+                elif isinstance(v, str):
+                    return False
+                else:
+                    param.value = v
+        return True
 
     def route_in(self, name, msg, meta) -> None:
         if name not in self.wants:
