@@ -84,6 +84,11 @@ def test_an_unset_transport_is_unix_when_the_run_is_local(write_scenario, extra,
         ),
         (TOP + "[controller]\nspin_us = -1\n" + NODES, "controller.spin_us", "0..1000000"),
         (
+            TOP + "[controller]\nengine_slice = 0\n" + NODES,
+            "controller.engine_slice",
+            "at most 1 s",
+        ),
+        (
             TOP + "[controller]\ntock_timout = 1\n" + NODES,
             "controller.tock_timout",
             "did you mean 'tock_timeout'",

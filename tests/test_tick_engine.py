@@ -43,7 +43,10 @@ def stats(run_dir: Path) -> dict:
 @pytest.mark.parametrize("transport", TRANSPORTS)
 @pytest.mark.parametrize("spin_us", [0, 200])
 def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, transport, spin_us):
-    (fast, fast_dir), (slow, slow_dir) = twice(oscillators, tmp_path, transport, spin_us=spin_us)
+    # 5 ms slices: the 200 ticks take several, so slices run beside the records of the last
+    (fast, fast_dir), (slow, slow_dir) = twice(
+        oscillators, tmp_path, transport, spin_us=spin_us, engine_slice=0.005
+    )
     assert fast == slow and len(fast) > 10_000
     a, b = stats(fast_dir), stats(slow_dir)
     assert a["engine_ticks"] > 150 and b["engine_ticks"] == 0  # 200 ticks; a few in Python
@@ -147,7 +150,14 @@ def test_cpp_and_python_null_nodes_with_the_engine(tmp_path, transport):
             + f'config = {{ subscribe = ["n{(i - 1) % 4}.out"], payload_bytes = 64 }}\n'
             for i in range(4)
         )
-        s = scen(tmp_path, transport, [nodes], dt=0.001, duration=2.0, controller="spin_us = 100")
+        s = scen(
+            tmp_path,
+            transport,
+            [nodes],
+            dt=0.001,
+            duration=2.0,
+            controller="spin_us = 100\nengine_slice = 0.005",  # many slice boundaries
+        )
         summary, run_dir = go(s, tmp_path, name)
         assert summary["status"] == "completed", summary["error"]
         return (run_dir / "recording.blr").read_bytes(), run_dir
@@ -155,6 +165,31 @@ def test_cpp_and_python_null_nodes_with_the_engine(tmp_path, transport):
     (rec1, d1), (rec0, d0) = twice(run, tmp_path)
     assert rec1 == rec0 and len(recording.load(d1)["n0.out"]) == 2000
     assert stats(d1)["engine_ticks"] > 1900 and stats(d1)["engine_slices_overlapped"] > 10
+
+
+def test_engine_slice_sets_how_long_the_engine_ticks_between_looks_at_the_rest(tmp_path):
+    """[controller] engine_slice: the engine hands back to the loop after that much wall
+    time. A 1 s slice runs the whole short run in one or two; 5 ms slices take many."""
+
+    def run(slice_s):
+        nodes = [
+            f'[[nodes]]\nname = "n{i}"\ntype = "null"\n'
+            f'config = {{ subscribe = ["n{1 - i}.out"], payload_bytes = 64 }}\n'
+            for i in range(2)
+        ]
+        s = scen(
+            tmp_path, "unix", nodes, dt=0.001, duration=1.0, controller=f"engine_slice = {slice_s}"
+        )
+        assert s.controller.engine_slice_s == slice_s
+        summary, run_dir = go(s, tmp_path, f"slice{slice_s}")
+        assert summary["status"] == "completed", summary["error"]
+        return summary, (run_dir / "recording.blr").read_bytes()
+
+    (long_, rec_long), (short, rec_short) = run(1.0), run(0.005)
+    assert rec_long == rec_short
+    n_long, n_short = long_["stats"]["engine_slices"], short["stats"]["engine_slices"]
+    assert 1 <= n_long <= long_["tick_wall_s"] / 1.0 + 2
+    assert n_short > 3 * n_long and short["stats"]["engine_ticks"] > 900
 
 
 def test_an_oversized_tock_inside_the_engine_fails_the_node_as_without_it(tmp_path):

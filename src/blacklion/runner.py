@@ -299,6 +299,7 @@ def run(
         advertise=c.advertise,
         spin_us=c.spin_us,
         listener_feed=c.listener_feed,
+        engine_slice_s=c.engine_slice_s,
     )
     procs: dict[str, subprocess.Popen] = {}
     logs = []

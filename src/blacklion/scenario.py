@@ -78,6 +78,7 @@ class ControllerSpec:
     allow_insecure: bool = False  # bind a non-loopback address without CURVE
     spin_us: float = 0.0  # waiters poll this long before sleeping (docs/transports.md)
     listener_feed: str = "latest"  # "latest": newest per name, every 20 ms; "all" (feed.py)
+    engine_slice_s: float = 0.05  # wall s per tick-engine slice at maximum pace (loop.py)
     transport_auto: bool = False  # transport unset and chosen here (unix: the run is local)
 
 
@@ -296,6 +297,13 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         if not 0 <= ctl.spin_us <= 1e6:
             raise ScenarioError(
                 source, "controller.spin_us", f"must be 0..1000000 µs (got {ctl.spin_us:g})"
+            )
+        ctl.engine_slice_s = float(t.get("engine_slice", (int, float), default=ctl.engine_slice_s))
+        if not 0 < ctl.engine_slice_s <= 1:
+            raise ScenarioError(
+                source,
+                "controller.engine_slice",
+                f"must be more than 0 and at most 1 s (got {ctl.engine_slice_s:g})",
             )
         ctl.listener_feed = t.get("listener_feed", str, default=ctl.listener_feed)
         if ctl.listener_feed not in FEEDS:

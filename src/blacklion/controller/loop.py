@@ -46,7 +46,9 @@ def _send_nowait(sock: zmq.Socket, frames) -> None:
 
 _UNIX = ux.IDENTITY_PREFIX
 
-ENGINE_SLICE_S = 0.01  # the tick engine runs this long, then the loop looks at everything else
+# the tick engine runs this long, then the loop looks at everything else ([controller]
+# engine_slice): each hand-over costs ~0.5-1 ms of idle nodes, ~6 % of a 10 ms slice
+ENGINE_SLICE_S = 0.05
 
 
 def tick_engine():
@@ -139,6 +141,7 @@ class Controller:
         advertise: str | None = None,
         spin_us: float = 0.0,
         listener_feed: str = "latest",
+        engine_slice_s: float = ENGINE_SLICE_S,
     ):
         self.plan = plan
         self.run_dir = Path(run_dir)
@@ -150,6 +153,7 @@ class Controller:
         self.gatekeeper = None
         self.advertise = advertise
         self.spin_us = spin_us  # poll without blocking this long before sleeping (unix.py)
+        self.engine_slice_s = engine_slice_s  # wall time per tick-engine slice
         self.unix: ux.UnixControlServer | None = None  # transport "unix": the control link
         self._poller: zmq.Poller | None = None
         self.core: cc.ControllerCore | None = None
@@ -347,9 +351,9 @@ class Controller:
 
     def _run_engine(self, core: cc.ControllerCore) -> None:
         """Plain ticks from this boundary, in the compiled tick engine, for at most
-        ENGINE_SLICE_S; then the core takes over where it stopped (``engine_adopt``)."""
+        ``engine_slice_s``; then the core takes over where it stopped (``engine_adopt``)."""
         now = time.monotonic()
-        args = core.engine_args(now, now + ENGINE_SLICE_S)
+        args = core.engine_args(now, now + self.engine_slice_s)
         if args is None:  # the core ticks itself: its Ticks go out first, and run() writes
             return  # what is put aside while the nodes work on them
         if core.actions:  # a listener's Tick (engine_args): out before the engine starts
@@ -367,6 +371,7 @@ class Controller:
         else:  # the slice alone uses the ROUTER until wait() returns (ZeroMQ's rule)
             args["zmq_socket"] = self.control.underlying
         args["spin_us"] = self.spin_us
+        core.stats["engine_slices"] += 1
         if self._later:
             # The slice runs on its own thread (no GIL, only the nodes' links) while
             # the previous slice's records, checks and listener data are written here.
