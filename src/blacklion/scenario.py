@@ -78,7 +78,9 @@ class ControllerSpec:
     allow_insecure: bool = False  # bind a non-loopback address without CURVE
     spin_us: float = 0.0  # waiters poll this long before sleeping (docs/transports.md)
     listener_feed: str = "latest"  # "latest": newest per name, every 20 ms; "all" (feed.py)
-    engine_slice_s: float = 0.05  # wall s per tick-engine slice at maximum pace (loop.py)
+    # wall s per tick-engine slice at maximum pace (controller/loop.py): each hand-over to the
+    # loop idles the nodes ~0.5-1 ms, ~6 % of the ticking at 10 ms (docs/transports.md)
+    engine_slice_s: float = 0.05
     transport_auto: bool = False  # transport unset and chosen here (unix: the run is local)
 
 

@@ -20,6 +20,7 @@ from blacklion import native
 from blacklion.protocol import controller as cc
 from blacklion.protocol.feed import ListenerFeed
 from blacklion.recording import RecordingWriter
+from blacklion.scenario import ControllerSpec
 from blacklion.transports import TRANSPORTS
 from blacklion.transports import unix as ux
 
@@ -46,9 +47,9 @@ def _send_nowait(sock: zmq.Socket, frames) -> None:
 
 _UNIX = ux.IDENTITY_PREFIX
 
-# the tick engine runs this long, then the loop looks at everything else ([controller]
-# engine_slice): each hand-over costs ~0.5-1 ms of idle nodes, ~6 % of a 10 ms slice
-ENGINE_SLICE_S = 0.05
+# the tick engine runs this long, then the loop looks at everything else: the default of
+# [controller] engine_slice (scenario.py says why 50 ms)
+ENGINE_SLICE_S = ControllerSpec.engine_slice_s
 
 
 def tick_engine():
