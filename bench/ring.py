@@ -393,7 +393,7 @@ def main() -> None:
             "| N | plain | batched |",
             "|---:|---:|---:|",
         ] + [f"| {n} | {cpu[n, False]:.0f} | {cpu[n, True]:.0f} |" for n in (1, 4, 16)]
-    flat = None
+    flat = flat_single = None
     if "flatsat" in parts:
         runs = {}
         for label, t, spin in (
@@ -460,6 +460,10 @@ def main() -> None:
             )
         good = [(k, v) for k, v in runs.items() if k.startswith("flat-sat") and v]
         flat = min(good, key=lambda kv: kv[1][0]) if good else None  # (its row, its figures)
+        # the single-process side swings 2x from minute to minute on this host: the verdict
+        # also takes the fastest of all the run's single-process samples, and judges by the
+        # stricter of the two ratios
+        flat_single = min(v[1] for _, v in good) if good else None
         loops = [v for k, v in runs.items() if k.startswith("closed loop") and v]
         loop = min(loops, key=lambda v: v[0]) if loops else None
     lines += [
@@ -505,10 +509,11 @@ def main() -> None:
             )
     if flat:
         row, (dist, single, *_) = flat
-        r = dist / single
+        r, strict = dist / single, dist / flat_single
         verdicts.append(
-            f"- target flat-sat ({row}, the fastest) ≤ 3× single-process Basilisk: {r:.1f}× — "
-            f"{'pass' if r <= 3 else 'MISS'}"
+            f"- target flat-sat ({row}, the fastest) ≤ 3× single-process Basilisk: {r:.1f}× its "
+            f"own spacecraft-alone run, {strict:.1f}× the run's fastest "
+            f"({flat_single:.2f} s) — {'pass' if max(r, strict) <= 3 else 'MISS'}"
         )
     if "flatsat" in parts and loop:
         r = loop[0] / loop[1]
