@@ -108,11 +108,11 @@ def test_ring_with_listener_and_async_node_completes(tmp_path, transport):
     assert topo["messages"]["a.x"]["subscribers"] == ["b", "ground", "viz"]
 
 
-def oscillators(tmp_path, transport, delay_ms=0.0, name="osc", spin_us=0, engine_slice=0.05):
+def oscillators(tmp_path, transport, delay_ms=0.0, name="osc", spin_us=0, engine_slice=None):
     text = (ROOT / "examples/oscillators/scenario.toml").read_text()
+    slice_line = "" if engine_slice is None else f"\nengine_slice = {engine_slice}"
     text = text.replace("duration = 20.0", "duration = 2.0").replace(
-        'transport = "tcp"',
-        f'transport = "{transport}"\nspin_us = {spin_us}\nengine_slice = {engine_slice}',
+        'transport = "tcp"', f'transport = "{transport}"\nspin_us = {spin_us}{slice_line}'
     )
     if delay_ms:
         text = text.replace(

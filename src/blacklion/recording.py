@@ -9,8 +9,8 @@ Records are written one tick at a time, in (tick, publisher, seq) order, and flu
 the controller is about to wait and at least every 10 ms of wall time (a write per tick would
 cost a system call per tick at thousands of ticks per second), so a controller killed with
 SIGKILL loses at most its last 10 ms (110 ms at maximum pace, where the tick engine's ticks
-are written a slice late: docs/protocol.md, "Recording"), any other end loses nothing, and a truncated tail is
-detected and ignored. Beside it, ``schema.binpb`` (a FileDescriptorSet of every payload type) makes the
+are written a slice late: docs/protocol.md, "Recording"), any other end loses nothing, and a
+truncated tail is detected and ignored. Beside it, ``schema.binpb`` (a FileDescriptorSet of every payload type) makes the
 recording readable without the nodes' code, and ``topology.json`` says who sent what to whom.
 """
 

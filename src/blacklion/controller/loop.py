@@ -47,10 +47,6 @@ def _send_nowait(sock: zmq.Socket, frames) -> None:
 
 _UNIX = ux.IDENTITY_PREFIX
 
-# the tick engine runs this long, then the loop looks at everything else: the default of
-# [controller] engine_slice (scenario.py says why 50 ms)
-ENGINE_SLICE_S = ControllerSpec.engine_slice_s
-
 
 def tick_engine():
     """The compiled tick engine (cpp/python/tick_engine_module.cpp), or None: not built, or
@@ -142,7 +138,7 @@ class Controller:
         advertise: str | None = None,
         spin_us: float = 0.0,
         listener_feed: str = "latest",
-        engine_slice_s: float = ENGINE_SLICE_S,
+        engine_slice_s: float = ControllerSpec.engine_slice_s,  # scenario.py says why 50 ms
     ):
         self.plan = plan
         self.run_dir = Path(run_dir)
@@ -154,7 +150,8 @@ class Controller:
         self.gatekeeper = None
         self.advertise = advertise
         self.spin_us = spin_us  # poll without blocking this long before sleeping (unix.py)
-        self.engine_slice_s = engine_slice_s  # wall time per tick-engine slice
+        # the tick engine runs this long, then the loop looks at everything else
+        self.engine_slice_s = engine_slice_s
         self.unix: ux.UnixControlServer | None = None  # transport "unix": the control link
         self._poller: zmq.Poller | None = None
         self.core: cc.ControllerCore | None = None

@@ -210,8 +210,8 @@ class ControllerCore:
             "tock_frames": 0,  # data frames that came inside Tocks (batched ticks)
             "rate_limited": 0,
             "engine_ticks": 0,  # ticks the compiled tick engine ran (engine_adopt)
+            "engine_slices": 0,  # the slices it ran ([controller] engine_slice, loop.py)
             # its slices that ran while the controller wrote the slice before (loop.py)
-            "engine_slices": 0,
             "engine_slices_overlapped": 0,
             # listener-feed frames a newer one of the same name replaced (protocol/feed.py)
             "listener_conflated": 0,
