@@ -21,7 +21,7 @@ APT_PACKAGES += chromium
 CPP_BUILD := build/cpp
 CPP_SOURCES = $(shell find cpp -name '*.hpp' -o -name '*.cpp')
 
-.PHONY: setup deps venv proto mdb web cpp cpp-format cpp-format-check fsw yamcs test demo demo-oscillators bench lint clean
+.PHONY: setup deps venv proto mdb web cpp bsk-headers cpp-format cpp-format-check fsw yamcs test demo demo-oscillators bench lint clean
 
 setup: deps venv proto mdb web
 
@@ -87,11 +87,19 @@ ground/mdb/blacklion.xml: fsw/datasheet.toml src/blacklion/ground/xtce.py $(VENV
 # C++ library, null node, test nodes and GoogleTest tests in build/cpp (incremental), then ctest
 # (unit tests and the install + find_package consumer test). The generated protobuf code comes
 # from proto/ at build time, into build/cpp/gen.
-cpp: deps venv cpp-format-check
+cpp: deps venv cpp-format-check bsk-headers
 	@test -f $(CPP_BUILD)/CMakeCache.txt && grep -q '^Python3_EXECUTABLE:.*$(abspath $(PY))' \
 	  $(CPP_BUILD)/CMakeCache.txt || cmake -S cpp -B $(CPP_BUILD) -DPython3_EXECUTABLE=$(abspath $(PY))
 	cmake --build $(CPP_BUILD) -j2
 	cd $(CPP_BUILD) && ctest --output-on-failure -j2
+
+# Basilisk's payload headers for the spacecraft node's compiled outputs (the bsk wheel has none):
+# from the installed version's source distribution on the package index, once per version;
+# without them (no network) that module is left out and the node publishes from Python
+BSK_HEADERS := build/bsk-headers
+bsk-headers: venv
+	@$(PY) cpp/tools/fetch_bsk_headers.py $(BSK_HEADERS) || \
+	  echo "warning: the spacecraft node publishes from Python (no _basilisk_outputs)" >&2
 
 cpp-format:
 	clang-format -i $(CPP_SOURCES)

@@ -409,3 +409,87 @@ def test_held_views_read_what_the_readers_read_every_step():
         got, want = held.model._outputs(), fresh.model._outputs()
         assert got == want, k
         assert got[0]["sigma_bn"] != [0.0, 0.0, 0.0] and any(got[1]["speed_rad_s"])
+
+
+def _spacecraft(monkeypatch, compiled: bool, **extra):
+    from blacklion.nodes.basilisk.router import SpacecraftRouter
+
+    conf = {
+        "wheels": {"type": "Honeywell_HR16", "layout": "pyramid"},
+        "omega_bn_b_rad_s": [0.02, -0.01, 0.25],  # the heads sweep past the sun
+        "star_trackers": [
+            {"name": "st1", "boresight_b": [1, -1, 0.3], "sun_exclusion_deg": 60.0},
+            {"name": "st2", "boresight_b": [1, 1, 0], "sun_exclusion_deg": 45.0},
+        ],
+        "css": [{"normal_b": [1, 0, 0]}, {"normal_b": [0, 1, 0], "noise_std": 0.01}],
+        "voltage_command": "fsw.rw_voltage",
+        **extra,
+    }
+    with monkeypatch.context() as m:
+        m.setenv("BLACKLION_BSK_COMPILED", "1" if compiled else "0")
+        r = SpacecraftRouter()
+        r.initialize(NodeContext("sc", conf, 100_000_000, 7_000_000_000, 300, 11))
+    return r
+
+
+@pytest.mark.skipif(
+    not __import__("blacklion.native").native.available("_basilisk_outputs"),
+    reason="the compiled outputs are not built: make cpp",
+)
+def test_compiled_outputs_publish_the_python_outputs_bytes(monkeypatch):
+    """The spacecraft node's compiled route_out (Basilisk's payload structs read in place,
+    cpp/python/basilisk_outputs_module.cpp) publishes byte for byte what the Python path
+    publishes: 300 ticks with changing wheel voltages, two star tracker heads going in and out
+    of their sun exclusion, the IMU invalid at the start, two coarse sun sensors."""
+    from blacklion.sim.v1 import spacecraft_pb2 as pb
+
+    fast, slow = _spacecraft(monkeypatch, True), _spacecraft(monkeypatch, False)
+    assert fast._compiled is not None and slow._compiled is None
+    start, dt = 7_000_000_000, 100_000_000
+    seen = set()
+    for k in range(300):
+        t = start + k * dt
+        a = [(n, m.DESCRIPTOR.full_name, m.SerializeToString(deterministic=True))
+             for n, m in fast.route_out(t)]  # fmt: skip
+        b = [(n, m.DESCRIPTOR.full_name, m.SerializeToString(deterministic=True))
+             for n, m in slow.route_out(t)]  # fmt: skip
+        assert a == b, k
+        heads = [pb.StarTrackerMeasurement.FromString(p) for n, _, p in a if n.startswith("sc.st")]
+        seen |= {(h.head, h.valid) for h in heads}
+        seen.add(("imu", pb.RateMeasurement.FromString(a[3][2]).valid))
+        volts = [0.4 * ((k % 7) - 3), 1.5, -0.8, 0.01 * k]
+        for r in (fast, slow):
+            r.route_in("fsw.rw_voltage", pb.WheelVoltageCommand(voltage_v=volts), None)
+            r.step(t, dt)
+    assert seen == {(h, v) for h in ("st1", "st2", "imu") for v in (True, False)}
+    assert [n for n, _, _ in a] == ["sc.truth", "sc.rw", "sc.sun", "sc.imu", "sc.st1", "sc.st2",
+                                    "sc.css"]  # fmt: skip
+
+
+@pytest.mark.skipif(
+    not __import__("blacklion.native").native.available("_basilisk_outputs"),
+    reason="the compiled outputs are not built: make cpp",
+)
+@pytest.mark.parametrize("fault", ["other bytes", "other bsk"])
+def test_compiled_outputs_that_disagree_are_not_used(monkeypatch, caplog, fault):
+    """Built for another bsk, or not giving the Python bytes on tick 0 (a payload struct laid
+    out differently): the node says so and publishes from Python."""
+    from blacklion import native
+
+    real = native.load("_basilisk_outputs")
+
+    class Outputs(real.Outputs):
+        def fill(self, *args):
+            out = super().fill(*args)
+            return [out[0] + b"\x00", *out[1:]] if fault == "other bytes" else out
+
+    fake = type("Mod", (), {"Outputs": Outputs, "basilisk_version": real.basilisk_version})
+    if fault == "other bsk":
+        fake.basilisk_version = staticmethod(lambda: "0.0.1")
+    monkeypatch.setattr(native, "load", lambda name: fake)
+    caplog.set_level("INFO", logger="blacklion.nodes.basilisk")
+    r = _spacecraft(monkeypatch, True)
+    assert r._compiled is None
+    assert ("differ from the Python" if fault == "other bytes" else "built for bsk 0.0.1") in (
+        caplog.text
+    )

@@ -12,10 +12,23 @@ target_link_libraries(blacklion_python PRIVATE "$<LINK_LIBRARY:WHOLE_ARCHIVE,bla
 target_include_directories(blacklion_python
                            PUBLIC "$<TARGET_PROPERTY:blacklion,INTERFACE_INCLUDE_DIRECTORIES>")
 set_target_properties(blacklion_python PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}")
+# The spacecraft node's compiled outputs read Basilisk's payload structs: they need Basilisk's
+# headers, which the bsk wheel lacks (make cpp fetches them, cpp/tools/fetch_bsk_headers.py).
+# Without them that one module is left out and the node publishes from Python.
+set(BLACKLION_BSK_HEADERS "${CMAKE_CURRENT_SOURCE_DIR}/../../build/bsk-headers" CACHE PATH
+    "fetch_bsk_headers.py's output: include/ and VERSION")
+if(EXISTS "${BLACKLION_BSK_HEADERS}/VERSION")
+  set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${BLACKLION_BSK_HEADERS}/VERSION")
+  file(STRINGS "${BLACKLION_BSK_HEADERS}/VERSION" BLACKLION_BSK_VERSION LIMIT_COUNT 1)
+endif()
 file(GLOB BLACKLION_PY_MODULES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*_module.cpp")
 foreach(src IN LISTS BLACKLION_PY_MODULES)
   get_filename_component(stem "${src}" NAME_WE)
   string(REGEX REPLACE "_module$" "" stem "${stem}")
+  if(stem STREQUAL "basilisk_outputs" AND NOT BLACKLION_BSK_VERSION)
+    message(STATUS "no Basilisk headers in ${BLACKLION_BSK_HEADERS}: _basilisk_outputs left out")
+    continue()
+  endif()
   pybind11_add_module(_${stem} "${src}")
   # libzmq directly too: the tick engine drives pyzmq's control ROUTER (one libzmq, native.py)
   target_link_libraries(_${stem} PRIVATE blacklion_python cppzmq)
@@ -23,4 +36,12 @@ foreach(src IN LISTS BLACKLION_PY_MODULES)
   target_compile_options(_${stem} PRIVATE -Wall -Wextra)
   set_target_properties(_${stem} PROPERTIES LIBRARY_OUTPUT_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}"
                         BUILD_RPATH "$ORIGIN" INSTALL_RPATH "$ORIGIN")
+  if(stem STREQUAL "basilisk_outputs")
+    # its own copy of the spacecraft catalog's generated code (libblacklion has none of it);
+    # -ffp-contract=off: the same floating-point operations as the node's Python
+    target_sources(_${stem} PRIVATE ${BLACKLION_SIM_PROTO_SRCS})
+    target_include_directories(_${stem} PRIVATE "${BLACKLION_BSK_HEADERS}/include")
+    target_compile_definitions(_${stem} PRIVATE BLACKLION_BSK_VERSION="${BLACKLION_BSK_VERSION}")
+    target_compile_options(_${stem} PRIVATE -ffp-contract=off)
+  endif()
 endforeach()

@@ -81,8 +81,44 @@ class SpacecraftRouter(Router):
                 _log.warning("config.plot: BLACKLION_RUN_DIR is not set; no plot will be written")
         self._messages()
         self.sim.initialize()
+        self._compiled = None
         if not self.model.hold_views():
             _log.info("Basilisk copies payloads on read: reading each output fresh every tick")
+        else:
+            self._compiled = self._compiled_outputs()
+
+    def _compiled_outputs(self):
+        """The compiled outputs (cpp/python/basilisk_outputs_module.cpp: Basilisk's payload
+        structs read in place, the messages filled and serialized in C++), or None for the
+        Python path: not built, turned off (``BLACKLION_BSK_COMPILED=0``), built for another
+        bsk, or not giving the Python path's bytes on the initial state."""
+        if os.environ.get("BLACKLION_BSK_COMPILED", "1") == "0":
+            return None
+        from importlib import metadata
+
+        from blacklion import native
+
+        try:
+            mod = native.load("_basilisk_outputs")
+        except native.NativeMissing:
+            _log.info("no compiled outputs (make cpp builds _basilisk_outputs): Python outputs")
+            return None
+        bsk = metadata.version("bsk")
+        if mod.basilisk_version() != bsk:
+            _log.warning(
+                "compiled outputs built for bsk %s, this is bsk %s (make cpp): Python outputs",
+                mod.basilisk_version(),
+                bsk,
+            )
+            return None
+        compiled = _Compiled(mod, self.model, self.start_ns, self._out)
+        t = self.start_ns
+        python = [(n, m.SerializeToString(deterministic=True)) for n, m in self._route_out(t)]
+        got = [(n, m.SerializeToString(deterministic=True)) for n, m in compiled.route_out(t)]
+        if got != python:
+            _log.warning("compiled outputs differ from the Python ones on tick 0: Python outputs")
+            return None
+        return compiled
 
     def _messages(self) -> None:
         """One message object per output, kept for the run and refilled each tick (both
@@ -107,13 +143,20 @@ class SpacecraftRouter(Router):
             self._out.append((names["css"], self._css_msg))
 
     def route_out(self, t_ns: int):
-        # Each of Basilisk's output fields read once (SpacecraftModel) into the held messages.
+        if self.plot_dir is not None:  # kept only for the plot
+            truth = self.model.truth()
+            self.history.append((t_ns, truth["sigma_bn"], truth["omega_bn_b_rad_s"]))
+        if self._compiled is not None:
+            return self._compiled.route_out(t_ns)
+        return self._route_out(t_ns)
+
+    def _route_out(self, t_ns: int):
+        """The Python outputs: each of Basilisk's output fields read once (SpacecraftModel)
+        into the held messages."""
         m = self.model
         bsk_t = t_ns - self.start_ns
         truth = m.truth()
         sigma, omega = truth["sigma_bn"], truth["omega_bn_b_rad_s"]
-        if self.plot_dir is not None:  # kept only for the plot
-            self.history.append((t_ns, sigma, omega))
         msg = self._truth
         msg.sim_time_ns = t_ns
         _set3(msg.sigma_bn, sigma)
@@ -173,3 +216,36 @@ class SpacecraftRouter(Router):
         path = self.plot_dir / f"{self.name}_sigma_omega.png"
         plot_sigma_omega(self.history, path, f"{self.name}: {reason}")
         _log.info("wrote %s", path)
+
+
+class _Encoded:
+    """A message the compiled outputs serialized: what both Delegates take of a message
+    route_out returns, its type and its bytes."""
+
+    __slots__ = ("DESCRIPTOR", "data")
+
+    def __init__(self, descriptor):
+        self.DESCRIPTOR = descriptor
+        self.data = b""
+
+    def SerializeToString(self, deterministic: bool = False) -> bytes:  # noqa: N802 - protobuf's
+        return self.data
+
+
+class _Compiled:
+    """route_out from _basilisk_outputs: the same (name, message) list as the Python path, in
+    the same order, each message already serialized."""
+
+    def __init__(self, mod, model, start_ns: int, out):
+        a = model.payload_addresses()
+        self.outputs = mod.Outputs(start_ns=start_ns, **a)
+        self.model, self.start_ns = model, start_ns
+        self.encoded = [_Encoded(m.DESCRIPTOR) for _, m in out]
+        self.out = [(n, e) for (n, _), e in zip(out, self.encoded, strict=True)]
+
+    def route_out(self, t_ns: int):
+        valid, imu_time, st_written = self.model.reader_flags(t_ns - self.start_ns)
+        data = self.outputs.fill(t_ns, valid, imu_time, st_written)
+        for e, d in zip(self.encoded, data, strict=True):
+            e.data = d
+        return self.out

@@ -295,6 +295,39 @@ class SpacecraftModel:
         self._sources(hold=False)
         return False
 
+    def payload_addresses(self) -> dict:
+        """Where each output's payload struct lives (after ``hold_views()`` returned True: the
+        readers' views stay put), for the compiled outputs (router.py)."""
+
+        def at(reader) -> int:
+            return int(reader().this)
+
+        n = self.n_wheels
+        return {
+            "state": at(self.state_out),
+            "speeds": at(self.speeds_out),
+            "wheels": [at(w) for w in self.wheel_outs[:n]],
+            "sun": at(self.sun_out),
+            "imu": at(self.imu_out),
+            "heads": [
+                (st_cfg.name, q_bc, at(out), at(bore), st_cfg.sun_exclusion_rad)
+                for (st_cfg, q_bc, out), bore in zip(
+                    self.star_trackers, self.bore_angles, strict=True
+                )
+            ],
+            "css": [at(c) for c in self.css],
+        }
+
+    def reader_flags(self, bsk_time_ns: int) -> tuple[bool, int, list[bool]]:
+        """What only the readers know (the messages' headers): the IMU's validity and time
+        written (as ``rate``), and each star tracker head's isWritten."""
+        valid = bsk_time_ns > 0 and bool(self._imu_written())
+        return (
+            valid,
+            int(self._imu_time()) if valid else 0,
+            [bool(is_written()) for _, _, is_written in self._st],
+        )
+
     @staticmethod
     def seeds_needed(cfg: SpacecraftConfig) -> int:
         return len(cfg.star_trackers) + 1 + len(cfg.css)
