@@ -20,7 +20,9 @@ All in one run on one machine, so the ratios compare like with like:
 - flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
   the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
   Basilisk simulation; each over tcp, unix and unix+spin; and the flat-sat's native variant
-  (the FSW's x86-64 build, no qemu-ppc) over unix+spin;
+  (the FSW's x86-64 build, no qemu-ppc) over unix+spin; and the flat-sat's wiring with nodes
+  that do nothing (Black Lion's C++ and Python null nodes, HELICS's ipc core): the
+  frameworks' own floor under the flat-sat;
 - protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
 
 µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
@@ -64,6 +66,12 @@ def fan_out(n: int) -> list[tuple[int, int]]:
 
 def fan_in(n: int) -> list[tuple[int, int]]:
     return [(i, 0) for i in range(1, n)]
+
+
+# the flat-sat's wiring (scenarios/flatsat.toml): n0 = the spacecraft, n1 = the flight
+# computer (sensors in, wheel voltages and telemetry out), n2 = the ground (telemetry in,
+# telecommands out); the viz listener left out
+FLATSAT_WIRING = [(0, 1), (1, 0), (1, 2), (2, 1)]
 
 
 def blacklion_us_per_step(
@@ -393,7 +401,7 @@ def main() -> None:
             "| N | plain | batched |",
             "|---:|---:|---:|",
         ] + [f"| {n} | {cpu[n, False]:.0f} | {cpu[n, True]:.0f} |" for n in (1, 4, 16)]
-    flat = flat_single = None
+    flat = flat_single = wiring_us = None
     if "flatsat" in parts:
         runs = {}
         for label, t, spin in (
@@ -405,6 +413,21 @@ def main() -> None:
             runs["closed loop " + label] = measure(f"closed loop {label}", closed_loop_s, t, spin)
         # the FSW's x86-64 build instead of qemu-ppc: what emulating the flight computer costs
         runs["flat-sat native FSW unix"] = measure("flatsat native", flatsat_s, "unix", 0, "native")
+        # the frameworks alone on that wiring, as many ticks, nodes that do no work: Black
+        # Lion over unix without spinning as the scenario (C++ null nodes, and the Python null
+        # node on the C++ Delegate as the scenario's Python nodes run), HELICS's ipc core
+        flat_ticks = next((v[2] for k, v in runs.items() if k.startswith("flat-sat") and v), 6000)
+        wiring = {
+            "Black Lion unix, C++ null nodes": lambda: blacklion_us_per_step(
+                3, FLATSAT_WIRING, "unix", flat_ticks, cpp=True
+            ),
+            "Black Lion unix, Python null nodes (engine cpp)": lambda: blacklion_us_per_step(
+                3, FLATSAT_WIRING, "unix", flat_ticks, engine="cpp"
+            ),
+            "HELICS ipc": lambda: helics_us_per_step(3, FLATSAT_WIRING, "ipc", flat_ticks),
+        }
+        wiring = {k: measure(f"flat-sat wiring, {k}", fn) for k, fn in wiring.items()}
+        wiring_us = wiring["Black Lion unix, C++ null nodes"]
         for k, v in runs.items():
             if v:
                 print(f"{k}: {v[0]:.2f} s ticking, single process {v[1]:.2f} s", flush=True)
@@ -458,6 +481,16 @@ def main() -> None:
                 + ", ".join(f"{n} {x:.0f}" for n, x in nodes.items())
                 + f" | {total:.0f} | {total / (v[0] / v[2] * 1e6):.2f} |"
             )
+        lines += [
+            "",
+            "The flat-sat's wiring with nodes that do nothing (three nodes, each publishing 64 "
+            "bytes along the flat-sat's four edges: spacecraft ↔ flight computer ↔ ground; no "
+            f"listener; {flat_ticks} ticks), µs per tick:",
+            "",
+            "| framework | µs/tick |",
+            "|---|---:|",
+            *(f"| {k} | {cell(v)} |" for k, v in wiring.items()),
+        ]
         good = [(k, v) for k, v in runs.items() if k.startswith("flat-sat") and v]
         flat = min(good, key=lambda kv: kv[1][0]) if good else None  # (its row, its figures)
         # the single-process side swings 2x from minute to minute on this host: the verdict
@@ -515,6 +548,13 @@ def main() -> None:
             f"own spacecraft-alone run, {strict:.1f}× the run's fastest "
             f"({flat_single:.2f} s) — {'pass' if max(r, strict) <= 3 else 'MISS'}"
         )
+        if wiring_us:
+            us = flat_single / flat[1][2] * 1e6
+            verdicts.append(
+                f"  - the framework alone on its wiring (C++ null nodes): {wiring_us:.0f} µs per "
+                f"tick = {wiring_us / us:.1f}× the fastest spacecraft-alone tick ({us:.0f} µs), "
+                "before any node does work"
+            )
     if "flatsat" in parts and loop:
         r = loop[0] / loop[1]
         verdicts.append(
