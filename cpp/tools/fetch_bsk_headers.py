@@ -10,7 +10,8 @@ the source distribution of the *installed* version on the package index (PEP 691
 ``$PIP_INDEX_URL``, else PyPI), checks the archive's sha256 against the index, and extracts
 the few headers into OUT_DIR/include (nothing of Basilisk is copied into the repository).
 OUT_DIR/VERSION records the version: run again, it does nothing unless bsk changed.
-Exit code 0 when the headers are there, 1 (with the reason) when they could not be had.
+Exit code 0 when the headers are there, 1 (with the reason) when they could not be had; then
+OUT_DIR holds neither headers nor VERSION, and CMake leaves the module out.
 """
 
 from __future__ import annotations
@@ -70,6 +71,9 @@ def fetch(out: Path) -> str:
     stamp = out / "VERSION"
     if stamp.exists() and stamp.read_text().strip() == version:
         return version
+    # another version's headers must not be built against this bsk, whatever happens next
+    stamp.unlink(missing_ok=True)
+    shutil.rmtree(out / "include", ignore_errors=True)
     url, sha = sdist(version)
     prefix = f"bsk-{version}/src/"
     with tempfile.TemporaryDirectory() as tmp:
@@ -81,14 +85,14 @@ def fetch(out: Path) -> str:
                 f.write(chunk)
         if h.hexdigest() != sha:
             raise ValueError(f"{url}: sha256 {h.hexdigest()}, the index says {sha}")
-        include = out / "include"
-        shutil.rmtree(include, ignore_errors=True)
+        staged = Path(tmp) / "include"
         with tarfile.open(archive) as t:
             for rel in HEADERS:
                 member = t.getmember(prefix + rel)
-                dest = include / rel
+                dest = staged / rel
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 dest.write_bytes(t.extractfile(member).read())
+        shutil.move(staged, out / "include")  # all of them, or none
     stamp.write_text(version + "\n")
     return version
 
