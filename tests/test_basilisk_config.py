@@ -436,15 +436,17 @@ def _spacecraft(monkeypatch, compiled: bool, **extra):
     not __import__("blacklion.native").native.available("_basilisk_outputs"),
     reason="the compiled outputs are not built: make cpp",
 )
-def test_compiled_outputs_publish_the_python_outputs_bytes(monkeypatch):
+def test_compiled_outputs_publish_the_python_outputs_bytes(monkeypatch, caplog):
     """The spacecraft node's compiled route_out (Basilisk's payload structs read in place,
     cpp/python/basilisk_outputs_module.cpp) publishes byte for byte what the Python path
     publishes: 300 ticks with changing wheel voltages, two star tracker heads going in and out
     of their sun exclusion, the IMU invalid at the start, two coarse sun sensors."""
     from blacklion.sim.v1 import spacecraft_pb2 as pb
 
+    caplog.set_level("INFO", logger="blacklion.nodes.basilisk")
     fast, slow = _spacecraft(monkeypatch, True), _spacecraft(monkeypatch, False)
     assert fast._compiled is not None and slow._compiled is None
+    assert "compiled outputs (_basilisk_outputs, bsk " in caplog.text  # the node's log says so
     start, dt = 7_000_000_000, 100_000_000
     seen = set()
     for k in range(300):

@@ -118,6 +118,7 @@ class SpacecraftRouter(Router):
         if got != python:
             _log.warning("compiled outputs differ from the Python ones on tick 0: Python outputs")
             return None
+        _log.info("compiled outputs (_basilisk_outputs, bsk %s)", bsk)
         return compiled
 
     def _messages(self) -> None:
