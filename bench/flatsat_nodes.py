@@ -8,7 +8,8 @@ driven in this one process, without sockets, controller or the other nodes, by t
 received in that run, in the Delegate's order (route_out of the tick, the received messages
 decoded and routed in, step):
 
-- ``sc`` (Basilisk): route_out (read Basilisk's outputs, build the messages), serialize (as
+- ``sc`` (Basilisk): route_out (read Basilisk's outputs, build the messages: compiled when
+  ``_basilisk_outputs`` is built, Python with ``BLACKLION_BSK_COMPILED=0``), serialize (as
   the Delegate does), decode + route_in of ``sbc.rw_voltage``, step (Basilisk over dt).
 - ``gs`` (headless ground station, its procedure running on its own thread as in the node):
   route_out + serialize, decode + route_in of ``sbc.tm`` (the XTCE decode), step (the
