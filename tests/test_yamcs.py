@@ -271,6 +271,7 @@ def test_slow_yamcs_start_keeps_the_telemetry_until_it_is_up(tmp_path, monkeypat
 
 # ---- live: while the run goes --------------------------------------------------------------@needs_all
 def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
     from playwright.sync_api import sync_playwright
 
     url = live.info["displays"]["ADCS_HK"]
@@ -304,8 +305,18 @@ def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
                 + "/commanding/send/BlackLion/NOOP?c="
                 + url.split("?c=")[1]
             )
-            page.get_by_role("button", name="Send").click()
-            page.get_by_text("Yamcs acknowledgments").first.wait_for(timeout=30_000)
+            send = page.get_by_role("button", name="Send")
+            acks = page.get_by_text("Yamcs acknowledgments").first
+            for attempt in range(3):
+                send.click()
+                try:
+                    acks.wait_for(timeout=10_000)
+                    break
+                except PlaywrightTimeout:
+                    # a click that landed before the form was ready sends nothing (seen once
+                    # under load): click again, but only if no command went out
+                    if attempt == 2 or live.value("cmd_accept") != before:
+                        raise
             wait(lambda: live.value("cmd_accept") == before + 1, 10, "the GUI's NOOP", live)
             page.screenshot(path=str(tmp_path / "yamcs-command.png"), full_page=True)
         finally:
