@@ -115,3 +115,22 @@ def test_the_local_default_transport_gives_way_to_a_port_or_hand_started_nodes(t
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["transport"] == "unix" and summary["endpoints"]["control"].startswith("unix://")
+
+
+def test_a_node_process_loads_no_numpy_or_matplotlib():
+    """Every `blacklion` command builds the whole argument parser, the report subcommand's
+    included: that must not import the report's numpy and matplotlib, or each of a run's node
+    processes carries them (~12 MB each, 256 of them in the scale benchmark)."""
+    code = (
+        "import sys\n"
+        "from blacklion import cli\n"
+        "try:\n"
+        "    cli.main(['node', '--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "import blacklion.delegate, blacklion.cpp_engine, blacklion.nodes.null.router\n"
+        "print(sorted(m for m in ('numpy', 'matplotlib', 'Basilisk') if m in sys.modules))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "[]"

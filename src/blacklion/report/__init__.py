@@ -8,9 +8,19 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from blacklion.report.data import ReportError, read
-
 __all__ = ["ReportError", "generate"]
+
+
+def __getattr__(name: str):
+    """``ReportError`` on first use: importing this package (as every ``blacklion`` command
+    does, for the ``report`` subcommand's arguments) must not load numpy and matplotlib —
+    each node process of a run would carry them (~10 MB, ~0.15 s of start-up)."""
+    if name == "ReportError":
+        from blacklion.report.data import ReportError
+
+        return ReportError
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 FILES = (
     "attitude.png",
@@ -28,6 +38,7 @@ def generate(run_dir, config: dict | None = None) -> Path:
 
     ``config`` is a [report] table (defaults filled in); None = the run's own (scenario.json)."""
     from blacklion.report import figures, markdown, metrics
+    from blacklion.report.data import read
 
     run_dir = Path(run_dir)
     run = read(run_dir, config)
