@@ -117,10 +117,11 @@ def test_the_local_default_transport_gives_way_to_a_port_or_hand_started_nodes(t
     assert summary["transport"] == "unix" and summary["endpoints"]["control"].startswith("unix://")
 
 
-def test_a_node_process_loads_no_numpy_or_matplotlib():
-    """Every `blacklion` command builds the whole argument parser, the report subcommand's
-    included: that must not import the report's numpy and matplotlib, or each of a run's node
-    processes carries them (~12 MB each, 256 of them in the scale benchmark)."""
+def test_a_node_process_loads_neither_the_report_nor_the_controller():
+    """Every `blacklion` command builds the whole argument parser, the report and ctl
+    subcommands' included: that must not import the report's numpy and matplotlib, nor the
+    controller's loop and the scenario loader, or each of a run's node processes carries them
+    (~12 MB and ~0.05 s of start-up each, 256 of them in the scale benchmark)."""
     code = (
         "import sys\n"
         "from blacklion import cli\n"
@@ -129,7 +130,9 @@ def test_a_node_process_loads_no_numpy_or_matplotlib():
         "except SystemExit:\n"
         "    pass\n"
         "import blacklion.delegate, blacklion.cpp_engine, blacklion.nodes.null.router\n"
-        "print(sorted(m for m in ('numpy', 'matplotlib', 'Basilisk') if m in sys.modules))\n"
+        "heavy = ('numpy', 'matplotlib', 'Basilisk', 'blacklion.controller.loop',"
+        " 'blacklion.scenario')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
