@@ -19,8 +19,8 @@ from blacklion.sim.v1 import spacecraft_pb2 as pb
 _log = logging.getLogger("blacklion.nodes.bsk_fsw")
 
 
-def vec3(v) -> pb.Vector3:
-    return pb.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+def _set3(m: pb.Vector3, v) -> None:
+    m.x, m.y, m.z = float(v[0]), float(v[1]), float(v[2])
 
 
 def xyz(v: pb.Vector3) -> list[float]:
@@ -56,6 +56,10 @@ class FswRouter(Router):
             f"{ctx.name}.guidance": pb.AttitudeGuidance,
             f"{ctx.name}.control": pb.ControlTorque,
         }
+        # one message object per output, refilled each tick as the spacecraft node does (both
+        # Delegates serialize what route_out returns before they call it again): half the
+        # cost of building them with keyword constructors
+        self._out = [(n, cls()) for n, cls in self.provides.items()]
 
         self.messaging = messaging
         self.sim = SimulationBaseClass.SimBaseClass()
@@ -96,21 +100,16 @@ class FswRouter(Router):
         if self.computed is None:
             return []
         t_c, volts, guid, ctrl = self.computed
-        return [
-            (self.out_voltage, pb.WheelVoltageCommand(time_tag_ns=t_c, voltage_v=volts)),
-            (
-                f"{self.name}.guidance",
-                pb.AttitudeGuidance(time_tag_ns=t_c, **{k: vec3(v) for k, v in guid.items()}),
-            ),
-            (
-                f"{self.name}.control",
-                pb.ControlTorque(
-                    time_tag_ns=t_c,
-                    torque_request_b_n_m=vec3(ctrl["torque_request_b_n_m"]),
-                    wheel_torque_n_m=ctrl["wheel_torque_n_m"],
-                ),
-            ),
-        ]
+        (_, v), (_, g), (_, c) = out = self._out
+        v.time_tag_ns = t_c
+        v.voltage_v[:] = volts
+        g.time_tag_ns = t_c
+        for k, x in guid.items():
+            _set3(getattr(g, k), x)
+        c.time_tag_ns = t_c
+        _set3(c.torque_request_b_n_m, ctrl["torque_request_b_n_m"])
+        c.wheel_torque_n_m[:] = ctrl["wheel_torque_n_m"]
+        return out
 
     def route_in(self, name, msg, meta) -> None:
         sc = self.cfg.spacecraft
