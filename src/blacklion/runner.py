@@ -388,7 +388,8 @@ def run(
             spec = pending.pop(0)
             procs[spec.name] = start_node(spec)
             started += 1
-        write_pids()
+        if not pending:  # once every local node is started (a write per batch cost seconds
+            write_pids()  # of the launch's wall time at 256 nodes, on 2 busy cores)
 
     try:
         if not curve and c.transport == "tcp" and not _loopback(c.host):
