@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from blacklion import scenario
+from blacklion import native, scenario
 from blacklion.nodes.basilisk import config as sc_config
 from blacklion.router import NodeContext
 from blacklion.scenario import ScenarioError
@@ -411,6 +411,11 @@ def test_held_views_read_what_the_readers_read_every_step():
         assert got[0]["sigma_bn"] != [0.0, 0.0, 0.0] and any(got[1]["speed_rad_s"])
 
 
+needs_outputs = pytest.mark.skipif(
+    not native.available("_basilisk_outputs"), reason="the compiled outputs are not built: make cpp"
+)
+
+
 def _spacecraft(monkeypatch, compiled: bool, **extra):
     from blacklion.nodes.basilisk.router import SpacecraftRouter
 
@@ -432,10 +437,7 @@ def _spacecraft(monkeypatch, compiled: bool, **extra):
     return r
 
 
-@pytest.mark.skipif(
-    not __import__("blacklion.native").native.available("_basilisk_outputs"),
-    reason="the compiled outputs are not built: make cpp",
-)
+@needs_outputs
 def test_compiled_outputs_publish_the_python_outputs_bytes(monkeypatch, caplog):
     """The spacecraft node's compiled route_out (Basilisk's payload structs read in place,
     cpp/python/basilisk_outputs_module.cpp) publishes byte for byte what the Python path
@@ -468,16 +470,11 @@ def test_compiled_outputs_publish_the_python_outputs_bytes(monkeypatch, caplog):
                                     "sc.css"]  # fmt: skip
 
 
-@pytest.mark.skipif(
-    not __import__("blacklion.native").native.available("_basilisk_outputs"),
-    reason="the compiled outputs are not built: make cpp",
-)
+@needs_outputs
 @pytest.mark.parametrize("fault", ["other bytes", "other bsk"])
 def test_compiled_outputs_that_disagree_are_not_used(monkeypatch, caplog, fault):
     """Built for another bsk, or not giving the Python bytes on tick 0 (a payload struct laid
     out differently): the node says so and publishes from Python."""
-    from blacklion import native
-
     real = native.load("_basilisk_outputs")
 
     class Outputs(real.Outputs):

@@ -31,7 +31,8 @@ def vec3(v) -> pb.Vector3:
     return pb.Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 
-def _set3(m: pb.Vector3, v) -> None:
+def set3(m: pb.Vector3, v) -> None:
+    """Refill a held Vector3 (the bsk_fsw node uses it too)."""
     m.x, m.y, m.z = float(v[0]), float(v[1]), float(v[2])
 
 
@@ -160,23 +161,23 @@ class SpacecraftRouter(Router):
         sigma, omega = truth["sigma_bn"], truth["omega_bn_b_rad_s"]
         msg = self._truth
         msg.sim_time_ns = t_ns
-        _set3(msg.sigma_bn, sigma)
-        _set3(msg.omega_bn_b_rad_s, omega)
-        _set3(msg.r_bn_n_m, truth["r_bn_n_m"])
-        _set3(msg.v_bn_n_m_s, truth["v_bn_n_m_s"])
+        set3(msg.sigma_bn, sigma)
+        set3(msg.omega_bn_b_rad_s, omega)
+        set3(msg.r_bn_n_m, truth["r_bn_n_m"])
+        set3(msg.v_bn_n_m_s, truth["v_bn_n_m_s"])
         w, msg = m.wheel_state(), self._wheel_msg
         msg.sim_time_ns = t_ns
         msg.speed_rad_s[:] = w["speed_rad_s"]
         msg.motor_torque_n_m[:] = w["motor_torque_n_m"]
         msg = self._sun_msg
         msg.sim_time_ns = t_ns
-        _set3(msg.sun_b, m.sun_b())
+        set3(msg.sun_b, m.sun_b())
         r, msg = m.rate(bsk_t), self._imu_msg
         valid = r["valid"]
         msg.time_tag_ns = r["time_tag_ns"] + self.start_ns if valid else 0
         msg.valid = valid
-        _set3(msg.omega_pn_p_rad_s, r["omega_pn_p_rad_s"])
-        _set3(msg.delta_angle_p_rad, r["delta_angle_p_rad"])
+        set3(msg.omega_pn_p_rad_s, r["omega_pn_p_rad_s"])
+        set3(msg.delta_angle_p_rad, r["delta_angle_p_rad"])
         for i, msg in enumerate(self._heads):
             s = m.star_tracker(i)
             msg.time_tag_ns = s["time_tag_ns"] + self.start_ns
@@ -185,7 +186,7 @@ class SpacecraftRouter(Router):
             msg.sun_angle_rad = s["sun_angle_rad"]
             q, mq = s["q_cn"], msg.q_cn
             mq.q0, mq.q1, mq.q2, mq.q3 = q[0], q[1], q[2], q[3]
-            _set3(msg.sigma_bn, s["sigma_bn"])
+            set3(msg.sigma_bn, s["sigma_bn"])
         if self._css_msg is not None:
             msg = self._css_msg
             msg.sim_time_ns = t_ns

@@ -320,13 +320,14 @@ class SpacecraftModel:
 
     def reader_flags(self, bsk_time_ns: int) -> tuple[bool, int, list[bool]]:
         """What only the readers know (the messages' headers): the IMU's validity and time
-        written (as ``rate``), and each star tracker head's isWritten."""
+        written (``rate``'s), and each star tracker head's isWritten."""
+        return (*self._imu_stamp(bsk_time_ns), [bool(w()) for _, _, w in self._st])
+
+    def _imu_stamp(self, bsk_time_ns: int) -> tuple[bool, int]:
+        """The IMU outputs nothing on its first call (it differences two samples): invalid at
+        Basilisk time 0. (valid, the time its reader says it was written, or 0)."""
         valid = bsk_time_ns > 0 and bool(self._imu_written())
-        return (
-            valid,
-            int(self._imu_time()) if valid else 0,
-            [bool(is_written()) for _, _, is_written in self._st],
-        )
+        return valid, int(self._imu_time()) if valid else 0
 
     @staticmethod
     def seeds_needed(cfg: SpacecraftConfig) -> int:
@@ -377,11 +378,9 @@ class SpacecraftModel:
         }
 
     def rate(self, bsk_time_ns: int) -> dict:
-        """The IMU outputs nothing on its first call (it differences two samples): invalid at
-        Basilisk time 0."""
-        valid = bsk_time_ns > 0 and bool(self._imu_written())
+        valid, time_ns = self._imu_stamp(bsk_time_ns)
         return {
-            "time_tag_ns": self._imu_time() if valid else 0,
+            "time_tag_ns": time_ns,
             "valid": valid,
             "omega_pn_p_rad_s": self._imu_w(),
             "delta_angle_p_rad": self._imu_dr(),

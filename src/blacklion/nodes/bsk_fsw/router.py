@@ -12,15 +12,12 @@ from __future__ import annotations
 
 import logging
 
+from blacklion.nodes.basilisk.router import set3
 from blacklion.nodes.bsk_fsw.config import check_task_period, parse
 from blacklion.router import NodeContext, Router
 from blacklion.sim.v1 import spacecraft_pb2 as pb
 
 _log = logging.getLogger("blacklion.nodes.bsk_fsw")
-
-
-def _set3(m: pb.Vector3, v) -> None:
-    m.x, m.y, m.z = float(v[0]), float(v[1]), float(v[2])
 
 
 def xyz(v: pb.Vector3) -> list[float]:
@@ -105,9 +102,9 @@ class FswRouter(Router):
         v.voltage_v[:] = volts
         g.time_tag_ns = t_c
         for k, x in guid.items():
-            _set3(getattr(g, k), x)
+            set3(getattr(g, k), x)
         c.time_tag_ns = t_c
-        _set3(c.torque_request_b_n_m, ctrl["torque_request_b_n_m"])
+        set3(c.torque_request_b_n_m, ctrl["torque_request_b_n_m"])
         c.wheel_torque_n_m[:] = ctrl["wheel_torque_n_m"]
         return out
 
