@@ -84,6 +84,8 @@ def blacklion_us_per_step(
     cpp=False,
     engine: str = "python",
     tick_engine: bool = True,
+    fork: bool = True,
+    timing: dict | None = None,
 ) -> float:
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
     if cpp and not CPP_NULL_NODE.exists():
@@ -97,9 +99,11 @@ def blacklion_us_per_step(
     env = {
         "BLACKLION_BATCHED": "1" if batched else "0",  # the nodes inherit it
         "BLACKLION_TICK_ENGINE": "1" if tick_engine else "0",  # read by the controller (here)
+        "BLACKLION_FORK": "1" if fork else "0",  # Python nodes forked, or new interpreters
     }
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
+    t0 = time.monotonic()
     try:
         summary = run_nodes(f"bench{n}", nodes, steps, transport, {"spin_us": spin_us})
     finally:
@@ -110,6 +114,8 @@ def blacklion_us_per_step(
                 os.environ[k] = v
     if batched != (summary["stats"]["tock_frames"] > 0 or not edges or steps < 2):
         raise SystemExit(f"bench{n}: batched={batched} but tock_frames={summary['stats']}")
+    if timing is not None:  # the whole run: start-up, set-up, ticking, stop
+        timing["run_s"] = time.monotonic() - t0
     return summary["tick_wall_s"] / steps * 1e6
 
 
@@ -362,13 +368,21 @@ def main() -> None:
         for n in scale:
             # the C++ null node beside the Python one: the framework's own cost per node,
             # without a Python interpreter per node sharing the two cores and their caches
-            for t, spin, cpp in (
-                ("ipc", 0, False),
-                ("tcp", 0, False),
-                ("unix", SPIN_US, False),
-                ("unix", SPIN_US, True),
+            # and the Python nodes started as new interpreters (BLACKLION_FORK=0) beside
+            # forked from the run's fork server (the default): the run's start-up
+            for t, spin, cpp, fork in (
+                ("ipc", 0, False, True),
+                ("tcp", 0, False, True),
+                ("unix", SPIN_US, False, True),
+                ("unix", SPIN_US, False, False),
+                ("unix", SPIN_US, True, True),
             ):
-                label = (f"{t}+spin" if spin else t) + (" C++ nodes" if cpp else "")
+                label = (
+                    (f"{t}+spin" if spin else t)
+                    + (" C++ nodes" if cpp else "")
+                    + ("" if fork else " new interpreters")
+                )
+                timing = {}
                 us = measure(
                     f"scale N={n} {label}",
                     blacklion_us_per_step,
@@ -378,19 +392,24 @@ def main() -> None:
                     a.scale_steps,
                     spin_us=spin,
                     cpp=cpp,
+                    fork=fork,
+                    timing=timing,
                 )
-                rows.append((n, label, us))
+                rows.append((n, label, us, timing.get("run_s")))
                 print(f"scale N={n} {label}: {cell(us)} µs/tick", flush=True)
         lines += [
             "",
-            "Scale, Black Lion null-node ring (Python nodes unless C++ nodes, batched ticks), "
-            f"{a.scale_steps} ticks, open-file limit {fd_limit}",
+            "Scale, Black Lion null-node ring (Python nodes unless C++ nodes, batched ticks; "
+            "Python nodes forked from the run's fork server unless new interpreters), "
+            f"{a.scale_steps} ticks, open-file limit {fd_limit}; run s = the whole run, "
+            "start-up and stop included",
             "",
-            "| N | transport | µs/tick | µs per tick per node |",
-            "|---:|---|---:|---:|",
+            "| N | transport | µs/tick | µs per tick per node | run s |",
+            "|---:|---|---:|---:|---:|",
         ]
-        for n, t, us in rows:
-            lines.append(f"| {n} | {t} | {cell(us)} | {cell(us and us / n)} |")
+        for n, t, us, run_s in rows:
+            run = f"{run_s:.1f}" if run_s is not None else "failed"
+            lines.append(f"| {n} | {t} | {cell(us)} | {cell(us and us / n)} | {run} |")
     if "protocol" in parts:
         cpu = {(n, b): protocol_cpu_us(n, b) for n in (1, 4, 16) for b in (False, True)}
         lines += [

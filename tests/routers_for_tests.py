@@ -218,3 +218,53 @@ class Swelling(Router):
 
     def step(self, t_ns, dt_ns):
         self.tick += 1
+
+
+def _fd_targets() -> list[str]:
+    out = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            out.append(os.readlink(f"/proc/self/fd/{fd}"))
+        except FileNotFoundError:  # the listing's own descriptor, closed by now
+            pass
+    return out
+
+
+class Process(Reporter):
+    """A Reporter that writes, in initialize, what its process looks like to config["process"]
+    (the fork-server tests: a forked node must be the process Popen would have started)."""
+
+    def initialize(self, ctx):
+        super().initialize(ctx)
+        import ctypes
+        import sys
+
+        pdeathsig = ctypes.c_int(0)
+        ctypes.CDLL(None).prctl(2, ctypes.byref(pdeathsig))  # PR_GET_PDEATHSIG
+        with open(self.cfg["process"], "w") as f:
+            json.dump(
+                {
+                    "pid": os.getpid(),
+                    "ppid": os.getppid(),
+                    "session_leader": os.getsid(0) == os.getpid(),
+                    "group_leader": os.getpgid(0) == os.getpid(),
+                    "pdeathsig": pdeathsig.value,
+                    "cwd": os.getcwd(),
+                    "argv": sys.argv[1:],
+                    "cmdline": open("/proc/self/cmdline", "rb")
+                    .read()
+                    .replace(b"\0", b" ")
+                    .decode(),
+                    "path_head": sys.path[:4],
+                    "stdin": os.readlink("/proc/self/fd/0"),
+                    "stdout_is_log": os.readlink("/proc/self/fd/1").endswith(f"{ctx.name}.log"),
+                    "stderr_is_log": os.readlink("/proc/self/fd/2").endswith(f"{ctx.name}.log"),
+                    "env": {k: os.environ.get(k) for k in ("MARK", "BLACKLION_NODE_NAME")},
+                    "sigchld_default": signal.getsignal(signal.SIGCHLD) == signal.SIG_DFL,
+                    "sigint_python": signal.getsignal(signal.SIGINT) == signal.default_int_handler,
+                    "wakeup_fd": signal.set_wakeup_fd(-1),
+                    "fds": _fd_targets(),
+                },
+                f,
+            )
+        print(f"node {ctx.name} says hello", flush=True)

@@ -23,6 +23,7 @@ from pathlib import Path
 from blacklion import security
 from blacklion.controller import Controller, Endpoints
 from blacklion.cpu import CpuMeter
+from blacklion.forkserver import ForkServer, ForkServerError
 from blacklion.protocol import controller as cc
 from blacklion.scenario import NodeSpec, Scenario
 
@@ -115,19 +116,26 @@ def node_command(spec: NodeSpec, controller: str) -> list[str]:
     return list(spec.command)
 
 
-def node_env(
-    spec: NodeSpec, scenario: Scenario, controller: str, run_dir: Path | None = None
-) -> dict[str, str]:
+def python_env(scenario: Scenario, extra: dict[str, str] | None = None) -> dict[str, str]:
+    """This process's environment for a Python child: the scenario's directory first on
+    PYTHONPATH (so its Router modules import), unbuffered output (logs stay current)."""
     env = dict(os.environ)
-    env.update(spec.env)
-    env["BLACKLION_CONTROLLER"] = controller
-    env["BLACKLION_NODE_NAME"] = spec.name
-    if run_dir is not None:
-        env["BLACKLION_RUN_DIR"] = str(Path(run_dir).resolve())
+    env.update(extra or {})
     env["PYTHONPATH"] = os.pathsep.join(
         p for p in (str(scenario.base_dir), env.get("PYTHONPATH", "")) if p
     )
     env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def node_env(
+    spec: NodeSpec, scenario: Scenario, controller: str, run_dir: Path | None = None
+) -> dict[str, str]:
+    env = python_env(scenario, spec.env)
+    env["BLACKLION_CONTROLLER"] = controller
+    env["BLACKLION_NODE_NAME"] = spec.name
+    if run_dir is not None:
+        env["BLACKLION_RUN_DIR"] = str(Path(run_dir).resolve())
     if spec.engine and "BLACKLION_ENGINE" not in spec.env:
         env["BLACKLION_ENGINE"] = spec.engine  # also for a program of its own (run_node)
     if scenario.controller.spin_us and "BLACKLION_SPIN_US" not in spec.env:
@@ -335,6 +343,8 @@ def run(
 
     def write_pids() -> None:
         pids = {"controller": os.getpid(), "nodes": {n: p.pid for n, p in procs.items()}}
+        if forks["server"] is not None:
+            pids["fork_server"] = forks["server"].proc.pid
         tmp = run_dir / "pids.json.tmp"
         tmp.write_text(json.dumps(pids, indent=2) + "\n")
         os.replace(tmp, run_dir / "pids.json")
@@ -356,6 +366,10 @@ def run(
                 env["BLACKLION_CURVE_KEY"] = f"{pub.decode()},{sec.decode()}"
             command = remote_command(spec, command, env, cwd)
         secret = env.get("BLACKLION_CURVE_KEY") if spec.host and curve is not None else None
+        if (spec.type or spec.router) and not (spec.host or spec.remote_python):
+            p = fork_node(spec, command, env, cwd, lf)
+            if p is not None:
+                return p
         try:
             p = subprocess.Popen(
                 command,
@@ -372,6 +386,35 @@ def run(
         if secret:
             p.stdin.write(secret.encode() + b"\n")
             p.stdin.close()
+        _children.append(p)
+        return p
+
+    forks = {"server": None, "why": ""}  # the fork server, started for the first Python node
+
+    def fork_node(spec, command, env, cwd, lf):
+        """A Python node forked from the run's fork server (forkserver.py), or None: the
+        caller then starts it with Popen (no server, or this node's interpreter settings
+        differ from the server's)."""
+        if forks["server"] is None and not forks["why"]:
+            if os.environ.get("BLACKLION_FORK", "1") == "0":
+                forks["why"] = "BLACKLION_FORK=0"
+            else:
+                log = open(run_dir / "logs" / "forkserver.txt", "ab")  # noqa: SIM115
+                logs.append(log)
+                try:
+                    forks["server"] = ForkServer(python_env(scenario), log, _PREEXEC)
+                    _children.append(forks["server"].proc)
+                except (ForkServerError, OSError) as exc:
+                    forks["why"] = str(exc)
+                    say(f"fork server unavailable ({exc}): nodes start as new interpreters")
+        server = forks["server"]
+        if server is None or not server.forkable(env, cwd) or (cwd and not Path(cwd).is_dir()):
+            return None  # (Popen reports a missing cwd as it always did)
+        try:
+            p = server.start(command[3:], env, cwd, lf)  # after "python -m blacklion"
+        except ForkServerError as exc:
+            say(f"fork server: {exc}: starting node {spec.name!r} as a new interpreter")
+            return None
         _children.append(p)
         return p
 
@@ -495,6 +538,9 @@ def run(
         # nodes and its summary; stopping is bounded by finish_timeout + 2 s
         try:
             exit_codes = _stop(procs, grace_s=scenario.controller.finish_timeout_s)
+            if forks["server"] is not None:  # every node it forked has ended
+                forks["server"].close()
+                _children.remove(forks["server"].proc)
             for lf in logs:
                 lf.close()
             try:

@@ -1,0 +1,353 @@
+"""Start Python nodes by forking one process that has already imported Black Lion.
+
+Why: a Python node spends ~0.2 s of CPU importing the interpreter's and Black Lion's modules
+before it does anything. A 256-node run on 2 cores spent ~35 s of its ~50 s there (issue 9,
+docs/benchmarks.md). The runner therefore starts one fork server per run (``python -m
+blacklion.forkserver FD``): it imports what every ``blacklion node`` needs once, then forks a
+child per node. The child becomes exactly what ``python -m blacklion node ...`` would have
+been: its own session and process group, its environment, working directory, log file as
+stdout and stderr, /dev/null as stdin, the parent-death signal, ``sys.argv``, ``sys.path[0]``
+= its working directory; then it runs ``blacklion.cli.main`` and ends like any interpreter.
+
+The server only preloads modules that start no thread (``fork()`` copies only the calling
+thread); it refuses to serve, and the runner starts every node with ``Popen`` as before, if
+the preload started one. Node types' own modules (numpy, Basilisk) are imported by the child.
+
+Wire: a ``SOCK_SEQPACKET`` Unix socket pair, one JSON object per packet.
+- runner → server: ``{"argv", "env", "cwd"}`` with the log file's descriptor attached
+  (``SCM_RIGHTS``); the server answers ``{"pid"}`` or ``{"error"}``.
+- server → runner: ``{"ready": true}`` once preloaded (or ``{"refused": why}``), and
+  ``{"exit": pid, "code": c}`` for each child that ends (``c`` as ``Popen.returncode``:
+  negative for a signal).
+- EOF from the runner ends the server; its children then get SIGTERM (their parent-death
+  signal). The server has the runner's parent-death signal, so a killed runner leaves nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+#: imported before serving: what ``blacklion node`` imports for every node type, no thread
+PRELOAD = (
+    "argparse",
+    "logging",
+    "blacklion.cli",
+    "blacklion.delegate",
+    "blacklion.router",
+    "blacklion.nodes",
+    "blacklion.security",
+    "blacklion.cpp_engine",
+)
+#: read by the interpreter or the C library when a process starts, so a forked child keeps
+#: the server's: such a variable must be the server's for a node to be forked
+_AT_START = ("PYTHON", "LD_", "MALLOC_", "GLIBC_TUNABLES")
+#: top-level packages the preload imports: a node whose PYTHONPATH has its own copy of one
+#: would import that copy as a new interpreter, so it is not forked
+_PRELOADED_TOPS = ("blacklion", "zmq", "google")
+_PACKET = 1 << 20  # a request carries the node's environment: far below this
+PR_SET_PDEATHSIG = 1
+
+
+def _send(sock: socket.socket, obj: dict, fds=()) -> None:
+    data = json.dumps(obj).encode()
+    if fds:
+        socket.send_fds(sock, [data], list(fds))
+    else:
+        sock.send(data)
+
+
+def _pythonpath(value: str, cwd: str) -> list[str]:
+    """The ``sys.path`` entries an interpreter started in ``cwd`` makes of ``PYTHONPATH``."""
+    if not value:
+        return []
+    return [os.path.join(cwd, p) if p else cwd for p in value.split(os.pathsep)]
+
+
+def _prctl_pdeathsig():
+    import ctypes
+
+    return ctypes.CDLL(None, use_errno=True).prctl
+
+
+# --- the server ------------------------------------------------------------------------------
+
+
+def _serve(sock: socket.socket) -> list[str]:
+    """Serve until the runner hangs up (then exit); in a forked child, return its argv."""
+    import importlib
+
+    for name in PRELOAD:
+        importlib.import_module(name)
+    entries = [os.getcwd(), *_pythonpath(os.environ.get("PYTHONPATH", ""), os.getcwd())]
+    n_path = len(entries) - 1
+    if sys.path[: len(entries)] != entries:  # not what _become_node rewrites
+        _send(sock, {"refused": f"unexpected sys.path {sys.path[: len(entries)]}"})
+        sys.exit(0)
+    threads = len(os.listdir("/proc/self/task"))
+    if threads != 1:
+        _send(sock, {"refused": f"the preload started {threads - 1} thread(s)"})
+        sys.exit(0)
+    prctl = _prctl_pdeathsig()
+    wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+    signal.set_wakeup_fd(wake_w)
+    signal.signal(signal.SIGCHLD, lambda *_: None)  # the wake-up byte is what counts
+    _send(sock, {"ready": True})
+    me = os.getpid()
+    while True:
+        try:
+            readable, _, _ = select.select([sock, wake_r], [], [])
+        except InterruptedError:
+            continue
+        if wake_r in readable:
+            while True:
+                try:
+                    if not os.read(wake_r, 512):
+                        break
+                except BlockingIOError:
+                    break
+        _reap(sock)
+        if sock not in readable:
+            continue
+        try:
+            data, fds, _, _ = socket.recv_fds(sock, _PACKET, 4)
+        except ConnectionResetError:
+            data, fds = b"", []
+        if not data:  # the runner is done (or gone)
+            sys.exit(0)
+        req = json.loads(data)
+        cwd = req.get("cwd")
+        if cwd and not os.path.isdir(cwd):
+            for fd in fds:
+                os.close(fd)
+            _send(sock, {"error": f"[Errno 2] No such file or directory: {cwd!r}"})
+            continue
+        pid = os.fork()
+        if pid == 0:
+            _become_node(req, fds, me, prctl, (sock, wake_r, wake_w), n_path)
+            return req["argv"]
+        for fd in fds:
+            os.close(fd)
+        _send(sock, {"pid": pid})
+
+
+def _reap(sock: socket.socket) -> None:
+    while True:
+        try:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+        except ChildProcessError:
+            return
+        if pid == 0:
+            return
+        _send(sock, {"exit": pid, "code": os.waitstatus_to_exitcode(status)})
+
+
+def _become_node(req: dict, fds: list[int], server: int, prctl, own, n_path: int) -> None:
+    """In the forked child: the process ``subprocess.Popen`` would have started."""
+    signal.set_wakeup_fd(-1)
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    sock, wake_r, wake_w = own
+    sock.close()
+    os.close(wake_r)
+    os.close(wake_w)
+    os.setsid()
+    prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != server:  # the server died before the line above: so do we
+        os._exit(1)
+    log = fds[0]
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
+    for fd in {devnull, *fds}:
+        os.close(fd)
+    if req.get("cwd"):
+        os.chdir(req["cwd"])
+    os.environ.clear()
+    os.environ.update(req["env"])
+    sys.argv = [sys.argv[0], *req["argv"]]
+    cwd = os.getcwd()  # ``python -m`` puts it first, then PYTHONPATH's entries
+    sys.path[: 1 + n_path] = [cwd, *_pythonpath(os.environ.get("PYTHONPATH", ""), cwd)]
+    try:  # so that ps and pgrep show the node, not the server's command line
+        from setproctitle import setproctitle
+    except ImportError:  # a dependency (pyproject.toml): only missing in a partial install
+        return
+    setproctitle(" ".join([sys.executable, "-m", "blacklion", *req["argv"]]))
+
+
+def main() -> None:
+    """``python -m blacklion.forkserver FD``: FD is this end of the runner's socket pair."""
+    sock = socket.socket(fileno=int(sys.argv[1]))
+    argv = _serve(sock)  # returns only in a forked child
+    from blacklion.cli import main as cli_main
+
+    sys.exit(cli_main(argv))
+
+
+# --- the runner's side -----------------------------------------------------------------------
+
+
+class ForkServerError(RuntimeError):
+    """The server could not start a node (the runner then uses Popen)."""
+
+
+class ForkedProcess:
+    """A node the server forked, with the part of ``subprocess.Popen``'s API the runner uses:
+    ``pid``, ``returncode``, ``poll()``, ``wait(timeout)``."""
+
+    def __init__(self, server: ForkServer, pid: int, args: list[str]):
+        self.server = server
+        self.pid = pid
+        self.args = args
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            self.server.pump(0)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.returncode is None:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            self.server.pump(left)
+        return self.returncode
+
+    def __repr__(self) -> str:
+        return f"<ForkedProcess pid={self.pid} returncode={self.returncode}>"
+
+
+class ForkServer:
+    """The runner's handle on its fork server: ``start`` a node, learn when nodes end."""
+
+    def __init__(self, env: dict[str, str], log, preexec_fn=None, ready_timeout_s: float = 30.0):
+        self.env = env
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self.sock = ours
+        self._lock = threading.RLock()
+        self._children: dict[int, ForkedProcess] = {}
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "blacklion.forkserver", str(theirs.fileno())],
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                pass_fds=[theirs.fileno()],
+                start_new_session=True,
+                preexec_fn=preexec_fn,
+            )
+        finally:
+            theirs.close()
+        reply = self._reply(ready_timeout_s)
+        if not reply.get("ready"):
+            self.close()
+            raise ForkServerError(reply.get("refused") or f"unexpected {reply!r}")
+
+    def forkable(self, env: dict[str, str], cwd=None) -> bool:
+        """Whether a node with this environment can be forked: what the interpreter and the
+        C library read at start-up must be what the server started with. ``PYTHONPATH`` may
+        differ (the child sets its ``sys.path`` from its own), provided its other entries
+        hold none of the packages the server has already imported."""
+        keys = {k for k in (*env, *self.env) if k.startswith(_AT_START) and k != "PYTHONPATH"}
+        if any(env.get(k) != self.env.get(k) for k in keys):
+            return False
+        ours = set(_pythonpath(self.env.get("PYTHONPATH", ""), os.getcwd()))
+        theirs = _pythonpath(env.get("PYTHONPATH", ""), os.path.abspath(cwd or os.getcwd()))
+        return not any(
+            os.path.exists(os.path.join(entry, top + ext))
+            for entry in theirs
+            if entry not in ours
+            for top in _PRELOADED_TOPS
+            for ext in ("", ".py")
+        )
+
+    def start(self, argv: list[str], env: dict[str, str], cwd, log) -> ForkedProcess:
+        """Fork a node running ``blacklion <argv>`` (what ``python -m blacklion <argv>`` does)."""
+        with self._lock:
+            req = {"argv": list(argv), "env": env, "cwd": str(cwd) if cwd else None}
+            try:
+                _send(self.sock, req, [log.fileno()])
+            except OSError as exc:
+                raise ForkServerError(f"the fork server is gone: {exc}") from None
+            reply = self._reply(30.0)
+            if "pid" not in reply:
+                raise ForkServerError(reply.get("error") or f"unexpected {reply!r}")
+            p = ForkedProcess(self, reply["pid"], ["blacklion", *argv])
+            self._children[p.pid] = p
+            return p
+
+    def _reply(self, timeout: float) -> dict:
+        """The next packet that is not an exit report (those are applied on the way)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            msg = self._recv(max(0.0, deadline - time.monotonic()))
+            if msg is None:
+                raise ForkServerError("the fork server did not answer")
+            if "exit" not in msg:
+                return msg
+            self._exited(msg)
+
+    def _recv(self, timeout: float | None) -> dict | None:
+        r, _, _ = select.select([self.sock], [], [], timeout)
+        if not r:
+            return None
+        try:
+            data = self.sock.recv(_PACKET)
+        except OSError:
+            data = b""
+        if not data:
+            self._lost()
+            raise ForkServerError("the fork server ended")
+        return json.loads(data)
+
+    def pump(self, timeout: float | None) -> None:
+        """Apply exit reports: those already here, or wait up to ``timeout`` for one."""
+        with self._lock:
+            try:
+                msg = self._recv(timeout)
+                while msg is not None:
+                    self._exited(msg)
+                    msg = self._recv(0)
+            except ForkServerError:
+                pass  # _lost has settled every child
+
+    def _exited(self, msg: dict) -> None:
+        p = self._children.pop(msg["exit"], None)
+        if p is not None:
+            p.returncode = msg["code"]
+
+    def _lost(self) -> None:
+        """The server ended under its children: they got SIGTERM (their parent-death signal);
+        make sure of them, and report them killed."""
+        for pid, p in list(self._children.items()):
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            p.returncode = -signal.SIGKILL
+        self._children.clear()
+
+    def close(self) -> None:
+        """Hang up: the server exits (after the runner has stopped every node)."""
+        try:
+            self.sock.close()
+        finally:
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+if __name__ == "__main__":
+    main()
