@@ -96,6 +96,7 @@ def _serve(sock: socket.socket) -> list[str]:
         _send(sock, {"refused": f"the preload started {threads - 1} thread(s)"})
         sys.exit(0)
     prctl = _prctl_pdeathsig()
+    _claim_title()
     wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
     signal.set_wakeup_fd(wake_w)
     signal.signal(signal.SIGCHLD, lambda *_: None)  # the wake-up byte is what counts
@@ -175,11 +176,21 @@ def _become_node(req: dict, fds: list[int], server: int, prctl, own, n_path: int
     sys.argv = [sys.argv[0], *req["argv"]]
     cwd = os.getcwd()  # ``python -m`` puts it first, then PYTHONPATH's entries
     sys.path[: 1 + n_path] = [cwd, *_pythonpath(os.environ.get("PYTHONPATH", ""), cwd)]
-    try:  # so that ps and pgrep show the node, not the server's command line
-        from setproctitle import setproctitle
+    if _title is not None:  # so that ps and pgrep show the node, not the server's command
+        _title(" ".join([sys.executable, "-m", "blacklion", *req["argv"]]))
+
+
+_title = None  # setproctitle, set up by the server (it must be before the environment changes)
+
+
+def _claim_title() -> None:
+    global _title
+    try:
+        from setproctitle import getproctitle, setproctitle
     except ImportError:  # a dependency (pyproject.toml): only missing in a partial install
         return
-    setproctitle(" ".join([sys.executable, "-m", "blacklion", *req["argv"]]))
+    setproctitle(getproctitle())  # takes over argv's and environ's memory for later titles
+    _title = setproctitle
 
 
 def main() -> None:
