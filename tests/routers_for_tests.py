@@ -255,6 +255,7 @@ class Process(Reporter):
                     .read()
                     .replace(b"\0", b" ")
                     .decode(),
+                    "comm": open("/proc/self/comm").read().strip(),
                     "path_head": sys.path[:4],
                     "stdin": os.readlink("/proc/self/fd/0"),
                     "stdout_is_log": os.readlink("/proc/self/fd/1").endswith(f"{ctx.name}.log"),
@@ -268,3 +269,23 @@ class Process(Reporter):
                 f,
             )
         print(f"node {ctx.name} says hello", flush=True)
+
+
+_UNCLOSED = []  # module-level: a file only the interpreter's teardown would have flushed
+
+
+class Unclosed(Reporter):
+    """Writes a line per step to two files it never closes (config["files"] = [a, b]): ``a``
+    held by the Router, itself in a reference cycle; ``b`` by this module."""
+
+    def initialize(self, ctx):
+        super().initialize(ctx)
+        a, b = self.cfg["files"]
+        self.f = open(a, "w")  # noqa: SIM115
+        self.me = self  # only the cycle collector frees it
+        _UNCLOSED.append(open(b, "wb"))  # noqa: SIM115
+
+    def step(self, t_ns, dt_ns):
+        super().step(t_ns, dt_ns)
+        self.f.write(f"{self.tick}\n")
+        _UNCLOSED[0].write(b"%d\n" % self.tick)

@@ -59,6 +59,7 @@ def test_a_forked_node_is_the_process_popen_would_start(tmp_path, monkeypatch, f
         ]
         assert " -m blacklion node --controller " in s["cmdline"]  # what ps shows
         assert f" --name {n} --router routers_for_tests:Process" in s["cmdline"]
+        assert s["comm"] == os.path.basename(sys.executable)[:15]  # what top shows
         assert s["stdin"] == "/dev/null" and s["stdout_is_log"] and s["stderr_is_log"]
         assert s["sigchld_default"] and s["sigint_python"]
         assert s["wakeup_fd"] == -1
@@ -198,3 +199,17 @@ def test_the_fork_server_refuses_when_its_preload_starts_a_thread(tmp_path):
     assert json.loads(ours.recv(4096)) == {"refused": "the preload started 1 thread(s)"}
     assert p.wait(30) == 0
     ours.close()
+
+
+def test_a_forked_node_s_unclosed_files_are_complete_after_its_end(tmp_path, monkeypatch):
+    """A forked node ends without the interpreter's module teardown (forkserver._end): the
+    files it never closed must still get all it wrote. (A new interpreter's teardown loses
+    the one held in a reference cycle: `BLACKLION_FORK=0` leaves held.txt empty.)"""
+    files = [str(tmp_path / "held.txt"), str(tmp_path / "module.txt")]
+    nodes = [
+        node("a", "routers_for_tests:Unclosed", subscribe=["a.x"], files=files),
+    ]
+    _run(tmp_path, monkeypatch, "1", nodes, "run")
+    assert "fork_server" in json.loads((tmp_path / "run" / "pids.json").read_text())
+    want = "".join(f"{k}\n" for k in range(1, 6))  # 5 ticks
+    assert [open(f).read() for f in files] == [want, want]

@@ -39,7 +39,10 @@ import time
 PRELOAD = (
     "argparse",
     "logging",
+    "shutil",
     "blacklion.cli",
+    "blacklion.controller.ctl",  # the argument parser's: `blacklion ctl`'s and `report`'s
+    "blacklion.report.cli",
     "blacklion.delegate",
     "blacklion.router",
     "blacklion.nodes",
@@ -54,6 +57,7 @@ _AT_START = ("PYTHON", "LD_", "MALLOC_", "GLIBC_TUNABLES")
 _PRELOADED_TOPS = ("blacklion", "zmq", "google")
 _PACKET = 1 << 20  # a request carries the node's environment: far below this
 PR_SET_PDEATHSIG = 1
+PR_SET_NAME = 15
 
 
 def _send(sock: socket.socket, obj: dict, fds=()) -> None:
@@ -97,6 +101,9 @@ def _serve(sock: socket.socket) -> list[str]:
         sys.exit(0)
     prctl = _prctl_pdeathsig()
     _claim_title()
+    import gc
+
+    gc.freeze()  # the children's collections leave the preloaded objects (and their pages) be
     wake_r, wake_w = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
     signal.set_wakeup_fd(wake_w)
     signal.signal(signal.SIGCHLD, lambda *_: None)  # the wake-up byte is what counts
@@ -178,6 +185,9 @@ def _become_node(req: dict, fds: list[int], server: int, prctl, own, n_path: int
     sys.path[: 1 + n_path] = [cwd, *_pythonpath(os.environ.get("PYTHONPATH", ""), cwd)]
     if _title is not None:  # so that ps and pgrep show the node, not the server's command
         _title(" ".join([sys.executable, "-m", "blacklion", *req["argv"]]))
+        # setproctitle also renames the thread (comm) after the title's head: the
+        # interpreter's name, as for a new interpreter (what top and pgrep without -f show)
+        prctl(PR_SET_NAME, os.path.basename(sys.executable).encode()[:15])
 
 
 _title = None  # setproctitle, set up by the server (it must be before the environment changes)
@@ -199,7 +209,39 @@ def main() -> None:
     argv = _serve(sock)  # returns only in a forked child
     from blacklion.cli import main as cli_main
 
-    sys.exit(cli_main(argv))
+    code = cli_main(argv)  # an exception or SystemExit: the interpreter's usual end
+    _end(0 if code is None else code if isinstance(code, int) else 1)
+
+
+def _end(code: int) -> None:
+    """End the node as the interpreter would, but without tearing down its modules: that
+    writes to nearly every page the fork shared with the server (5.4 s of a 256-node run's
+    stop on 2 cores). What an exit must still do is done: wait for the non-daemon threads,
+    run the ``atexit`` functions (logging's flush among them), flush every file still open,
+    run the finalizers of garbage cycles, flush stdout and stderr last."""
+    import atexit
+    import gc
+    import io
+
+    threading._shutdown()  # what Py_FinalizeEx does first: join the non-daemon threads
+    atexit._run_exitfuncs()
+    # every file the node still holds (gc.get_objects: the node's own objects, the server's
+    # are frozen), garbage in cycles included: flushed before the collection below, which
+    # may close a file's raw stream before the buffered text layer above it
+    for obj in gc.get_objects():
+        if isinstance(obj, io.IOBase) and obj not in (sys.stdout, sys.stderr):
+            try:
+                if not obj.closed:
+                    obj.flush()
+            except (OSError, ValueError):
+                pass
+    gc.collect()  # the finalizers of cyclic garbage (e.g. a Router's finish-less cleanup)
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code & 0xFF)
 
 
 # --- the runner's side -----------------------------------------------------------------------
