@@ -6,8 +6,9 @@ docs/benchmarks.md). The runner therefore starts one fork server per run (``pyth
 blacklion.forkserver FD``): it imports what every ``blacklion node`` needs once, then forks a
 child per node. The child becomes exactly what ``python -m blacklion node ...`` would have
 been: its own session and process group, its environment, working directory, log file as
-stdout and stderr, /dev/null as stdin, the parent-death signal, ``sys.argv``, ``sys.path[0]``
-= its working directory; then it runs ``blacklion.cli.main`` and ends like any interpreter.
+stdout and stderr, /dev/null as stdin, the parent-death signal, ``sys.argv``, ``sys.path``
+(its working directory, then its own PYTHONPATH), its process title; then it runs
+``blacklion.cli.main`` and ends as an interpreter would, minus the module teardown (``_end``).
 
 The server only preloads modules that start no thread (``fork()`` copies only the calling
 thread); it refuses to serve, and the runner starts every node with ``Popen`` as before, if
@@ -75,7 +76,7 @@ def _pythonpath(value: str, cwd: str) -> list[str]:
     return [os.path.join(cwd, p) if p else cwd for p in value.split(os.pathsep)]
 
 
-def _prctl_pdeathsig():
+def _prctl():
     import ctypes
 
     return ctypes.CDLL(None, use_errno=True).prctl
@@ -99,7 +100,7 @@ def _serve(sock: socket.socket) -> list[str]:
     if threads != 1:
         _send(sock, {"refused": f"the preload started {threads - 1} thread(s)"})
         sys.exit(0)
-    prctl = _prctl_pdeathsig()
+    prctl = _prctl()
     _claim_title()
     import gc
 
