@@ -213,3 +213,24 @@ def test_a_forked_node_s_unclosed_files_are_complete_after_its_end(tmp_path, mon
     assert "fork_server" in json.loads((tmp_path / "run" / "pids.json").read_text())
     want = "".join(f"{k}\n" for k in range(1, 6))  # 5 ticks
     assert [open(f).read() for f in files] == [want, want]
+
+
+def test_a_dead_fork_server_fails_the_run_naming_a_node_and_leaves_nothing(tmp_path):
+    nodes = [node("a", subscribe=["b.x"]), node("b", subscribe=["a.x"])]
+    s = scen(tmp_path, "unix", nodes, dt=0.1, duration=600, extra="pace = 1.0")
+    run_dir = tmp_path / "run"
+    runner_proc = bl("run", s.source, "--out", str(run_dir), "--quiet")
+    pids = _wait_json(run_dir / "pids.json")
+    deadline = time.monotonic() + 30
+    while _wait_json(run_dir / "summary.json").get("ticks", 0) < 3:
+        assert time.monotonic() < deadline and runner_proc.poll() is None
+        time.sleep(0.05)
+    os.kill(pids["fork_server"], signal.SIGKILL)
+    assert runner_proc.wait(60) != 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["status"] == "failed", summary
+    assert "node 'a'" in summary["error"] or "node 'b'" in summary["error"], summary["error"]
+    codes = {n: summary["nodes"][n]["exit_code"] for n in "ab"}
+    assert all(c is not None and c != 0 for c in codes.values()), codes
+    for pid in pids["nodes"].values():
+        assert not alive(pid), f"node {pid} left behind"
