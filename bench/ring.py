@@ -362,9 +362,9 @@ def main() -> None:
         ]
         for shape in shapes:
             lines.append(f"| {shape} | " + " | ".join(cell(fan[fw, shape]) for fw in fws) + " |")
+    rows = []  # scale: (N, label, µs per tick, run s)
     if "scale" in parts:
         scale = [int(x) for x in a.scale.split(",")]
-        rows = []
         for n in scale:
             # the C++ null node beside the Python one: the framework's own cost per node,
             # without a Python interpreter per node sharing the two cores and their caches
@@ -573,6 +573,30 @@ def main() -> None:
                 f"  - the framework alone on its wiring (C++ null nodes): {wiring_us:.0f} µs per "
                 f"tick = {wiring_us / us:.1f}× the fastest spacecraft-alone tick ({us:.0f} µs), "
                 "before any node does work"
+            )
+    if rows:
+        top = max(n for n, *_ in rows)
+        done = [t for n, t, us, _ in rows if n == top and us]
+        verdict = ("pass" if done else "MISS") if top >= 256 else "not measured: --scale up to 256"
+        verdicts.append(
+            f"- target scale: 256 nodes complete a run: {top} nodes completed in {len(done)} of "
+            f"{sum(1 for n, *_ in rows if n == top)} configurations — {verdict}"
+        )
+        for label in (f"{BEST[len('Black Lion ') :]}", f"{BEST[len('Black Lion ') :]} C++ nodes"):
+            per = [(n, us / n) for n, t, us, _ in rows if t == label and us and n >= 16]
+            if len(per) > 1:
+                lo, hi = min(v for _, v in per), max(v for _, v in per)
+                verdicts.append(
+                    f"  - µs per tick per node, {label}, N = "
+                    + ", ".join(f"{n}: {v:.0f}" for n, v in per)
+                    + f" (largest / smallest {hi / lo:.2f}×; the issue sets no number for flat)"
+                )
+        runs_top = {t: r for n, t, us, r in rows if n == top and r is not None}
+        fast, slow = BEST[len("Black Lion ") :], BEST[len("Black Lion ") :] + " new interpreters"
+        if fast in runs_top and slow in runs_top:
+            verdicts.append(
+                f"  - the {top}-node run from start to end: {runs_top[fast]:.1f} s with its "
+                f"Python nodes forked, {runs_top[slow]:.1f} s as new interpreters"
             )
     if "flatsat" in parts and loop:
         r = loop[0] / loop[1]
