@@ -234,3 +234,18 @@ def test_a_dead_fork_server_fails_the_run_naming_a_node_and_leaves_nothing(tmp_p
     assert all(c is not None and c != 0 for c in codes.values()), codes
     for pid in pids["nodes"].values():
         assert not alive(pid), f"node {pid} left behind"
+
+
+def test_sys_path_from_pythonpath_is_the_interpreter_s(tmp_path):
+    """What a forked child puts on sys.path for its PYTHONPATH is what a new interpreter started
+    in that directory would (relative, empty, dotted and doubled-slash entries)."""
+    value = f"../x:./y::{tmp_path}//z/../w:rel"
+    out = subprocess.run(
+        [sys.executable, "-c", "import sys, json; print(json.dumps(sys.path[1:6]))"],
+        env=dict(os.environ, PYTHONPATH=value),
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert forkserver._pythonpath(value, str(tmp_path)) == json.loads(out)

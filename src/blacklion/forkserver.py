@@ -73,7 +73,7 @@ def _pythonpath(value: str, cwd: str) -> list[str]:
     """The ``sys.path`` entries an interpreter started in ``cwd`` makes of ``PYTHONPATH``."""
     if not value:
         return []
-    return [os.path.join(cwd, p) if p else cwd for p in value.split(os.pathsep)]
+    return [os.path.normpath(os.path.join(cwd, p)) if p else cwd for p in value.split(os.pathsep)]
 
 
 def _prctl():
