@@ -249,3 +249,37 @@ def test_sys_path_from_pythonpath_is_the_interpreter_s(tmp_path):
         check=True,
     ).stdout
     assert forkserver._pythonpath(value, str(tmp_path)) == json.loads(out)
+
+
+def test_a_server_that_never_answers_is_given_up_and_killed(tmp_path):
+    """No ready within the timeout (here: an interpreter stuck at start-up): ForkServerError,
+    and no server process left running (the runner then starts nodes with Popen)."""
+    (tmp_path / "sitecustomize.py").write_text("import time\ntime.sleep(120)\n")
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), PYTHONUNBUFFERED="1")
+    with open(tmp_path / "server.txt", "ab") as log:
+        t0 = time.monotonic()
+        with pytest.raises(forkserver.ForkServerError, match="did not answer"):
+            forkserver.ForkServer(env, log, ready_timeout_s=1.0)
+    assert time.monotonic() - t0 < 30
+    server_pids = [
+        int(p)
+        for p in os.listdir("/proc")
+        if p.isdigit()
+        and _cmdline(p).startswith(f"{sys.executable} -m blacklion.forkserver")
+        and str(tmp_path) in _environ(p)
+    ]
+    assert not [p for p in server_pids if alive(p, within_s=5)]
+
+
+def _cmdline(pid: str) -> str:
+    try:
+        return open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _environ(pid: str) -> str:
+    try:
+        return open(f"/proc/{pid}/environ", "rb").read().decode(errors="replace")
+    except OSError:
+        return ""

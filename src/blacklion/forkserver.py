@@ -302,10 +302,13 @@ class ForkServer:
             )
         finally:
             theirs.close()
-        reply = self._reply(ready_timeout_s)
-        if not reply.get("ready"):
-            self.close()
-            raise ForkServerError(reply.get("refused") or f"unexpected {reply!r}")
+        try:
+            reply = self._reply(ready_timeout_s)
+            if not reply.get("ready"):
+                raise ForkServerError(reply.get("refused") or f"unexpected {reply!r}")
+        except BaseException:
+            self.close(grace_s=0)  # a refusal, a crash or no answer: no server left running
+            raise
 
     def forkable(self, env: dict[str, str], cwd=None) -> bool:
         """Whether a node with this environment can be forked: what the interpreter and the
@@ -391,13 +394,14 @@ class ForkServer:
             p.returncode = -signal.SIGKILL
         self._children.clear()
 
-    def close(self) -> None:
-        """Hang up: the server exits (after the runner has stopped every node)."""
+    def close(self, grace_s: float = 5.0) -> None:
+        """Hang up: the server exits (after the runner has stopped every node); killed if it
+        has not within ``grace_s``."""
         try:
             self.sock.close()
         finally:
             try:
-                self.proc.wait(5)
+                self.proc.wait(grace_s)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
