@@ -283,3 +283,19 @@ def _environ(pid: str) -> str:
         return open(f"/proc/{pid}/environ", "rb").read().decode(errors="replace")
     except OSError:
         return ""
+
+
+def test_a_server_that_stops_answering_is_killed_with_its_nodes(tmp_path):
+    """No pid for a request within the timeout: the server might still fork that node late,
+    beside the new interpreter the runner starts instead, so it is killed, with its nodes."""
+    server, env = _server(tmp_path)
+    argv = ["node", "--type", "null", "--controller", f"ipc://{tmp_path}/none", "--name", "n"]
+    with open(tmp_path / "n.log", "ab") as lf:
+        first = server.start(argv, env, None, lf)
+    os.kill(server.proc.pid, signal.SIGSTOP)
+    server.reply_timeout_s = 0.5
+    with open(tmp_path / "m.log", "ab") as lf, pytest.raises(forkserver.ForkServerError):
+        server.start(argv, env, None, lf)
+    assert server.proc.returncode == -signal.SIGKILL
+    assert first.poll() == -signal.SIGKILL and not alive(first.pid)
+    server.close()

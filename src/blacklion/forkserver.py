@@ -285,6 +285,7 @@ class ForkServer:
 
     def __init__(self, env: dict[str, str], log, preexec_fn=None, ready_timeout_s: float = 30.0):
         self.env = env
+        self.reply_timeout_s = 30.0  # for a forked node's pid (the server is then killed)
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self.sock = ours
         self._lock = threading.RLock()
@@ -336,7 +337,13 @@ class ForkServer:
                 _send(self.sock, req, [log.fileno()])
             except OSError as exc:
                 raise ForkServerError(f"the fork server is gone: {exc}") from None
-            reply = self._reply(30.0)
+            try:
+                reply = self._reply(self.reply_timeout_s)
+            except ForkServerError:  # no answer: it might still fork this node, late, beside
+                self.proc.kill()  # the new interpreter the runner starts instead
+                self.proc.wait()
+                self._lost()
+                raise
             if "pid" not in reply:
                 raise ForkServerError(reply.get("error") or f"unexpected {reply!r}")
             p = ForkedProcess(self, reply["pid"], ["blacklion", *argv])

@@ -408,12 +408,13 @@ def run(
                     forks["why"] = str(exc)
                     say(f"fork server unavailable ({exc}): nodes start as new interpreters")
         server = forks["server"]
-        if server is None or not server.forkable(env, cwd) or (cwd and not Path(cwd).is_dir()):
+        if forks["why"] or not server.forkable(env, cwd) or (cwd and not Path(cwd).is_dir()):
             return None  # (Popen reports a missing cwd as it always did)
         try:
             p = server.start(command[3:], env, cwd, lf)  # after "python -m blacklion"
-        except ForkServerError as exc:
-            say(f"fork server: {exc}: starting node {spec.name!r} as a new interpreter")
+        except ForkServerError as exc:  # gone, or killed for not answering: no more forks
+            forks["why"] = str(exc)
+            say(f"fork server: {exc}: nodes start as new interpreters from {spec.name!r} on")
             return None
         _children.append(p)
         return p
