@@ -161,7 +161,9 @@ def test_a_server_that_dies_takes_its_nodes_along_and_they_are_reported(tmp_path
     server.close()
 
 
-def test_a_killed_runner_leaves_neither_its_fork_server_nor_its_nodes(tmp_path):
+def _real_time_run_at_tick_3(tmp_path):
+    """`blacklion run` of two Python nodes at real time (10 minutes), once it has ticked 3
+    times: (its process, the run directory, pids.json)."""
     nodes = [node("a", subscribe=["b.x"]), node("b", subscribe=["a.x"])]
     s = scen(tmp_path, "unix", nodes, dt=0.1, duration=600, extra="pace = 1.0")
     run_dir = tmp_path / "run"
@@ -171,6 +173,11 @@ def test_a_killed_runner_leaves_neither_its_fork_server_nor_its_nodes(tmp_path):
     while _wait_json(run_dir / "summary.json").get("ticks", 0) < 3:
         assert time.monotonic() < deadline and runner_proc.poll() is None
         time.sleep(0.05)
+    return runner_proc, run_dir, pids
+
+
+def test_a_killed_runner_leaves_neither_its_fork_server_nor_its_nodes(tmp_path):
+    runner_proc, run_dir, pids = _real_time_run_at_tick_3(tmp_path)
     os.kill(runner_proc.pid, signal.SIGKILL)
     runner_proc.wait(10)
     for pid in (pids["fork_server"], *pids["nodes"].values()):
@@ -216,15 +223,7 @@ def test_a_forked_node_s_unclosed_files_are_complete_after_its_end(tmp_path, mon
 
 
 def test_a_dead_fork_server_fails_the_run_naming_a_node_and_leaves_nothing(tmp_path):
-    nodes = [node("a", subscribe=["b.x"]), node("b", subscribe=["a.x"])]
-    s = scen(tmp_path, "unix", nodes, dt=0.1, duration=600, extra="pace = 1.0")
-    run_dir = tmp_path / "run"
-    runner_proc = bl("run", s.source, "--out", str(run_dir), "--quiet")
-    pids = _wait_json(run_dir / "pids.json")
-    deadline = time.monotonic() + 30
-    while _wait_json(run_dir / "summary.json").get("ticks", 0) < 3:
-        assert time.monotonic() < deadline and runner_proc.poll() is None
-        time.sleep(0.05)
+    runner_proc, run_dir, pids = _real_time_run_at_tick_3(tmp_path)
     os.kill(pids["fork_server"], signal.SIGKILL)
     assert runner_proc.wait(60) != 0
     summary = json.loads((run_dir / "summary.json").read_text())
