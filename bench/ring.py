@@ -582,7 +582,8 @@ def main() -> None:
             f"- target scale: 256 nodes complete a run: {top} nodes completed in {len(done)} of "
             f"{sum(1 for n, *_ in rows if n == top)} configurations — {verdict}"
         )
-        for label in (f"{BEST[len('Black Lion ') :]}", f"{BEST[len('Black Lion ') :]} C++ nodes"):
+        best = BEST.removeprefix("Black Lion ")  # the scale table's label for it
+        for label in (best, f"{best} C++ nodes"):
             per = [(n, us / n) for n, t, us, _ in rows if t == label and us and n >= 16]
             if len(per) > 1:
                 lo, hi = min(v for _, v in per), max(v for _, v in per)
@@ -592,10 +593,10 @@ def main() -> None:
                     + f" (largest / smallest {hi / lo:.2f}×; the issue sets no number for flat)"
                 )
         runs_top = {t: r for n, t, us, r in rows if n == top and r is not None}
-        fast, slow = BEST[len("Black Lion ") :], BEST[len("Black Lion ") :] + " new interpreters"
-        if fast in runs_top and slow in runs_top:
+        slow = f"{best} new interpreters"
+        if best in runs_top and slow in runs_top:
             verdicts.append(
-                f"  - the {top}-node run from start to end: {runs_top[fast]:.1f} s with its "
+                f"  - the {top}-node run from start to end: {runs_top[best]:.1f} s with its "
                 f"Python nodes forked, {runs_top[slow]:.1f} s as new interpreters"
             )
     if "flatsat" in parts and loop:

@@ -141,6 +141,10 @@ def test_exit_codes_signals_and_timeouts_are_popen_s(tmp_path):
         assert not alive(slow.pid)
         with open(tmp_path / "x.log", "ab") as lf, pytest.raises(forkserver.ForkServerError):
             server.start(["node"], env, tmp_path / "missing", lf)  # no such cwd: not forked
+        assert not server.lost  # that node's error: the server forks the next ones
+        with open(tmp_path / "bad2.log", "ab") as lf:
+            again = server.start(["node", "--type", "nosuch", "--name", "n"], env, None, lf)
+        assert again.wait(30) == 2
     finally:
         server.close()
     assert server.proc.returncode == 0
@@ -295,6 +299,6 @@ def test_a_server_that_stops_answering_is_killed_with_its_nodes(tmp_path):
     server.reply_timeout_s = 0.5
     with open(tmp_path / "m.log", "ab") as lf, pytest.raises(forkserver.ForkServerError):
         server.start(argv, env, None, lf)
-    assert server.proc.returncode == -signal.SIGKILL
+    assert server.proc.returncode == -signal.SIGKILL and server.lost
     assert first.poll() == -signal.SIGKILL and not alive(first.pid)
     server.close()

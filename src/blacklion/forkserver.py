@@ -248,6 +248,14 @@ def _end(code: int) -> None:
 # --- the runner's side -----------------------------------------------------------------------
 
 
+def kill_group(pid: int, sig) -> None:
+    """Signal the process group ``pid`` leads, if it is still there."""
+    try:
+        os.killpg(pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
 class ForkServerError(RuntimeError):
     """The server could not start a node (the runner then uses Popen)."""
 
@@ -290,6 +298,8 @@ class ForkServer:
         self.sock = ours
         self._lock = threading.RLock()
         self._children: dict[int, ForkedProcess] = {}
+        self.lost = False  # the server ended or was killed: it forks nothing more
+        self._paths = set(_pythonpath(env.get("PYTHONPATH", ""), os.getcwd()))
         try:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "blacklion.forkserver", str(theirs.fileno())],
@@ -319,12 +329,11 @@ class ForkServer:
         keys = {k for k in (*env, *self.env) if k.startswith(_AT_START) and k != "PYTHONPATH"}
         if any(env.get(k) != self.env.get(k) for k in keys):
             return False
-        ours = set(_pythonpath(self.env.get("PYTHONPATH", ""), os.getcwd()))
         theirs = _pythonpath(env.get("PYTHONPATH", ""), os.path.abspath(cwd or os.getcwd()))
         return not any(
             os.path.exists(os.path.join(entry, top + ext))
             for entry in theirs
-            if entry not in ours
+            if entry not in self._paths
             for top in _PRELOADED_TOPS
             for ext in ("", ".py")
         )
@@ -336,6 +345,7 @@ class ForkServer:
             try:
                 _send(self.sock, req, [log.fileno()])
             except OSError as exc:
+                self._lost()
                 raise ForkServerError(f"the fork server is gone: {exc}") from None
             try:
                 reply = self._reply(self.reply_timeout_s)
@@ -393,11 +403,9 @@ class ForkServer:
     def _lost(self) -> None:
         """The server ended under its children: they got SIGTERM (their parent-death signal);
         make sure of them, and report them killed."""
+        self.lost = True
         for pid, p in list(self._children.items()):
-            try:
-                os.killpg(pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
+            kill_group(pid, signal.SIGKILL)
             p.returncode = -signal.SIGKILL
         self._children.clear()
 

@@ -23,7 +23,7 @@ from pathlib import Path
 from blacklion import security
 from blacklion.controller import Controller, Endpoints
 from blacklion.cpu import CpuMeter
-from blacklion.forkserver import ForkServer, ForkServerError
+from blacklion.forkserver import ForkServer, ForkServerError, kill_group
 from blacklion.protocol import controller as cc
 from blacklion.scenario import NodeSpec, Scenario
 
@@ -58,10 +58,7 @@ _PREEXEC = _die_with_parent() if sys.platform == "linux" else None
 
 
 def _kill_group(p: subprocess.Popen, sig) -> None:
-    try:
-        os.killpg(p.pid, sig)
-    except (ProcessLookupError, PermissionError):
-        pass
+    kill_group(p.pid, sig)
 
 
 _REMOTE_ENV = ("BLACKLION_", "PYTHONPATH", "PYTHONUNBUFFERED")
@@ -389,33 +386,32 @@ def run(
         _children.append(p)
         return p
 
-    forks = {"server": None, "why": ""}  # the fork server, started for the first Python node
+    forks = {"server": None, "tried": False}  # the fork server, started with the first Python node
 
     def fork_node(spec, command, env, cwd, lf):
         """A Python node forked from the run's fork server (forkserver.py), or None: the
         caller then starts it with Popen (no server, or this node's interpreter settings
         differ from the server's)."""
-        if forks["server"] is None and not forks["why"]:
-            if os.environ.get("BLACKLION_FORK", "1") == "0":
-                forks["why"] = "BLACKLION_FORK=0"
-            else:
+        if not forks["tried"]:
+            forks["tried"] = True
+            if os.environ.get("BLACKLION_FORK", "1") != "0":
                 log = open(run_dir / "logs" / "forkserver.txt", "ab")  # noqa: SIM115
                 logs.append(log)
                 try:
                     forks["server"] = ForkServer(python_env(scenario), log, _PREEXEC)
                     _children.append(forks["server"].proc)
                 except (ForkServerError, OSError) as exc:
-                    forks["why"] = str(exc)
                     say(f"fork server unavailable ({exc}): nodes start as new interpreters")
         server = forks["server"]
-        if forks["why"] or not server.forkable(env, cwd) or (cwd and not Path(cwd).is_dir()):
-            return None  # (Popen reports a missing cwd as it always did)
+        if server is None or server.lost or not server.forkable(env, cwd):
+            return None
+        if cwd and not Path(cwd).is_dir():
+            return None  # Popen reports a missing cwd as it always did
         try:
             p = server.start(command[3:], env, cwd, lf)  # after "python -m blacklion"
-        except ForkServerError as exc:  # gone, or killed for not answering: no more forks
-            forks["why"] = str(exc)
-            say(f"fork server: {exc}: nodes start as new interpreters from {spec.name!r} on")
-            return None
+        except ForkServerError as exc:  # if it is lost (gone, or killed for not answering),
+            say(f"fork server: {exc}: node {spec.name!r} starts as a new interpreter")
+            return None  # later nodes start as new interpreters too
         _children.append(p)
         return p
 
