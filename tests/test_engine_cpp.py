@@ -16,7 +16,7 @@ import pytest
 from conftest import ROOT, TESTS, build_cpp
 from google.protobuf import descriptor_pb2
 from test_cpp_interop import run as interop_run
-from test_runs import _toml_inline
+from test_runs import _toml_inline, external_controller
 from test_runs import node as runs_node
 
 from blacklion import native, recording, runner, scenario
@@ -171,7 +171,7 @@ def test_a_failing_async_application_on_the_cpp_engine_is_a_node_failure(cpp_eng
 @pytest.mark.parametrize(
     "extra, words",
     [
-        ('engine = "rust"', "must be one of 'python', 'cpp' (got 'rust')"),
+        ('engine = "rust"', "must be one of 'python', 'cpp', 'auto' (got 'rust')"),
         ("engine = 3", "must be str"),
     ],
 )
@@ -290,6 +290,62 @@ def test_peek_and_poke_a_router_on_the_cpp_engine(cpp_engine, tmp_path, procs):
     assert blobs["cpp"] == blobs["python"]
 
 
+def test_an_unset_engine_is_the_cpp_delegate_where_it_is_built(cpp_engine, tmp_path, monkeypatch):
+    """engine unset, no BLACKLION_ENGINE: "auto", the C++ Delegate once `make cpp` built it,
+    for a `type` node, a `router` node and a program of its own calling run_node; each log
+    says which and why. A set "python" keeps the Python Delegate; both record the same."""
+    monkeypatch.delenv("BLACKLION_ENGINE", raising=False)
+    prog = tmp_path / "own.py"
+    prog.write_text(
+        "from blacklion import run_node\nfrom routers_for_tests import Reporter\n"
+        "run_node(Reporter)\n"
+    )
+    blobs = {}
+    for engine in ("auto", "python"):
+        pin = "" if engine == "auto" else f'engine = "{engine}"\n'
+        nodes = [
+            f'[[nodes]]\nname = "n"\ntype = "null"\n{pin}config = {{ subscribe = [] }}\n',
+            runs_node("r", table=pin.strip(), subscribe=["own.x"], report=str(tmp_path / "r.json")),
+            f'[[nodes]]\nname = "own"\ncommand = ["{sys.executable}", "{prog}"]\n{ENV}\n{pin}'
+            'config = { subscribe = ["r.x"] }\n',
+        ]
+        summary, out = run(tmp_path, "unix", nodes, name=f"e-{engine}", duration=0.3)
+        assert summary["status"] == "completed", summary["error"]
+        for n in ("n", "r", "own"):
+            assert ("(engine cpp)" in summary["nodes"][n]["language"]) == (engine == "auto"), n
+            log = (out / "logs" / f"{n}.log").read_text()
+            why = "engine auto: the C++ Delegate" if engine == "auto" else "engine python"
+            assert f"{n}: {why}" in log, log
+        blobs[engine] = (out / "recording.blr").read_bytes()
+    assert blobs["auto"] == blobs["python"]
+
+
+def test_without_the_compiled_module_auto_is_the_python_delegate(tmp_path):
+    """A checkout without `make cpp`: an unset engine runs the node on the Python Delegate, and
+    its log says why (an explicit cpp fails instead: the test below)."""
+    ctl, addr = external_controller(tmp_path, ["a"])
+    code = (
+        "import sys, pathlib, blacklion.native as n; n._BUILD = pathlib.Path('/nonexistent'); "
+        "from blacklion.cli import main; sys.exit(main(['node', '--controller', "
+        f"'{addr}', '--name', 'a', '--type', 'null']))"
+    )
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("BLACKLION_NATIVE_DIR", "BLACKLION_ENGINE")
+    }
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert r.returncode == 0, r.stderr
+    assert ctl.wait(60) == 0, ctl.stderr.read()
+    assert (
+        "a: engine auto: the Python Delegate, not the C++ one (the compiled module _delegate "
+        "is not built" in r.stderr
+    ), r.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    assert "engine cpp" not in summary["nodes"]["a"]["language"]
+
+
 def test_without_the_compiled_module_the_node_says_to_build_it(tmp_path):
     code = (
         "import sys, pathlib, blacklion.native as n; n._BUILD = pathlib.Path('/nonexistent'); "
@@ -313,4 +369,4 @@ def test_a_bad_blacklion_engine_is_a_usage_error():
         env={**os.environ, "BLACKLION_ENGINE": "rust"},
     )  # fmt: skip
     assert r.returncode == 2
-    assert "BLACKLION_ENGINE must be python or cpp (got 'rust')" in r.stderr, r.stderr
+    assert "BLACKLION_ENGINE must be python, cpp or auto (got 'rust')" in r.stderr, r.stderr

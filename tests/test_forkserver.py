@@ -32,16 +32,20 @@ def _run(tmp_path, monkeypatch, fork: str, nodes, out: str):
     return summary, run_dir
 
 
+@pytest.mark.parametrize("engine", ["python", "cpp"])
 @pytest.mark.parametrize("fork", ["1", "0"])
-def test_a_forked_node_is_the_process_popen_would_start(tmp_path, monkeypatch, fork):
+def test_a_forked_node_is_the_process_popen_would_start(tmp_path, monkeypatch, fork, engine):
     """Session and group of its own, parent-death signal, cwd, argv, sys.path, stdin, log,
     environment, default signal handlers, no descriptor of the server: the same with and
-    without the fork server (only the parent differs)."""
+    without the fork server (only the parent differs), on either Delegate."""
     sub = tmp_path / "elsewhere"
     sub.mkdir()
+    pin = f'engine = "{engine}"'
     nodes = [
-        _process(tmp_path, "a", subscribe=["b.x"], table=f'cwd = "{sub}"', env='MARK = "m-a"'),
-        _process(tmp_path, "b", subscribe=["a.x"]),
+        _process(
+            tmp_path, "a", subscribe=["b.x"], table=f'cwd = "{sub}"\n{pin}', env='MARK = "m-a"'
+        ),
+        _process(tmp_path, "b", subscribe=["a.x"], table=pin),
     ]
     _run(tmp_path, monkeypatch, fork, nodes, "run")
     seen = {n: json.loads((tmp_path / f"{n}.json").read_text()) for n in "ab"}
@@ -53,12 +57,14 @@ def test_a_forked_node_is_the_process_popen_would_start(tmp_path, monkeypatch, f
             assert s["ppid"] == os.getpid() and "fork_server" not in pids
         assert s["session_leader"] and s["group_leader"]
         assert s["pdeathsig"] == signal.SIGTERM
-        assert s["argv"][:2] == ["node", "--controller"] and s["argv"][-2:] == [
+        assert s["argv"][:2] == ["node", "--controller"] and s["argv"][-4:] == [
+            "--engine",
+            engine,
             "--router",
             "routers_for_tests:Process",
         ]
         assert " -m blacklion node --controller " in s["cmdline"]  # what ps shows
-        assert f" --name {n} --router routers_for_tests:Process" in s["cmdline"]
+        assert f" --name {n} --engine {engine} --router routers_for_tests:Process" in s["cmdline"]
         assert s["comm"] == os.path.basename(sys.executable)[:15]  # what top shows
         assert s["stdin"] == "/dev/null" and s["stdout_is_log"] and s["stderr_is_log"]
         assert s["sigchld_default"] and s["sigint_python"]
@@ -73,9 +79,12 @@ def test_a_forked_node_is_the_process_popen_would_start(tmp_path, monkeypatch, f
     head = seen["b"]["path_head"]
     assert head[0] == head[1] == seen["b"]["cwd"]
     assert head[2:] == [str(tmp_path / "run-scenario"), str(Path(__file__).parent)]
-    # no descriptor of the server's (its socket pair, its wake-up pipe, its own log) stays open
+    # no descriptor of the server's (its socket pair, its wake-up pipe, its own log) stays open:
+    # the only pipe is the C++ Delegate's own SIGTERM self-pipe (cpp/src/delegate.cpp)
     for n, s in seen.items():
-        assert not [t for t in s["fds"] if t.startswith("pipe:") or "forkserver" in t], s["fds"]
+        pipes = [t for t in s["fds"] if t.startswith("pipe:")]
+        assert len(pipes) == (2 if engine == "cpp" else 0) and len(set(pipes)) <= 1, s["fds"]
+        assert not [t for t in s["fds"] if "forkserver" in t], s["fds"]
         assert sum(t.endswith(f"{n}.log") for t in s["fds"]) == 2, s["fds"]  # stdout, stderr
     assert (tmp_path / "run" / "logs" / "forkserver.txt").exists() == (fork == "1")
 

@@ -290,7 +290,7 @@ def test_version_mismatch_and_duplicate_name_are_refused_over_sockets(tmp_path):
             sys.executable,
             "-c",
             "import sys, blacklion.protocol.wire as w; w.PROTOCOL_VERSION = 99; from blacklion.cli import main; "
-            f"sys.exit(main(['node', '--controller', '{addr}', '--name', 'a', '--type', 'null']))",
+            f"sys.exit(main(['node', '--controller', '{addr}', '--name', 'a', '--type', 'null', '--engine', 'python']))",
         ],
         capture_output=True,
         text=True,

@@ -75,9 +75,9 @@ def _node(args) -> int:
             file=sys.stderr,
         )
         return EXIT_USAGE
-    if args.engine not in ("python", "cpp"):  # from $BLACKLION_ENGINE
+    if args.engine not in ("python", "cpp", "auto"):  # from $BLACKLION_ENGINE
         print(
-            f"blacklion node: BLACKLION_ENGINE must be python or cpp (got {args.engine!r})",
+            f"blacklion node: BLACKLION_ENGINE must be python, cpp or auto (got {args.engine!r})",
             file=sys.stderr,
         )
         return EXIT_USAGE
@@ -108,9 +108,11 @@ def _node(args) -> int:
     except security.KeyError_ as exc:
         print(f"blacklion node: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    if args.engine == "cpp":
-        from blacklion import cpp_engine, native
+    from blacklion import cpp_engine, native
 
+    engine, why = cpp_engine.choose(args.engine)
+    logging.getLogger("blacklion.node").info("%s: %s", args.name, why)
+    if engine == "cpp":
         try:
             return cpp_engine.run_cpp_delegate(
                 router,
@@ -255,10 +257,11 @@ def main(argv=None) -> int:
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the controller")
     q.add_argument(
         "--engine",
-        choices=["python", "cpp"],  # scenario.ENGINES
-        default=os.environ.get("BLACKLION_ENGINE") or "python",
-        help="the Delegate under the Router: python, or cpp (the C++ Delegate, built by "
-        "`make cpp`; sync and listener routers); default $BLACKLION_ENGINE, else python",
+        choices=["python", "cpp", "auto"],  # scenario.ENGINES
+        default=os.environ.get("BLACKLION_ENGINE") or "auto",
+        help="the Delegate under the Router: python, cpp (the C++ Delegate, built by "
+        "`make cpp`), or auto: cpp if it is built, else python; default $BLACKLION_ENGINE, "
+        "else auto",
     )
     q.add_argument(
         "--server-key",

@@ -168,6 +168,20 @@ class CppDelegate(OnAThread):
         return self.exit_code
 
 
+def choose(engine: str | None) -> tuple[str, str]:
+    """The Delegate a Python Router runs on, ``"python"`` or ``"cpp"``, and a line for the
+    node's log saying why. ``"auto"`` (or unset, the default): the C++ one when the extension
+    module ``_delegate`` is built and loads (about half the CPU per tick, the same bytes), else
+    the Python one, so a checkout without ``make cpp`` still runs everything."""
+    if engine not in (None, "auto"):
+        return engine, f"engine {engine}"
+    try:
+        native.load("_delegate")
+    except ImportError as exc:  # NativeMissing, or a build that does not load
+        return "python", f"engine auto: the Python Delegate, not the C++ one ({exc})"
+    return "cpp", "engine auto: the C++ Delegate"
+
+
 def run_cpp_delegate(
     router: Router,
     controller: str,

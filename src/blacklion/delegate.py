@@ -604,9 +604,14 @@ def run_node(router, name: str | None = None, controller: str | None = None, **k
         from blacklion import security
 
         kw["curve"] = security.client_curve()  # from the runner's environment, if any
-    if os.environ.get("BLACKLION_ENGINE") == "cpp":  # the node's engine (cpp_engine.py)
-        from blacklion.cpp_engine import run_cpp_delegate
+    engine = os.environ.get("BLACKLION_ENGINE") or "auto"  # the node's engine (cpp_engine.py)
+    if engine not in ("python", "cpp", "auto"):
+        sys.exit(f"run_node: BLACKLION_ENGINE must be python, cpp or auto (got {engine!r})")
+    from blacklion.cpp_engine import choose, run_cpp_delegate
 
+    engine, why = choose(engine)
+    logging.getLogger("blacklion.node").info("%s: %s", name, why)
+    if engine == "cpp":
         kw.pop("context", None)
         sys.exit(run_cpp_delegate(router, controller, name, **kw))
     d = Delegate(router, name, controller, **kw)

@@ -51,8 +51,9 @@ PRELOAD = (
     "blacklion.cpp_engine",
 )
 #: read by the interpreter or the C library when a process starts, so a forked child keeps
-#: the server's: such a variable must be the server's for a node to be forked
-_AT_START = ("PYTHON", "LD_", "MALLOC_", "GLIBC_TUNABLES")
+#: the server's: such a variable must be the server's for a node to be forked (and
+#: BLACKLION_NATIVE_DIR, where the preloaded C++ Delegate came from)
+_AT_START = ("PYTHON", "LD_", "MALLOC_", "GLIBC_TUNABLES", "BLACKLION_NATIVE_DIR")
 #: top-level packages the preload imports: a node whose PYTHONPATH has its own copy of one
 #: would import that copy as a new interpreter, so it is not forked
 _PRELOADED_TOPS = ("blacklion", "zmq", "google")
@@ -91,6 +92,12 @@ def _serve(sock: socket.socket) -> list[str]:
 
     for name in PRELOAD:
         importlib.import_module(name)
+    from blacklion import native
+
+    try:  # the C++ Delegate (engine cpp, the default where built): ~10 ms of CPU per node
+        native.load("_delegate")
+    except ImportError:
+        pass  # not built, or does not load: each node's engine choice says so in its log
     entries = [os.getcwd(), *_pythonpath(os.environ.get("PYTHONPATH", ""), os.getcwd())]
     n_path = len(entries) - 1
     if sys.path[: len(entries)] != entries:  # not what _become_node rewrites

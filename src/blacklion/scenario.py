@@ -20,8 +20,9 @@ from blacklion.protocol.wire import check_name
 from blacklion.transports import TRANSPORTS
 
 KINDS = ("sync", "async", "listener")
-#: the Delegate a Python node runs on (its `engine`; cpp_engine.py for "cpp")
-ENGINES = ("python", "cpp")
+#: the Delegate a Python node runs on (its `engine`; cpp_engine.py for "cpp"; "auto", the
+#: default: "cpp" when it is built, else "python", cpp_engine.choose)
+ENGINES = ("python", "cpp", "auto")
 
 
 class ScenarioError(ValueError):
