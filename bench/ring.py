@@ -10,8 +10,9 @@ All in one run on one machine, so the ratios compare like with like:
   Black Lion (null nodes, batched ticks, over tcp, ipc and unix — the control link on a plain
   Unix socket — and "unix+spin", unix with controller.spin_us = SPIN (--spin, default 100);
   "plain ipc" is the protocol without batched ticks, BLACKLION_BATCHED=0, for the
-  before/after; "engine cpp" the Python null node on the C++ Delegate, like HELICS's Python
-  federates on HELICS's C++ core), HELICS (zmq and ipc cores; Python federates in
+  before/after; the Python null node runs on the default engine, "auto": the C++ Delegate
+  where `make cpp` built it, like HELICS's Python federates on HELICS's C++ core; "engine
+  python" rows run it on the Python Delegate), HELICS (zmq and ipc cores; Python federates in
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
@@ -52,6 +53,8 @@ from _common import emit, machine_load, run_nodes
 from _peers import helics_us_per_step, mosaik_us_per_step
 from null_nodes import raw_round_trip_us
 
+from blacklion import cpp_engine
+
 PAYLOAD = 64
 CPP_NULL_NODE = Path(__file__).resolve().parent.parent / "build" / "cpp" / "blacklion-null-node"
 
@@ -82,7 +85,7 @@ def blacklion_us_per_step(
     batched=True,
     spin_us: float = 0,
     cpp=False,
-    engine: str = "python",
+    engine: str | None = None,
     tick_engine: bool = True,
     fork: bool = True,
     timing: dict | None = None,
@@ -90,8 +93,11 @@ def blacklion_us_per_step(
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
     if cpp and not CPP_NULL_NODE.exists():
         raise SystemExit(f"{CPP_NULL_NODE} is missing: make cpp")
-    # engine: the Delegate under the Python null node (engine = "cpp": the C++ one)
-    kind = {"command": [str(CPP_NULL_NODE)]} if cpp else {"type": "null", "engine": engine}
+    # engine: the Delegate under the Python null node; None: the default ("auto", the C++ one
+    # where built: cpp_engine.choose)
+    kind = {"command": [str(CPP_NULL_NODE)]} if cpp else {"type": "null"}
+    if engine and not cpp:
+        kind["engine"] = engine
     nodes = [
         {"name": f"n{i}", **kind, "config": {"payload_bytes": PAYLOAD, "subscribe": subs[i]}}
         for i in range(n)
@@ -138,18 +144,14 @@ FRAMEWORKS = {
     BEST + " C++ nodes": lambda n, e, s: blacklion_us_per_step(
         n, e, "unix", s, spin_us=SPIN_US, cpp=True
     ),
-    # the Python null node on the C++ Delegate (engine = "cpp", src/blacklion/cpp_engine.py):
-    # like for like with HELICS's Python federates, Python callbacks on a C++ protocol
-    BEST + " engine cpp": lambda n, e, s: blacklion_us_per_step(
-        n, e, "unix", s, spin_us=SPIN_US, engine="cpp"
+    # the Python null node on the Python Delegate (engine = "python"), beside the default
+    # (the C++ Delegate where built: Python callbacks on a C++ protocol, as HELICS's Python
+    # federates run), on unix+spin and over ZeroMQ's ipc
+    BEST + " engine python": lambda n, e, s: blacklion_us_per_step(
+        n, e, "unix", s, spin_us=SPIN_US, engine="python"
     ),
-    # over ZeroMQ, the same Python null node on the C++ Delegate: the tick engine drives the
-    # control ROUTER (docs/transports.md "Over tcp and ipc")
-    "Black Lion tcp engine cpp": lambda n, e, s: blacklion_us_per_step(
-        n, e, "tcp", s, engine="cpp"
-    ),
-    "Black Lion ipc engine cpp": lambda n, e, s: blacklion_us_per_step(
-        n, e, "ipc", s, engine="cpp"
+    "Black Lion ipc engine python": lambda n, e, s: blacklion_us_per_step(
+        n, e, "ipc", s, engine="python"
     ),
     "HELICS zmq": lambda n, e, s: helics_us_per_step(n, e, "zmq", s),
     "HELICS ipc": lambda n, e, s: helics_us_per_step(n, e, "ipc", s),
@@ -313,6 +315,9 @@ def main() -> None:
         "",
         f"Floor, raw ZeroMQ REQ/REP round trip (64 bytes, 5000 round trips, median of 3): "
         f"tcp {raw['tcp']:.1f} µs, ipc {raw['ipc']:.1f} µs.",
+        "",
+        f"Black Lion's Python null nodes, engine unset: {cpp_engine.choose(None)[1]} "
+        '("engine python" rows: the Python Delegate).',
     ]
     ring_us: dict[tuple[str, int], float] = {}
     if "ring" in parts:
@@ -370,16 +375,19 @@ def main() -> None:
             # without a Python interpreter per node sharing the two cores and their caches
             # and the Python nodes started as new interpreters (BLACKLION_FORK=0) beside
             # forked from the run's fork server (the default): the run's start-up
-            for t, spin, cpp, fork in (
-                ("ipc", 0, False, True),
-                ("tcp", 0, False, True),
-                ("unix", SPIN_US, False, True),
-                ("unix", SPIN_US, False, False),
-                ("unix", SPIN_US, True, True),
+            # and the Python nodes on the Python Delegate beside the default engine
+            for t, spin, cpp, fork, engine in (
+                ("ipc", 0, False, True, None),
+                ("tcp", 0, False, True, None),
+                ("unix", SPIN_US, False, True, None),
+                ("unix", SPIN_US, False, True, "python"),
+                ("unix", SPIN_US, False, False, None),
+                ("unix", SPIN_US, True, True, None),
             ):
                 label = (
                     (f"{t}+spin" if spin else t)
                     + (" C++ nodes" if cpp else "")
+                    + (f" engine {engine}" if engine else "")
                     + ("" if fork else " new interpreters")
                 )
                 timing = {}
@@ -393,6 +401,7 @@ def main() -> None:
                     spin_us=spin,
                     cpp=cpp,
                     fork=fork,
+                    engine=engine,
                     timing=timing,
                 )
                 rows.append((n, label, us, timing.get("run_s")))
@@ -400,7 +409,8 @@ def main() -> None:
         lines += [
             "",
             "Scale, Black Lion null-node ring (Python nodes unless C++ nodes, batched ticks; "
-            "Python nodes forked from the run's fork server unless new interpreters), "
+            "Python nodes forked from the run's fork server unless new interpreters, on the "
+            "default engine unless engine python), "
             f"{a.scale_steps} ticks, open-file limit {fd_limit}; run s = the whole run, "
             "start-up and stop included",
             "",
@@ -524,17 +534,17 @@ def main() -> None:
         "(builds and test suites), so absolute numbers drift; compare ratios within this run.",
     ]
     verdicts = []
-    # the Python null node on the C++ Delegate first: Python callbacks over a compiled
-    # protocol, like HELICS's Python federates; then on the Python Delegate, C++ nodes, others
+    # the Python null node on the default engine first (the C++ Delegate where built: Python
+    # callbacks over a compiled protocol, like HELICS's Python federates), then on the Python
+    # Delegate, C++ nodes
     bl_configs = (
-        "unix+spin engine cpp",
         "unix+spin",
-        "unix+spin C++ nodes",
         "unix",
-        "ipc engine cpp",
-        "tcp engine cpp",
         "ipc",
         "tcp",
+        "unix+spin engine python",
+        "ipc engine python",
+        "unix+spin C++ nodes",
     )
     if any((f"Black Lion {t}", 4) in ring_us for t in bl_configs):
         for t in bl_configs:
@@ -583,7 +593,7 @@ def main() -> None:
             f"{sum(1 for n, *_ in rows if n == top)} configurations — {verdict}"
         )
         best = BEST.removeprefix("Black Lion ")  # the scale table's label for it
-        for label in (best, f"{best} C++ nodes"):
+        for label in (best, f"{best} engine python", f"{best} C++ nodes"):
             per = [(n, us / n) for n, t, us, _ in rows if t == label and us and n >= 16]
             if len(per) > 1:
                 lo, hi = min(v for _, v in per), max(v for _, v in per)
