@@ -370,3 +370,14 @@ def test_a_bad_blacklion_engine_is_a_usage_error():
     )  # fmt: skip
     assert r.returncode == 2
     assert "BLACKLION_ENGINE must be python, cpp or auto (got 'rust')" in r.stderr, r.stderr
+    # a program of its own calling run_node: the same words, before it connects anywhere
+    code = (
+        "from blacklion import run_node; from routers_for_tests import Reporter; "
+        "run_node(Reporter, 'a', 'tcp://127.0.0.1:1')"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+        env={**os.environ, "BLACKLION_ENGINE": "rust", "PYTHONPATH": str(TESTS)},
+    )  # fmt: skip
+    assert r.returncode == 1
+    assert "run_node: BLACKLION_ENGINE must be python, cpp or auto (got 'rust')" in r.stderr

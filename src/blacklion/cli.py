@@ -75,11 +75,12 @@ def _node(args) -> int:
             file=sys.stderr,
         )
         return EXIT_USAGE
-    if args.engine not in ("python", "cpp", "auto"):  # from $BLACKLION_ENGINE
-        print(
-            f"blacklion node: BLACKLION_ENGINE must be python, cpp or auto (got {args.engine!r})",
-            file=sys.stderr,
-        )
+    from blacklion import cpp_engine, native
+
+    try:
+        engine, why = cpp_engine.choose(args.engine)
+    except ValueError as exc:  # from $BLACKLION_ENGINE (--engine has its choices)
+        print(f"blacklion node: {exc}", file=sys.stderr)
         return EXIT_USAGE
     spec = args.router
     if args.type:
@@ -108,9 +109,6 @@ def _node(args) -> int:
     except security.KeyError_ as exc:
         print(f"blacklion node: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from blacklion import cpp_engine, native
-
-    engine, why = cpp_engine.choose(args.engine)
     logging.getLogger("blacklion.node").info("%s: %s", args.name, why)
     if engine == "cpp":
         try:

@@ -172,8 +172,11 @@ def choose(engine: str | None) -> tuple[str, str]:
     """The Delegate a Python Router runs on, ``"python"`` or ``"cpp"``, and a line for the
     node's log saying why. ``"auto"`` (or unset, the default): the C++ one when the extension
     module ``_delegate`` is built and loads (about half the CPU per tick, the same bytes), else
-    the Python one, so a checkout without ``make cpp`` still runs everything."""
-    if engine not in (None, "auto"):
+    the Python one, so a checkout without ``make cpp`` still runs everything. Another value
+    (from ``$BLACKLION_ENGINE``) raises ValueError."""
+    if engine not in (None, "python", "cpp", "auto"):  # scenario.ENGINES
+        raise ValueError(f"BLACKLION_ENGINE must be python, cpp or auto (got {engine!r})")
+    if engine in ("python", "cpp"):
         return engine, f"engine {engine}"
     try:
         native.load("_delegate")

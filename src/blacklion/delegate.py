@@ -604,12 +604,12 @@ def run_node(router, name: str | None = None, controller: str | None = None, **k
         from blacklion import security
 
         kw["curve"] = security.client_curve()  # from the runner's environment, if any
-    engine = os.environ.get("BLACKLION_ENGINE") or "auto"  # the node's engine (cpp_engine.py)
-    if engine not in ("python", "cpp", "auto"):
-        sys.exit(f"run_node: BLACKLION_ENGINE must be python, cpp or auto (got {engine!r})")
     from blacklion.cpp_engine import choose, run_cpp_delegate
 
-    engine, why = choose(engine)
+    try:  # the node's engine (cpp_engine.py)
+        engine, why = choose(os.environ.get("BLACKLION_ENGINE") or "auto")
+    except ValueError as exc:
+        sys.exit(f"run_node: {exc}")
     logging.getLogger("blacklion.node").info("%s: %s", name, why)
     if engine == "cpp":
         kw.pop("context", None)
