@@ -654,7 +654,74 @@ def test_a_node_exiting_normally_mid_run_is_a_failure():
         pass
     bus.controller.node_exited("n1", 0, bus.now)
     bus._controller_actions()
+    assert bus.done is None  # its last messages may still be on their way
+    bus.advance_time(cc.EXIT_GRACE_S)
     assert bus.done.status == "failed" and "node 'n1' exited with code 0" in bus.done.error
+
+
+def _ticking(nodes, ticks=10, **kw):
+    bus = MemoryBus(plan(nodes, ticks=ticks, **kw), nodes)
+    start(bus)
+    while bus.step() and nodes[0].ticks_done[-1:] != [2]:
+        pass
+    return bus
+
+
+def test_a_crashed_nodes_error_read_after_its_exit_still_names_the_cause():
+    """The runner may see the process end before the controller reads the node's Error (in
+    ZeroMQ's I/O threads, or unread in a link's buffer): the Error, not the exit code, says why."""
+    nodes = ring(2)
+    bus = _ticking(nodes)
+    bus.controller.node_exited("n1", 1, bus.now)
+    bus._controller_actions()
+    bus.advance_time(cc.EXIT_GRACE_S / 2)
+    assert bus.done is None
+    err = wire.error_bytes(control_pb2.ERROR_CODE_NODE_FAILURE, "RuntimeError: boom at tick 3")
+    bus.controller.on_control(bus.controller.sessions["n1"].identity, [err], bus.now)
+    bus._controller_actions()
+    assert bus.done.status == "failed"
+    assert bus.done.error == "node 'n1' failed: RuntimeError: boom at tick 3"
+
+
+def test_a_hung_up_link_ends_the_grace_at_once():
+    """A unix link's end after its last frame: nothing more can come, the exit decides now,
+    whichever of the two the controller learns first."""
+    for order in ("exit first", "hang-up first"):
+        nodes = ring(2)
+        bus = _ticking(nodes)
+        identity = bus.controller.sessions["n1"].identity
+        if order == "exit first":
+            bus.controller.node_exited("n1", -9, bus.now)
+            bus.controller.hung_up(identity, bus.now)
+        else:
+            bus.controller.hung_up(identity, bus.now)
+            bus.controller.node_exited("n1", -9, bus.now)
+        bus._controller_actions()
+        assert bus.done.status == "failed", order
+        assert "node 'n1' was killed by signal 9 during phase 'ticking'" in bus.done.error
+
+
+def test_an_exited_node_with_on_failure_continue_is_dropped_after_the_grace():
+    nodes = ring(3)
+    p = plan(nodes, ticks=10)
+    p.nodes[1].on_failure = "continue"
+    bus = MemoryBus(p, nodes)
+    start(bus)
+    while bus.step() and nodes[0].ticks_done[-1:] != [2]:
+        pass
+    orig = bus._node_control  # n1's process is gone: nothing reaches it, nothing comes back
+    bus._node_control = lambda node, data: None if node.name == "n1" else orig(node, data)
+    hang(bus, "n1")
+    bus.controller.node_exited("n1", 1, bus.now)
+    bus._controller_actions()
+    assert bus.controller.exit_pending("n1") and "n1" not in bus.controller.dropped
+    bus.advance_time(cc.EXIT_GRACE_S)
+    assert not bus.controller.exit_pending("n1")
+    assert bus.controller.dropped["n1"] == "exited with code 1 during phase 'ticking'"
+    while bus.step():
+        pass
+    assert bus.done.status == "completed", bus.done.error
+    assert nodes[2].ticks_done[-1] == 9
 
 
 def test_a_node_that_exits_cleanly_before_its_finish_done_is_read_has_finished():

@@ -451,6 +451,10 @@ struct Delegate::Impl {
         pub.reset();
         dealer.reset();
         link.reset();
+        // End the context now: that sends what is still queued (the last Error, FinishDone)
+        // within the sockets' linger, before the process may exit without destructors (a
+        // forked Python node ends with os._exit) and lose it.
+        ctx.close();
         {
             std::lock_guard<std::mutex> lk(mu);
             ended = true;

@@ -132,7 +132,11 @@ class Delegate(OnAThread):
             batched=os.environ.get("BLACKLION_BATCHED", "1") != "0",
         )
         self.name = name
-        self.ctx = context or zmq.Context.instance()
+        # a context of its own unless given one: run() ends it, which sends what is still
+        # queued (its last Error, FinishDone) before the process may exit; a process that
+        # ends without that (os._exit, or pyzmq's own exit, which skips it) can lose them
+        self._own_ctx = context is None
+        self.ctx = context or zmq.Context()
         self.curve = curve  # security.ClientCurve or None
         self.connect_timeout_s = connect_timeout_s
         self.idle_timeout_s = connect_timeout_s
@@ -197,6 +201,8 @@ class Delegate(OnAThread):
             for s in (self._pub, self._sub, getattr(self, "_dealer", None)):
                 if s is not None:
                     s.close(linger=0 if gone else None)
+            if self._own_ctx:  # at most 2 s (the sockets' linger), 0 once the controller is gone
+                self.ctx.destroy(linger=0 if gone else 2000)
         return self.exit_code
 
     # --- internals ------------------------------------------------------------------------

@@ -465,24 +465,32 @@ def run(
                 pending.append(spec)
             launch_pending(LAUNCH_FIRST)
 
+        exited: set[str] = set()  # reported to the core, which may drop them (restart)
+
         def watch(now):
             for name, p in list(procs.items()):
                 if name not in reported and p.poll() is not None:
                     reported.add(name)
+                    exited.add(name)
                     ctl.core.node_exited(name, p.returncode, now)
-                    spec = scenario.node(name)
-                    if (
-                        spec.restart > restarts.get(name, 0)
-                        and name in ctl.core.dropped
-                        and ctl.core.phase == "ticking"
-                    ):
-                        restarts[name] = restarts.get(name, 0) + 1
-                        say(
-                            f"restarting node {name!r} ({restarts[name]}/{spec.restart}); it rejoins"
-                        )
-                        procs[name] = start_node(spec)
-                        reported.discard(name)
-                        write_pids()
+            # the core drops a node whose process ended once its last messages are in
+            # (ControllerCore.EXIT_GRACE_S): restart it then
+            for name in list(exited):
+                core = ctl.core
+                if core.exit_pending(name) and not core.done:
+                    continue  # not decided yet
+                exited.discard(name)
+                spec = scenario.node(name)
+                if (
+                    spec.restart > restarts.get(name, 0)
+                    and name in core.dropped
+                    and core.phase == "ticking"
+                ):
+                    restarts[name] = restarts.get(name, 0) + 1
+                    say(f"restarting node {name!r} ({restarts[name]}/{spec.restart}); it rejoins")
+                    procs[name] = start_node(spec)
+                    reported.discard(name)
+                    write_pids()
 
         live = LiveSummary(run_dir, scenario, run_id)
         live.write(None)

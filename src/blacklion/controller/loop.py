@@ -400,6 +400,7 @@ class Controller:
         for i in res["eof"]:
             fd = args["fds"][i]
             if fd in unix.by_fd:
+                core.hung_up(args["identities"][i], now)
                 self._poller.unregister(fd)
                 unix.drop(fd)
 
@@ -424,8 +425,9 @@ class Controller:
             core.on_control(identity, [f], now)
         if unix.rejected != rejected:  # an oversized frame: the link is dropped
             core.stats["rejected_control"] += unix.rejected - rejected
-        if not open_:  # like a DEALER going away: the core learns it from the process
-            self._poller.unregister(fd)  # watch or a timeout
+        if not open_:  # like a DEALER going away; its process watch or a timeout decides,
+            core.hung_up(identity, now)  # but nothing more can come from this link
+            self._poller.unregister(fd)
             unix.drop(fd)
 
     def _execute(self, core: cc.ControllerCore, defer: bool = False) -> None:

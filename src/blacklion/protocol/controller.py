@@ -118,6 +118,9 @@ class Log:
 
 POKE_RECORD_NAME = "controller.pokes"  # reserved: the poke records' message name
 POKE_RECORD_PUBLISHER = "controller"
+#: wall s a node's last messages may still be on their way after its process has ended (in
+#: ZeroMQ's I/O threads, or unread in a unix link's buffer): its Error says *why* it failed
+EXIT_GRACE_S = 0.5
 
 
 @dataclasses.dataclass
@@ -155,6 +158,7 @@ class Session:
     last_sent: float = 0.0
     last_heard: float = 0.0
     tick_sent_at: float = float("-inf")  # listeners: when the last Tick went to it (wall)
+    hung_up: bool = False  # its unix link closed after its last frame was read
 
     @property
     def state(self) -> State:
@@ -188,6 +192,8 @@ class ControllerCore:
         self.phase = "registration"
         self.sessions: dict[str, Session] = {}
         self.dropped: dict[str, str] = {}  # node -> why (policy "continue")
+        # node -> (session, why, until): its process ended, its last messages may follow
+        self._exited: dict[str, tuple[Session, str, float]] = {}
         self._joining: set[str] = set()  # registered mid-run, join at the next boundary
         self._hold_sent = False  # the last Tick said hold: the wiring may change after it
         self._stale_names: dict[str, list[str]] = {}
@@ -347,6 +353,7 @@ class ControllerCore:
                 self._next_tick_at,
                 self._hb_due,
                 self._inspect_deadline,
+                *(e[2] for e in self._exited.values()),
             )
             if d is not None
         ]
@@ -637,7 +644,37 @@ class ControllerCore:
             self.status = "failed"
             self.abort(f"node {name!r} {how} before registering")
             return
-        self._fail_node(s, f"{how} during phase {self.phase!r}")
+        why = f"{how} during phase {self.phase!r}"
+        if s.hung_up:  # its link's last frame has been read: nothing more can come
+            self._fail_node(s, why)
+            return
+        self._exited[name] = (s, why, now + EXIT_GRACE_S)  # its Error may still come
+
+    def exit_pending(self, name: str) -> bool:
+        """Its process has ended and the core still waits for its last messages."""
+        return name in self._exited
+
+    def hung_up(self, identity: bytes, now: float) -> None:
+        """A node's link closed after its last frame was read (unix links; ZeroMQ does not
+        tell): if its process has ended, nothing more can come from it."""
+        name = self.by_identity.get(identity)
+        s = self.sessions.get(name) if name is not None else None
+        if s is None or s.identity != identity:
+            return
+        s.hung_up = True
+        if name in self._exited:
+            self._exit_now(name, now)
+
+    def _exit_now(self, name: str, now: float) -> None:
+        """The grace after a node's process ended is over: fail it, unless its own Error (or
+        its Finish, a drop, a new session under its name) came meanwhile."""
+        s, why, _ = self._exited.pop(name)
+        if self.done or self.sessions.get(name) is not s:
+            return
+        if s.state is State.CLOSED or s.status == "failed" or name in self.dropped:
+            return
+        self.now = now
+        self._fail_node(s, why)
 
     # --- phases -------------------------------------------------------------------------
 
@@ -1321,6 +1358,7 @@ class ControllerCore:
             or self._poke_queue
             or self._halt_request is not None  # blacklion ctl halt: at this boundary
             or self._peer is not None
+            or self._exited  # a node's process ended: tick here until the grace decides
         ):
             return False
         unix = None
@@ -1507,6 +1545,11 @@ class ControllerCore:
         if self.done:
             return
         self.now = now
+        if self._exited:
+            for name in [n for n, e in self._exited.items() if now >= e[2]]:
+                self._exit_now(name, now)
+                if self.done:
+                    return
         if self._inspect_deadline is not None and now >= self._inspect_deadline:
             self._inspect_timeout(now)
             if self.done:
