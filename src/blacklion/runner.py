@@ -475,8 +475,8 @@ def run(
                     ctl.core.node_exited(name, p.returncode, now)
             # the core drops a node whose process ended once its last messages are in
             # (ControllerCore.EXIT_GRACE_S): restart it then
+            core = ctl.core
             for name in list(exited):
-                core = ctl.core
                 if core.exit_pending(name) and not core.done:
                     continue  # not decided yet
                 exited.discard(name)

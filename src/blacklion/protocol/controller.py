@@ -666,12 +666,10 @@ class ControllerCore:
             self._exit_now(name, now)
 
     def _exit_now(self, name: str, now: float) -> None:
-        """The grace after a node's process ended is over: fail it, unless its own Error (or
-        its Finish, a drop, a new session under its name) came meanwhile."""
+        """The grace after a node's process ended is over: fail it, unless its link closed
+        meanwhile (its own Error, its Finish, a drop) or a new session took its name."""
         s, why, _ = self._exited.pop(name)
-        if self.done or self.sessions.get(name) is not s:
-            return
-        if s.state is State.CLOSED or s.status == "failed" or name in self.dropped:
+        if self.done or self.sessions.get(name) is not s or s.state is State.CLOSED:
             return
         self.now = now
         self._fail_node(s, why)
