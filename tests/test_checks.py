@@ -211,6 +211,74 @@ def test_refs_of_two_messages_and_a_packet_in_one_tick():
     assert r[2]["status"] == "failed" and r[2]["t_s"] == 0.1, r[2]
 
 
+def test_feed_of_a_ticks_bytes_decodes_what_checks_refer_to_and_decides_as_one_by_one():
+    """The controller feeds each tick's serialized envelopes: the tick's first is decoded (its
+    time), then only those in whose bytes a referred-to name occurs. A name given twice in one
+    envelope (the last counts) is still found; undecodable bytes no check refers to are never
+    decoded; the outcome is that of decoding every envelope."""
+    ds = load_datasheet()
+    tables = (
+        {"expect": "{a.x:position_m} < 3"},
+        {"expect": "{sbc.tm:ADCS_HK.cmd_reject} == 0", "until": 0.45},
+        {"expect": "{sbc.tm:ADCS_HK.sigma_est[1]} > 0.5", "mode": "eventually"},
+    )
+    good = ds.encode_telemetry("ADCS_HK", cmd_reject=0, sigma_est=[0.0, 0.75, 0.0])
+    ticks = []
+    for k in range(6):
+        other = env("other.x", oscillator_pb2.MassState(position_m=0), k)
+        # "other.x" first, then "a.x": a parser keeps the last name, so this is an a.x
+        twice = env("other.x", oscillator_pb2.MassState(), k).SerializeToString()
+        twice += env("a.x", oscillator_pb2.MassState(position_m=k), k).SerializeToString()
+        tm = [good] if k != 3 else [good[:-1], ds.encode_command("NOOP", 1) + good]
+        ticks.append(
+            [
+                other.SerializeToString(),
+                twice,
+                hk(k, cmd_reject=int(k == 5), sigma_est=[0.0, 0.1 * k, 0.0]).SerializeToString(),
+                env("sbc.tm", sim.CcsdsPackets(packet=tm), k).SerializeToString(),
+            ]
+        )
+    one_by_one, by_tick = checker(*tables), checker(*tables)
+    for k, envelopes in enumerate(ticks):
+        for e in envelopes:
+            one_by_one.feed_envelope(data_pb2.DataEnvelope.FromString(e))
+        by_tick.feed(k, envelopes[:1] + [b"\xff not protobuf"] + envelopes[1:])
+    expected, got = one_by_one.finish(), by_tick.finish()
+    assert got == expected
+    assert [r["status"] for r in got] == ["failed", "passed", "passed"], got
+    assert got[0]["t_s"] == 0.3 and "a.x:position_m = 3.0" in got[0]["detail"], got[0]
+    # ticks 0-4: five hk packets and four good ones (tick 3's are a truncated packet and an
+    # element that starts with a telecommand: neither decodes)
+    assert got[1]["detail"] == "held for 9 samples from t = 0 s to 0.45 s", got[1]
+    assert got[2]["t_s"] == 0.0, got[2]  # the second packet of tick 0, sigma_est[1] = 0.75
+
+
+def test_telemetry_fields_are_read_as_the_datasheet_decodes_them():
+    """The live checks read a ref's field from the packet bytes (no decode of the whole
+    packet): the same packets, values and rejections as ``decode_telemetry``."""
+    ds = load_datasheet()
+    hk_ = ds.encode_telemetry("ADCS_HK", 7, mode=2, sigma_est=[0.25, -0.5, 1.5], cmd_reject=3)
+    elements = [
+        hk_,
+        hk_ + hk_,  # two in one element
+        hk_[:-1],  # truncated: the element does not decode
+        hk_ + hk_[:-3],  # the second truncated: nor does this one
+        ds.encode_command("NOOP", 1),  # a telecommand: not telemetry
+        hk_[:6],  # too short for a header
+    ]
+    msg = sim.CcsdsPackets(packet=elements)
+    decoded = checks.decode_telemetry(msg)
+    found = checks._telemetry_at(msg)
+    assert [d["name"] for d in decoded] == [name for name, _, _ in found] == ["ADCS_HK"] * 3
+    for path in ("mode", "sigma_est[0]", "sigma_est[1]", "sigma_est[2]", "cmd_reject"):
+        ref = checks._ref("sbc.tm", f"ADCS_HK.{path}", "expect")
+        get = checks._field_getter(ref)
+        assert [get(data, at) for _, data, at in found] == [
+            checks._value(d, ref.steps) for d in decoded
+        ], path
+    assert get(*found[0][1:]) == 3
+
+
 def test_an_expression_that_raises_fails_its_check_only():
     c = checker({"expect": "1 / {a.x:position_m} < 10"}, {"expect": "{a.x:position_m} >= 0"})
     c.feed_envelope(env("a.x", oscillator_pb2.MassState(position_m=0.0), 0))

@@ -21,18 +21,22 @@ import functools
 import importlib
 import math
 import re
+import struct
 import sys
 from pathlib import Path
 from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+from blacklion.fsw.datasheet import TM_HEADER_BYTES, TYPES
 from blacklion.protocol.faults import CCSDS_TYPE, FaultSpecError, parse_path
 from blacklion.timeline import decode_telecommand
 from blacklion.v1 import data_pb2
 
 MODES = ("always", "eventually", "never")
+_ENVELOPE = data_pb2.DataEnvelope.FromString
 KEYS = {"name", "expect", "mode", "from", "until", "after", "within", "callback", "config"}
+_TM_HEADER = struct.Struct(">HHH")  # CCSDS primary header: id, sequence, length - 1
 _REF = re.compile(r"\{([^{}:]+):([^{}]+)\}")
 _AFTER = re.compile(r"command:([A-Za-z_][A-Za-z0-9_]*)(?:\((.*)\))?")
 
@@ -142,7 +146,8 @@ class CheckSpec:
 
     @property
     def code(self):
-        """The compiled expression; kept out of the fields (scenario.json stays plain)."""
+        """The compiled expression, a function of the refs' values in order; kept out of the
+        fields (scenario.json stays plain)."""
         return getattr(self, "_code", None)
 
 
@@ -190,7 +195,7 @@ def _ref(message: str, path: str, where: str) -> Ref:
 
 
 def compile_expect(text: str, where: str = "expect") -> tuple[list[Ref], Any]:
-    """``"{a:b} < 1"`` -> the references and a code object over ``_r0, _r1, ...``."""
+    """``"{a:b} < 1"`` -> the references and the expression as a function of their values."""
     refs: list[Ref] = []
 
     def sub(m):
@@ -223,7 +228,21 @@ def compile_expect(text: str, where: str = "expect") -> tuple[list[Ref], Any]:
             raise CheckSpecError(where, f"{text!r}: only the functions {', '.join(FUNCTIONS)}")
         if isinstance(node, ast.Constant) and not isinstance(node.value, int | float):
             raise CheckSpecError(where, f"{text!r}: only numbers as constants")
-    return refs, compile(tree, "<check>", "eval")
+    # a function of the values (``_r0, _r1, ...`` in order): called per evaluation with no
+    # namespace dict to build, a third of the cost of eval(code, globals, {...})
+    fn = ast.Expression(
+        ast.Lambda(
+            ast.arguments(
+                posonlyargs=[],
+                args=[ast.arg(f"_r{i}") for i in range(len(refs))],
+                kwonlyargs=[],
+                kw_defaults=[],
+                defaults=[],
+            ),
+            tree.body,
+        )
+    )
+    return refs, eval(compile(ast.fix_missing_locations(fn), "<check>", "eval"), _GLOBALS)  # noqa: S307 - checked AST
 
 
 def _parse_after(text: Any) -> tuple[str, dict]:
@@ -351,6 +370,41 @@ def decode_telemetry(msg) -> list[dict]:
     return out
 
 
+def _telemetry_at(msg) -> list[tuple[str, bytes, int]]:
+    """(packet name, bytes, offset) of each datasheet packet in a CcsdsPackets message: what
+    ``decode_telemetry`` would decode, found without decoding (an element whose packets do not
+    all split cleanly is left out whole, as there)."""
+    by_apid = _datasheet()._tm_by_apid
+    out = []
+    for p in msg.packet:
+        n = len(p)
+        if n < 6 or (p[0] >> 4) & 1:  # telecommands are not telemetry
+            continue
+        found, i = [], 0
+        while i + TM_HEADER_BYTES <= n:
+            w0, _, ln = _TM_HEADER.unpack_from(p, i)
+            total = ln + 7
+            tp = by_apid.get(w0 & 0x7FF)
+            if i + total > n or (tp is not None and total != tp.length):
+                break  # truncated or the wrong length: the element does not decode
+            if tp is not None:
+                found.append((tp.name, p, i))
+            i += total
+        else:
+            out += found
+    return out
+
+
+def _field_getter(ref: Ref):
+    """``PACKET.field[i]`` of a telemetry ref -> f(packet bytes, packet offset) -> its value,
+    the value ``decode_telemetry`` gives it."""
+    ((name, idx),) = ref.steps
+    f = next(f for f in _datasheet().telemetry[ref.packet].fields if f.name == name)
+    code, size = TYPES[f.type]
+    one, at = struct.Struct(">" + code), f.offset + (idx or 0) * size
+    return lambda data, offset: one.unpack_from(data, offset + at)[0]
+
+
 def _value(obj, steps):
     for name, idx in steps:
         obj = getattr(obj, name) if not isinstance(obj, dict) else obj[name]
@@ -426,6 +480,21 @@ class Checker:
                     by.setdefault(r.packet, set()).add(r)
             if by:
                 self._packets[m] = {name: frozenset(rs) for name, rs in by.items()}
+        self._getters = {
+            r: _field_getter(r) for rs in self._packets.values() for g in rs.values() for r in g
+        }
+        # per set of refs a message fills: the checks over them (_evaluate)
+        self._watchers = {
+            touched: [
+                st
+                for st in self.checks
+                if st.code is not None and not st.refset.isdisjoint(touched)
+            ]
+            for touched in [*self._plain.values()]
+            + [g for rs in self._packets.values() for g in rs.values()]
+        }
+        # the names, as bytes, an envelope must contain to be decoded at all (feed)
+        self._wanted = re.compile(b"|".join(re.escape(m.encode()) for m in self._by_message))
         self._closed_t: int | None = None  # _close_windows ran for this time already
         self._want_commands = any(st.spec.after for st in self.checks)
         self._callbacks = [st for st in self.checks if st.cb is not None]
@@ -467,8 +536,20 @@ class Checker:
     # --- feeding ----------------------------------------------------------------------------
 
     def feed(self, tick: int, envelopes: list[bytes]) -> None:
-        """One recorded tick (serialized DataEnvelopes, as in the Record action)."""
-        self._feed(map(data_pb2.DataEnvelope.FromString, envelopes))
+        """One recorded tick (serialized DataEnvelopes, as in the Record action).
+
+        Most of a tick's envelopes matter to no check: unless callbacks or an ``after``
+        command need every one, an envelope is decoded only if the name of a message some
+        check refers to occurs in its bytes (its own name does, if it is one), and the tick's
+        first one always, for its time (the Delegates stamp each envelope with its tick's)."""
+        if self._callbacks or self._want_commands:
+            self._feed(map(_ENVELOPE, envelopes))
+            return
+        if not self._by_message:
+            self._feed(map(_ENVELOPE, envelopes[:1]))
+            return
+        search = self._wanted.search
+        self._feed(map(_ENVELOPE, [b for i, b in enumerate(envelopes) if not i or search(b)]))
 
     def feed_envelope(self, env) -> None:
         self._feed((env,))
@@ -499,11 +580,12 @@ class Checker:
         if refs:
             packets = self._packets.get(env.name) if is_ccsds else None
             if packets:
-                for pkt in decode_telemetry(msg):
-                    touched = packets.get(pkt.get("name"))
+                values, getters = self.values, self._getters
+                for name, data, at in _telemetry_at(msg):
+                    touched = packets.get(name)
                     if touched:
                         for r in touched:
-                            self.values[r] = _value(pkt, r.steps)
+                            values[r] = getters[r](data, at)
                         self._evaluate(touched, t)
             plain = self._plain[env.name]
             if plain:
@@ -563,19 +645,20 @@ class Checker:
                 self._finish_one(st, st.window[1])
 
     def _evaluate(self, touched: set, t: int) -> None:
-        for st in self.checks:
+        values = self.values
+        for st in self._watchers[touched]:
+            if st.status != "pending":
+                continue
+            window = st.window
+            if window is None or t < window[0] or st.after_end(t):
+                continue
             spec, code = st.spec, st.code
-            if st.status != "pending" or code is None or st.refset.isdisjoint(touched):
-                continue
-            if st.window is None or t < st.window[0]:
-                continue
-            if st.after_end(t):
-                continue
-            if any(r not in self.values for r in spec.refs):
-                continue
-            env = {f"_r{i}": self.values[r] for i, r in enumerate(spec.refs)}
             try:
-                ok = bool(eval(code, _GLOBALS, env))  # noqa: S307 - checked AST
+                args = [values[r] for r in spec.refs]
+            except KeyError:
+                continue  # a value not seen yet
+            try:
+                ok = bool(code(*args))
             except Exception as exc:  # noqa: BLE001
                 self._decide(st, "failed", t, f"{spec.expect}: {exc!r} with {self._show(spec)}")
                 continue
