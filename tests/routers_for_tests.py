@@ -289,3 +289,43 @@ class Unclosed(Reporter):
         super().step(t_ns, dt_ns)
         self.f.write(f"{self.tick}\n")
         _UNCLOSED[0].write(b"%d\n" % self.tick)
+
+
+class Pinned(Router):
+    """In its first step, writes to config["report"] the CPUs each of its threads, a child it
+    starts and the controller's threads may use (pids.json of the run), and its parent's pid."""
+
+    def initialize(self, ctx):
+        self.report = ctx.config["report"]
+        self.done = False
+
+    def step(self, t_ns, dt_ns):
+        if self.done:
+            return
+        self.done = True
+
+        def masks(pid):
+            return sorted(
+                {
+                    tuple(sorted(os.sched_getaffinity(int(t))))
+                    for t in os.listdir(f"/proc/{pid}/task")
+                }
+            )
+
+        pids = json.loads(open(os.path.join(os.environ["BLACKLION_RUN_DIR"], "pids.json")).read())
+        child = subprocess.run(
+            ["python3", "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        with open(self.report, "w") as f:
+            json.dump(
+                {
+                    "threads": masks(os.getpid()),
+                    "child": json.loads(child.stdout),
+                    "controller": masks(pids["controller"]),
+                    "parent": os.getppid(),
+                },
+                f,
+            )

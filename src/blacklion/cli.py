@@ -48,6 +48,7 @@ def _run(args, launch: bool) -> int:
 
     try:
         s = _load_scenario(args, launch)
+        runner.cpu_plan(s, launch)  # a CPU this machine lacks: the same usage error
     except ScenarioError as exc:
         print(f"blacklion: {exc}", file=sys.stderr)
         return EXIT_USAGE

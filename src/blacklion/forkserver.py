@@ -186,6 +186,8 @@ def _become_node(req: dict, fds: list[int], server: int, prctl, own, n_path: int
         os.close(fd)
     if req.get("cwd"):
         os.chdir(req["cwd"])
+    if req.get("cpus"):  # before the node starts a thread: they all inherit it
+        os.sched_setaffinity(0, req["cpus"])
     os.environ.clear()
     os.environ.update(req["env"])
     sys.argv = [sys.argv[0], *req["argv"]]
@@ -345,10 +347,13 @@ class ForkServer:
             for ext in ("", ".py")
         )
 
-    def start(self, argv: list[str], env: dict[str, str], cwd, log) -> ForkedProcess:
-        """Fork a node running ``blacklion <argv>`` (what ``python -m blacklion <argv>`` does)."""
+    def start(self, argv: list[str], env: dict[str, str], cwd, log, cpus=None) -> ForkedProcess:
+        """Fork a node running ``blacklion <argv>`` (what ``python -m blacklion <argv>`` does),
+        on the CPUs ``cpus`` if given (affinity.py)."""
         with self._lock:
             req = {"argv": list(argv), "env": env, "cwd": str(cwd) if cwd else None}
+            if cpus is not None:
+                req["cpus"] = sorted(cpus)
             try:
                 _send(self.sock, req, [log.fileno()])
             except OSError as exc:

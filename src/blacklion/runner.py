@@ -20,12 +20,12 @@ import time
 import uuid
 from pathlib import Path
 
-from blacklion import security
+from blacklion import affinity, security
 from blacklion.controller import Controller, Endpoints
 from blacklion.cpu import CpuMeter
 from blacklion.forkserver import ForkServer, ForkServerError, kill_group
 from blacklion.protocol import controller as cc
-from blacklion.scenario import NodeSpec, Scenario
+from blacklion.scenario import NodeSpec, Scenario, ScenarioError
 
 _children: list[subprocess.Popen] = []
 LAUNCH_FIRST = 32  # nodes started before the controller loop; the rest from inside it
@@ -55,6 +55,36 @@ def _die_with_parent():
 
 
 _PREEXEC = _die_with_parent() if sys.platform == "linux" else None
+
+
+def _preexec_on(cpus):
+    """_PREEXEC, then the CPUs the node (and all it starts) may use."""
+
+    def preexec():
+        if _PREEXEC is not None:
+            _PREEXEC()
+        os.sched_setaffinity(0, cpus)
+
+    return preexec
+
+
+def cpu_plan(scenario: Scenario, launch: bool = True) -> dict[str, list[int]]:
+    """The CPUs of the controller and of each node the runner starts, for those whose ``cpus``
+    is set (affinity.py); empty if none is. A CPU this process may not use is a
+    ``ScenarioError`` naming the field."""
+    wanted = {}
+    if scenario.controller.cpus is not None:
+        wanted[affinity.CONTROLLER] = ("controller.cpus", scenario.controller.cpus)
+    for i, n in enumerate(scenario.nodes):
+        if n.cpus is not None and launch and n.launched:
+            wanted[n.name] = (f"nodes[{i}].cpus", n.cpus)
+    if not wanted:
+        return {}
+    try:
+        return affinity.plan(wanted, affinity.available())
+    except ValueError as exc:
+        field, _, why = str(exc).partition(": ")
+        raise ScenarioError(scenario.source, field, why) from None
 
 
 def _kill_group(p: subprocess.Popen, sig) -> None:
@@ -277,6 +307,8 @@ def run(
     endpoints: Endpoints | None = None,
 ) -> dict:
     """Run a scenario end to end; returns the summary (also written to RUN_DIR/summary.json)."""
+    cpus = cpu_plan(scenario, launch)  # before anything is made: a bad CPU is the scenario's
+    unpinned = os.sched_getaffinity(0)  # what a node without cpus gets when others have some
     run_dir = Path(out) if out else default_run_dir(scenario)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "logs").mkdir(exist_ok=True)
@@ -323,6 +355,7 @@ def run(
         ctl.stop_reason = f"interrupted by {signal.Signals(signum).name}"
 
     restarts: dict[str, int] = {}
+    pinned = None  # the controller's threads' masks before its cpus (affinity.pin_threads)
     checker = None
     if scenario.checks:  # evaluated live on the recording stream, as each tick is written
         from blacklion.checks import Checker
@@ -363,8 +396,9 @@ def run(
                 env["BLACKLION_CURVE_KEY"] = f"{pub.decode()},{sec.decode()}"
             command = remote_command(spec, command, env, cwd)
         secret = env.get("BLACKLION_CURVE_KEY") if spec.host and curve is not None else None
+        mask = cpus.get(spec.name, unpinned) if cpus and not spec.host else None
         if (spec.type or spec.router) and not (spec.host or spec.remote_python):
-            p = fork_node(spec, command, env, cwd, lf)
+            p = fork_node(spec, command, env, cwd, lf, mask)
             if p is not None:
                 return p
         try:
@@ -376,7 +410,7 @@ def run(
                 stdin=subprocess.PIPE if secret else subprocess.DEVNULL,
                 cwd=cwd,
                 start_new_session=True,
-                preexec_fn=_PREEXEC,
+                preexec_fn=_PREEXEC if mask is None else _preexec_on(mask),
             )
         except OSError as exc:
             raise RuntimeError(f"node {spec.name!r}: cannot start {spec.command}: {exc}") from None
@@ -388,7 +422,7 @@ def run(
 
     forks = {"server": None, "tried": False}  # the fork server, started with the first Python node
 
-    def fork_node(spec, command, env, cwd, lf):
+    def fork_node(spec, command, env, cwd, lf, mask):
         """A Python node forked from the run's fork server (forkserver.py), or None: the
         caller then starts it with Popen (no server, or this node's interpreter settings
         differ from the server's)."""
@@ -408,7 +442,7 @@ def run(
         if cwd and not Path(cwd).is_dir():
             return None  # Popen reports a missing cwd as it always did
         try:
-            p = server.start(command[3:], env, cwd, lf)  # after "python -m blacklion"
+            p = server.start(command[3:], env, cwd, lf, mask)  # after "python -m blacklion"
         except ForkServerError as exc:  # if it is lost (gone, or killed for not answering),
             say(f"fork server: {exc}: node {spec.name!r} starts as a new interpreter")
             return None  # later nodes start as new interpreters too
@@ -530,6 +564,13 @@ def run(
         if threading_main():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old_handlers[sig] = signal.signal(sig, on_signal)
+        if cpus:
+            say(
+                "CPU affinity: "
+                + ", ".join(f"{who} {affinity.describe(c)}" for who, c in cpus.items())
+            )
+        if affinity.CONTROLLER in cpus:  # every thread of this process, until the run ends
+            pinned = affinity.pin_threads(os.getpid(), cpus[affinity.CONTROLLER])
         core = ctl.run()
         status, error = core.status, core.error
     except Exception as exc:  # noqa: BLE001 - reported in the summary, never lost
@@ -541,6 +582,8 @@ def run(
         # our handlers stay until summary.json is written: a second SIGTERM or Ctrl-C while the
         # nodes stop (a batch's death can deliver two) must not kill the runner between its
         # nodes and its summary; stopping is bounded by finish_timeout + 2 s
+        if pinned is not None:
+            affinity.restore(pinned, os.getpid(), unpinned)
         try:
             exit_codes = _stop(procs, grace_s=scenario.controller.finish_timeout_s)
             if forks["server"] is not None:  # every node it forked has ended
@@ -560,6 +603,8 @@ def run(
             scenario, run_dir, run_id, ctl, core, status, error, exit_codes, procs
         )
         summary["restarts"] = restarts
+        if cpus:  # the CPUs each pinned process could use (taskset's list form)
+            summary["cpus"] = {who: affinity.describe(c) for who, c in cpus.items()}
         cpu = meter.result()
         if cpu is not None:  # docs/benchmarks.md, "CPU per tick"
             summary["cpu"] = {k: cpu[k] for k in ("ticks", "controller_us_per_tick")}

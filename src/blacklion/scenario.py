@@ -55,8 +55,10 @@ class NodeSpec:
     remote_python: str | None = None  # the interpreter there (default: this one's path)
     inject_delay_ms: float = 0.0
     inject_subscribe_delay_ms: float = 0.0
-    # the Delegate under a Python Router: "python" or "cpp"; None: $BLACKLION_ENGINE, else python
+    # the Delegate under a Python Router: "python", "cpp" or "auto"; None: $BLACKLION_ENGINE,
+    # else auto (the C++ one where built: cpp_engine.choose)
     engine: str | None = None
+    cpus: list[int] | str | None = None  # CPUs [0, 1] or a CPU group "a" (affinity.py)
 
     @property
     def launched(self) -> bool:
@@ -83,6 +85,7 @@ class ControllerSpec:
     # loop idles the nodes ~0.5-1 ms, ~6 % of the ticking at 10 ms (docs/transports.md)
     engine_slice_s: float = 0.05
     transport_auto: bool = False  # transport unset and chosen here (unix: the run is local)
+    cpus: list[int] | str | None = None  # the controller's CPUs or CPU group (affinity.py)
 
 
 @dataclasses.dataclass
@@ -202,6 +205,27 @@ class _Table:
                 raise ScenarioError(self.source, self.f(k), "unknown key" + hint)
 
 
+def _cpus(source: str, field: str, v: Any) -> list[int] | str | None:
+    """``cpus``: a list of CPU numbers (as ``taskset -c``) or a CPU group's name."""
+    if v is None:
+        return None
+    if isinstance(v, str):
+        if not v.strip():
+            raise ScenarioError(source, field, "a CPU group's name must not be empty")
+        return v
+    if (
+        not v
+        or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in v)
+        or len(set(v)) != len(v)
+    ):
+        raise ScenarioError(
+            source,
+            field,
+            f"must be CPU numbers like [0, 1] (distinct, >= 0) or a CPU group's name (got {v!r})",
+        )
+    return sorted(v)
+
+
 def _tuple(t):
     return t if isinstance(t, tuple) else (t,)
 
@@ -297,6 +321,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         ctl.advertise = t.get("advertise", str)
         ctl.allow_insecure = t.get("allow_insecure", bool, default=False)
         ctl.spin_us = float(t.get("spin_us", (int, float), default=ctl.spin_us))
+        ctl.cpus = _cpus(source, t.f("cpus"), t.get("cpus", (list, str)))
         if not 0 <= ctl.spin_us <= 1e6:
             raise ScenarioError(
                 source, "controller.spin_us", f"must be 0..1000000 µs (got {ctl.spin_us:g})"
@@ -516,6 +541,14 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
                 source,
                 t.f("engine"),
                 "an external node is started by hand: give it `blacklion node --engine cpp`",
+            )
+        n.cpus = _cpus(source, t.f("cpus"), t.get("cpus", (list, str)))
+        if n.cpus is not None and (n.external or n.host):
+            raise ScenarioError(
+                source,
+                t.f("cpus"),
+                "is for nodes the runner starts on this machine: pin an external or remote "
+                "node where it starts (taskset -c)",
             )
         n.inject_delay_ms = float(t.get("inject_delay_ms", (int, float), default=0))
         n.inject_subscribe_delay_ms = float(
