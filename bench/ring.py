@@ -21,7 +21,8 @@ All in one run on one machine, so the ratios compare like with like:
 - flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
   the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
   Basilisk simulation; each over tcp, unix and unix+spin; and the flat-sat's native variant
-  (the FSW's x86-64 build, no qemu-ppc) over unix+spin; and the flat-sat's wiring with nodes
+  (the FSW's x86-64 build, no qemu-ppc) over unix, as shipped and without its CPU groups
+  (``cpus``: "unpinned"); and the flat-sat's wiring with nodes
   that do nothing (Black Lion's C++ and Python null nodes, HELICS's ipc core): the
   frameworks' own floor under the flat-sat;
 - protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
@@ -204,9 +205,15 @@ def protocol_cpu_us(n: int, batched: bool, ticks: int = 2000) -> float:
     return (time.process_time() - t0) / ticks / n * 1e6
 
 
-def _scenario_run(name: str, transport: str | None, spin_us: float, variant: str | None = None):
+def _scenario_run(
+    name: str,
+    transport: str | None,
+    spin_us: float,
+    variant: str | None = None,
+    pinned: bool = True,
+):
     """scenarios/NAME.toml (with ``variant`` laid over) at maximum pace over ``transport``
-    (None: as shipped)."""
+    (None: as shipped); ``pinned=False``: every ``cpus`` cleared (the scheduler places all)."""
     import tempfile
     from pathlib import Path
 
@@ -217,6 +224,10 @@ def _scenario_run(name: str, transport: str | None, spin_us: float, variant: str
     if transport:
         sc.controller.transport = transport
     sc.controller.spin_us = spin_us
+    if not pinned:
+        sc.controller.cpus = None
+        for n in sc.nodes:
+            n.cpus = None
     with tempfile.TemporaryDirectory() as d:
         summary = runner.run(sc, Path(d) / "run", quiet=True)
     if summary["status"] != "completed":
@@ -233,14 +244,19 @@ def cpu_per_tick(summary: dict) -> dict[str, float | None]:
     return out
 
 
-def flatsat_s(transport: str | None = None, spin_us: float = 0, variant: str | None = None):
+def flatsat_s(
+    transport: str | None = None,
+    spin_us: float = 0,
+    variant: str | None = None,
+    pinned: bool = True,
+):
     """scenarios/flatsat.toml at maximum pace (ticking wall time) and its spacecraft alone:
     the same Basilisk configuration stepped from Python as many ticks, wheels at 0 V (the
     fastest of three: one sample of a quarter second swung 2x on this host)."""
     from blacklion.nodes.basilisk.config import parse
     from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
 
-    sc, summary = _scenario_run("flatsat", transport, spin_us, variant)
+    sc, summary = _scenario_run("flatsat", transport, spin_us, variant, pinned)
     ticks, dt = summary["ticks"], summary["dt_ns"]
     spec = next(n for n in sc.nodes if n.type == "basilisk")
     cfg = parse(dict(spec.config))
@@ -442,6 +458,10 @@ def main() -> None:
             runs["closed loop " + label] = measure(f"closed loop {label}", closed_loop_s, t, spin)
         # the FSW's x86-64 build instead of qemu-ppc: what emulating the flight computer costs
         runs["flat-sat native FSW unix"] = measure("flatsat native", flatsat_s, "unix", 0, "native")
+        # the same without the scenario's CPU groups (affinity.py): the scheduler places all
+        runs["flat-sat native FSW unix, unpinned"] = measure(
+            "flatsat native unpinned", flatsat_s, "unix", 0, "native", False
+        )
         # the frameworks alone on that wiring, as many ticks, nodes that do no work: Black
         # Lion over unix without spinning as the scenario (C++ null nodes, and the Python null
         # node on the C++ Delegate as the scenario's Python nodes run), HELICS's ipc core
@@ -475,7 +495,8 @@ def main() -> None:
             "same one-tick exchange delay (`nodes/basilisk/reference.closed_loop`);",
             "- flat-sat native FSW: the scenario's `native` variant, the flight software's "
             "x86-64 build in the SBC node instead of the PowerPC ELF under qemu-ppc (the same "
-            "recording, tests/test_flatsat.py).",
+            "recording, tests/test_flatsat.py); unpinned: without the scenario's CPU groups "
+            "(`cpus`, docs/scenario.md), where the scheduler places every process.",
             "",
             "| run | ticks | distributed (s) | µs/tick | single process (s) | µs/tick | × |",
             "|---|---:|---:|---:|---:|---:|---:|",
