@@ -40,7 +40,10 @@ class RecordingError(Exception):
 class RecordingWriter:
     def __init__(self, path: Path):
         self.path = Path(path)
-        self._f = open(self.path, "wb")  # noqa: SIM115 - lives as long as the run
+        # a 64 KiB buffer: at maximum pace ~2 KB per tick, so the OS sees one write per ~30
+        # ticks rather than per 4 (8 KiB), and the 10 ms flush below still bounds what a
+        # SIGKILL can lose
+        self._f = open(self.path, "wb", buffering=1 << 16)  # noqa: SIM115 - lives as long as the run
         self._f.write(MAGIC)
         self._f.flush()
         self.count = 0
