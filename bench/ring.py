@@ -1,7 +1,7 @@
 """Black Lion beside HELICS 3.6 and mosaik 3, and beside ZeroMQ's floor (issue 9).
 
     python bench/ring.py [--steps 1000] [--sizes 1,4,16,64] [--scale 1,16,64,128,256]
-                         [--only ring,fan,scale,flatsat,protocol] [--record FILE.md]
+                         [--only ring,n1,fan,scale,flatsat,protocol] [--record FILE.md]
 
 All in one run on one machine, so the ratios compare like with like:
 
@@ -15,6 +15,9 @@ All in one run on one machine, so the ratios compare like with like:
   python" rows run it on the Python Delegate), HELICS (zmq and ipc cores; Python federates in
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
+- n1: one Black Lion node (unix+spin, unix, ipc, tcp) against the floor in alternating
+  rounds (--n1-rounds, default 5), the raw round trip timed before and after each round: the
+  N = 1 verdicts take the median ratio (the single ring sample at N = 1 is also judged);
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
 - scale: Black Lion null-node rings up to 256 nodes (Python nodes; on unix+spin also C++
   nodes), cost per tick per node;
@@ -291,6 +294,42 @@ def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple:
     return summary["tick_wall_s"], timing["ticking_s"], ticks, cpu_per_tick(summary)
 
 
+# the configurations of the N = 1 rounds: (label, transport, spin_us), the default engine
+N1_CONFIGS = (
+    ("unix+spin", "unix", None),
+    ("unix", "unix", 0.0),
+    ("ipc", "ipc", 0.0),
+    ("tcp", "tcp", 0.0),
+)
+
+
+def n1_rounds(rounds: int, steps: int) -> tuple[dict[str, list[float]], list[float]]:
+    """One node against the floor in alternating rounds: each round times the raw round trip
+    (the faster of ipc and tcp) before and after one run of every configuration, and each
+    ratio divides by the mean of the two, so it compares runs seconds apart on a host whose
+    speed drifts by tens of per cent from minute to minute. Returns the ratios per
+    configuration and the floors."""
+    ratios: dict[str, list[float]] = {label: [] for label, _, _ in N1_CONFIGS}
+    floors = []
+
+    def floor() -> float:
+        return min(raw_round_trip_us("ipc"), raw_round_trip_us("tcp"))
+
+    for _ in range(rounds):
+        before = floor()
+        us = {
+            label: blacklion_us_per_step(
+                1, ring(1), tr, steps, spin_us=SPIN_US if spin is None else spin
+            )
+            for label, tr, spin in N1_CONFIGS
+        }
+        f = (before + floor()) / 2
+        floors.append(f)
+        for label, v in us.items():
+            ratios[label].append(v / f)
+    return ratios, floors
+
+
 def raise_fd_limit() -> int:
     """256 nodes need about 4 descriptors each at the controller: lift the soft limit."""
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
@@ -311,7 +350,8 @@ def main() -> None:
     ap.add_argument("--scale", default="1,16,64,128,256")
     ap.add_argument("--scale-steps", type=int, default=200)
     ap.add_argument("--frameworks", default=",".join(FRAMEWORKS))
-    ap.add_argument("--only", default="ring,fan,scale,flatsat,protocol")
+    ap.add_argument("--only", default="ring,n1,fan,scale,flatsat,protocol")
+    ap.add_argument("--n1-rounds", type=int, default=5, help="alternating rounds of the N=1 part")
     ap.add_argument("--record", help="append the tables to this markdown file")
     ap.add_argument("--spin", type=float, default=SPIN_US, help="spin_us of the unix+spin runs")
     a = ap.parse_args()
@@ -446,6 +486,23 @@ def main() -> None:
             "| N | plain | batched |",
             "|---:|---:|---:|",
         ] + [f"| {n} | {cpu[n, False]:.0f} | {cpu[n, True]:.0f} |" for n in (1, 4, 16)]
+    n1 = None
+    if "n1" in parts:
+        n1, n1_floors = n1_rounds(a.n1_rounds, max(a.steps, 3000))
+        lines += [
+            "",
+            f"One node in {a.n1_rounds} alternating rounds ({max(a.steps, 3000)} ticks each; "
+            "Python null node, default engine): µs per step over the raw ZeroMQ round trip "
+            "(the faster of ipc and tcp) timed just before and after the round's runs "
+            f"(floors {min(n1_floors):.0f}–{max(n1_floors):.0f} µs):",
+            "",
+            "| configuration | ratio per round | median |",
+            "|---|---|---:|",
+        ] + [
+            f"| Black Lion {label} | {' / '.join(f'{r:.2f}' for r in rs)} | "
+            f"{statistics.median(rs):.2f} |"
+            for label, rs in n1.items()
+        ]
     flat = flat_single = wiring_us = None
     if "flatsat" in parts:
         runs = {}
@@ -581,6 +638,13 @@ def main() -> None:
                     f"- target ring N=4 ({t}) ≤ ⅓ HELICS zmq: {bl:.0f} vs {hz / 3:.0f} µs = "
                     f"{bl / hz:.2f}× HELICS zmq — {'pass' if bl <= hz / 3 else 'MISS'}"
                 )
+    for label, rs in (n1 or {}).items():  # the alternating rounds, where they ran
+        m = statistics.median(rs)
+        verdicts.append(
+            f"- target N=1 ({label}, median of {len(rs)} alternating rounds) ≤ 1.5× raw "
+            f"ZeroMQ REQ/REP: {m:.2f}× ({min(rs):.2f}–{max(rs):.2f}) — "
+            f"{'pass' if m <= 1.5 else 'MISS'}"
+        )
     for t in bl_configs:
         bl = ring_us.get((f"Black Lion {t}", 1))
         floor = min(raw.values())  # the faster of ZeroMQ's tcp and ipc round trips
