@@ -39,7 +39,9 @@ def test_groups_share_out_the_cpus_in_order_and_explicit_ones_are_kept():
     three = {"x": ("f", "a"), "y": ("f", "b"), "z": ("f", "c")}
     assert affinity.plan(three, [4, 6]) == {"x": [4], "y": [6], "z": [4]}  # round-robin
     assert affinity.plan(three, [5]) == {"x": [5], "y": [5], "z": [5]}
-    with pytest.raises(ValueError, match=r"^nodes\[2\]\.cpus: CPU 3 is not one .* \(0-2\)"):
+    with pytest.raises(
+        affinity.AffinityError, match=r"^nodes\[2\]\.cpus: CPU 3 is not one .* \(0-2\)"
+    ):
         affinity.plan(want, [0, 1, 2])
     assert affinity.describe([5, 0, 1, 2, 7, 8]) == "0-2,5,7-8"
 

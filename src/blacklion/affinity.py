@@ -26,6 +26,14 @@ import os
 CONTROLLER = "controller"
 
 
+class AffinityError(ValueError):
+    """A ``cpus`` this process cannot honour; ``field`` names it."""
+
+    def __init__(self, field: str, message: str):
+        self.field, self.message = field, message
+        super().__init__(f"{field}: {message}")
+
+
 def available() -> list[int]:
     """The CPUs this process may use."""
     return sorted(os.sched_getaffinity(0))
@@ -33,7 +41,7 @@ def available() -> list[int]:
 
 def plan(wanted: dict[str, tuple[str, list[int] | str]], cpus: list[int]) -> dict[str, list[int]]:
     """``{process: (field, cpus value)}`` in scenario order -> ``{process: CPUs}``, given the
-    CPUs this process may use. Raises ``ValueError("field: why")`` for a CPU not among them."""
+    CPUs this process may use. Raises ``AffinityError`` for a CPU not among them."""
     groups: list[str] = []
     for _field, v in wanted.values():
         if isinstance(v, str) and v not in groups:
@@ -49,9 +57,10 @@ def plan(wanted: dict[str, tuple[str, list[int] | str]], cpus: list[int]) -> dic
             continue
         missing = [c for c in v if c not in cpus]
         if missing:
-            raise ValueError(
-                f"{field}: CPU {', '.join(map(str, missing))} is not one this process may use "
-                f'({_ranges(cpus)}): give CPUs from those, or a group name (cpus = "a")'
+            raise AffinityError(
+                field,
+                f"CPU {', '.join(map(str, missing))} is not one this process may use "
+                f'({_ranges(cpus)}): give CPUs from those, or a group name (cpus = "a")',
             )
         out[who] = sorted(v)
     return out

@@ -82,9 +82,8 @@ def cpu_plan(scenario: Scenario, launch: bool = True) -> dict[str, list[int]]:
         return {}
     try:
         return affinity.plan(wanted, affinity.available())
-    except ValueError as exc:
-        field, _, why = str(exc).partition(": ")
-        raise ScenarioError(scenario.source, field, why) from None
+    except affinity.AffinityError as exc:
+        raise ScenarioError(scenario.source, exc.field, exc.message) from None
 
 
 def _kill_group(p: subprocess.Popen, sig) -> None:
