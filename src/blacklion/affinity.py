@@ -60,15 +60,15 @@ def plan(wanted: dict[str, tuple[str, list[int] | str]], cpus: list[int]) -> dic
             raise AffinityError(
                 field,
                 f"CPU {', '.join(map(str, missing))} is not one this process may use "
-                f'({_ranges(cpus)}): give CPUs from those, or a group name (cpus = "a")',
+                f'({describe(cpus)}): give CPUs from those, or a group name (cpus = "a")',
             )
         out[who] = sorted(v)
     return out
 
 
-def _ranges(cpus: list[int]) -> str:
-    """[0, 1, 2, 5] -> "0-2,5" (taskset's list form)."""
-    out, start = [], None
+def describe(cpus) -> str:
+    """{5, 0, 1, 2} -> "0-2,5" (taskset's list form)."""
+    cpus, out, start = sorted(cpus), [], None
     for i, c in enumerate(cpus):
         if start is None:
             start = c
@@ -76,10 +76,6 @@ def _ranges(cpus: list[int]) -> str:
             out.append(str(start) if start == c else f"{start}-{c}")
             start = None
     return ",".join(out)
-
-
-def describe(cpus: list[int]) -> str:
-    return _ranges(sorted(cpus))
 
 
 def threads(pid: int) -> list[int]:

@@ -28,7 +28,7 @@ from typing import Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-from blacklion.fsw.datasheet import TM_HEADER_BYTES, TYPES
+from blacklion.fsw.datasheet import TYPES, DatasheetError
 from blacklion.protocol.faults import CCSDS_TYPE, FaultSpecError, parse_path
 from blacklion.timeline import decode_telecommand
 from blacklion.v1 import data_pb2
@@ -36,7 +36,6 @@ from blacklion.v1 import data_pb2
 MODES = ("always", "eventually", "never")
 _ENVELOPE = data_pb2.DataEnvelope.FromString
 KEYS = {"name", "expect", "mode", "from", "until", "after", "within", "callback", "config"}
-_TM_HEADER = struct.Struct(">HHH")  # CCSDS primary header: id, sequence, length - 1
 _REF = re.compile(r"\{([^{}:]+):([^{}]+)\}")
 _AFTER = re.compile(r"command:([A-Za-z_][A-Za-z0-9_]*)(?:\((.*)\))?")
 
@@ -357,12 +356,17 @@ class Sample:
         return self._telemetry
 
 
+def _telemetry_elements(msg):
+    """The elements of a CcsdsPackets message that may hold telemetry."""
+    for p in msg.packet:
+        if len(p) >= 6 and not (p[0] >> 4) & 1:  # telecommands are not telemetry
+            yield p
+
+
 def decode_telemetry(msg) -> list[dict]:
     ds = _datasheet()
     out = []
-    for p in msg.packet:
-        if len(p) < 6 or (p[0] >> 4) & 1:  # telecommands are not telemetry
-            continue
+    for p in _telemetry_elements(msg):
         try:
             out.extend(ds.decode_packets(bytes(p)))
         except Exception:  # noqa: BLE001 - a corrupted packet (DatasheetError, ...) is skipped
@@ -374,24 +378,14 @@ def _telemetry_at(msg) -> list[tuple[str, bytes, int]]:
     """(packet name, bytes, offset) of each datasheet packet in a CcsdsPackets message: what
     ``decode_telemetry`` would decode, found without decoding (an element whose packets do not
     all split cleanly is left out whole, as there)."""
-    by_apid = _datasheet()._tm_by_apid
+    ds = _datasheet()
     out = []
-    for p in msg.packet:
-        n = len(p)
-        if n < 6 or (p[0] >> 4) & 1:  # telecommands are not telemetry
+    for p in _telemetry_elements(msg):
+        try:
+            split = ds.split_packets(p)
+        except DatasheetError:
             continue
-        found, i = [], 0
-        while i + TM_HEADER_BYTES <= n:
-            w0, _, ln = _TM_HEADER.unpack_from(p, i)
-            total = ln + 7
-            tp = by_apid.get(w0 & 0x7FF)
-            if i + total > n or (tp is not None and total != tp.length):
-                break  # truncated or the wrong length: the element does not decode
-            if tp is not None:
-                found.append((tp.name, p, i))
-            i += total
-        else:
-            out += found
+        out += [(tp.name, p, i) for i, tp in split if tp is not None]
     return out
 
 
@@ -544,9 +538,6 @@ class Checker:
         first one always, for its time (the Delegates stamp each envelope with its tick's)."""
         if self._callbacks or self._want_commands:
             self._feed(map(_ENVELOPE, envelopes))
-            return
-        if not self._by_message:
-            self._feed(map(_ENVELOPE, envelopes[:1]))
             return
         search = self._wanted.search
         self._feed(map(_ENVELOPE, [b for i, b in enumerate(envelopes) if not i or search(b)]))

@@ -115,7 +115,8 @@ class TelemetryPacket:
     @cached_property
     def _layout(self) -> tuple[struct.Struct, tuple[tuple[str, int, int], ...]]:
         """The body's Struct and (field, first value, count) per field: computed once, as
-        decode_packets runs per tick in live checks (a third of its cost was this)."""
+        decode_packets runs per tick in the ground's and the report's decodes (a third of its
+        cost was this)."""
         at, out = 0, []
         for f in self.fields:
             out.append((f.name, at, f.count))
@@ -134,6 +135,7 @@ class TelemetryPacket:
 
 TC_HEADER_BYTES = PRIMARY_HEADER_BYTES + 2
 TM_HEADER_BYTES = PRIMARY_HEADER_BYTES + 6
+_TM_PRIMARY = struct.Struct(">HHH")  # packet id, sequence, data length - 1
 
 
 @dataclass
@@ -199,31 +201,40 @@ class Datasheet:
     def _tm_by_apid(self) -> dict[int, TelemetryPacket]:
         return {p.apid: p for p in self.telemetry.values()}
 
+    def split_packets(self, data) -> list[tuple[int, TelemetryPacket | None]]:
+        """Concatenated telemetry packets -> (offset, its datasheet packet, None for an
+        unknown APID) of each, without decoding them; DatasheetError if one is truncated or
+        not its datasheet length (the live checks read single fields at these offsets)."""
+        by_apid = self._tm_by_apid
+        out, i, n = [], 0, len(data)
+        while i + TM_HEADER_BYTES <= n:
+            w0, _, ln = _TM_PRIMARY.unpack_from(data, i)
+            total = ln + 7
+            if i + total > n:
+                raise DatasheetError(f"truncated packet at byte {i}")
+            p = by_apid.get(w0 & 0x7FF)
+            if p is not None and total != p.length:
+                raise DatasheetError(f"{p.name}: {total} bytes, datasheet says {p.length}")
+            out.append((i, p))
+            i += total
+        return out
+
     def decode_packets(self, data: bytes) -> list[dict[str, Any]]:
         """Split concatenated telemetry packets and decode the known ones."""
-        by_apid = self._tm_by_apid
-        out, i = [], 0
-        while i + TM_HEADER_BYTES <= len(data):
-            w0, w1, ln = struct.unpack_from(">HHH", data, i)
-            total = ln + 7
-            if i + total > len(data):
-                raise DatasheetError(f"truncated packet at byte {i}")
-            apid = w0 & 0x7FF
+        out = []
+        for i, p in self.split_packets(data):
+            w0, w1, _ = _TM_PRIMARY.unpack_from(data, i)
             pkt = {
-                "apid": apid,
+                "apid": w0 & 0x7FF,
                 "type": (w0 >> 12) & 1,
                 "seq": w1 & 0x3FFF,
                 "seconds": struct.unpack_from(">I", data, i + 6)[0],
                 "subseconds": struct.unpack_from(">H", data, i + 10)[0],
             }
-            p = by_apid.get(apid)
             if p is not None:
-                if total != p.length:
-                    raise DatasheetError(f"{p.name}: {total} bytes, datasheet says {p.length}")
                 pkt["name"] = p.name
                 pkt.update(p.decode_body(data, i + TM_HEADER_BYTES))
             out.append(pkt)
-            i += total
         return out
 
     def encode_telemetry(
