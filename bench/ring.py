@@ -9,13 +9,15 @@ All in one run on one machine, so the ratios compare like with like:
 - ring: N nodes, each publishing one 64-byte value per step to its neighbour, lock-stepped:
   Black Lion (null nodes, batched ticks, over tcp, ipc and unix — the control link on a plain
   Unix socket — and "unix+spin", unix with controller.spin_us = SPIN (--spin, default 100);
-  "plain ipc" is the protocol without batched ticks, BLACKLION_BATCHED=0, for the
-  before/after; the Python null node runs on the default engine, "auto": the C++ Delegate
+  "plain ipc" is the protocol without batched ticks, BLACKLION_BATCHED=0, and "ipc libzmq"
+  the control link on libzmq's ROUTER instead of the controller's own ZMTP endpoint,
+  BLACKLION_ZMTP=0, for the before/after; the Python null node runs on the default engine, "auto": the C++ Delegate
   where `make cpp` built it, like HELICS's Python federates on HELICS's C++ core; "engine
   python" rows run it on the Python Delegate), HELICS (zmq and ipc cores; Python federates in
   spawned processes, period 1, uninterruptible), mosaik (simulator processes, time-shifted
   connections); the same number of steps for every framework at one N;
-- n1: one Black Lion node (unix+spin, unix, ipc, tcp) against the floor in alternating
+- n1: one Black Lion node (unix+spin, unix, ipc, tcp; "ipc libzmq": the control link on
+  libzmq's ROUTER, BLACKLION_ZMTP=0, as before stop 24) against the floor in alternating
   rounds (--n1-rounds, default 5), the raw round trip timed before and after each round: the
   N = 1 verdicts take the median ratio (the single ring sample at N = 1 is also judged);
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
@@ -93,6 +95,7 @@ def blacklion_us_per_step(
     tick_engine: bool = True,
     fork: bool = True,
     timing: dict | None = None,
+    zmtp: bool = True,
 ) -> float:
     subs = {i: sorted(f"n{a}.out" for a, b in edges if b == i) for i in range(n)}
     if cpp and not CPP_NULL_NODE.exists():
@@ -110,6 +113,8 @@ def blacklion_us_per_step(
         "BLACKLION_BATCHED": "1" if batched else "0",  # the nodes inherit it
         "BLACKLION_TICK_ENGINE": "1" if tick_engine else "0",  # read by the controller (here)
         "BLACKLION_FORK": "1" if fork else "0",  # Python nodes forked, or new interpreters
+        # tcp/ipc control: the controller's own ZMTP endpoint, or libzmq's ROUTER (before)
+        "BLACKLION_ZMTP": "1" if zmtp else "0",
     }
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
@@ -136,6 +141,8 @@ FRAMEWORKS = {
     "Black Lion plain ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s, batched=False),
     "Black Lion tcp": lambda n, e, s: blacklion_us_per_step(n, e, "tcp", s),
     "Black Lion ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s),
+    # before the controller's own ZMTP endpoint (docs/transports.md): libzmq's control ROUTER
+    "Black Lion ipc libzmq": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s, zmtp=False),
     "Black Lion unix": lambda n, e, s: blacklion_us_per_step(n, e, "unix", s),
     BEST: lambda n, e, s: blacklion_us_per_step(n, e, "unix", s, spin_us=SPIN_US),
     # before/after the controller's compiled tick engine (docs/transports.md): every tick in
@@ -294,12 +301,14 @@ def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple:
     return summary["tick_wall_s"], timing["ticking_s"], ticks, cpu_per_tick(summary)
 
 
-# the configurations of the N = 1 rounds: (label, transport, spin_us), the default engine
+# the configurations of the N = 1 rounds: (label, transport, spin_us, the controller's own
+# ZMTP endpoint over tcp/ipc), the default engine; "ipc libzmq": libzmq's ROUTER, as before
 N1_CONFIGS = (
-    ("unix+spin", "unix", None),
-    ("unix", "unix", 0.0),
-    ("ipc", "ipc", 0.0),
-    ("tcp", "tcp", 0.0),
+    ("unix+spin", "unix", None, True),
+    ("unix", "unix", 0.0, True),
+    ("ipc", "ipc", 0.0, True),
+    ("tcp", "tcp", 0.0, True),
+    ("ipc libzmq", "ipc", 0.0, False),
 )
 
 
@@ -309,7 +318,7 @@ def n1_rounds(rounds: int, steps: int) -> tuple[dict[str, list[float]], list[flo
     ratio divides by the mean of the two, so it compares runs seconds apart on a host whose
     speed drifts by tens of per cent from minute to minute. Returns the ratios per
     configuration and the floors."""
-    ratios: dict[str, list[float]] = {label: [] for label, _, _ in N1_CONFIGS}
+    ratios: dict[str, list[float]] = {label: [] for label, *_ in N1_CONFIGS}
     floors = []
 
     def floor() -> float:
@@ -319,9 +328,9 @@ def n1_rounds(rounds: int, steps: int) -> tuple[dict[str, list[float]], list[flo
         before = floor()
         us = {
             label: blacklion_us_per_step(
-                1, ring(1), tr, steps, spin_us=SPIN_US if spin is None else spin
+                1, ring(1), tr, steps, spin_us=SPIN_US if spin is None else spin, zmtp=zmtp
             )
-            for label, tr, spin in N1_CONFIGS
+            for label, tr, spin, zmtp in N1_CONFIGS
         }
         f = (before + floor()) / 2
         floors.append(f)

@@ -68,6 +68,8 @@ def test_local_run_with_curve_completes(tmp_path):
     summary = runner.run(scenario.load(p), tmp_path / "run", quiet=True)
     assert summary["status"] == "completed", summary["error"]
     assert summary["messages_recorded"] == 20 and summary["stats"]["auth_denied"] == 0
+    # CURVE is libzmq's: the control endpoint is its ROUTER, not the controller's ZMTP one
+    assert summary["control_server"] == "libzmq"
 
 
 def _wait_file(path, timeout=30):

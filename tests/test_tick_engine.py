@@ -19,8 +19,26 @@ pytestmark = pytest.mark.skipif(
     not native.available("_tick_engine"), reason="the tick engine is not built: make cpp"
 )
 CPP_NULL = ROOT / "build" / "cpp" / "blacklion-null-node"
-# over ipc and tcp the engine drives pyzmq's control ROUTER (pyzmq built on the system libzmq)
-TRANSPORTS = ["unix", "ipc", "tcp"]
+# over ipc and tcp the engine drives the controller's own ZMTP links (transports/zmtp.py);
+# "ipc/libzmq": libzmq's control ROUTER instead (BLACKLION_ZMTP=0, as under CURVE), which the
+# engine drives through pyzmq's socket (pyzmq built on the system libzmq)
+TRANSPORTS = ["unix", "ipc", "tcp", "ipc/libzmq"]
+CONTROL_SERVER = {"unix": "unix", "ipc": "zmtp", "tcp": "zmtp", "ipc/libzmq": "libzmq"}
+
+
+@pytest.fixture
+def control(monkeypatch):
+    """The transport of a TRANSPORTS entry, with the control server it names."""
+
+    def pick(entry: str) -> str:
+        transport, _, server = entry.partition("/")
+        if server == "libzmq":
+            monkeypatch.setenv("BLACKLION_ZMTP", "0")
+        return transport
+
+    return pick
+
+
 SAME = ("messages_recorded", "tock_frames", "rejected_control", "rejected_data", "rate_limited")
 
 
@@ -42,11 +60,14 @@ def stats(run_dir: Path) -> dict:
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
 @pytest.mark.parametrize("spin_us", [0, 200])
-def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, transport, spin_us):
+def test_engine_records_the_same_bytes_as_python_ticks(tmp_path, control, transport, spin_us):
     # 5 ms slices: the 200 ticks take several, so slices run beside the records of the last
     (fast, fast_dir), (slow, slow_dir) = twice(
-        oscillators, tmp_path, transport, spin_us=spin_us, engine_slice=0.005
+        oscillators, tmp_path, control(transport), spin_us=spin_us, engine_slice=0.005
     )
+    for d in (fast_dir, slow_dir):
+        summary = json.loads((d / "summary.json").read_text())
+        assert summary["control_server"] == CONTROL_SERVER[transport]
     assert fast == slow and len(fast) > 10_000
     a, b = stats(fast_dir), stats(slow_dir)
     assert a["engine_ticks"] > 150 and b["engine_ticks"] == 0  # 200 ticks; a few in Python
@@ -142,7 +163,9 @@ def test_a_slow_step_hands_the_tick_back(tmp_path, transport):
 
 @pytest.mark.skipif(not CPP_NULL.exists(), reason="make cpp")
 @pytest.mark.parametrize("transport", TRANSPORTS)
-def test_cpp_and_python_null_nodes_with_the_engine(tmp_path, transport):
+def test_cpp_and_python_null_nodes_with_the_engine(tmp_path, control, transport):
+    transport = control(transport)
+
     def run(tmp_path, name):
         nodes = "".join(
             f'[[nodes]]\nname = "n{i}"\n'
@@ -304,10 +327,11 @@ def test_the_engine_drives_zeromq_only_on_pyzmqs_own_libzmq():
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
-def test_scripted_pokes_between_engine_slices(tmp_path, transport):
+def test_scripted_pokes_between_engine_slices(tmp_path, control, transport):
     """[[pokes]] at ticks 100 and 200: the engine stops before each, the core pokes and ticks
     the tick that carries the poke's record (publisher "controller", which the engine does
     not file), and the engine takes the ticks after it — the recording of a run without it."""
+    transport = control(transport)
     pokes = "".join(
         f'[[pokes]]\ntick = {t}\nnode = "a"\nvariable = "x"\nvalue = "{v}"\n'
         for t, v in ((100, "50"), (200, "-5"))

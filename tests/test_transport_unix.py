@@ -36,8 +36,9 @@ def read_frames(server, fd, n, timeout=5.0):
     got, deadline = [], time.monotonic() + timeout
     while len(got) < n and time.monotonic() < deadline:
         select.select([fd], [], [], 0.1)
-        ident, frames, open_ = server.read(fd)
-        got += frames
+        ident, messages, open_ = server.read(fd)
+        assert all(len(m) == 1 for m in messages)  # a unix link's message is one frame
+        got += [m[0] for m in messages]
         assert open_
     return ident, got
 

@@ -8,8 +8,10 @@
 // subscribed to, read one Tock per node, check and file the data frames the Tocks carry, write
 // the tick's records. The core hands such ticks here, at a tick boundary, for at most a few
 // milliseconds of wall time (run_ticks). This loop does exactly what the core would do for
-// them, on the descriptors themselves, without the GIL. Over tcp and ipc it drives the
-// controller's ZeroMQ control ROUTER in the same way (args["zmq_socket"]: pyzmq's socket,
+// them, on the descriptors themselves, without the GIL. Over tcp and ipc the links are the
+// controller's own ZMTP connections to the nodes' DEALERs (args["zmtp"]: ZMTP frames instead
+// of the unix link's 4-byte lengths, src/blacklion/transports/zmtp.py); with libzmq's ROUTER
+// instead (CURVE) it drives that socket in the same way (args["zmq_socket"]: pyzmq's socket,
 // which must sit on this module's libzmq — libzmq_path(), native.py).
 //
 // It never decides anything the core would decide differently: the first frame that is not a
@@ -140,7 +142,8 @@ class Epoll {
 
 struct Engine {
     std::vector<Session> s;
-    void* zsock = nullptr;  // the control ROUTER (tcp, ipc); nullptr: the unix links' fds
+    void* zsock = nullptr;  // libzmq's control ROUTER (CURVE); nullptr: the links' fds
+    bool zmtp = false;      // the links' framing: ZMTP (tcp, ipc) or 4-byte lengths (unix)
     std::unordered_map<Bytes, int> by_ident;                     // routing id -> session (ZeroMQ)
     std::unordered_map<Bytes, std::pair<int, Bytes>> providers;  // name -> (publisher, type)
     std::map<int, std::vector<Bytes>> pub_names;
@@ -181,7 +184,7 @@ struct Engine {
                 zmq_send(zsock, data.data(), data.size(), ZMQ_DONTWAIT);
             return true;
         }
-        const Bytes msg = blacklion::detail::with_length(data);
+        const Bytes msg = zmtp ? zmtp_frame(data) : blacklion::detail::with_length(data);
         std::size_t off = 0;
         while (off < msg.size()) {
             ssize_t k = ::send(x.fd, msg.data() + off, msg.size() - off, MSG_NOSIGNAL);
@@ -196,6 +199,48 @@ struct Engine {
             off += static_cast<std::size_t>(k);
         }
         return true;
+    }
+
+    // One ZMTP 3.0 frame of a message: flags (LONG for 256 bytes and more), size, body.
+    static Bytes zmtp_frame(const Bytes& data) {
+        const std::uint64_t n = data.size();
+        Bytes msg;
+        if (n < 256) {
+            msg.reserve(2 + n);
+            msg.push_back('\0');
+            msg.push_back(static_cast<char>(n));
+        } else {
+            msg.reserve(9 + n);
+            msg.push_back('\x02');
+            for (int b = 56; b >= 0; b -= 8)
+                msg.push_back(static_cast<char>(n >> b));
+        }
+        msg += data;
+        return msg;
+    }
+
+    // The header of the next frame in `buf` from `pos`: (header size, body size); header size
+    // 0: not all in yet; -1: not a plain one-frame message (a command, MORE, reserved bits)
+    // or above max_frame, which the core's reader takes (ZmtpPeer: it rejects or answers).
+    std::pair<int, std::uint64_t> header(const Bytes& buf, std::size_t pos) const {
+        const auto* h = reinterpret_cast<const unsigned char*>(buf.data() + pos);
+        const std::size_t have = buf.size() - pos;
+        if (!zmtp) {
+            if (have < 4) return {0, 0};
+            const std::uint32_t n = blacklion::detail::frame_length(h);
+            return n > max_frame ? std::pair<int, std::uint64_t>{-1, 0}
+                                 : std::pair{4, std::uint64_t{n}};
+        }
+        if (have < 2) return {0, 0};
+        if (h[0] == 0)
+            return h[1] > max_frame ? std::pair<int, std::uint64_t>{-1, 0}
+                                    : std::pair{2, std::uint64_t{h[1]}};
+        if (h[0] != 0x02) return {-1, 0};
+        if (have < 9) return {0, 0};
+        std::uint64_t n = 0;
+        for (int b = 1; b <= 8; ++b)
+            n = (n << 8) | h[b];
+        return n > max_frame ? std::pair<int, std::uint64_t>{-1, 0} : std::pair{9, n};
     }
 
     // Classify and file one Tock frame of a node; false: not the plain case (stop, replay).
@@ -407,17 +452,16 @@ struct Engine {
                     }
                     std::size_t pos = 0;
                     bool ok = true;
-                    while (ok && x.inbuf.size() - pos >= 4) {
-                        const std::uint32_t n = blacklion::detail::frame_length(
-                            reinterpret_cast<const unsigned char*>(x.inbuf.data() + pos));
-                        if (n > max_frame) {
-                            ok = false;  // the core's reader rejects it and drops the link
+                    while (ok) {
+                        const auto [head, n] = header(x.inbuf, pos);
+                        if (head < 0) {
+                            ok = false;  // left unread: the core's reader decides
                             break;
                         }
-                        if (x.inbuf.size() - pos - 4 < n) break;
+                        if (head == 0 || x.inbuf.size() - pos - head < n) break;
                         replay.emplace_back(x.ident,
-                                            std::vector<Bytes>{x.inbuf.substr(pos + 4, n)});
-                        pos += 4 + n;
+                                            std::vector<Bytes>{x.inbuf.substr(pos + head, n)});
+                        pos += head + n;
                         ok = on_frame(i, replay.back().second[0], t_read);
                     }
                     x.inbuf.erase(0, pos);
@@ -477,6 +521,7 @@ void parse(Engine& e, py::dict a) {
         fds = a["fds"].cast<std::vector<int>>();
         inbuf = a["inbuf"].cast<std::vector<py::bytes>>();
         e.max_frame = a["max_frame"].cast<std::uint32_t>();
+        e.zmtp = a.contains("zmtp") && a["zmtp"].cast<bool>();
     }
     auto listener = a["listener"].cast<std::vector<bool>>();
     auto busy = a["listener_busy"].cast<std::vector<bool>>();

@@ -704,6 +704,7 @@ def build_summary(scenario, run_dir, run_id, ctl, core, status, error, exit_code
         else 0.0,
         "pace": "max" if scenario.pace is None else scenario.pace,
         "transport": ctl.endpoints.transport,
+        "control_server": ctl.control_server,
         "endpoints": ctl.bound,
         "messages_recorded": core.stats["messages_recorded"] if core else 0,
         "dropped_nodes": dict(core.dropped) if core else {},

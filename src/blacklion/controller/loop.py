@@ -21,7 +21,7 @@ from blacklion.protocol import controller as cc
 from blacklion.protocol.feed import ListenerFeed
 from blacklion.recording import RecordingWriter
 from blacklion.scenario import ControllerSpec
-from blacklion.transports import TRANSPORTS
+from blacklion.transports import STREAM_IDENTITIES, TRANSPORTS, zmtp
 from blacklion.transports import unix as ux
 
 log = logging.getLogger("blacklion.controller")
@@ -45,7 +45,7 @@ def _send_nowait(sock: zmq.Socket, frames) -> None:
         _SEND_FRAME(sock, f, _MORE if i < last else _NOBLOCK)
 
 
-_UNIX = ux.IDENTITY_PREFIX
+_STREAM = STREAM_IDENTITIES  # peers on a link of the controller's own, not libzmq's
 
 
 def tick_engine():
@@ -152,7 +152,10 @@ class Controller:
         self.spin_us = spin_us  # poll without blocking this long before sleeping (unix.py)
         # the tick engine runs this long, then the loop looks at everything else
         self.engine_slice_s = engine_slice_s
-        self.unix: ux.UnixControlServer | None = None  # transport "unix": the control link
+        # the control link's own server: unix links (transport unix), or ZMTP to the nodes'
+        # DEALERs over tcp and ipc (transports/zmtp.py); None: libzmq's ROUTER (CURVE)
+        self.links: ux.UnixControlServer | None = None
+        self.control_server = ""  # which of the three: "unix", "zmtp" or "libzmq" (summary.json)
         self._poller: zmq.Poller | None = None
         self.core: cc.ControllerCore | None = None
         self.recorder: RecordingWriter | None = None
@@ -192,8 +195,15 @@ class Controller:
             s.maxmsgsize = self.max_frame_bytes  # ZeroMQ drops peers that send bigger frames
             if self.curve is not None:
                 self.curve.apply(s)
+        if "control_unix" not in addr and self.curve is None and zmtp.enabled():
+            try:  # the control endpoint is this process's own ZMTP server
+                self.links = zmtp.ZmtpControlServer(addr["control"], self.max_frame_bytes)
+            except (OSError, ValueError) as exc:  # e.g. an interface name only libzmq knows
+                log.info(
+                    "control on libzmq's ROUTER (%s cannot be bound here: %s)", addr["control"], exc
+                )
         self.bound = {
-            "control": _bind(self.control, addr["control"]),
+            "control": self.links.address if self.links else _bind(self.control, addr["control"]),
             "frontend": _bind(self.frontend, addr["frontend"]),
             "backend": _bind(self.backend, addr["backend"]),
             "listeners": _bind(self.listeners, addr["listeners"]),
@@ -201,9 +211,12 @@ class Controller:
         if "control_unix" in addr:
             if self.curve is not None:
                 raise ValueError("transport unix has no CURVE: use tcp or ipc with [security]")
-            self.unix = ux.UnixControlServer(ux.path_of(addr["control_unix"]), self.max_frame_bytes)
+            self.links = ux.UnixControlServer(
+                ux.path_of(addr["control_unix"]), self.max_frame_bytes
+            )
             self.bound["control_zmq"] = self.bound["control"]
-            self.bound["control"] = self.unix.address
+            self.bound["control"] = self.links.address
+        self.control_server = "libzmq" if self.links is None else self.links.prefix[:4].decode()
         from blacklion.controller.ctl import CtlServer
 
         self.ctl = CtlServer(self)
@@ -241,10 +254,10 @@ class Controller:
         # over tcp and ipc the engine drives the control ROUTER itself: only with pyzmq on the
         # engine's libzmq, and without CURVE (each frame's ZAP User-Id is the core's to check)
         core.engine_zmq = engine is not None and self.curve is None and native.shares_libzmq(engine)
-        if engine is not None and not core.engine_zmq and not self.unix:
+        if engine is not None and not core.engine_zmq and not self.links:
             why = "CURVE" if self.curve is not None else "pyzmq has a libzmq of its own"
             log.info("the tick engine drives unix links only (%s): every tick in Python", why)
-        self.engine = engine if self.unix or core.engine_zmq else None
+        self.engine = engine if self.links or core.engine_zmq else None
         core.engine = self.engine is not None
         poller = self._poller = zmq.Poller()
         poller.register(self.control, zmq.POLLIN)
@@ -253,10 +266,10 @@ class Controller:
         ctl_sock = self.ctl.sock
         control = self.control
         secure = self.curve is not None
-        unix = self.unix
-        unix_fd = unix.fileno() if unix else None
-        if unix:
-            poller.register(unix_fd, zmq.POLLIN)
+        links = self.links
+        links_fd = links.fileno() if links else None
+        if links:
+            poller.register(links_fd, zmq.POLLIN)
         spinner = ux.Spinner(self.spin_us)
         recorder = self.recorder
         polled = [()]
@@ -295,7 +308,7 @@ class Controller:
                         self.ctl.drain(core, now)
                         continue
                     if type(sock) is int:  # the unix control link
-                        self._unix_event(core, sock, ev, now)
+                        self._link_event(core, sock, ev, now)
                         continue
                     if sock is control:
                         on, limit = core.on_control, 1000
@@ -356,16 +369,20 @@ class Controller:
             return  # what is put aside while the nodes work on them
         if core.actions:  # a listener's Tick (engine_args): out before the engine starts
             self._execute(core, defer=True)
-        unix = self.unix
-        conns = []  # the unix links; none over ZeroMQ, where the engine takes the ROUTER
-        if args["identities"][0].startswith(_UNIX):
-            conns = [unix.by_identity.get(i) for i in args["identities"]]
-            if any(c is None or c.outbuf for c in conns):
-                core.engine_declined(now)  # a node gone, or output still queued: tick here
+        links = self.links
+        conns = []  # the stream links; none on libzmq's ROUTER, which the engine takes
+        if args["identities"][0].startswith(_STREAM):
+            conns = [links.by_identity.get(i) for i in args["identities"]]
+            # a node gone, output still queued or half a ZMTP message in: tick here
+            if any(
+                c is None or c.outbuf or getattr(c, "peer", None) and c.peer.parts for c in conns
+            ):
+                core.engine_declined(now)
                 return
             args["fds"] = [c.sock.fileno() for c in conns]
+            args["zmtp"] = links.prefix == zmtp.IDENTITY_PREFIX  # the framing
             args["inbuf"] = [bytes(c.inbuf) for c in conns]
-            args["max_frame"] = unix.max_frame_bytes  # over ZeroMQ the sockets' maxmsgsize
+            args["max_frame"] = links.max_frame_bytes  # over ZeroMQ the sockets' maxmsgsize
         else:  # the slice alone uses the ROUTER until wait() returns (ZeroMQ's rule)
             args["zmq_socket"] = self.control.underlying
         args["spin_us"] = self.spin_us
@@ -394,41 +411,41 @@ class Controller:
         for c in conns:
             if c.inbuf:
                 fd = c.sock.fileno()
-                rejected = unix.rejected
-                identity, frames, open_ = unix.parse(fd)
-                self._unix_frames(core, fd, identity, frames, open_, now, rejected)
+                rejected = links.rejected
+                identity, frames, open_ = links.parse(fd)
+                self._link_frames(core, fd, identity, frames, open_, now, rejected)
         for i in res["eof"]:
             fd = args["fds"][i]
-            if fd in unix.by_fd:
+            if fd in links.by_fd:
                 core.hung_up(args["identities"][i], now)
                 self._poller.unregister(fd)
-                unix.drop(fd)
+                links.drop(fd)
 
-    def _unix_event(self, core: cc.ControllerCore, fd: int, ev: int, now: float) -> None:
+    def _link_event(self, core: cc.ControllerCore, fd: int, ev: int, now: float) -> None:
         """A unix-link descriptor is ready: a new connection, frames, room to write, or EOF."""
-        unix, poller = self.unix, self._poller
-        if fd == unix.fileno():
-            for c in unix.accept():
-                poller.register(c, zmq.POLLIN)
+        links, poller = self.links, self._poller
+        if fd == links.fileno():
+            for c in links.accept():  # (a ZMTP link's handshake waits in outbuf if it must)
+                poller.register(c, zmq.POLLIN | (zmq.POLLOUT if links.by_fd[c].outbuf else 0))
             return
-        if ev & _POLLOUT and unix.flush(fd):
+        if ev & _POLLOUT and links.flush(fd):
             poller.modify(fd, zmq.POLLIN)
         if ev & ~_POLLOUT:
-            rejected = unix.rejected
-            identity, frames, open_ = unix.read(fd)
-            self._unix_frames(core, fd, identity, frames, open_, now, rejected)
+            rejected = links.rejected
+            identity, frames, open_ = links.read(fd)
+            self._link_frames(core, fd, identity, frames, open_, now, rejected)
 
-    def _unix_frames(self, core, fd, identity, frames, open_, now, rejected: int) -> None:
+    def _link_frames(self, core, fd, identity, frames, open_, now, rejected: int) -> None:
         """Frames read from a unix link; ``rejected``: the reader's count before that read."""
-        unix = self.unix
-        for f in frames:
-            core.on_control(identity, [f], now)
-        if unix.rejected != rejected:  # an oversized frame: the link is dropped
-            core.stats["rejected_control"] += unix.rejected - rejected
+        links = self.links
+        for m in frames:  # messages: a list of frames each
+            core.on_control(identity, m, now)
+        if links.rejected != rejected:  # an oversized frame: the link is dropped
+            core.stats["rejected_control"] += links.rejected - rejected
         if not open_:  # like a DEALER going away; its process watch or a timeout decides,
             core.hung_up(identity, now)  # but nothing more can come from this link
             self._poller.unregister(fd)
-            unix.drop(fd)
+            links.drop(fd)
 
     def _execute(self, core: cc.ControllerCore, defer: bool = False) -> None:
         """Carry out the core's actions. What no node waits for — the recording, live checks,
@@ -438,7 +455,7 @@ class Controller:
         if self._ticking < 2 and self.on_ticking is not None:
             self._watch_ticking(core)  # before the Finish goes out: the nodes' CPU is read
         acts = core.actions  # while what they started (qemu-ppc) still runs
-        unix = self.unix
+        links = self.links
         later = self._later
         while acts:
             a = acts.popleft()
@@ -446,8 +463,8 @@ class Controller:
             if t is cc.Record or t is cc.TickDone:
                 later.append(a)
             elif t is cc.Send:
-                if unix is not None and a.identity.startswith(_UNIX):
-                    fd = unix.send(a.identity, a.data)
+                if links is not None and a.identity.startswith(_STREAM):
+                    fd = links.send(a.identity, a.data)
                     if fd is not None and self._poller is not None:
                         self._poller.modify(fd, zmq.POLLIN | zmq.POLLOUT)
                     continue
@@ -499,8 +516,8 @@ class Controller:
     def close(self) -> None:
         for s in (self.control, self.frontend, self.backend, self.listeners):
             s.close(linger=500)
-        if self.unix is not None:
-            self.unix.close()
+        if self.links is not None:
+            self.links.close()
         if self.ctl is not None:
             self.ctl.close()
         if self.gatekeeper is not None:

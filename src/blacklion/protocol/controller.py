@@ -22,6 +22,7 @@ from blacklion.protocol.breakpoints import Breakpoints
 from blacklion.protocol.faults import RECORD_PUBLISHER as FAULT_RECORD_PUBLISHER
 from blacklion.protocol.faults import FaultInjector
 from blacklion.protocol.machine import Link, ProtocolError, Role, State
+from blacklion.transports import STREAM_IDENTITIES
 from blacklion.v1 import control_pb2, data_pb2, debug_pb2
 
 E = control_pb2  # error codes
@@ -1346,8 +1347,9 @@ class ControllerCore:
         as this core would? Every node batched and READY, this tick's data
         all in (it came early, inside the Tocks), and nothing that decides per tick: faults,
         breakpoints, scripted pokes, joins, stale publishers. (A listener due a Tick gets it
-        from ``engine_args``.) Every link is a unix one, or, with ``engine_zmq``, every link
-        is on the ZeroMQ ROUTER: the engine drives one kind at a time."""
+        from ``engine_args``.) Every link is a stream one (unix, or ZMTP served by the
+        controller), or, with ``engine_zmq``, every link is on libzmq's ROUTER: the engine
+        drives one kind at a time."""
         if (
             self._joining
             or self._stale
@@ -1364,7 +1366,7 @@ class ControllerCore:
             st = s.link.state
             if st is State.CLOSED:
                 continue  # a dropped listener or subscriber: no longer ticked
-            on_unix = s.identity.startswith(b"unix:")
+            on_unix = s.identity.startswith(STREAM_IDENTITIES)
             if unix is None:
                 unix = on_unix
             if on_unix is not unix or not (on_unix or self.engine_zmq):

@@ -30,12 +30,14 @@ import socket
 import struct
 import time
 
+from blacklion.transports import UNIX_IDENTITY
+
 SCHEME = "unix://"
 _HEADER = struct.Struct(">I")
 _POLLIN = select.POLLIN
 _PEEK = socket.MSG_PEEK | socket.MSG_DONTWAIT
-#: the identity prefix of unix-link peers in the controller (ZeroMQ makes 5-byte b"\0..." ones)
-IDENTITY_PREFIX = b"unix:"
+#: the identity prefix of unix-link peers in the controller
+IDENTITY_PREFIX = UNIX_IDENTITY
 
 
 def is_address(address: str) -> bool:
@@ -174,7 +176,10 @@ class _Conn:
 
 class UnixControlServer:
     """The controller's end: accepts node connections and gives each a ROUTER-like identity,
-    so ``ControllerCore`` sees unix peers exactly as it sees DEALERs."""
+    so ``ControllerCore`` sees unix peers exactly as it sees DEALERs. (``zmtp.ZmtpControlServer``
+    is the same over tcp and ipc, speaking ZMTP to DEALERs.)"""
+
+    prefix = IDENTITY_PREFIX  # of every identity this server gives
 
     def __init__(self, path: str, max_frame_bytes: int):
         self.path = path
@@ -211,8 +216,9 @@ class UnixControlServer:
             self.by_identity[c.identity] = c
             fds.append(s.fileno())
 
-    def read(self, fd: int) -> tuple[bytes, list[bytes], bool]:
-        """Everything queued on ``fd``: (identity, complete frames, whether it is still open)."""
+    def read(self, fd: int) -> tuple[bytes, list[list[bytes]], bool]:
+        """Everything queued on ``fd``: (identity, complete messages — each a list of frames,
+        one here —, whether it is still open)."""
         c = self.by_fd[fd]
         buf = c.inbuf
         open_ = True
@@ -229,17 +235,17 @@ class UnixControlServer:
             if not buf and len(chunk) >= 4:
                 (n,) = _HEADER.unpack_from(chunk)
                 if len(chunk) == n + 4 and n <= self.max_frame_bytes:
-                    return c.identity, [chunk[4:]], True  # the common case: one whole frame
+                    return c.identity, [[chunk[4:]]], True  # the common case: one whole frame
             buf += chunk
             if len(chunk) < (1 << 16):
                 break
         return self._frames(c, open_)
 
-    def parse(self, fd: int) -> tuple[bytes, list[bytes], bool]:
-        """The complete frames already buffered for ``fd`` (the tick engine left them)."""
+    def parse(self, fd: int) -> tuple[bytes, list[list[bytes]], bool]:
+        """The complete messages already buffered for ``fd`` (the tick engine left them)."""
         return self._frames(self.by_fd[fd], True)
 
-    def _frames(self, c: _Conn, open_: bool) -> tuple[bytes, list[bytes], bool]:
+    def _frames(self, c: _Conn, open_: bool) -> tuple[bytes, list[list[bytes]], bool]:
         buf = c.inbuf
         frames = []
         pos = 0
@@ -251,7 +257,7 @@ class UnixControlServer:
                 break
             if len(buf) - pos - 4 < n:
                 break
-            frames.append(bytes(buf[pos + 4 : pos + 4 + n]))
+            frames.append([bytes(buf[pos + 4 : pos + 4 + n])])
             pos += 4 + n
         del buf[:pos]
         return c.identity, frames, open_
@@ -262,7 +268,7 @@ class UnixControlServer:
         c = self.by_identity.get(identity)
         if c is None:
             return None  # gone, like a ROUTER dropping a message to an unknown peer
-        msg = _HEADER.pack(len(data)) + data
+        msg = self.encode(data)
         if c.outbuf:
             c.outbuf += msg
             return c.sock.fileno()
@@ -276,6 +282,10 @@ class UnixControlServer:
             c.outbuf += msg[sent:]
             return c.sock.fileno()
         return None
+
+    def encode(self, data: bytes) -> bytes:
+        """One frame as it goes on the wire."""
+        return _HEADER.pack(len(data)) + data
 
     def flush(self, fd: int) -> bool:
         """Write what is queued for ``fd``; True once nothing is left."""

@@ -1,0 +1,324 @@
+"""The controller's own ZeroMQ endpoint for the control link over ``tcp`` and ``ipc``: it
+speaks ZMTP 3.0 (ZeroMQ's wire protocol, rfc.zeromq.org/spec/23, NULL security) to each
+node's ordinary libzmq DEALER, in the role of a ROUTER.
+
+Why: libzmq moves every message through an I/O thread of its own, so a Tick written by the
+controller wakes the controller's I/O thread before it reaches the kernel, and a Tock wakes
+that thread again before the controller's thread sees it — two of a tick's six thread
+wake-ups, each tens of µs on a virtual machine that halts idle cores (docs/transports.md).
+Written straight to the socket by the thread that has the Tick, and read by the thread that
+waits for the Tock, a tick costs what the node's side costs. The nodes keep libzmq (any
+ZeroMQ program can be a node); the bytes on the wire are ZMTP, frame for frame.
+
+``ZmtpPeer`` is the sans-I/O codec of one connection: bytes in, messages (lists of frames)
+and bytes to write out. ``ZmtpControlServer`` is ``UnixControlServer`` over it: the same
+interface, so the controller's I/O loop and the tick engine treat both kinds of link alike.
+With ``[security] curve`` the controller keeps libzmq's ROUTER (CURVE is not spoken here), and
+``BLACKLION_ZMTP=0`` does so too (to compare, or to fall back).
+
+What it accepts: a greeting with signature ``FF … 7F``, version 3 or later (it answers 3.0,
+which libzmq 4 speaks), mechanism NULL; a READY command whose ``Socket-Type`` is DEALER; then
+frames (flags 0 MORE, 1 LONG, 2 COMMAND). A PING command gets its PONG; an ERROR or an unknown
+command is ignored once the link is open. Anything else — a bad greeting, another mechanism
+or socket type, a frame above ``max_frame_bytes``, reserved flag bits — closes the link and
+counts as a rejected frame, like libzmq's ``maxmsgsize``; the run goes on.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import struct
+
+from blacklion.transports import ZMTP_IDENTITY
+from blacklion.transports import unix as ux
+
+#: the identity prefix of ZMTP peers in the controller (unix links have b"unix:")
+IDENTITY_PREFIX = ZMTP_IDENTITY
+GREETING_SIZE = 64
+_LONG = struct.Struct(">Q")
+_PROP = struct.Struct(">I")
+MORE, LONG, COMMAND = 0x01, 0x02, 0x04
+
+
+def enabled() -> bool:
+    """Whether the controller serves tcp and ipc control links itself (``BLACKLION_ZMTP``,
+    default on; ``0``: libzmq's ROUTER, as before)."""
+    return os.environ.get("BLACKLION_ZMTP", "1") != "0"
+
+
+class ZmtpError(Exception):
+    """The peer broke ZMTP (or this endpoint's limits): the link is closed."""
+
+
+def greeting() -> bytes:
+    """This end's greeting: ZMTP 3.0, NULL, not as-server (NULL has no server)."""
+    return b"\xff" + bytes(8) + b"\x7f" + b"\x03\x00" + b"NULL".ljust(20, b"\0") + bytes(32)
+
+
+def frame(data: bytes, flags: int = 0) -> bytes:
+    """One frame: flags, a 1- or 8-byte size, the body."""
+    n = len(data)
+    if n < 256:
+        return bytes((flags, n)) + data
+    return bytes((flags | LONG,)) + _LONG.pack(n) + data
+
+
+def command(name: bytes, data: bytes = b"") -> bytes:
+    return frame(bytes((len(name),)) + name + data, COMMAND)
+
+
+def properties(props: dict[bytes, bytes]) -> bytes:
+    return b"".join(bytes((len(k),)) + k + _PROP.pack(len(v)) + v for k, v in props.items())
+
+
+def parse_properties(data: bytes) -> dict[str, bytes]:
+    """A READY command's metadata; names lower-cased (ZMTP names are case-insensitive)."""
+    out, pos = {}, 0
+    while pos < len(data):
+        n = data[pos]
+        name = data[pos + 1 : pos + 1 + n]
+        pos += 1 + n
+        if len(name) != n or pos + 4 > len(data):
+            raise ZmtpError("a malformed READY property")
+        (size,) = _PROP.unpack_from(data, pos)
+        pos += 4
+        value = data[pos : pos + size]
+        if len(value) != size:
+            raise ZmtpError("a malformed READY property")
+        pos += size
+        out[name.decode("ascii", "replace").lower()] = value
+    return out
+
+
+#: what this end sends at once on a new connection: its greeting and its READY
+HANDSHAKE = greeting() + command(
+    b"READY", properties({b"Socket-Type": b"ROUTER", b"Identity": b""})
+)
+
+
+class ZmtpPeer:
+    """One connection's ZMTP state, without I/O: ``feed`` bytes read from the socket, get back
+    the complete messages (each a list of frames); ``output`` holds what to write (a PONG)."""
+
+    __slots__ = ("max_frame", "state", "buf", "parts", "output")
+
+    def __init__(self, max_frame: int):
+        self.max_frame = max_frame
+        self.state = "greeting"  # -> "ready" (waiting for READY) -> "open"
+        self.buf = bytearray()
+        self.parts: list[bytes] = []  # frames of a message with MORE still to come
+        self.output = bytearray()
+
+    def feed(self, data: bytes) -> list[list[bytes]]:
+        """The messages completed by ``data``; raises ZmtpError (close the link)."""
+        self.buf += data
+        return self.messages()
+
+    def messages(self) -> list[list[bytes]]:
+        """The complete messages in what is buffered (``feed`` without new bytes)."""
+        buf = self.buf
+        out: list[list[bytes]] = []
+        pos = 0
+        try:
+            if self.state == "greeting":
+                if len(buf) < GREETING_SIZE:
+                    self._check_signature(buf)
+                    return out
+                self._greeting(bytes(buf[:GREETING_SIZE]))
+                pos = GREETING_SIZE
+                self.state = "ready"
+            while len(buf) - pos >= 2:
+                flags = buf[pos]
+                if flags & ~(MORE | LONG | COMMAND):
+                    raise ZmtpError(f"reserved frame flags {flags:#04x}")
+                if flags & LONG:
+                    if len(buf) - pos < 9:
+                        break
+                    (n,) = _LONG.unpack_from(buf, pos + 1)
+                    head = 9
+                else:
+                    n, head = buf[pos + 1], 2
+                if n > self.max_frame:
+                    raise ZmtpError(f"a {n}-byte frame (the limit is {self.max_frame})")
+                if len(buf) - pos - head < n:
+                    break
+                body = bytes(buf[pos + head : pos + head + n])
+                pos += head + n
+                if flags & COMMAND:
+                    self._command(body)
+                elif self.state != "open":
+                    raise ZmtpError("a message before READY")
+                elif flags & MORE:
+                    self.parts.append(body)
+                else:
+                    self.parts.append(body)
+                    out.append(self.parts)
+                    self.parts = []
+        finally:
+            del buf[:pos]
+        return out
+
+    @staticmethod
+    def _check_signature(head: bytes | bytearray) -> None:
+        if head and head[0] != 0xFF:
+            raise ZmtpError("not a ZMTP 3 greeting (ZMTP 1.0 and 2.0 peers are not served)")
+        if len(head) >= 10 and not head[9] & 0x01:
+            raise ZmtpError("not a ZMTP 3 greeting")
+
+    def _greeting(self, g: bytes) -> None:
+        self._check_signature(g)
+        if g[10] < 3:
+            raise ZmtpError(f"ZMTP {g[10]}.{g[11]} (3.0 or later is served)")
+        mechanism = g[12:32].rstrip(b"\0")
+        if mechanism != b"NULL":
+            raise ZmtpError(f"security mechanism {mechanism.decode('ascii', 'replace')!r} (NULL)")
+
+    def _command(self, body: bytes) -> None:
+        n = body[0] if body else 0
+        name = body[1 : 1 + n]
+        data = body[1 + n :]
+        if self.state == "ready":
+            if name != b"READY":
+                raise ZmtpError(f"{name.decode('ascii', 'replace')!r} before READY")
+            kind = parse_properties(data).get("socket-type", b"")
+            if kind != b"DEALER":
+                raise ZmtpError(f"Socket-Type {kind.decode('ascii', 'replace')!r} (DEALER)")
+            self.state = "open"
+        elif name == b"PING":  # ZMTP 3.1 heartbeat: 2-byte TTL, then the context
+            self.output += command(b"PONG", data[2:])
+        # an ERROR, a PONG or a command this end does not know: nothing to do
+
+
+class _Conn(ux._Conn):
+    __slots__ = ("peer",)
+
+    def __init__(self, sock: socket.socket, identity: bytes, max_frame: int):
+        super().__init__(sock, identity)
+        self.peer = ZmtpPeer(max_frame)
+
+
+def _bind_address(endpoint: str) -> tuple[socket.socket, str | None]:
+    """A listening socket for ``tcp://host:port`` (``*``: any host or a free port) or
+    ``ipc://path``; and the ipc path to remove at the end."""
+    if endpoint.startswith("ipc://"):
+        path = endpoint[len("ipc://") :]
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.bind(path)
+        os.chmod(path, 0o600)  # the ipc directory is private too: this user's nodes only
+        return s, path
+    if not endpoint.startswith("tcp://"):
+        raise ValueError(f"not a tcp:// or ipc:// endpoint: {endpoint!r}")
+    host, _, port = endpoint[len("tcp://") :].rpartition(":")
+    host = host.strip("[]")
+    host = "0.0.0.0" if host in ("*", "") else host
+    infos = socket.getaddrinfo(host, 0 if port == "*" else int(port), type=socket.SOCK_STREAM)
+    family, _, _, _, addr = infos[0]
+    s = socket.socket(family, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    s.bind(addr)
+    return s, None
+
+
+class ZmtpControlServer(ux.UnixControlServer):
+    """The controller's control endpoint over tcp or ipc: ZMTP to each node's DEALER, each
+    connection a ROUTER-like identity (``zmtp:N``). Frames are read and written by the thread
+    that handles them (the I/O loop, or the tick engine during a slice)."""
+
+    prefix = IDENTITY_PREFIX
+
+    def __init__(self, endpoint: str, max_frame_bytes: int):
+        self.max_frame_bytes = max_frame_bytes
+        self.sock, self.path = _bind_address(endpoint)
+        self.tcp = self.sock.family != socket.AF_UNIX
+        self.sock.listen(1024)
+        self.sock.setblocking(False)
+        self.by_fd = {}
+        self.by_identity = {}
+        self._seq = 0
+        self.rejected = 0
+        self.why = ""  # the last rejection's reason
+
+    @property
+    def address(self) -> str:
+        if not self.tcp:
+            return "ipc://" + self.path
+        host, port = self.sock.getsockname()[:2]
+        return f"tcp://[{host}]:{port}" if ":" in host else f"tcp://{host}:{port}"
+
+    def accept(self) -> list[int]:
+        fds = []
+        while True:
+            try:
+                s, _ = self.sock.accept()
+            except (BlockingIOError, InterruptedError):
+                return fds
+            s.setblocking(False)
+            if self.tcp:
+                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as libzmq does
+            self._seq += 1
+            c = _Conn(s, IDENTITY_PREFIX + str(self._seq).encode(), self.max_frame_bytes)
+            self.by_fd[s.fileno()] = c
+            self.by_identity[c.identity] = c
+            c.outbuf += HANDSHAKE  # a new socket's buffer takes it: flushed by the first send
+            self.flush(s.fileno())
+            fds.append(s.fileno())
+
+    def read(self, fd: int) -> tuple[bytes, list[list[bytes]], bool]:
+        c = self.by_fd[fd]
+        buf = c.inbuf
+        open_ = True
+        while True:
+            try:
+                chunk = c.sock.recv(1 << 16)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                chunk = b""
+            if not chunk:
+                open_ = False
+                break
+            if not buf and c.peer.state == "open" and chunk[0] == 0 and len(chunk) > 1:
+                if len(chunk) == chunk[1] + 2:
+                    return c.identity, [[chunk[2:]]], True  # the common case: one short frame
+            buf += chunk
+            if len(chunk) < (1 << 16):
+                break
+        return self._frames(c, open_)
+
+    def _frames(self, c, open_: bool) -> tuple[bytes, list[list[bytes]], bool]:
+        peer = c.peer
+        peer.buf += c.inbuf
+        c.inbuf.clear()
+        try:
+            messages = peer.messages()
+        except ZmtpError as exc:
+            self.rejected += 1
+            self.why = str(exc)
+            try:  # tell the peer why (best effort): ZMTP's ERROR command
+                c.sock.send(
+                    command(b"ERROR", bytes((min(len(self.why), 255),)) + self.why[:255].encode())
+                )
+            except OSError:
+                pass
+            return c.identity, [], False
+        c.inbuf += peer.buf  # unread bytes stay in inbuf, where the tick engine looks
+        peer.buf.clear()
+        if peer.output:  # a PONG
+            c.outbuf += peer.output
+            peer.output.clear()
+            self.flush(c.sock.fileno())
+        return c.identity, messages, open_
+
+    def encode(self, data: bytes) -> bytes:
+        return frame(data)
+
+    def close(self) -> None:
+        for fd in list(self.by_fd):
+            self.drop(fd)
+        self.sock.close()
+        if self.path:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
