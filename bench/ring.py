@@ -1,7 +1,7 @@
 """Black Lion beside HELICS 3.6 and mosaik 3, and beside ZeroMQ's floor (issue 9).
 
     python bench/ring.py [--steps 1000] [--sizes 1,4,16,64] [--scale 1,16,64,128,256]
-                         [--only ring,n1,fan,scale,flatsat,protocol] [--record FILE.md]
+                         [--only ring,n1,n4,fan,scale,flatsat,protocol] [--record FILE.md]
 
 All in one run on one machine, so the ratios compare like with like:
 
@@ -20,6 +20,10 @@ All in one run on one machine, so the ratios compare like with like:
   libzmq's ROUTER, BLACKLION_ZMTP=0, as before stop 24) against the floor in alternating
   rounds (--n1-rounds, default 5), the raw round trip timed before and after each round: the
   N = 1 verdicts take the median ratio (the single ring sample at N = 1 is also judged);
+- n4: the ring at N = 4 in alternating rounds (--n4-rounds, default 5): HELICS's zmq and ipc
+  cores and Black Lion over tcp, ipc, unix and unix+spin, one after the other in each round;
+  the N = 4 verdicts take the median of each round's ratio (the single ring sample is also
+  judged);
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
 - scale: Black Lion null-node rings up to 256 nodes (Python nodes; on unix+spin also C++
   nodes), cost per tick per node;
@@ -339,6 +343,31 @@ def n1_rounds(rounds: int, steps: int) -> tuple[dict[str, list[float]], list[flo
     return ratios, floors
 
 
+# the Black Lion configurations of the N = 4 rounds (FRAMEWORKS keys)
+N4_CONFIGS = ("Black Lion tcp", "Black Lion ipc", "Black Lion unix", BEST)
+
+
+def n4_rounds(rounds: int, steps: int) -> dict[str, dict[str, list[float]]]:
+    """The ring at N = 4 in alternating rounds: each round runs HELICS's zmq and ipc cores
+    and every N4_CONFIGS configuration once, one after the other, and divides each Black Lion
+    step time by that round's HELICS ones (HELICS's zmq core swings 2× from minute to minute
+    here). Returns {HELICS core: {configuration: ratios}}."""
+    out: dict[str, dict[str, list[float]]] = {
+        h: {c: [] for c in N4_CONFIGS} for h in ("zmq", "ipc")
+    }
+    for _ in range(rounds):
+        helics = {
+            h: measure(f"n4 HELICS {h}", helics_us_per_step, 4, ring(4), h, steps)
+            for h in ("zmq", "ipc")
+        }
+        for c in N4_CONFIGS:
+            us = FRAMEWORKS[c](4, ring(4), steps)
+            for h, hu in helics.items():
+                if hu:
+                    out[h][c].append(us / hu)
+    return out
+
+
 def raise_fd_limit() -> int:
     """256 nodes need about 4 descriptors each at the controller: lift the soft limit."""
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
@@ -359,8 +388,9 @@ def main() -> None:
     ap.add_argument("--scale", default="1,16,64,128,256")
     ap.add_argument("--scale-steps", type=int, default=200)
     ap.add_argument("--frameworks", default=",".join(FRAMEWORKS))
-    ap.add_argument("--only", default="ring,n1,fan,scale,flatsat,protocol")
+    ap.add_argument("--only", default="ring,n1,n4,fan,scale,flatsat,protocol")
     ap.add_argument("--n1-rounds", type=int, default=5, help="alternating rounds of the N=1 part")
+    ap.add_argument("--n4-rounds", type=int, default=5, help="alternating rounds of the N=4 part")
     ap.add_argument("--record", help="append the tables to this markdown file")
     ap.add_argument("--spin", type=float, default=SPIN_US, help="spin_us of the unix+spin runs")
     a = ap.parse_args()
@@ -512,6 +542,25 @@ def main() -> None:
             f"{statistics.median(rs):.2f} |"
             for label, rs in n1.items()
         ]
+    n4 = None
+    if "n4" in parts:
+        n4 = n4_rounds(a.n4_rounds, a.steps)
+        lines += [
+            "",
+            f"Four nodes in a ring, {a.n4_rounds} alternating rounds ({a.steps} steps each; "
+            "Python null nodes, default engine; HELICS Python federates): each round's Black "
+            "Lion step time over that round's HELICS zmq (⅓ is the target) and ipc (1):",
+            "",
+            "| configuration | × HELICS zmq per round | median | × HELICS ipc per round | median |",
+            "|---|---|---:|---|---:|",
+        ] + [
+            f"| {c} | {' / '.join(f'{r:.2f}' for r in n4['zmq'][c])} | "
+            f"{statistics.median(n4['zmq'][c]):.2f} | "
+            f"{' / '.join(f'{r:.2f}' for r in n4['ipc'][c])} | "
+            f"{statistics.median(n4['ipc'][c]):.2f} |"
+            for c in N4_CONFIGS
+            if n4["zmq"][c] and n4["ipc"][c]
+        ]
     flat = flat_single = wiring_us = None
     if "flatsat" in parts:
         runs = {}
@@ -646,6 +695,15 @@ def main() -> None:
                 verdicts.append(
                     f"- target ring N=4 ({t}) ≤ ⅓ HELICS zmq: {bl:.0f} vs {hz / 3:.0f} µs = "
                     f"{bl / hz:.2f}× HELICS zmq — {'pass' if bl <= hz / 3 else 'MISS'}"
+                )
+    for h, limit, word in (("zmq", 1 / 3, "⅓"), ("ipc", 1.0, "1×")):
+        for c, rs in (n4 or {}).get(h, {}).items():  # the alternating rounds, where they ran
+            if rs:
+                m = statistics.median(rs)
+                verdicts.append(
+                    f"- target ring N=4 ({c.removeprefix('Black Lion ')}, median of {len(rs)} "
+                    f"alternating rounds) ≤ {word} HELICS {h}: {m:.2f}× "
+                    f"({min(rs):.2f}–{max(rs):.2f}) — {'pass' if m <= limit else 'MISS'}"
                 )
     for label, rs in (n1 or {}).items():  # the alternating rounds, where they ran
         m = statistics.median(rs)

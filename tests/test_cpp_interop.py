@@ -564,11 +564,19 @@ def test_refused_cpp_nodes_exit_2(cpp, tmp_path):
 
 
 def test_cpp_node_without_a_controller_gives_up(cpp):
+    # tcp, ZMTP on the socket: the connect is refused until the timeout, then it gives up
+    addr = f"tcp://127.0.0.1:{_free_port()}"
+    t0 = time.monotonic()
+    p = cpp_proc("--controller", addr, "--name", "a", "--timeout", "0.5")
+    assert p.wait(30) == 4  # EXIT_CONTROLLER_LOST
+    assert 0.4 < time.monotonic() - t0 < 10
+    assert f"cannot connect to {addr}: Connection refused" in p.stderr.read()
+    # libzmq's DEALER connects in the background: the controller is silent
     t0 = time.monotonic()
     p = cpp_proc(
-        "--controller", f"tcp://127.0.0.1:{_free_port()}", "--name", "a", "--timeout", "0.5"
+        "--controller", addr, "--name", "a", "--timeout", "0.5", env={"BLACKLION_ZMTP": "0"}
     )
-    assert p.wait(30) == 4  # EXIT_CONTROLLER_LOST
+    assert p.wait(30) == 4
     assert time.monotonic() - t0 < 10
     assert "silent for 0.5 s" in p.stderr.read()
     # unix://: the path never appears; connect is retried for the timeout, then it gives up
@@ -594,7 +602,7 @@ def _wait_recorded(run_dir, ticks=1, timeout=30):
         time.sleep(0.05)
 
 
-def _kill_the_controller_of_an_external_cpp_node(tmp_path, **kw):
+def _kill_the_controller_of_an_external_cpp_node(tmp_path, node_env=None, **kw):
     """An external C++ node ticking with `blacklion controller`, which is then SIGKILLed:
     returns (the node's process, the controller address, when the kill happened)."""
     ctl, addr = external_controller(
@@ -604,7 +612,7 @@ def _kill_the_controller_of_an_external_cpp_node(tmp_path, **kw):
         **kw,
     )
     try:
-        a = cpp_proc("--controller", addr, "--name", "a")
+        a = cpp_proc("--controller", addr, "--name", "a", env=node_env)
         _wait_recorded(tmp_path / "run")
     finally:
         ctl.kill()
@@ -613,10 +621,25 @@ def _kill_the_controller_of_an_external_cpp_node(tmp_path, **kw):
 
 
 def test_external_cpp_node_notices_a_dead_controller_by_heartbeat(cpp, tmp_path):
-    a, _, t0 = _kill_the_controller_of_an_external_cpp_node(tmp_path)
+    """On libzmq's DEALER (BLACKLION_ZMTP=0) the end of the connection is not news: the
+    heartbeats tell."""
+    a, _, t0 = _kill_the_controller_of_an_external_cpp_node(
+        tmp_path, node_env={"BLACKLION_ZMTP": "0"}
+    )
     assert a.wait(20) == 4  # EXIT_CONTROLLER_LOST, long before the 65 s idle timeout
     assert time.monotonic() - t0 < 10
     assert "no heartbeat" in a.stderr.read()
+
+
+def test_external_cpp_node_over_tcp_zmtp_notices_a_dead_controller_at_once(cpp, tmp_path):
+    """The ZMTP link over tcp (the default) sees the end of its socket, as the unix link."""
+    a, addr, t0 = _kill_the_controller_of_an_external_cpp_node(tmp_path)
+    assert addr.startswith("tcp://")
+    assert a.wait(20) == 4  # EXIT_CONTROLLER_LOST
+    assert time.monotonic() - t0 < 5
+    err = a.stderr.read()
+    assert f"controller at {addr} closed the link (controller lost)" in err, err
+    assert "no heartbeat" not in err
 
 
 def test_external_cpp_node_over_unix_notices_a_dead_controller_at_once(cpp, tmp_path):

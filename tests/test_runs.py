@@ -550,10 +550,14 @@ def test_external_node_killed_between_ticks_is_named_by_heartbeat(tmp_path):
     assert took < 15
 
 
-def test_external_node_notices_a_dead_controller(tmp_path):
+@pytest.mark.parametrize("zmtp", ["1", "0"])
+def test_external_node_notices_a_dead_controller(tmp_path, monkeypatch, zmtp):
+    """ZMTP on the socket (the default): the end of the link, at once; libzmq's DEALER
+    (BLACKLION_ZMTP=0): the missing heartbeats."""
     import signal
     import time
 
+    monkeypatch.setenv("BLACKLION_ZMTP", zmtp)  # both ends: bl() passes the environment on
     port = _free_port()
     p = tmp_path / "ext.toml"
     p.write_text(
@@ -571,7 +575,8 @@ def test_external_node_notices_a_dead_controller(tmp_path):
     t0 = time.monotonic()
     assert a.wait(20) == 4  # EXIT_CONTROLLER_LOST
     assert time.monotonic() - t0 < 10
-    assert "no heartbeat" in a.stderr.read()
+    err = a.stderr.read()
+    assert ("closed the link" if zmtp == "1" else "no heartbeat") in err, err
 
 
 @pytest.mark.parametrize("how", ["hang_at", "fail_at"])

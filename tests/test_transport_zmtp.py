@@ -228,3 +228,98 @@ def test_the_end_of_the_link_is_seen(server, ctx):
 
 def test_long_frame_header_is_big_endian():
     assert zmtp.frame(bytes(256))[:9] == b"\x02" + struct.pack(">Q", 256)
+
+
+# --- a node's end: ZmtpLink (and the C++ Delegate's, in cpp/tests/test_transport.cpp) ------
+
+
+def test_a_zmtp_link_talks_to_the_server_and_to_a_libzmq_router(server, ctx):
+    import concurrent.futures
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:  # the handshake waits for the
+        made = pool.submit(zmtp.ZmtpLink, server.address, 5)  # server's greeting: accept it
+        fd = accept_one(server)
+        link = made.result(5)
+    link.send(b"register")
+    link.send(bytes(70000))
+    ident, got, open_ = read(server, fd, 2)
+    assert open_ and got == [[b"register"], [bytes(70000)]]
+    server.send(ident, b"tick")
+    server.send(ident, bytes(300))
+    assert link.poll(5000) and link.recv() == b"tick" and link.recv() == bytes(300)
+    assert not link.readable()
+    link.close()
+    # the same link against libzmq's own ROUTER
+    router = ctx.socket(zmq.ROUTER)
+    router.bind("tcp://127.0.0.1:*")
+    link = zmtp.ZmtpLink(router.getsockopt_string(zmq.LAST_ENDPOINT), 5)
+    link.send(b"hello")
+    rid, body = router.recv_multipart()
+    assert body == b"hello"
+    router.send_multipart([rid, bytes(1000)])
+    assert link.recv() == bytes(1000)
+    link.close()
+
+
+def test_a_zmtp_link_to_nothing_or_to_a_non_zmtp_peer_is_a_connection_error(tmp_path):
+    with pytest.raises(ConnectionError, match="nobody"):
+        zmtp.ZmtpLink(f"ipc://{tmp_path}/nobody", 0.05)
+    ls = socket.socket(socket.AF_UNIX)
+    ls.bind(str(tmp_path / "http"))
+    ls.listen()
+    import threading
+
+    def serve():
+        c, _ = ls.accept()
+        c.sendall(b"HTTP/1.1 400 Bad Request\r\n" + bytes(60))
+        time.sleep(0.5)
+        c.close()
+
+    t = threading.Thread(target=serve)
+    t.start()
+    with pytest.raises(ConnectionError, match="not a ZMTP 3 greeting"):
+        zmtp.ZmtpLink(f"ipc://{tmp_path}/http", 5)
+    t.join()
+    ls.close()
+
+
+# --- whole runs: every pairing of the two ends gives the same recording -----------------
+
+
+@pytest.mark.parametrize("transport", ["ipc", "tcp"])
+def test_zmtp_and_libzmq_ends_pair_every_way_with_the_same_recording(
+    tmp_path, monkeypatch, transport
+):
+    """The controller's ZMTP endpoint or libzmq's ROUTER (BLACKLION_ZMTP in its environment),
+    each with nodes on ZMTP links and on libzmq DEALERs (the node's env): a C++ null node and
+    Python nodes on the C++ and on the Python Delegate. Same bytes each time."""
+    import json
+
+    from conftest import ROOT
+    from test_runs import go, scen
+
+    cpp = ROOT / "build" / "cpp" / "blacklion-null-node"
+    if not cpp.exists():
+        pytest.skip("make cpp")
+
+    def run(name, controller_zmtp, node_zmtp):
+        monkeypatch.setenv("BLACKLION_ZMTP", controller_zmtp)
+        env = f'env = {{ BLACKLION_ZMTP = "{node_zmtp}" }}\n'
+        kinds = ('type = "null"', 'type = "null"\nengine = "python"', f'command = ["{cpp}"]')
+        nodes = [
+            f'[[nodes]]\nname = "n{i}"\n{kind}\n{env}'
+            f'config = {{ subscribe = ["n{(i - 1) % 3}.out"], payload_bytes = 64 }}\n'
+            for i, kind in enumerate(kinds)
+        ]
+        s = scen(tmp_path, transport, nodes, dt=0.01, duration=0.5)
+        summary, run_dir = go(s, tmp_path, name)
+        assert summary["status"] == "completed", summary["error"]
+        want = "zmtp" if controller_zmtp == "1" else "libzmq"
+        assert json.loads((run_dir / "summary.json").read_text())["control_server"] == want
+        return (run_dir / "recording.blr").read_bytes()
+
+    base = run("zz", "1", "1")
+    assert len(base) > 1000
+    assert run("zl", "1", "0") == base  # libzmq DEALERs to the ZMTP endpoint
+    assert run("lz", "0", "1") == base  # ZMTP links to libzmq's ROUTER
+    assert run("ll", "0", "0") == base  # libzmq at both ends, as before

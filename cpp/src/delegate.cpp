@@ -269,7 +269,8 @@ struct Delegate::Impl {
     // A control frame is waiting (never blocks).
     bool queued() { return link ? link->readable() : readable(*dealer); }
 
-    // The DEALER (tcp, ipc), or the plain Unix socket (unix://) of transports/unix.py.
+    // The plain Unix socket (unix://) of transports/unix.py; over tcp and ipc ZMTP on the
+    // socket itself (detail::UnixLink), or, with CURVE or BLACKLION_ZMTP=0, libzmq's DEALER.
     void connect_control() {
         if (detail::is_unix_address(controller)) {
             if (curve) throw ControllerLost("a unix:// control link has no CURVE: use tcp or ipc");
@@ -280,7 +281,15 @@ struct Delegate::Impl {
             }
             return;
         }
-        dealer.emplace(ctx, zmq::socket_type::dealer);
+        if (!curve && detail::zmtp_enabled()) {  // ZMTP on the socket itself, no I/O thread
+            try {
+                link.emplace(controller, connect_timeout, [] { pause_or_terminate(20); });
+            } catch (const detail::ConnectFailed& e) {
+                throw ControllerLost(e.what());
+            }
+            return;
+        }
+        dealer.emplace(ctx, zmq::socket_type::dealer);  // CURVE is libzmq's
         dealer->set(zmq::sockopt::linger, 2000);
         if (curve) apply_curve(*dealer, *curve);
         dealer->connect(controller);

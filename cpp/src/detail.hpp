@@ -6,6 +6,7 @@
 #include <cerrno>
 #include <chrono>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -14,11 +15,15 @@
 #include <functional>
 #include <iostream>
 #include <memory>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
 #include <poll.h>
 #include <sched.h>
 #include <stdexcept>
 #include <string>
 #include <sys/socket.h>
+#include <sys/time.h>
 #include <sys/un.h>
 #include <system_error>
 #include <thread>
@@ -113,6 +118,13 @@ inline bool is_unix_address(const std::string& address) {
     return address.rfind(UNIX_SCHEME, 0) == 0;
 }
 
+// Whether a node speaks ZMTP itself over tcp and ipc (BLACKLION_ZMTP, default on; "0":
+// libzmq's DEALER), as the controller does (src/blacklion/transports/zmtp.py, enabled()).
+inline bool zmtp_enabled() {
+    const char* v = std::getenv("BLACKLION_ZMTP");
+    return !v || std::string(v) != "0";
+}
+
 // The other end closed the link (or broke it).
 struct LinkClosed : std::runtime_error {
     using std::runtime_error::runtime_error;
@@ -145,29 +157,59 @@ struct ConnectFailed : std::runtime_error {
 // message is a 4-byte big-endian length, then that many bytes: one ControlEnvelope frame, the
 // bytes a DEALER would carry. recv() takes exactly one frame off the socket, so what was not
 // read yet stays in the kernel and polling fd() never misses a queued frame.
+// A node's end of a control link on a plain stream socket, without libzmq:
+//  - unix://PATH: the unix transport's framing, a 4-byte big-endian length and the frame;
+//  - ipc://PATH and tcp://HOST:PORT: ZMTP 3.0 (ZeroMQ's wire protocol, NULL security) as a
+//    DEALER, to the controller's own ZMTP endpoint (src/blacklion/transports/zmtp.py) or any
+//    ZeroMQ ROUTER: a greeting and READY each way, then one frame per message.
+// Written and read by the thread that has the frame: no I/O thread in between.
 class UnixLink {
   public:
-    // Connect to the path after unix://, retrying while it does not exist or refuses (the
-    // controller may not have bound yet, as with ZeroMQ's connect) for up to `timeout`;
-    // `pause` runs between tries (default: 20 ms; it may throw to give up early).
+    // Connect, retrying while the socket does not exist or refuses (the controller may not
+    // have bound yet, as with ZeroMQ's connect) for up to `timeout`; `pause` runs between
+    // tries (default: 20 ms; it may throw to give up early). ZMTP: then the handshake.
     UnixLink(const std::string& address, std::chrono::milliseconds timeout,
              const std::function<void()>& pause = {})
         : address_(address) {
-        if (!is_unix_address(address))
-            throw std::invalid_argument("not a unix:// address: " + address);
-        const std::string path = address.substr(std::strlen(UNIX_SCHEME));
-        sockaddr_un sa{};
-        sa.sun_family = AF_UNIX;
-        if (path.empty() || path.size() >= sizeof sa.sun_path) {
-            throw ConnectFailed("cannot connect to " + address + ": the path must be 1.." +
-                                std::to_string(sizeof sa.sun_path - 1) + " bytes");
-        }
-        std::memcpy(sa.sun_path, path.data(), path.size());
         const auto deadline = std::chrono::steady_clock::now() + timeout;
+        sockaddr_storage ss{};
+        socklen_t len = 0;
+        if (is_unix_address(address) || address.rfind("ipc://", 0) == 0) {
+            zmtp_ = !is_unix_address(address);
+            const std::string path = address.substr(address.find("://") + 3);
+            auto* sa = reinterpret_cast<sockaddr_un*>(&ss);
+            sa->sun_family = AF_UNIX;
+            if (path.empty() || path.size() >= sizeof sa->sun_path) {
+                throw ConnectFailed("cannot connect to " + address + ": the path must be 1.." +
+                                    std::to_string(sizeof sa->sun_path - 1) + " bytes");
+            }
+            std::memcpy(sa->sun_path, path.data(), path.size());
+            if (path[0] == '@') sa->sun_path[0] = '\0';  // ZeroMQ's abstract-namespace form
+            len = static_cast<socklen_t>(offsetof(sockaddr_un, sun_path) + path.size() +
+                                         (path[0] == '@' ? 0 : 1));
+        } else if (address.rfind("tcp://", 0) == 0) {
+            zmtp_ = true;
+            const std::string hp = address.substr(6);
+            const auto colon = hp.rfind(':');
+            if (colon == std::string::npos)
+                throw ConnectFailed("cannot connect to " + address + ": no port");
+            std::string host = hp.substr(0, colon);
+            if (host.size() > 1 && host.front() == '[') host = host.substr(1, host.size() - 2);
+            addrinfo hints{}, *res = nullptr;
+            hints.ai_socktype = SOCK_STREAM;
+            const int rc = ::getaddrinfo(host.c_str(), hp.substr(colon + 1).c_str(), &hints, &res);
+            if (rc != 0 || !res)
+                throw ConnectFailed("cannot connect to " + address + ": " + gai_strerror(rc));
+            std::memcpy(&ss, res->ai_addr, res->ai_addrlen);
+            len = res->ai_addrlen;
+            ::freeaddrinfo(res);
+        } else {
+            throw std::invalid_argument("not a unix://, ipc:// or tcp:// address: " + address);
+        }
         while (true) {
-            fd_ = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+            fd_ = ::socket(ss.ss_family, SOCK_STREAM | SOCK_CLOEXEC, 0);
             if (fd_ < 0) throw std::system_error(errno, std::generic_category(), "socket");
-            if (::connect(fd_, reinterpret_cast<const sockaddr*>(&sa), sizeof sa) == 0) break;
+            if (::connect(fd_, reinterpret_cast<const sockaddr*>(&ss), len) == 0) break;
             const int err = errno;
             ::close(fd_);
             fd_ = -1;
@@ -181,6 +223,21 @@ class UnixLink {
                 std::this_thread::sleep_for(std::chrono::milliseconds(20));
             }
         }
+        if (ss.ss_family != AF_UNIX) {
+            const int one = 1;  // as libzmq: a Tock must not wait for Nagle
+            (void)::setsockopt(fd_, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+        }
+        if (!zmtp_) return;
+        try {
+            handshake(deadline);
+        } catch (const ConnectFailed&) {
+            ::close(fd_);
+            throw;
+        } catch (const std::exception& e) {  // the end of the link, a timeout: no ZMTP peer
+            ::close(fd_);
+            throw ConnectFailed("cannot connect to " + address + ": no ZMTP handshake (" +
+                                e.what() + ")");
+        }
     }
     ~UnixLink() {
         if (fd_ >= 0) ::close(fd_);
@@ -190,9 +247,67 @@ class UnixLink {
 
     int fd() const { return fd_; }
     const std::string& address() const { return address_; }
+    bool zmtp() const { return zmtp_; }
 
-    void send(const std::string& data) {
-        const std::string msg = with_length(data);
+    void send(const std::string& data) { write_all(zmtp_ ? zmtp_frame(data) : with_length(data)); }
+
+    // A frame (or the end of the link) is waiting; never blocks.
+    bool readable() const {
+        char c;
+        while (true) {
+            if (::recv(fd_, &c, 1, MSG_PEEK | MSG_DONTWAIT) >= 0) return true;  // 0: the end
+            if (errno == EINTR) continue;
+            return errno != EAGAIN && errno != EWOULDBLOCK;  // an error is news too
+        }
+    }
+
+    // One frame; blocks until it is all there. Throws LinkClosed at the end of the link.
+    // ZMTP: a PING gets its PONG and other commands are skipped on the way.
+    std::string recv() {
+        if (!zmtp_) {
+            unsigned char h[4];
+            if (!read_exact(reinterpret_cast<char*>(h), 4)) throw closed("");
+            const std::uint32_t n = frame_length(h);
+            std::string body(n, '\0');
+            if (n && !read_exact(body.data(), n)) throw closed(" mid-frame");
+            return body;
+        }
+        while (true) {
+            unsigned char flags = 0;
+            std::string body = read_zmtp(flags);
+            if (!(flags & ZMTP_COMMAND)) return body;
+            command(body);
+        }
+    }
+
+  private:
+    static constexpr unsigned char ZMTP_MORE = 0x01, ZMTP_LONG = 0x02, ZMTP_COMMAND = 0x04;
+
+    LinkClosed closed(const char* how) const {
+        return LinkClosed("controller at " + address_ + " closed the link" + how +
+                          " (controller lost)");
+    }
+
+    static std::string zmtp_frame(const std::string& data, unsigned char flags = 0) {
+        const std::uint64_t n = data.size();
+        std::string msg;
+        if (n < 256) {
+            msg.push_back(static_cast<char>(flags));
+            msg.push_back(static_cast<char>(n));
+        } else {
+            msg.push_back(static_cast<char>(flags | ZMTP_LONG));
+            for (int b = 56; b >= 0; b -= 8)
+                msg.push_back(static_cast<char>(n >> b));
+        }
+        return msg + data;
+    }
+
+    static std::string zmtp_command(const std::string& name, const std::string& data) {
+        return zmtp_frame(std::string(1, static_cast<char>(name.size())) + name + data,
+                          ZMTP_COMMAND);
+    }
+
+    void write_all(const std::string& msg) {
         const char* p = msg.data();
         std::size_t left = msg.size();
         while (left) {
@@ -207,30 +322,71 @@ class UnixLink {
         }
     }
 
-    // A frame (or the end of the link) is waiting; never blocks.
-    bool readable() const {
-        char c;
-        while (true) {
-            if (::recv(fd_, &c, 1, MSG_PEEK | MSG_DONTWAIT) >= 0) return true;  // 0: the end
-            if (errno == EINTR) continue;
-            return errno != EAGAIN && errno != EWOULDBLOCK;  // an error is news too
+    std::string read_zmtp(unsigned char& flags) {
+        unsigned char h[9];
+        if (!read_exact(reinterpret_cast<char*>(h), 2)) throw closed("");
+        flags = h[0];
+        std::uint64_t n = h[1];
+        if (flags & ZMTP_LONG) {
+            if (!read_exact(reinterpret_cast<char*>(h + 2), 7)) throw closed(" mid-frame");
+            n = 0;
+            for (int b = 1; b <= 8; ++b)
+                n = (n << 8) | h[b];
         }
-    }
-
-    // One frame; blocks until it is all there. Throws LinkClosed at the end of the link.
-    std::string recv() {
-        unsigned char h[4];
-        if (!read_exact(reinterpret_cast<char*>(h), 4)) throw closed("");
-        const std::uint32_t n = frame_length(h);
+        if (n > (std::uint64_t{1} << 32)) throw ConnectFailed(address_ + ": a frame too big");
         std::string body(n, '\0');
         if (n && !read_exact(body.data(), n)) throw closed(" mid-frame");
         return body;
     }
 
-  private:
-    LinkClosed closed(const char* how) const {
-        return LinkClosed("controller at " + address_ + " closed the link" + how +
-                          " (controller lost)");
+    void command(const std::string& body) {
+        const std::size_t n = body.empty() ? 0 : static_cast<unsigned char>(body[0]);
+        const std::string name = body.substr(1, n);
+        if (name == "PING" && body.size() >= 3 + n)  // 2-byte TTL, then the context
+            write_all(zmtp_command("PONG", body.substr(3 + n)));
+    }
+
+    // Greetings and READYs: this end's at once, then the peer's, which must be ZMTP 3+,
+    // NULL, and a ROUTER.
+    void handshake(std::chrono::steady_clock::time_point deadline) {
+        std::string g(64, '\0');
+        g[0] = '\xff';
+        g[9] = '\x7f';
+        g[10] = 3;
+        std::memcpy(&g[12], "NULL", 4);
+        std::string props;
+        auto prop = [&](const std::string& k, const std::string& v) {
+            props.push_back(static_cast<char>(k.size()));
+            props += k;
+            const auto l = static_cast<std::uint32_t>(v.size());
+            for (int b = 24; b >= 0; b -= 8)
+                props.push_back(static_cast<char>(l >> b));
+            props += v;
+        };
+        prop("Socket-Type", "DEALER");
+        prop("Identity", "");
+        write_all(g + zmtp_command("READY", props));
+        const auto left = deadline - std::chrono::steady_clock::now();
+        const auto ms = std::max<long>(
+            1000, std::chrono::duration_cast<std::chrono::milliseconds>(left).count());
+        timeval tv{ms / 1000, (ms % 1000) * 1000};  // a silent peer is not a ZMTP one
+        (void)::setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
+        auto fail = [&](const std::string& why) {
+            return ConnectFailed("cannot connect to " + address_ + ": " + why);
+        };
+        std::string peer(64, '\0');
+        if (!read_exact(peer.data(), 64)) throw closed(" in the ZMTP handshake");
+        if (static_cast<unsigned char>(peer[0]) != 0xff || !(peer[9] & 1) || peer[10] < 3)
+            throw fail("not a ZMTP 3 peer");
+        if (peer.compare(12, 5, std::string("NULL\0", 5)) != 0)
+            throw fail("the peer wants a security mechanism other than NULL (CURVE?)");
+        unsigned char flags = 0;
+        std::string ready = read_zmtp(flags);
+        if (!(flags & ZMTP_COMMAND) || ready.size() < 6 || ready.compare(0, 6, "\x05READY") != 0)
+            throw fail("no ZMTP READY from the peer");
+        if (ready.find("ROUTER") == std::string::npos) throw fail("the peer is not a ROUTER");
+        timeval none{0, 0};
+        (void)::setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &none, sizeof none);
     }
 
     // false: the link ended before n bytes came.
@@ -251,6 +407,7 @@ class UnixLink {
 
     std::string address_;
     int fd_ = -1;
+    bool zmtp_ = false;
 };
 
 }  // namespace blacklion::detail

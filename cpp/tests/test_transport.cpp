@@ -11,6 +11,8 @@
 #include <unistd.h>
 
 #include <gtest/gtest.h>
+#include <zmq.hpp>
+#include <zmq_addon.hpp>
 
 #include <blacklion/delegate.hpp>
 
@@ -156,6 +158,58 @@ TEST(UnixLink, ConnectRetriesWhileRefusedAndGivesUpNamingTheAddress) {
             << e.what();
     }
     EXPECT_THROW(UnixLink("unix://" + std::string(200, 'p'), milliseconds(0)), ConnectFailed);
+}
+
+// ZMTP over ipc and tcp: the link is a DEALER to libzmq's own ROUTER (the controller's ZMTP
+// endpoint is tested against libzmq DEALERs in tests/test_transport_zmtp.py).
+TEST(ZmtpLink, TalksToALibzmqRouterOverIpcAndTcpWithShortAndLongFrames) {
+    zmq::context_t ctx;
+    char tmpl[] = "/tmp/blacklion-test-XXXXXX";
+    const std::string dir = mkdtemp(tmpl);
+    for (const std::string& ep : {"ipc://" + dir + "/control", std::string("tcp://127.0.0.1:*")}) {
+        zmq::socket_t router(ctx, zmq::socket_type::router);
+        router.set(zmq::sockopt::linger, 0);
+        router.bind(ep);
+        const std::string addr = router.get(zmq::sockopt::last_endpoint);
+        UnixLink link(addr, milliseconds(5000));
+        EXPECT_TRUE(link.zmtp());
+        const std::string big(70000, 'b');
+        link.send("hello");
+        link.send(big);
+        std::vector<zmq::message_t> parts;
+        ASSERT_TRUE(zmq::recv_multipart(router, std::back_inserter(parts)));
+        ASSERT_EQ(parts.size(), 2u);  // [routing id, frame]
+        EXPECT_EQ(parts[1].to_string(), "hello");
+        parts.clear();
+        ASSERT_TRUE(zmq::recv_multipart(router, std::back_inserter(parts)));
+        EXPECT_EQ(parts[1].to_string(), big);
+        const std::string id = parts[0].to_string();
+        for (const std::string& body : {std::string("tick"), big}) {
+            router.send(zmq::buffer(id), zmq::send_flags::sndmore);
+            router.send(zmq::buffer(body), zmq::send_flags::none);
+            EXPECT_EQ(link.recv(), body);
+        }
+        EXPECT_FALSE(link.readable());
+    }
+    rmdir(dir.c_str());
+}
+
+TEST(ZmtpLink, APeerThatIsNotZmtpIsAConnectFailureNamingIt) {
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    const std::string addr = "ipc://" + s.path;
+    std::thread peer([&] {
+        s.accept_one();
+        s.write_raw(std::string(64, 'x'));  // not a greeting
+    });
+    try {
+        UnixLink link(addr, milliseconds(2000));
+        FAIL() << "a link to a non-ZMTP peer";
+    } catch (const ConnectFailed& e) {
+        EXPECT_NE(std::string(e.what()).find("not a ZMTP 3 peer"), std::string::npos) << e.what();
+    }
+    peer.join();
 }
 
 TEST(Spinner, ZeroNeverSpins) {

@@ -24,6 +24,7 @@ from blacklion.protocol import node as core_mod
 from blacklion.protocol.node import NodeCore, NodeProtocolError
 from blacklion.router import AsyncRouter, NodeContext, Router, VariableError
 from blacklion.transports import unix as ux
+from blacklion.transports import zmtp
 from blacklion.v1 import control_pb2
 
 log = logging.getLogger("blacklion.delegate")
@@ -208,11 +209,14 @@ class Delegate(OnAThread):
     # --- internals ------------------------------------------------------------------------
 
     def _connect_control(self):
-        """The control link: a DEALER (tcp, ipc), or a plain Unix socket (unix://)."""
-        if ux.is_address(self.controller):
-            if self.curve is not None:
+        """The control link: a plain Unix socket (unix://); over tcp and ipc ZMTP on the
+        socket itself (``zmtp.ZmtpLink``), or, with CURVE or BLACKLION_ZMTP=0, a DEALER."""
+        unix = ux.is_address(self.controller)
+        if unix or (self.curve is None and zmtp.enabled()):
+            if unix and self.curve is not None:
                 raise ControllerLost("a unix:// control link has no CURVE: use tcp or ipc")
-            link = ux.UnixLink(self.controller, self.connect_timeout_s)
+            make = ux.UnixLink if unix else zmtp.ZmtpLink
+            link = make(self.controller, self.connect_timeout_s)
             self._queued = link.readable
             self._dkey = link.fileno()  # how a zmq.Poller reports a plain descriptor
             return link

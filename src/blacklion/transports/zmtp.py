@@ -27,8 +27,10 @@ counts as a rejected frame, like libzmq's ``maxmsgsize``; the run goes on.
 from __future__ import annotations
 
 import os
+import select
 import socket
 import struct
+import time
 
 from blacklion.transports import ZMTP_IDENTITY
 from blacklion.transports import unix as ux
@@ -94,6 +96,10 @@ def parse_properties(data: bytes) -> dict[str, bytes]:
 #: what this end sends at once on a new connection: its greeting and its READY
 HANDSHAKE = greeting() + command(
     b"READY", properties({b"Socket-Type": b"ROUTER", b"Identity": b""})
+)
+#: a node's: the same as a DEALER
+DEALER_HANDSHAKE = greeting() + command(
+    b"READY", properties({b"Socket-Type": b"DEALER", b"Identity": b""})
 )
 
 
@@ -322,3 +328,94 @@ class ZmtpControlServer(ux.UnixControlServer):
                 os.unlink(self.path)
             except FileNotFoundError:
                 pass
+
+
+def _connect(address: str, deadline: float) -> socket.socket:
+    """A connected stream socket to ``tcp://host:port`` or ``ipc://path``, retrying while it
+    is refused or missing (the controller may not have bound yet, as with ZeroMQ's connect)."""
+    if address.startswith("ipc://"):
+        path = address[len("ipc://") :]
+        family, target = socket.AF_UNIX, "\0" + path[1:] if path.startswith("@") else path
+    elif address.startswith("tcp://"):
+        host, _, port = address[len("tcp://") :].rpartition(":")
+        info = socket.getaddrinfo(host.strip("[]"), int(port), type=socket.SOCK_STREAM)[0]
+        family, target = info[0], info[4]
+    else:
+        raise ValueError(f"not a tcp:// or ipc:// address: {address!r}")
+    while True:
+        s = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            s.connect(target)
+            return s
+        except (FileNotFoundError, ConnectionRefusedError) as exc:
+            s.close()
+            if time.monotonic() >= deadline:
+                raise ConnectionError(f"cannot connect to {address}: {exc}") from None
+            time.sleep(0.02)
+
+
+class ZmtpLink(ux.UnixLink):
+    """A node's end of a tcp/ipc control link, ZMTP as a DEALER on the socket itself (no
+    libzmq I/O thread); quacks like ``UnixLink`` (and so like the Delegate's DEALER). Reads
+    take one frame at a time, so polling the descriptor never misses a queued frame. Works
+    with the controller's ``ZmtpControlServer`` and with any libzmq ROUTER."""
+
+    def __init__(self, address: str, connect_timeout_s: float = 30.0):
+        self.address = address
+        deadline = time.monotonic() + connect_timeout_s
+        self.sock = _connect(address, deadline)
+        if self.sock.family != socket.AF_UNIX:
+            self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._poll = select.poll()
+        self._poll.register(self.sock, select.POLLIN)
+        self.closed = False
+        try:
+            self._handshake(deadline)
+        except (OSError, ZmtpError, ux.LinkClosed) as exc:
+            self.sock.close()
+            raise ConnectionError(f"cannot connect to {address}: {exc}") from None
+
+    def _handshake(self, deadline: float) -> None:
+        self.sock.sendall(DEALER_HANDSHAKE)
+        self.sock.settimeout(max(1.0, deadline - time.monotonic()))  # a silent peer
+        g = self._exact(GREETING_SIZE, "in the ZMTP handshake")
+        ZmtpPeer._check_signature(g)
+        ZmtpPeer(0)._greeting(g)
+        flags, body = self._frame()
+        if not flags & COMMAND or body[1:6] != b"READY":
+            raise ZmtpError("no READY from the peer")
+        kind = parse_properties(body[1 + body[0] :]).get("socket-type", b"")
+        if kind != b"ROUTER":
+            raise ZmtpError(f"the peer is a {kind.decode('ascii', 'replace')!r}, not a ROUTER")
+        self.sock.settimeout(None)
+
+    def _exact(self, n: int, where: str = "mid-frame") -> bytes:
+        buf = bytearray(n)
+        view, got = memoryview(buf), 0
+        while got < n:
+            k = self.sock.recv_into(view[got:], n - got)
+            if not k:
+                raise ux.LinkClosed(f"controller at {self.address} closed the link {where}")
+            got += k
+        return bytes(buf)
+
+    def _frame(self) -> tuple[int, bytes]:
+        head = self.sock.recv(2, socket.MSG_WAITALL)
+        if len(head) < 2:
+            raise ux.LinkClosed(f"controller at {self.address} closed the link")
+        flags, n = head[0], head[1]
+        if flags & LONG:
+            (n,) = _LONG.unpack(bytes((n,)) + self._exact(7))
+        return flags, self._exact(n) if n else b""
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendall(frame(data))
+
+    def recv(self) -> bytes:
+        """One message's frame; a PING is answered and other commands skipped on the way."""
+        while True:
+            flags, body = self._frame()
+            if not flags & COMMAND:
+                return body
+            if body[1 : 1 + body[0]] == b"PING":
+                self.sock.sendall(command(b"PONG", body[1 + body[0] + 2 :]))
