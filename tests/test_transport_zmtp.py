@@ -91,6 +91,24 @@ def test_a_multi_frame_message_is_one_message_of_its_frames(server, ctx):
     assert got == [[b"one", bytes(300), b"three"], [b"alone"]]
 
 
+def test_the_last_frame_of_a_message_read_alone_still_ends_that_message(tmp_path):
+    """The reader's shortcut (one whole short frame read on its own) must not cut a message
+    whose first frames came in an earlier read."""
+    s = zmtp.ZmtpControlServer(f"ipc://{tmp_path}/c", MAX)
+    try:
+        raw = raw_peer(s)
+        fd = accept_one(s)
+        raw.sendall(zmtp.frame(b"first", zmtp.MORE))
+        _, got, _ = read(s, fd, 1, timeout=0.3)
+        assert got == []
+        raw.sendall(zmtp.frame(b"last"))
+        _, got, open_ = read(s, fd, 1)
+        assert open_ and got == [[b"first", b"last"]]
+        raw.close()
+    finally:
+        s.close()
+
+
 def test_bytes_fed_one_at_a_time_give_the_same_messages():
     peer = zmtp.ZmtpPeer(MAX)
     ready = zmtp.command(b"READY", zmtp.properties({b"Socket-Type": b"DEALER", b"Identity": b""}))

@@ -116,6 +116,11 @@ class ZmtpPeer:
         self.parts: list[bytes] = []  # frames of a message with MORE still to come
         self.output = bytearray()
 
+    def ready_for_one(self) -> bool:
+        """Whether one whole short frame, all that was read, is a message of its own (the
+        reader's shortcut): open, and no message's first frames waiting for it."""
+        return self.state == "open" and not self.parts and not self.buf
+
     def feed(self, data: bytes) -> list[list[bytes]]:
         """The messages completed by ``data``; raises ZmtpError (close the link)."""
         self.buf += data
@@ -284,7 +289,7 @@ class ZmtpControlServer(ux.UnixControlServer):
             if not chunk:
                 open_ = False
                 break
-            if not buf and c.peer.state == "open" and chunk[0] == 0 and len(chunk) > 1:
+            if not buf and chunk[0] == 0 and len(chunk) > 1 and c.peer.ready_for_one():
                 if len(chunk) == chunk[1] + 2:
                     return c.identity, [[chunk[2:]]], True  # the common case: one short frame
             buf += chunk
@@ -378,7 +383,7 @@ class ZmtpLink(ux.UnixLink):
     def _handshake(self, deadline: float) -> None:
         self.sock.sendall(DEALER_HANDSHAKE)
         self.sock.settimeout(max(1.0, deadline - time.monotonic()))  # a silent peer
-        g = self._exact(GREETING_SIZE, "in the ZMTP handshake")
+        g = self._exact(GREETING_SIZE, " in the ZMTP handshake")
         ZmtpPeer._check_signature(g)
         ZmtpPeer(0)._greeting(g)
         flags, body = self._frame()
@@ -389,21 +394,18 @@ class ZmtpLink(ux.UnixLink):
             raise ZmtpError(f"the peer is a {kind.decode('ascii', 'replace')!r}, not a ROUTER")
         self.sock.settimeout(None)
 
-    def _exact(self, n: int, where: str = "mid-frame") -> bytes:
+    def _exact(self, n: int, where: str = " mid-frame") -> bytes:
         buf = bytearray(n)
         view, got = memoryview(buf), 0
         while got < n:
             k = self.sock.recv_into(view[got:], n - got)
             if not k:
-                raise ux.LinkClosed(f"controller at {self.address} closed the link {where}")
+                raise ux.LinkClosed(f"controller at {self.address} closed the link{where}")
             got += k
         return bytes(buf)
 
     def _frame(self) -> tuple[int, bytes]:
-        head = self.sock.recv(2, socket.MSG_WAITALL)
-        if len(head) < 2:
-            raise ux.LinkClosed(f"controller at {self.address} closed the link")
-        flags, n = head[0], head[1]
+        flags, n = self._exact(2, "")
         if flags & LONG:
             (n,) = _LONG.unpack(bytes((n,)) + self._exact(7))
         return flags, self._exact(n) if n else b""
