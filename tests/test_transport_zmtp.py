@@ -12,6 +12,7 @@ import time
 
 import pytest
 import zmq
+from test_transport_unix import accept_one
 
 from blacklion.transports import zmtp
 
@@ -31,16 +32,6 @@ def ctx():
     c = zmq.Context()
     yield c
     c.destroy(linger=0)
-
-
-def accept_one(server, timeout=5.0) -> int:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        fds = server.accept()
-        if fds:
-            return fds[0]
-        select.select([server.sock], [], [], 0.1)
-    raise AssertionError("no connection")
 
 
 def read(server, fd, n, timeout=5.0):

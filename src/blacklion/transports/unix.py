@@ -182,11 +182,14 @@ class UnixControlServer:
     prefix = IDENTITY_PREFIX  # of every identity this server gives
 
     def __init__(self, path: str, max_frame_bytes: int):
-        self.path = path
-        self.max_frame_bytes = max_frame_bytes
-        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        self.sock.bind(path)
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        sock.bind(path)
         os.chmod(path, 0o600)  # like the ipc directory: this user's nodes only
+        self._serve(sock, path, max_frame_bytes)
+
+    def _serve(self, sock: socket.socket, path: str | None, max_frame_bytes: int) -> None:
+        self.sock, self.path = sock, path  # path: the socket file to remove at the end
+        self.max_frame_bytes = max_frame_bytes
         self.sock.listen(1024)
         self.sock.setblocking(False)
         self.by_fd: dict[int, _Conn] = {}
@@ -211,10 +214,23 @@ class UnixControlServer:
                 return fds
             s.setblocking(False)
             self._seq += 1
-            c = _Conn(s, IDENTITY_PREFIX + str(self._seq).encode())
+            c = self._connection(s, self.prefix + str(self._seq).encode())
             self.by_fd[s.fileno()] = c
             self.by_identity[c.identity] = c
             fds.append(s.fileno())
+
+    def _connection(self, sock: socket.socket, identity: bytes) -> _Conn:
+        """A new connection's state (a subclass greets its peer here)."""
+        return _Conn(sock, identity)
+
+    def _whole(self, c: _Conn, chunk: bytes) -> bytes | None:
+        """The frame if ``chunk``, all that was read, is exactly one whole frame (the common
+        case, without buffering), else None."""
+        if len(chunk) >= 4:
+            (n,) = _HEADER.unpack_from(chunk)
+            if len(chunk) == n + 4 and n <= self.max_frame_bytes:
+                return chunk[4:]
+        return None
 
     def read(self, fd: int) -> tuple[bytes, list[list[bytes]], bool]:
         """Everything queued on ``fd``: (identity, complete messages — each a list of frames,
@@ -232,10 +248,10 @@ class UnixControlServer:
             if not chunk:
                 open_ = False
                 break
-            if not buf and len(chunk) >= 4:
-                (n,) = _HEADER.unpack_from(chunk)
-                if len(chunk) == n + 4 and n <= self.max_frame_bytes:
-                    return c.identity, [[chunk[4:]]], True  # the common case: one whole frame
+            if not buf:
+                whole = self._whole(c, chunk)
+                if whole is not None:
+                    return c.identity, [[whole]], True
             buf += chunk
             if len(chunk) < (1 << 16):
                 break
@@ -314,7 +330,8 @@ class UnixControlServer:
         for fd in list(self.by_fd):
             self.drop(fd)
         self.sock.close()
-        try:
-            os.unlink(self.path)
-        except FileNotFoundError:
-            pass
+        if self.path:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass

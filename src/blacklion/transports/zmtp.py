@@ -239,15 +239,9 @@ class ZmtpControlServer(ux.UnixControlServer):
     prefix = IDENTITY_PREFIX
 
     def __init__(self, endpoint: str, max_frame_bytes: int):
-        self.max_frame_bytes = max_frame_bytes
-        self.sock, self.path = _bind_address(endpoint)
-        self.tcp = self.sock.family != socket.AF_UNIX
-        self.sock.listen(1024)
-        self.sock.setblocking(False)
-        self.by_fd = {}
-        self.by_identity = {}
-        self._seq = 0
-        self.rejected = 0
+        sock, path = _bind_address(endpoint)
+        self._serve(sock, path, max_frame_bytes)
+        self.tcp = sock.family != socket.AF_UNIX
         self.why = ""  # the last rejection's reason
 
     @property
@@ -257,45 +251,24 @@ class ZmtpControlServer(ux.UnixControlServer):
         host, port = self.sock.getsockname()[:2]
         return f"tcp://[{host}]:{port}" if ":" in host else f"tcp://{host}:{port}"
 
-    def accept(self) -> list[int]:
-        fds = []
-        while True:
-            try:
-                s, _ = self.sock.accept()
-            except (BlockingIOError, InterruptedError):
-                return fds
-            s.setblocking(False)
-            if self.tcp:
-                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as libzmq does
-            self._seq += 1
-            c = _Conn(s, IDENTITY_PREFIX + str(self._seq).encode(), self.max_frame_bytes)
-            self.by_fd[s.fileno()] = c
-            self.by_identity[c.identity] = c
-            c.outbuf += HANDSHAKE  # a new socket's buffer takes it: flushed by the first send
-            self.flush(s.fileno())
-            fds.append(s.fileno())
+    def _connection(self, sock: socket.socket, identity: bytes) -> _Conn:
+        if self.tcp:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as libzmq does
+        c = _Conn(sock, identity, self.max_frame_bytes)
+        try:  # a new socket's buffer takes it at once; what does not waits in outbuf
+            sent = sock.send(HANDSHAKE)
+        except (BlockingIOError, InterruptedError):
+            sent = 0
+        except OSError:  # gone already: its first read says so
+            sent = len(HANDSHAKE)
+        c.outbuf += HANDSHAKE[sent:]
+        return c
 
-    def read(self, fd: int) -> tuple[bytes, list[list[bytes]], bool]:
-        c = self.by_fd[fd]
-        buf = c.inbuf
-        open_ = True
-        while True:
-            try:
-                chunk = c.sock.recv(1 << 16)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                chunk = b""
-            if not chunk:
-                open_ = False
-                break
-            if not buf and chunk[0] == 0 and len(chunk) > 1 and c.peer.ready_for_one():
-                if len(chunk) == chunk[1] + 2:
-                    return c.identity, [[chunk[2:]]], True  # the common case: one short frame
-            buf += chunk
-            if len(chunk) < (1 << 16):
-                break
-        return self._frames(c, open_)
+    def _whole(self, c: _Conn, chunk: bytes) -> bytes | None:
+        if chunk[0] == 0 and len(chunk) > 1 and len(chunk) == chunk[1] + 2:
+            if c.peer.ready_for_one():
+                return chunk[2:]
+        return None
 
     def _frames(self, c, open_: bool) -> tuple[bytes, list[list[bytes]], bool]:
         peer = c.peer
@@ -323,16 +296,6 @@ class ZmtpControlServer(ux.UnixControlServer):
 
     def encode(self, data: bytes) -> bytes:
         return frame(data)
-
-    def close(self) -> None:
-        for fd in list(self.by_fd):
-            self.drop(fd)
-        self.sock.close()
-        if self.path:
-            try:
-                os.unlink(self.path)
-            except FileNotFoundError:
-                pass
 
 
 def _connect(address: str, deadline: float) -> socket.socket:
