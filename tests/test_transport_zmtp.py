@@ -292,6 +292,32 @@ def test_a_zmtp_link_to_nothing_or_to_a_non_zmtp_peer_is_a_connection_error(tmp_
     ls.close()
 
 
+def test_a_zmtp_link_gives_up_a_hanging_connect_at_its_timeout():
+    """A listener whose accept queue is full drops the SYN (on loopback), as an unreachable
+    host would: a blocking connect would hang for minutes; the link gives up in time."""
+    ls = socket.socket()
+    ls.bind(("127.0.0.1", 0))
+    ls.listen(0)
+    fill = []
+    for _ in range(4):  # never accepted
+        c = socket.socket()
+        c.setblocking(False)
+        try:
+            c.connect(ls.getsockname())
+        except BlockingIOError:
+            pass
+        fill.append(c)
+    time.sleep(0.05)  # the fill's handshakes complete (not a wait for a message)
+    host, port = ls.getsockname()
+    t0 = time.monotonic()
+    with pytest.raises(ConnectionError, match="timed out"):
+        zmtp.ZmtpLink(f"tcp://{host}:{port}", 0.3)
+    assert 0.25 < time.monotonic() - t0 < 3
+    for c in fill:
+        c.close()
+    ls.close()
+
+
 # --- whole runs: every pairing of the two ends gives the same recording -----------------
 
 

@@ -12,6 +12,7 @@
 #include <cstring>
 #include <cxxabi.h>
 #include <exception>
+#include <fcntl.h>
 #include <functional>
 #include <iostream>
 #include <memory>
@@ -209,8 +210,8 @@ class UnixLink {
         while (true) {
             fd_ = ::socket(ss.ss_family, SOCK_STREAM | SOCK_CLOEXEC, 0);
             if (fd_ < 0) throw std::system_error(errno, std::generic_category(), "socket");
-            if (::connect(fd_, reinterpret_cast<const sockaddr*>(&ss), len) == 0) break;
-            const int err = errno;
+            const int err = connect_until(reinterpret_cast<const sockaddr*>(&ss), len, deadline);
+            if (err == 0) break;
             ::close(fd_);
             fd_ = -1;
             if ((err != ENOENT && err != ECONNREFUSED && err != EINTR && err != EAGAIN) ||
@@ -282,6 +283,30 @@ class UnixLink {
 
   private:
     static constexpr unsigned char ZMTP_MORE = 0x01, ZMTP_LONG = 0x02, ZMTP_COMMAND = 0x04;
+
+    // connect() that gives up at the deadline (a host that drops SYNs would hold a blocking
+    // connect for the kernel's minutes): 0, or the errno (ETIMEDOUT at the deadline).
+    int connect_until(const sockaddr* sa, socklen_t len,
+                      std::chrono::steady_clock::time_point deadline) {
+        const int flags = ::fcntl(fd_, F_GETFL);
+        (void)::fcntl(fd_, F_SETFL, flags | O_NONBLOCK);
+        int err = ::connect(fd_, sa, len) == 0 ? 0 : errno;
+        while (err == EINPROGRESS || err == EINTR) {
+            const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+                deadline - std::chrono::steady_clock::now());
+            pollfd p{fd_, POLLOUT, 0};
+            const int r = ::poll(&p, 1, static_cast<int>(std::max<long>(1, left.count())));
+            if (r < 0 && errno == EINTR) continue;
+            if (r == 0) {
+                err = left.count() > 0 ? EINPROGRESS : ETIMEDOUT;
+                continue;
+            }
+            socklen_t n = sizeof err;
+            if (::getsockopt(fd_, SOL_SOCKET, SO_ERROR, &err, &n) < 0) err = errno;
+        }
+        (void)::fcntl(fd_, F_SETFL, flags);
+        return err;
+    }
 
     LinkClosed closed(const char* how) const {
         return LinkClosed("controller at " + address_ + " closed the link" + how +

@@ -1,14 +1,17 @@
 // The unix transport's control link (framing, connect, the end of the link) and the adaptive
 // Spinner of src/blacklion/transports/unix.py, on real Unix sockets; and a Delegate over the
 // link against a test-double controller that hangs up, or whose Router fails at initialize.
+#include <arpa/inet.h>
 #include <atomic>
 #include <chrono>
 #include <cstdlib>
+#include <netinet/in.h>
 #include <string>
 #include <sys/socket.h>
 #include <sys/un.h>
 #include <thread>
 #include <unistd.h>
+#include <vector>
 
 #include <gtest/gtest.h>
 #include <zmq.hpp>
@@ -192,6 +195,39 @@ TEST(ZmtpLink, TalksToALibzmqRouterOverIpcAndTcpWithShortAndLongFrames) {
         EXPECT_FALSE(link.readable());
     }
     rmdir(dir.c_str());
+}
+
+// A host that drops the SYN (here: a listener whose accept queue is full, on loopback) holds a
+// blocking connect for the kernel's minutes; the link gives up at its connect timeout.
+TEST(ZmtpLink, AConnectThatHangsGivesUpAtTheTimeout) {
+    const int l = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in sa{};
+    sa.sin_family = AF_INET;
+    sa.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ASSERT_EQ(bind(l, reinterpret_cast<sockaddr*>(&sa), sizeof sa), 0);
+    ASSERT_EQ(listen(l, 0), 0);
+    socklen_t n = sizeof sa;
+    getsockname(l, reinterpret_cast<sockaddr*>(&sa), &n);
+    std::vector<int> fill;  // never accepted: the queue fills, then SYNs are dropped
+    for (int i = 0; i < 4; ++i) {
+        const int c = socket(AF_INET, SOCK_STREAM | SOCK_NONBLOCK, 0);
+        (void)connect(c, reinterpret_cast<sockaddr*>(&sa), sizeof sa);
+        fill.push_back(c);
+    }
+    std::this_thread::sleep_for(milliseconds(50));  // the handshakes of the fill complete
+    const auto t0 = steady_clock::now();
+    try {
+        UnixLink link("tcp://127.0.0.1:" + std::to_string(ntohs(sa.sin_port)), milliseconds(300));
+        FAIL() << "connected through a full accept queue";
+    } catch (const ConnectFailed& e) {
+        EXPECT_NE(std::string(e.what()).find("timed out"), std::string::npos) << e.what();
+    }
+    const auto took = steady_clock::now() - t0;
+    EXPECT_GE(took, milliseconds(250));
+    EXPECT_LT(took, milliseconds(3000));
+    for (int c : fill)
+        close(c);
+    close(l);
 }
 
 TEST(ZmtpLink, APeerThatIsNotZmtpIsAConnectFailureNamingIt) {

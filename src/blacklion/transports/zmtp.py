@@ -312,9 +312,15 @@ def _connect(address: str, deadline: float) -> socket.socket:
         raise ValueError(f"not a tcp:// or ipc:// address: {address!r}")
     while True:
         s = socket.socket(family, socket.SOCK_STREAM)
+        # bounded by the deadline: a host that drops the SYN holds a blocking connect for minutes
+        s.settimeout(max(0.001, deadline - time.monotonic()))
         try:
             s.connect(target)
+            s.settimeout(None)
             return s
+        except TimeoutError:
+            s.close()
+            raise ConnectionError(f"cannot connect to {address}: timed out") from None
         except (FileNotFoundError, ConnectionRefusedError) as exc:
             s.close()
             if time.monotonic() >= deadline:
