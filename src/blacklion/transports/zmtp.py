@@ -1,27 +1,28 @@
-"""The controller's own ZeroMQ endpoint for the control link over ``tcp`` and ``ipc``: it
-speaks ZMTP 3.0 (ZeroMQ's wire protocol, rfc.zeromq.org/spec/23, NULL security) to each
-node's ordinary libzmq DEALER, in the role of a ROUTER.
+"""ZMTP 3.0 (ZeroMQ's wire protocol, rfc.zeromq.org/spec/23, NULL security) spoken on the
+socket itself, for the control link over ``tcp`` and ``ipc``: the controller's end as a ROUTER
+(``ZmtpControlServer``) and a node's end as a DEALER (``ZmtpLink``; the C++ Delegate's is
+``detail::UnixLink`` in cpp/src/detail.hpp). Either end works with libzmq's DEALER or ROUTER:
+the bytes on the wire are ZMTP, frame for frame.
 
-Why: libzmq moves every message through an I/O thread of its own, so a Tick written by the
-controller wakes the controller's I/O thread before it reaches the kernel, and a Tock wakes
-that thread again before the controller's thread sees it — two of a tick's six thread
-wake-ups, each tens of µs on a virtual machine that halts idle cores (docs/transports.md).
-Written straight to the socket by the thread that has the Tick, and read by the thread that
-waits for the Tock, a tick costs what the node's side costs. The nodes keep libzmq (any
-ZeroMQ program can be a node); the bytes on the wire are ZMTP, frame for frame.
+Why: libzmq moves every message through an I/O thread of its own, so a Tick wakes the
+controller's I/O thread, then the node's, then the node's thread, and the Tock the same way
+back — six thread wake-ups per tick, each tens of µs on a virtual machine that halts idle
+cores (docs/transports.md). Written to the socket by the thread that has the frame and read
+by the thread that waits for it, a tick costs two.
 
-``ZmtpPeer`` is the sans-I/O codec of one connection: bytes in, messages (lists of frames)
-and bytes to write out. ``ZmtpControlServer`` is ``UnixControlServer`` over it: the same
-interface, so the controller's I/O loop and the tick engine treat both kinds of link alike.
-With ``[security] curve`` the controller keeps libzmq's ROUTER (CURVE is not spoken here), and
-``BLACKLION_ZMTP=0`` does so too (to compare, or to fall back).
+``ZmtpPeer`` is the sans-I/O codec of one connection at the controller: bytes in, messages
+(lists of frames) and bytes to write out. ``ZmtpControlServer`` is ``UnixControlServer`` over
+it: the same interface, so the controller's I/O loop and the tick engine treat both kinds of
+link alike. With ``[security] curve`` both ends keep libzmq (CURVE is not spoken here), and
+``BLACKLION_ZMTP=0`` makes a process's end libzmq's (to compare, or to fall back).
 
-What it accepts: a greeting with signature ``FF … 7F``, version 3 or later (it answers 3.0,
-which libzmq 4 speaks), mechanism NULL; a READY command whose ``Socket-Type`` is DEALER; then
-frames (flags 0 MORE, 1 LONG, 2 COMMAND). A PING command gets its PONG; an ERROR or an unknown
-command is ignored once the link is open. Anything else — a bad greeting, another mechanism
-or socket type, a frame above ``max_frame_bytes``, reserved flag bits — closes the link and
-counts as a rejected frame, like libzmq's ``maxmsgsize``; the run goes on.
+What the controller accepts: a greeting with signature ``FF … 7F``, version 3 or later (it
+answers 3.0, which libzmq 4 speaks), mechanism NULL; a READY command whose ``Socket-Type`` is
+DEALER; then frames (flag bits 0 MORE, 1 LONG, 2 COMMAND). A PING command gets its PONG; an
+ERROR or an unknown command is ignored once the link is open. Anything else — a bad
+greeting, another mechanism or socket type, a frame above ``max_frame_bytes``, reserved flag
+bits, a message before READY — closes the link with a ZMTP ERROR and counts as a rejected
+frame, like libzmq's ``maxmsgsize``; the run goes on.
 """
 
 from __future__ import annotations
