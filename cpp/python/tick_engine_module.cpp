@@ -184,7 +184,8 @@ struct Engine {
                 zmq_send(zsock, data.data(), data.size(), ZMQ_DONTWAIT);
             return true;
         }
-        const Bytes msg = zmtp ? zmtp_frame(data) : blacklion::detail::with_length(data);
+        const Bytes msg =
+            zmtp ? blacklion::detail::zmtp_frame(data) : blacklion::detail::with_length(data);
         std::size_t off = 0;
         while (off < msg.size()) {
             ssize_t k = ::send(x.fd, msg.data() + off, msg.size() - off, MSG_NOSIGNAL);
@@ -199,24 +200,6 @@ struct Engine {
             off += static_cast<std::size_t>(k);
         }
         return true;
-    }
-
-    // One ZMTP 3.0 frame of a message: flags (LONG for 256 bytes and more), size, body.
-    static Bytes zmtp_frame(const Bytes& data) {
-        const std::uint64_t n = data.size();
-        Bytes msg;
-        if (n < 256) {
-            msg.reserve(2 + n);
-            msg.push_back('\0');
-            msg.push_back(static_cast<char>(n));
-        } else {
-            msg.reserve(9 + n);
-            msg.push_back('\x02');
-            for (int b = 56; b >= 0; b -= 8)
-                msg.push_back(static_cast<char>(n >> b));
-        }
-        msg += data;
-        return msg;
     }
 
     // The header of the next frame in `buf` from `pos`: (header size, body size); header size
@@ -235,11 +218,9 @@ struct Engine {
         if (h[0] == 0)
             return h[1] > max_frame ? std::pair<int, std::uint64_t>{-1, 0}
                                     : std::pair{2, std::uint64_t{h[1]}};
-        if (h[0] != 0x02) return {-1, 0};
+        if (h[0] != blacklion::detail::ZMTP_LONG) return {-1, 0};
         if (have < 9) return {0, 0};
-        std::uint64_t n = 0;
-        for (int b = 1; b <= 8; ++b)
-            n = (n << 8) | h[b];
+        const std::uint64_t n = blacklion::detail::zmtp_long_size(h + 1);
         return n > max_frame ? std::pair<int, std::uint64_t>{-1, 0} : std::pair{9, n};
     }
 

@@ -272,16 +272,10 @@ struct Delegate::Impl {
     // The plain Unix socket (unix://) of transports/unix.py; over tcp and ipc ZMTP on the
     // socket itself (detail::UnixLink), or, with CURVE or BLACKLION_ZMTP=0, libzmq's DEALER.
     void connect_control() {
-        if (detail::is_unix_address(controller)) {
-            if (curve) throw ControllerLost("a unix:// control link has no CURVE: use tcp or ipc");
-            try {
-                link.emplace(controller, connect_timeout, [] { pause_or_terminate(20); });
-            } catch (const detail::ConnectFailed& e) {
-                throw ControllerLost(e.what());
-            }
-            return;
-        }
-        if (!curve && detail::zmtp_enabled()) {  // ZMTP on the socket itself, no I/O thread
+        const bool unix = detail::is_unix_address(controller);
+        if (unix || (!curve && detail::zmtp_enabled())) {  // on the socket itself, no I/O thread
+            if (unix && curve)
+                throw ControllerLost("a unix:// control link has no CURVE: use tcp or ipc");
             try {
                 link.emplace(controller, connect_timeout, [] { pause_or_terminate(20); });
             } catch (const detail::ConnectFailed& e) {

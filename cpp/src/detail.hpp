@@ -149,6 +149,31 @@ inline std::uint32_t frame_length(const unsigned char* h) {
            std::uint32_t{h[3]};
 }
 
+// Framing of ZMTP 3.0 (tcp, ipc; src/blacklion/transports/zmtp.py): a flags byte, the size in
+// one byte (or eight, big-endian, with LONG), then the body.
+inline constexpr unsigned char ZMTP_LONG = 0x02, ZMTP_COMMAND = 0x04;
+inline std::string zmtp_frame(const std::string& data, unsigned char flags = 0) {
+    const std::uint64_t n = data.size();
+    std::string msg;
+    msg.reserve((n < 256 ? 2 : 9) + n);
+    if (n < 256) {
+        msg.push_back(static_cast<char>(flags));
+        msg.push_back(static_cast<char>(n));
+    } else {
+        msg.push_back(static_cast<char>(flags | ZMTP_LONG));
+        for (int b = 56; b >= 0; b -= 8)
+            msg.push_back(static_cast<char>(n >> b));
+    }
+    return msg + data;
+}
+// The size in a LONG frame's 8 bytes after its flags.
+inline std::uint64_t zmtp_long_size(const unsigned char* h) {
+    std::uint64_t n = 0;
+    for (int b = 0; b < 8; ++b)
+        n = (n << 8) | h[b];
+    return n;
+}
+
 // connect() did not succeed within the timeout.
 struct ConnectFailed : std::runtime_error {
     using std::runtime_error::runtime_error;
@@ -282,8 +307,6 @@ class UnixLink {
     }
 
   private:
-    static constexpr unsigned char ZMTP_MORE = 0x01, ZMTP_LONG = 0x02, ZMTP_COMMAND = 0x04;
-
     // connect() that gives up at the deadline (a host that drops SYNs would hold a blocking
     // connect for the kernel's minutes): 0, or the errno (ETIMEDOUT at the deadline).
     int connect_until(const sockaddr* sa, socklen_t len,
@@ -313,20 +336,6 @@ class UnixLink {
                           " (controller lost)");
     }
 
-    static std::string zmtp_frame(const std::string& data, unsigned char flags = 0) {
-        const std::uint64_t n = data.size();
-        std::string msg;
-        if (n < 256) {
-            msg.push_back(static_cast<char>(flags));
-            msg.push_back(static_cast<char>(n));
-        } else {
-            msg.push_back(static_cast<char>(flags | ZMTP_LONG));
-            for (int b = 56; b >= 0; b -= 8)
-                msg.push_back(static_cast<char>(n >> b));
-        }
-        return msg + data;
-    }
-
     static std::string zmtp_command(const std::string& name, const std::string& data) {
         return zmtp_frame(std::string(1, static_cast<char>(name.size())) + name + data,
                           ZMTP_COMMAND);
@@ -354,9 +363,7 @@ class UnixLink {
         std::uint64_t n = h[1];
         if (flags & ZMTP_LONG) {
             if (!read_exact(reinterpret_cast<char*>(h + 2), 7)) throw closed(" mid-frame");
-            n = 0;
-            for (int b = 1; b <= 8; ++b)
-                n = (n << 8) | h[b];
+            n = zmtp_long_size(h + 1);
         }
         if (n > (std::uint64_t{1} << 32)) throw ConnectFailed(address_ + ": a frame too big");
         std::string body(n, '\0');

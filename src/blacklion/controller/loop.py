@@ -45,9 +45,6 @@ def _send_nowait(sock: zmq.Socket, frames) -> None:
         _SEND_FRAME(sock, f, _MORE if i < last else _NOBLOCK)
 
 
-_STREAM = STREAM_IDENTITIES  # peers on a link of the controller's own, not libzmq's
-
-
 def tick_engine():
     """The compiled tick engine (cpp/python/tick_engine_module.cpp), or None: not built, or
     turned off with BLACKLION_TICK_ENGINE=0 (the same run, every tick in Python)."""
@@ -216,7 +213,7 @@ class Controller:
             )
             self.bound["control_zmq"] = self.bound["control"]
             self.bound["control"] = self.links.address
-        self.control_server = "libzmq" if self.links is None else self.links.prefix[:4].decode()
+        self.control_server = "libzmq" if self.links is None else self.links.kind
         from blacklion.controller.ctl import CtlServer
 
         self.ctl = CtlServer(self)
@@ -307,7 +304,7 @@ class Controller:
                     if sock is ctl_sock:
                         self.ctl.drain(core, now)
                         continue
-                    if type(sock) is int:  # the unix control link
+                    if type(sock) is int:  # a link of the controller's own (unix, ZMTP)
                         self._link_event(core, sock, ev, now)
                         continue
                     if sock is control:
@@ -371,16 +368,13 @@ class Controller:
             self._execute(core, defer=True)
         links = self.links
         conns = []  # the stream links; none on libzmq's ROUTER, which the engine takes
-        if args["identities"][0].startswith(_STREAM):
+        if args["identities"][0].startswith(STREAM_IDENTITIES):
             conns = [links.by_identity.get(i) for i in args["identities"]]
-            # a node gone, output still queued or half a ZMTP message in: tick here
-            if any(
-                c is None or c.outbuf or getattr(c, "peer", None) and c.peer.parts for c in conns
-            ):
-                core.engine_declined(now)
+            if any(c is None or not c.idle for c in conns):
+                core.engine_declined(now)  # a node gone, or a frame half-sent or half-in
                 return
             args["fds"] = [c.sock.fileno() for c in conns]
-            args["zmtp"] = links.prefix == zmtp.IDENTITY_PREFIX  # the framing
+            args["zmtp"] = links.kind == "zmtp"  # the framing
             args["inbuf"] = [bytes(c.inbuf) for c in conns]
             args["max_frame"] = links.max_frame_bytes  # over ZeroMQ the sockets' maxmsgsize
         else:  # the slice alone uses the ROUTER until wait() returns (ZeroMQ's rule)
@@ -422,7 +416,7 @@ class Controller:
                 links.drop(fd)
 
     def _link_event(self, core: cc.ControllerCore, fd: int, ev: int, now: float) -> None:
-        """A unix-link descriptor is ready: a new connection, frames, room to write, or EOF."""
+        """A link's descriptor is ready: a new connection, frames, room to write, or EOF."""
         links, poller = self.links, self._poller
         if fd == links.fileno():
             for c in links.accept():  # (a ZMTP link's handshake waits in outbuf if it must)
@@ -436,11 +430,11 @@ class Controller:
             self._link_frames(core, fd, identity, frames, open_, now, rejected)
 
     def _link_frames(self, core, fd, identity, frames, open_, now, rejected: int) -> None:
-        """Frames read from a unix link; ``rejected``: the reader's count before that read."""
+        """Messages read from a link; ``rejected``: the reader's count before that read."""
         links = self.links
         for m in frames:  # messages: a list of frames each
             core.on_control(identity, m, now)
-        if links.rejected != rejected:  # an oversized frame: the link is dropped
+        if links.rejected != rejected:  # an oversized or broken frame: the link is dropped
             core.stats["rejected_control"] += links.rejected - rejected
         if not open_:  # like a DEALER going away; its process watch or a timeout decides,
             core.hung_up(identity, now)  # but nothing more can come from this link
@@ -463,7 +457,7 @@ class Controller:
             if t is cc.Record or t is cc.TickDone:
                 later.append(a)
             elif t is cc.Send:
-                if links is not None and a.identity.startswith(_STREAM):
+                if links is not None and a.identity.startswith(STREAM_IDENTITIES):
                     fd = links.send(a.identity, a.data)
                     if fd is not None and self._poller is not None:
                         self._poller.modify(fd, zmq.POLLIN | zmq.POLLOUT)

@@ -173,6 +173,11 @@ class _Conn:
         self.inbuf = bytearray()
         self.outbuf = bytearray()
 
+    @property
+    def idle(self) -> bool:
+        """Nothing half-sent or half-received: the tick engine may take the link."""
+        return not self.outbuf
+
 
 class UnixControlServer:
     """The controller's end: accepts node connections and gives each a ROUTER-like identity,
@@ -180,6 +185,7 @@ class UnixControlServer:
     is the same over tcp and ipc, speaking ZMTP to DEALERs.)"""
 
     prefix = IDENTITY_PREFIX  # of every identity this server gives
+    kind = "unix"  # summary.json control_server; the tick engine's framing
 
     def __init__(self, path: str, max_frame_bytes: int):
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)

@@ -94,6 +94,36 @@ def parse_properties(data: bytes) -> dict[str, bytes]:
     return out
 
 
+def command_parts(body: bytes) -> tuple[bytes, bytes]:
+    """A command frame's body -> (name, data)."""
+    n = body[0] if body else 0
+    return body[1 : 1 + n], body[1 + n :]
+
+
+def check_ready(name: bytes, data: bytes, socket_type: bytes) -> None:
+    """The peer's first command must be READY with this ``Socket-Type``; ZmtpError if not."""
+    if name != b"READY":
+        raise ZmtpError(f"{name.decode('ascii', 'replace')!r} before READY")
+    kind = parse_properties(data).get("socket-type", b"")
+    if kind != socket_type:
+        raise ZmtpError(f"Socket-Type {kind.decode('ascii', 'replace')!r} ({socket_type.decode()})")
+
+
+def check_greeting(g: bytes | bytearray) -> None:
+    """ZmtpError unless ``g`` (the peer's greeting, or as much of it as came) is ZMTP 3 or
+    later with NULL."""
+    if g and g[0] != 0xFF:
+        raise ZmtpError("not a ZMTP 3 greeting (ZMTP 1.0 and 2.0 peers are not served)")
+    if len(g) >= 10 and not g[9] & 0x01:
+        raise ZmtpError("not a ZMTP 3 greeting")
+    if len(g) >= GREETING_SIZE:
+        if g[10] < 3:
+            raise ZmtpError(f"ZMTP {g[10]}.{g[11]} (3.0 or later is served)")
+        mechanism = bytes(g[12:32]).rstrip(b"\0")
+        if mechanism != b"NULL":
+            raise ZmtpError(f"security mechanism {mechanism.decode('ascii', 'replace')!r} (NULL)")
+
+
 #: what this end sends at once on a new connection: its greeting and its READY
 HANDSHAKE = greeting() + command(
     b"READY", properties({b"Socket-Type": b"ROUTER", b"Identity": b""})
@@ -106,14 +136,15 @@ DEALER_HANDSHAKE = greeting() + command(
 
 class ZmtpPeer:
     """One connection's ZMTP state, without I/O: ``feed`` bytes read from the socket, get back
-    the complete messages (each a list of frames); ``output`` holds what to write (a PONG)."""
+    the complete messages (each a list of frames); ``output`` holds what to write (a PONG).
+    ``buf`` may be the connection's own input buffer: what is not yet a message stays there."""
 
     __slots__ = ("max_frame", "state", "buf", "parts", "output")
 
-    def __init__(self, max_frame: int):
+    def __init__(self, max_frame: int, buf: bytearray | None = None):
         self.max_frame = max_frame
         self.state = "greeting"  # -> "ready" (waiting for READY) -> "open"
-        self.buf = bytearray()
+        self.buf = bytearray() if buf is None else buf
         self.parts: list[bytes] = []  # frames of a message with MORE still to come
         self.output = bytearray()
 
@@ -134,10 +165,9 @@ class ZmtpPeer:
         pos = 0
         try:
             if self.state == "greeting":
+                check_greeting(buf[:GREETING_SIZE])
                 if len(buf) < GREETING_SIZE:
-                    self._check_signature(buf)
                     return out
-                self._greeting(bytes(buf[:GREETING_SIZE]))
                 pos = GREETING_SIZE
                 self.state = "ready"
             while len(buf) - pos >= 2:
@@ -171,31 +201,10 @@ class ZmtpPeer:
             del buf[:pos]
         return out
 
-    @staticmethod
-    def _check_signature(head: bytes | bytearray) -> None:
-        if head and head[0] != 0xFF:
-            raise ZmtpError("not a ZMTP 3 greeting (ZMTP 1.0 and 2.0 peers are not served)")
-        if len(head) >= 10 and not head[9] & 0x01:
-            raise ZmtpError("not a ZMTP 3 greeting")
-
-    def _greeting(self, g: bytes) -> None:
-        self._check_signature(g)
-        if g[10] < 3:
-            raise ZmtpError(f"ZMTP {g[10]}.{g[11]} (3.0 or later is served)")
-        mechanism = g[12:32].rstrip(b"\0")
-        if mechanism != b"NULL":
-            raise ZmtpError(f"security mechanism {mechanism.decode('ascii', 'replace')!r} (NULL)")
-
     def _command(self, body: bytes) -> None:
-        n = body[0] if body else 0
-        name = body[1 : 1 + n]
-        data = body[1 + n :]
+        name, data = command_parts(body)
         if self.state == "ready":
-            if name != b"READY":
-                raise ZmtpError(f"{name.decode('ascii', 'replace')!r} before READY")
-            kind = parse_properties(data).get("socket-type", b"")
-            if kind != b"DEALER":
-                raise ZmtpError(f"Socket-Type {kind.decode('ascii', 'replace')!r} (DEALER)")
+            check_ready(name, data, b"DEALER")
             self.state = "open"
         elif name == b"PING":  # ZMTP 3.1 heartbeat: 2-byte TTL, then the context
             self.output += command(b"PONG", data[2:])
@@ -207,26 +216,38 @@ class _Conn(ux._Conn):
 
     def __init__(self, sock: socket.socket, identity: bytes, max_frame: int):
         super().__init__(sock, identity)
-        self.peer = ZmtpPeer(max_frame)
+        self.peer = ZmtpPeer(max_frame, self.inbuf)  # unread bytes in inbuf, for the engine
+
+    @property
+    def idle(self) -> bool:
+        return not self.outbuf and not self.peer.parts  # no message half in
 
 
-def _bind_address(endpoint: str) -> tuple[socket.socket, str | None]:
-    """A listening socket for ``tcp://host:port`` (``*``: any host or a free port) or
-    ``ipc://path``; and the ipc path to remove at the end."""
+def _sockaddr(endpoint: str) -> tuple[int, str | tuple]:
+    """``tcp://host:port`` or ``ipc://path`` -> (address family, socket address). A bind's
+    ``*`` means any host or a free port; ``ipc://@name`` is the abstract namespace."""
     if endpoint.startswith("ipc://"):
         path = endpoint[len("ipc://") :]
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.bind(path)
-        os.chmod(path, 0o600)  # the ipc directory is private too: this user's nodes only
-        return s, path
+        return socket.AF_UNIX, "\0" + path[1:] if path.startswith("@") else path
     if not endpoint.startswith("tcp://"):
         raise ValueError(f"not a tcp:// or ipc:// endpoint: {endpoint!r}")
     host, _, port = endpoint[len("tcp://") :].rpartition(":")
     host = host.strip("[]")
     host = "0.0.0.0" if host in ("*", "") else host
-    infos = socket.getaddrinfo(host, 0 if port == "*" else int(port), type=socket.SOCK_STREAM)
-    family, _, _, _, addr = infos[0]
+    info = socket.getaddrinfo(host, 0 if port == "*" else int(port), type=socket.SOCK_STREAM)
+    return info[0][0], info[0][4]
+
+
+def _bind_address(endpoint: str) -> tuple[socket.socket, str | None]:
+    """A listening socket for the endpoint; and the ipc path to remove at the end."""
+    family, addr = _sockaddr(endpoint)
     s = socket.socket(family, socket.SOCK_STREAM)
+    if family == socket.AF_UNIX:
+        s.bind(addr)
+        if addr.startswith("\0"):
+            return s, None
+        os.chmod(addr, 0o600)  # the ipc directory is private too: this user's nodes only
+        return s, addr
     s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     s.bind(addr)
     return s, None
@@ -238,6 +259,7 @@ class ZmtpControlServer(ux.UnixControlServer):
     that handles them (the I/O loop, or the tick engine during a slice)."""
 
     prefix = IDENTITY_PREFIX
+    kind = "zmtp"
 
     def __init__(self, endpoint: str, max_frame_bytes: int):
         sock, path = _bind_address(endpoint)
@@ -272,23 +294,18 @@ class ZmtpControlServer(ux.UnixControlServer):
         return None
 
     def _frames(self, c, open_: bool) -> tuple[bytes, list[list[bytes]], bool]:
-        peer = c.peer
-        peer.buf += c.inbuf
-        c.inbuf.clear()
+        peer = c.peer  # its buffer is c.inbuf: unread bytes stay where the tick engine looks
         try:
             messages = peer.messages()
         except ZmtpError as exc:
             self.rejected += 1
             self.why = str(exc)
+            reason = self.why.encode()[:255]
             try:  # tell the peer why (best effort): ZMTP's ERROR command
-                c.sock.send(
-                    command(b"ERROR", bytes((min(len(self.why), 255),)) + self.why[:255].encode())
-                )
+                c.sock.send(command(b"ERROR", bytes((len(reason),)) + reason))
             except OSError:
                 pass
             return c.identity, [], False
-        c.inbuf += peer.buf  # unread bytes stay in inbuf, where the tick engine looks
-        peer.buf.clear()
         if peer.output:  # a PONG
             c.outbuf += peer.output
             peer.output.clear()
@@ -302,15 +319,7 @@ class ZmtpControlServer(ux.UnixControlServer):
 def _connect(address: str, deadline: float) -> socket.socket:
     """A connected stream socket to ``tcp://host:port`` or ``ipc://path``, retrying while it
     is refused or missing (the controller may not have bound yet, as with ZeroMQ's connect)."""
-    if address.startswith("ipc://"):
-        path = address[len("ipc://") :]
-        family, target = socket.AF_UNIX, "\0" + path[1:] if path.startswith("@") else path
-    elif address.startswith("tcp://"):
-        host, _, port = address[len("tcp://") :].rpartition(":")
-        info = socket.getaddrinfo(host.strip("[]"), int(port), type=socket.SOCK_STREAM)[0]
-        family, target = info[0], info[4]
-    else:
-        raise ValueError(f"not a tcp:// or ipc:// address: {address!r}")
+    family, target = _sockaddr(address)
     while True:
         s = socket.socket(family, socket.SOCK_STREAM)
         # bounded by the deadline: a host that drops the SYN holds a blocking connect for minutes
@@ -353,15 +362,11 @@ class ZmtpLink(ux.UnixLink):
     def _handshake(self, deadline: float) -> None:
         self.sock.sendall(DEALER_HANDSHAKE)
         self.sock.settimeout(max(1.0, deadline - time.monotonic()))  # a silent peer
-        g = self._exact(GREETING_SIZE, " in the ZMTP handshake")
-        ZmtpPeer._check_signature(g)
-        ZmtpPeer(0)._greeting(g)
+        check_greeting(self._exact(GREETING_SIZE, " in the ZMTP handshake"))
         flags, body = self._frame()
-        if not flags & COMMAND or body[1:6] != b"READY":
-            raise ZmtpError("no READY from the peer")
-        kind = parse_properties(body[1 + body[0] :]).get("socket-type", b"")
-        if kind != b"ROUTER":
-            raise ZmtpError(f"the peer is a {kind.decode('ascii', 'replace')!r}, not a ROUTER")
+        if not flags & COMMAND:
+            raise ZmtpError("a message before READY")
+        check_ready(*command_parts(body), b"ROUTER")
         self.sock.settimeout(None)
 
     def _exact(self, n: int, where: str = " mid-frame") -> bytes:
@@ -389,5 +394,6 @@ class ZmtpLink(ux.UnixLink):
             flags, body = self._frame()
             if not flags & COMMAND:
                 return body
-            if body[1 : 1 + body[0]] == b"PING":
-                self.sock.sendall(command(b"PONG", body[1 + body[0] + 2 :]))
+            name, data = command_parts(body)
+            if name == b"PING":  # 2-byte TTL, then the context
+                self.sock.sendall(command(b"PONG", data[2:]))
