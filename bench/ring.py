@@ -33,7 +33,8 @@ All in one run on one machine, so the ratios compare like with like:
   (the FSW's x86-64 build, no qemu-ppc) over unix, as shipped and without its CPU groups
   (``cpus``: "unpinned"); and the flat-sat's wiring with nodes
   that do nothing (Black Lion's C++ and Python null nodes, HELICS's ipc core): the
-  frameworks' own floor under the flat-sat;
+  frameworks' own floor under the flat-sat; and the machine's own below it (C processes that
+  only hand the tick over, cpp/bench/handover_floor.cpp);
 - protocol: the sans-I/O protocol logic alone (in-memory bus), CPU per node per tick.
 
 µs/step: Black Lion = the controller's first Tick to the last tick's end over the ticks;
@@ -138,6 +139,7 @@ def blacklion_us_per_step(
     return summary["tick_wall_s"] / steps * 1e6
 
 
+FLOOR_PINNED = "the machine alone, C processes, pinned as the scenario"
 SPIN_US = 100.0  # --spin: controller.spin_us of the "unix+spin" runs
 BEST = "Black Lion unix+spin"  # the configuration for a local run at maximum pace
 
@@ -256,6 +258,36 @@ def cpu_per_tick(summary: dict) -> dict[str, float | None]:
     for name, n in summary["nodes"].items():
         out[name] = n.get("cpu_us_per_tick")
     return out
+
+
+HANDOVER_FLOOR = CPP_NULL_NODE.parent / "blacklion-handover-floor"
+
+
+def handover_floor_us(ticks: int, pinned: bool = True, spin: bool = False) -> float:
+    """The machine's own floor under the flat-sat: µs per tick of its hand-overs alone, C
+    processes that do nothing else (cpp/bench/handover_floor.cpp): a controller writing 64
+    bytes to three nodes and waiting for their answers, the flight computer's node relaying
+    them to a child process first (its FSW's doorbell). ``pinned``: each process on the first
+    CPU of its CPU group in scenarios/flatsat.toml (runner.cpu_plan), the FSW's child on the
+    flight computer's; ``spin``: every wait polls and yields instead of sleeping."""
+    import json
+    import subprocess
+
+    from blacklion import runner, scenario
+
+    if not HANDOVER_FLOOR.exists():
+        raise SystemExit(f"{HANDOVER_FLOOR} is missing: make cpp")
+    path = Path(__file__).resolve().parent.parent / "scenarios" / "flatsat.toml"
+    plan = runner.cpu_plan(scenario.load(path)) if pinned else {}
+    # the floor's processes: controller, sc, sbc, gs, then the sbc's child (its FSW)
+    order = ("controller", "sc", "sbc", "gs", "sbc")
+    cmd = [str(HANDOVER_FLOOR), "--ticks", str(ticks), "--nodes", "3", "--relay", "1"]
+    if plan:
+        cmd += ["--cpus", ",".join(str(plan[k][0]) if k in plan else "-1" for k in order)]
+    if spin:
+        cmd.append("--spin")
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=True)
+    return json.loads(out.stdout)["us_per_tick"]
 
 
 def flatsat_s(
@@ -561,7 +593,7 @@ def main() -> None:
             for c in N4_CONFIGS
             if n4["zmq"][c] and n4["ipc"][c]
         ]
-    flat = flat_single = wiring_us = None
+    flat = flat_single = wiring_us = floor_us = None
     if "flatsat" in parts:
         runs = {}
         for label, t, spin in (
@@ -589,9 +621,18 @@ def main() -> None:
                 3, FLATSAT_WIRING, "unix", flat_ticks, engine="cpp"
             ),
             "HELICS ipc": lambda: helics_us_per_step(3, FLATSAT_WIRING, "ipc", flat_ticks),
+            # no framework: the operating system's own cost of the tick's hand-overs
+            FLOOR_PINNED: lambda: handover_floor_us(5 * flat_ticks),
+            "the machine alone, C processes, unpinned": lambda: handover_floor_us(
+                5 * flat_ticks, pinned=False
+            ),
+            "the machine alone, C processes, yield-spinning, pinned as the scenario": lambda: (
+                handover_floor_us(5 * flat_ticks, spin=True)
+            ),
         }
         wiring = {k: measure(f"flat-sat wiring, {k}", fn) for k, fn in wiring.items()}
         wiring_us = wiring["Black Lion unix, C++ null nodes"]
+        floor_us = wiring[FLOOR_PINNED]
         for k, v in runs.items():
             if v:
                 print(f"{k}: {v[0]:.2f} s ticking, single process {v[1]:.2f} s", flush=True)
@@ -650,7 +691,12 @@ def main() -> None:
             "",
             "The flat-sat's wiring with nodes that do nothing (three nodes, each publishing 64 "
             "bytes along the flat-sat's four edges: spacecraft ↔ flight computer ↔ ground; no "
-            f"listener; {flat_ticks} ticks), µs per tick:",
+            f"listener; {flat_ticks} ticks), µs per tick; and under it the machine alone "
+            "(cpp/bench/handover_floor.cpp: a controller process and three node processes "
+            "in C handing 64 bytes over and back on AF_UNIX sockets, the flight computer's "
+            "through a child process of its own, as the SBC node rings its FSW's doorbell; "
+            f"no framework, no work; {5 * flat_ticks} ticks; blocking waits unless "
+            "yield-spinning):",
             "",
             "| framework | µs/tick |",
             "|---|---:|",
@@ -735,6 +781,15 @@ def main() -> None:
                 f"  - the framework alone on its wiring (C++ null nodes): {wiring_us:.0f} µs per "
                 f"tick = {wiring_us / us:.1f}× the fastest spacecraft-alone tick ({us:.0f} µs), "
                 "before any node does work"
+            )
+        if floor_us:
+            us = flat_single / flat[1][2] * 1e6
+            verdicts.append(
+                f"  - the machine alone (C processes handing the tick over, pinned as the "
+                f"scenario): {floor_us:.0f} µs per tick = {floor_us / us:.1f}× the fastest "
+                f"spacecraft-alone tick; with that tick on the path (the spacecraft steps "
+                f"between its Tick and its Tock): {(floor_us + us) / us:.1f}×, before the "
+                "framework, the routers, the FSW and the ground"
             )
     if rows:
         top = max(n for n, *_ in rows)

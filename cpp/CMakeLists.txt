@@ -77,6 +77,10 @@ add_executable(blacklion-null-node nodes/null_node.cpp)
 target_link_libraries(blacklion-null-node PRIVATE blacklion nlohmann_json::nlohmann_json)
 target_compile_options(blacklion-null-node PRIVATE -Wall -Wextra)
 
+# --- the machine's hand-over floor under a lock-stepped run (bench/ring.py) -------------------
+add_executable(blacklion-handover-floor bench/handover_floor.cpp)
+target_compile_options(blacklion-handover-floor PRIVATE -Wall -Wextra)
+
 # --- the SBC node: the flight software under qemu-ppc (cpp/nodes/sbc_node.cpp) -------------
 # Register addresses: fsw/datasheet.toml -> gen/fsw/datasheet_gen.h by fsw/tools/gen_header.py
 # (standard library only), the same generator and header as the FSW's own build.

@@ -42,7 +42,7 @@ TRANSPORTS = ["tcp", "ipc", "unix"]
 def cpp():
     """The C++ build, configured and built (incrementally) if needed."""
     build_cpp()
-    for exe in (NULL_NODE, TEST_NODE, GTEST):
+    for exe in (NULL_NODE, TEST_NODE, GTEST, BUILD / "blacklion-handover-floor"):
         assert exe.is_file(), f"{exe} was not built"
     return BUILD
 
@@ -694,3 +694,60 @@ def test_sigterm_ends_a_cpp_node_cleanly(cpp, tmp_path, transport):
         ctl.wait()
     rep = json.loads(report.read_text())
     assert rep["reason"] == "aborted: terminated" and rep["got"][0][:3] == [0, "a.x", "a"]
+
+
+# --- the machine's hand-over floor (cpp/bench/handover_floor.cpp, bench/ring.py) --------------
+
+FLOOR = BUILD / "blacklion-handover-floor"
+
+
+def _floor(*args, timeout=60):
+    return subprocess.run(
+        [str(FLOOR), *args], capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def _procs_of(exe: Path) -> list[int]:
+    """PIDs of live processes running ``exe`` (its forked children run it too)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if os.readlink(d / "exe") == str(exe.resolve()):
+                    out.append(int(d.name))
+            except OSError:
+                continue
+    return out
+
+
+@pytest.mark.parametrize("spin", [False, True], ids=["blocking", "spin"])
+def test_handover_floor_runs_its_ticks_and_leaves_no_process(cpp, spin):
+    cpus = ["--cpus", ",".join(["0"] * 5)] if 0 in os.sched_getaffinity(0) else []
+    r = _floor("--ticks", "500", "--nodes", "3", "--relay", "1", *cpus, *(["--spin"] * spin))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["ticks"] == 500
+    assert 0 < doc["us_per_tick"] < 1e6
+    assert _procs_of(FLOOR) == []  # the nodes and the relay's child saw the close and exited
+
+
+def test_handover_floor_without_a_relay_and_with_one_node(cpp):
+    r = _floor("--ticks", "50", "--nodes", "1", "--relay", "-1")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["ticks"] == 50
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--bogus"], "unknown argument --bogus"),
+        (["--ticks"], "--ticks needs a value"),
+        (["--ticks", "0"], "must be >= 1"),
+        (["--cpus", "0,4096"], "CPU 4096 is not one of"),
+    ],
+)
+def test_handover_floor_refuses_bad_arguments(cpp, args, says):
+    r = _floor(*args, "--ticks", "10") if args[0] == "--cpus" else _floor(*args)
+    assert r.returncode == 2
+    assert says in r.stderr
+    assert _procs_of(FLOOR) == []
