@@ -2,6 +2,7 @@
 // hand-overs of one tick, with processes that do nothing else (bench/ring.py, "flat-sat").
 //
 //   blacklion-handover-floor [--ticks N] [--nodes N] [--relay I] [--cpus C,C,...] [--spin]
+//                            [--touch KB]
 //
 // A "controller" process and --nodes "node" processes, each on an AF_UNIX SOCK_SEQPACKET pair.
 // One tick: the controller writes 64 bytes to every node and waits (poll) until each has
@@ -12,7 +13,9 @@
 //
 // --cpus pins the controller, then each node, then the relay's child (one CPU each, -1 =
 // anywhere), as the scenario's CPU groups do. --spin: every wait polls without blocking and
-// yields the CPU between tries (sched_yield) instead of sleeping in the kernel.
+// yields the CPU between tries (sched_yield) instead of sleeping in the kernel. --touch KB:
+// each process reads KB of its own memory (every 64-byte line) once per tick, a stand-in for
+// the working set a real node touches, to show what a wake-up into a cold cache costs.
 // Prints one JSON line: {"ticks": N, "us_per_tick": X}.
 #include <array>
 #include <cerrno>
@@ -32,6 +35,16 @@ namespace {
 
 constexpr std::size_t SIZE = 64;
 bool spin = false;
+std::vector<unsigned char> touched;  // --touch: memory each process reads once per tick
+volatile unsigned sink;              // what touch() read: kept, so the reads are not optimized out
+
+// Read every 64-byte line of ``touched`` (a stand-in for a node's working set per tick).
+void touch() {
+    unsigned sum = 0;
+    for (std::size_t i = 0; i < touched.size(); i += 64)
+        sum += touched[i];
+    sink = sum;
+}
 cpu_set_t allowed;  // the CPUs this program was started with: where "-1" runs
 
 void pin(int cpu) {
@@ -72,6 +85,7 @@ void give(int fd, const char* buf) {
 [[noreturn]] void serve(int fd, int child_fd) {
     std::array<char, SIZE> buf{};
     while (take(fd, buf.data())) {
+        touch();
         if (child_fd >= 0) {
             give(child_fd, buf.data());
             if (!take(child_fd, buf.data())) break;
@@ -121,6 +135,8 @@ int main(int argc, char** argv) {
             relay = std::stoi(value());
         } else if (a == "--cpus") {
             cpus = parse_cpus(value());
+        } else if (a == "--touch") {
+            touched.assign(static_cast<std::size_t>(std::stol(value())) * 1024, 1);
         } else if (a == "--spin") {
             spin = true;
         } else {
