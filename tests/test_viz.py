@@ -343,8 +343,9 @@ def test_a_stalled_browser_blocks_only_its_own_stream(server):
 def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_path):
     from playwright.sync_api import sync_playwright
 
-    # 20 s of sim time at twice real time: ~10 s for the browser to watch
-    path = write_scenario(open_loop(20, "2", "config = { max_fps = 20 }"))
+    # 30 s of sim time at twice real time: ~15 s for the browser to watch (a slow host's
+    # Chromium start and page load take several of them)
+    path = write_scenario(open_loop(30, "2", "config = { max_fps = 20 }"))
     run = Run(path, tmp_path / "run")
     shot = tmp_path / "viz.png"
     try:
@@ -361,6 +362,11 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
                     "() => window.blViz && blViz.last && blViz.last.truth && blViz.last.tick >= 0",
                     timeout=60_000,
                 )
+                # the run's status shows while it runs (checked first: the run goes on)
+                page.wait_for_function(
+                    "() => document.querySelector('#run-status').innerText.includes('RUNNING')",
+                    timeout=30_000,
+                )
                 first = page.inner_text("#sigma"), page.inner_text("#tick")
                 page.wait_for_function(
                     "([s, k]) => document.querySelector('#sigma').innerText !== s"
@@ -369,19 +375,18 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
                     timeout=30_000,
                 )
                 second = page.inner_text("#sigma"), page.inner_text("#tick")
-                assert second != first and "/ 200" in second[1]
+                assert second != first and "/ 300" in second[1]
                 # the 3D view is a live WebGL canvas, drawn with the spacecraft on it
                 assert page.evaluate(
                     "() => blViz.view !== null && blViz.view.renderer.getContext() !== null"
                 )
                 assert page.is_hidden("#nogl")
                 canvas = page.locator("#attitude").screenshot()
-                # wheel bars, node table and run status are filled in
+                # wheel bars and node table are filled in
                 page.wait_for_function(
                     "() => document.querySelectorAll('#wheels .wheel').length === 4"
                     " && document.querySelector('#nodes').innerText.includes('sc')"
                 )
-                assert "RUNNING" in page.inner_text("#run-status")
                 # the screenshot once the plots have something to show (the run goes on)
                 page.wait_for_function("() => blViz.last.tick >= 120", timeout=60_000)
                 page.screenshot(path=str(shot))
@@ -427,7 +432,7 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
     assert gold.sum() > 500, gold.sum()
     final = json.loads((run.out / "viz.json").read_text())
     assert final["status"] == "finished" and final["reason"] == "completed"
-    assert final["ticks_seen"] == 200 and final["clients"][0]["frames"] >= 2
+    assert final["ticks_seen"] == 300 and final["clients"][0]["frames"] >= 2
 
 
 def test_a_browser_that_never_reads_does_not_change_a_max_pace_run(write_scenario, tmp_path):
