@@ -122,6 +122,10 @@ class Endpoints:
                     pass
 
 
+#: longest the loop reads one socket's queued frames before it runs its timers (heartbeats)
+READ_SLICE_S = 0.02
+
+
 class Controller:
     def __init__(
         self,
@@ -311,8 +315,10 @@ class Controller:
                         on, limit = core.on_control, 1000
                     else:
                         on, limit = None, 10000
-                    # read what is queued without raising zmq.Again (exceptions cost µs)
-                    for _ in range(limit):
+                    # read what is queued without raising zmq.Again (exceptions cost µs);
+                    # a flood (256 nodes' readiness probes on a slow host) is read a slice of
+                    # READ_SLICE_S at a time: the rest stays queued, the timers below run
+                    for i in range(limit):
                         if secure:  # CURVE: who sent it (the ZAP User-Id) travels with the frame
                             frames, peer = _recv_with_peer(sock)
                         else:
@@ -323,6 +329,11 @@ class Controller:
                             on(frames[0], frames[1:], now, peer)
                         if not sock.getsockopt(_EVENTS) & _POLLIN:
                             break
+                        if i & 63 == 63 and time.monotonic() - now > READ_SLICE_S:
+                            break
+                # the timers (heartbeats, deadlines) at the time it is now, not when the
+                # events came: reading them may have taken a while
+                now = time.monotonic()
                 core.on_timer(now)
                 if self.stop_reason and not core.done:
                     core.abort(self.stop_reason, status="aborted")
