@@ -613,6 +613,7 @@ def main() -> None:
         # Lion over unix without spinning as the scenario (C++ null nodes, and the Python null
         # node on the C++ Delegate as the scenario's Python nodes run), HELICS's ipc core
         flat_ticks = next((v[2] for k, v in runs.items() if k.startswith("flat-sat") and v), 6000)
+        floor_ticks = 5 * flat_ticks  # the C floor ticks several times faster: as long a sample
         wiring = {
             "Black Lion unix, C++ null nodes": lambda: blacklion_us_per_step(
                 3, FLATSAT_WIRING, "unix", flat_ticks, cpp=True
@@ -622,12 +623,12 @@ def main() -> None:
             ),
             "HELICS ipc": lambda: helics_us_per_step(3, FLATSAT_WIRING, "ipc", flat_ticks),
             # no framework: the operating system's own cost of the tick's hand-overs
-            FLOOR_PINNED: lambda: handover_floor_us(5 * flat_ticks),
+            FLOOR_PINNED: lambda: handover_floor_us(floor_ticks),
             "the machine alone, C processes, unpinned": lambda: handover_floor_us(
-                5 * flat_ticks, pinned=False
+                floor_ticks, pinned=False
             ),
             "the machine alone, C processes, yield-spinning, pinned as the scenario": lambda: (
-                handover_floor_us(5 * flat_ticks, spin=True)
+                handover_floor_us(floor_ticks, spin=True)
             ),
         }
         wiring = {k: measure(f"flat-sat wiring, {k}", fn) for k, fn in wiring.items()}
@@ -695,7 +696,7 @@ def main() -> None:
             "(cpp/bench/handover_floor.cpp: a controller process and three node processes "
             "in C handing 64 bytes over and back on AF_UNIX sockets, the flight computer's "
             "through a child process of its own, as the SBC node rings its FSW's doorbell; "
-            f"no framework, no work; {5 * flat_ticks} ticks; blocking waits unless "
+            f"no framework, no work; {floor_ticks} ticks; blocking waits unless "
             "yield-spinning):",
             "",
             "| framework | µs/tick |",
@@ -775,15 +776,14 @@ def main() -> None:
             f"own spacecraft-alone run, {strict:.1f}× the run's fastest "
             f"({flat_single:.2f} s) — {'pass' if max(r, strict) <= 3 else 'MISS'}"
         )
+        us = flat_single / flat[1][2] * 1e6  # the fastest spacecraft-alone tick
         if wiring_us:
-            us = flat_single / flat[1][2] * 1e6
             verdicts.append(
                 f"  - the framework alone on its wiring (C++ null nodes): {wiring_us:.0f} µs per "
                 f"tick = {wiring_us / us:.1f}× the fastest spacecraft-alone tick ({us:.0f} µs), "
                 "before any node does work"
             )
         if floor_us:
-            us = flat_single / flat[1][2] * 1e6
             verdicts.append(
                 f"  - the machine alone (C processes handing the tick over, pinned as the "
                 f"scenario): {floor_us:.0f} µs per tick = {floor_us / us:.1f}× the fastest "

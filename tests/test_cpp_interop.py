@@ -743,11 +743,14 @@ def test_handover_floor_without_a_relay_and_with_one_node(cpp):
         (["--bogus"], "unknown argument --bogus"),
         (["--ticks"], "--ticks needs a value"),
         (["--ticks", "0"], "must be >= 1"),
-        (["--cpus", "0,4096"], "CPU 4096 is not one of"),
+        (["--ticks", "10x"], "--ticks: not an integer: '10x'"),
+        (["--ticks", "10", "--cpus", "0,a"], "--cpus: not an integer: 'a'"),
+        (["--ticks", "10", "--touch", "-1"], "--touch must be 0 to"),
+        (["--ticks", "10", "--cpus", "0,4096"], "CPU 4096 is not one of"),
     ],
 )
 def test_handover_floor_refuses_bad_arguments(cpp, args, says):
-    r = _floor(*args, "--ticks", "10") if args[0] == "--cpus" else _floor(*args)
+    r = _floor(*args)
     assert r.returncode == 2
     assert says in r.stderr
     assert _procs_of(FLOOR) == []

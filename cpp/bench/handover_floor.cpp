@@ -100,13 +100,26 @@ void give(int fd, const char* buf) {
     std::_Exit(0);
 }
 
+// `text` as a whole integer, else a clear error naming the argument and exit 2.
+long number(const std::string& flag, const std::string& text) {
+    char* end = nullptr;
+    errno = 0;
+    const long v = std::strtol(text.c_str(), &end, 10);
+    if (text.empty() || *end != '\0' || errno == ERANGE) {
+        std::fprintf(stderr, "blacklion-handover-floor: %s: not an integer: '%s'\n", flag.c_str(),
+                     text.c_str());
+        std::exit(2);
+    }
+    return v;
+}
+
 std::vector<int> parse_cpus(const std::string& text) {
     std::vector<int> out;
     std::size_t at = 0;
     while (at <= text.size()) {
         std::size_t comma = text.find(',', at);
         if (comma == std::string::npos) comma = text.size();
-        out.push_back(std::stoi(text.substr(at, comma - at)));
+        out.push_back(static_cast<int>(number("--cpus", text.substr(at, comma - at))));
         at = comma + 1;
     }
     return out;
@@ -115,7 +128,7 @@ std::vector<int> parse_cpus(const std::string& text) {
 }  // namespace
 
 int main(int argc, char** argv) {
-    long ticks = 20000;
+    long ticks = 20000, touch_kb = 0;
     int nodes = 3, relay = 1;
     std::vector<int> cpus;
     for (int i = 1; i < argc; ++i) {
@@ -128,15 +141,15 @@ int main(int argc, char** argv) {
             return argv[++i];
         };
         if (a == "--ticks") {
-            ticks = std::stol(value());
+            ticks = number(a, value());
         } else if (a == "--nodes") {
-            nodes = std::stoi(value());
+            nodes = static_cast<int>(number(a, value()));
         } else if (a == "--relay") {
-            relay = std::stoi(value());
+            relay = static_cast<int>(number(a, value()));
         } else if (a == "--cpus") {
             cpus = parse_cpus(value());
         } else if (a == "--touch") {
-            touched.assign(static_cast<std::size_t>(std::stol(value())) * 1024, 1);
+            touch_kb = number(a, value());
         } else if (a == "--spin") {
             spin = true;
         } else {
@@ -148,6 +161,11 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "blacklion-handover-floor: --ticks and --nodes must be >= 1\n");
         return 2;
     }
+    if (touch_kb < 0 || touch_kb > (1L << 22)) {
+        std::fprintf(stderr, "blacklion-handover-floor: --touch must be 0 to 4194304 KB\n");
+        return 2;
+    }
+    touched.assign(static_cast<std::size_t>(touch_kb) * 1024, 1);
     // -1 where --cpus says nothing: the scheduler places that process
     auto cpu_of = [&](std::size_t i) { return i < cpus.size() ? cpus[i] : -1; };
     if (sched_getaffinity(0, sizeof allowed, &allowed) != 0) {
