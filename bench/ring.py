@@ -31,7 +31,8 @@ All in one run on one machine, so the ratios compare like with like:
   the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
   Basilisk simulation; each over tcp, unix and unix+spin; and the flat-sat's native variant
   (the FSW's x86-64 build, no qemu-ppc) over unix, as shipped and without its CPU groups
-  (``cpus``: "unpinned"); and the flat-sat's wiring with nodes
+  (``cpus``: "unpinned"); the same flat-sat in one process and one thread
+  (``reference.flatsat``: its trajectory bit for bit); and the flat-sat's wiring with nodes
   that do nothing (Black Lion's C++ and Python null nodes, HELICS's ipc core): the
   frameworks' own floor under the flat-sat; and the machine's own below it (C processes that
   only hand the tick over, cpp/bench/handover_floor.cpp);
@@ -319,6 +320,32 @@ def flatsat_s(
     return summary["tick_wall_s"], best, ticks, cpu_per_tick(summary)
 
 
+def flatsat_one_process_s(repeat: int = 3) -> tuple[float, int, dict[str, float]]:
+    """scenarios/flatsat.toml in one process and one thread (``reference.flatsat``: the
+    spacecraft stepped from Python, the FSW's native build called in-process, the ground
+    station's Router called directly; the distributed run's trajectory bit for bit,
+    tests/test_flatsat.py): the tick loop's wall time, the fastest of ``repeat``, and its
+    parts (spacecraft, fsw, ground) in seconds."""
+    from blacklion import scenario
+    from blacklion.nodes.basilisk import reference
+
+    root = Path(__file__).resolve().parent.parent
+    library = root / "fsw" / "build" / "native" / "libblacklion-fsw.so"
+    sc = scenario.load(root / "scenarios" / "flatsat.toml")
+    best: dict = {}
+    here = os.getcwd()
+    os.chdir(root)  # the scenario's paths are the repository's, as for its nodes
+    try:
+        for _ in range(repeat):
+            timing: dict = {}
+            reference.flatsat(sc, library, timing)
+            if not best or timing["ticking_s"] < best["ticking_s"]:
+                best = timing
+    finally:
+        os.chdir(here)
+    return best["ticking_s"], sc.ticks, best["parts_s"]
+
+
 def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple:
     """scenarios/bsk_closed_loop.toml (Basilisk spacecraft + Basilisk's flight algorithms, two
     nodes) at maximum pace, and the same modules in ONE Basilisk simulation with the same
@@ -593,7 +620,7 @@ def main() -> None:
             for c in N4_CONFIGS
             if n4["zmq"][c] and n4["ipc"][c]
         ]
-    flat = flat_single = wiring_us = floor_us = None
+    flat = flat_single = wiring_us = floor_us = one = None
     if "flatsat" in parts:
         runs = {}
         for label, t, spin in (
@@ -609,6 +636,8 @@ def main() -> None:
         runs["flat-sat native FSW unix, unpinned"] = measure(
             "flatsat native unpinned", flatsat_s, "unix", 0, "native", False
         )
+        # the same spacecraft, FSW and ground in one process and one thread
+        one = measure("flatsat in one process", flatsat_one_process_s)
         # the frameworks alone on that wiring, as many ticks, nodes that do no work: Black
         # Lion over unix without spinning as the scenario (C++ null nodes, and the Python null
         # node on the C++ Delegate as the scenario's Python nodes run), HELICS's ipc core
@@ -666,6 +695,27 @@ def main() -> None:
                 f"| {k} | {v[2]} | {v[0]:.2f} | {v[0] / v[2] * 1e6:.0f} | {v[1]:.2f} | "
                 f"{v[1] / v[2] * 1e6:.0f} | {v[0] / v[1]:.2f} |"
             )
+        if one:
+            one_us = one[0] / one[1] * 1e6
+            parts = ", ".join(f"{k} {v / one[1] * 1e6:.0f}" for k, v in one[2].items())
+            lines += [
+                "",
+                "The flat-sat in one process and one thread (`nodes/basilisk/reference.flatsat`: "
+                "the same spacecraft stepped from Python, the flight software's native build "
+                "called in-process with the SBC node's register traffic, the ground station's "
+                "Router called directly; the distributed run's trajectory and procedure log bit "
+                "for bit, tests/test_flatsat.py; no sockets, serialization, controller or "
+                f"recording; the fastest of 3): {one_us:.0f} µs per tick ({parts}). Each "
+                "flat-sat run above over it:",
+                "",
+                "| run | distributed µs/tick | one process µs/tick | × |",
+                "|---|---:|---:|---:|",
+                *(
+                    f"| {k} | {v[0] / v[2] * 1e6:.0f} | {one_us:.0f} | {v[0] / one[0]:.2f} |"
+                    for k, v in runs.items()
+                    if k.startswith("flat-sat") and v
+                ),
+            ]
         lines += [
             "",
             "Where the CPU goes (µs of CPU per tick over the ticking, from each run's "
@@ -776,6 +826,14 @@ def main() -> None:
             f"own spacecraft-alone run, {strict:.1f}× the run's fastest "
             f"({flat_single:.2f} s) — {'pass' if max(r, strict) <= 3 else 'MISS'}"
         )
+        if one:
+            r1 = dist / one[0]
+            verdicts.append(
+                f"  - the same flat-sat in one process (nodes/basilisk/reference.flatsat: the "
+                f"spacecraft, the FSW's native build in-process, the ground's Router; "
+                f"{one[0] / one[1] * 1e6:.0f} µs per tick): {r1:.1f}× — "
+                f"{'within' if r1 <= 3 else 'over'} 3×"
+            )
         us = flat_single / flat[1][2] * 1e6  # the fastest spacecraft-alone tick
         if wiring_us:
             verdicts.append(

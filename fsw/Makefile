@@ -1,6 +1,7 @@
 # Flight software: native build (unit tests, host executable) and the PowerPC cross build.
 #   make -C fsw            # both, then the native unit tests
-#   make -C fsw native     # build/native/test_fsw, build/native/blacklion-fsw
+#   make -C fsw native     # build/native/test_fsw, build/native/blacklion-fsw,
+#                          # build/native/libblacklion-fsw.so (the FSW in a caller's process)
 #   make -C fsw ppc        # build/ppc/blacklion-fsw: static 32-bit big-endian PowerPC ELF
 #   make -C fsw check      # run the native unit tests
 # The C header build/gen/datasheet_gen.h is generated from datasheet.toml (never committed).
@@ -22,7 +23,7 @@ $(GEN): datasheet.toml tools/gen_header.py ../src/blacklion/fsw/datasheet.py
 	$(PYTHON) tools/gen_header.py --out $@
 	@touch $@
 
-native: $(B)/native/test_fsw $(B)/native/blacklion-fsw
+native: $(B)/native/test_fsw $(B)/native/blacklion-fsw $(B)/native/libblacklion-fsw.so
 ppc: $(B)/ppc/blacklion-fsw
 
 $(B)/native/test_fsw: $(CORE) bsp/bsp_mem.c tests/test_fsw.c $(HDRS)
@@ -32,6 +33,10 @@ $(B)/native/test_fsw: $(CORE) bsp/bsp_mem.c tests/test_fsw.c $(HDRS)
 $(B)/native/blacklion-fsw: $(TARGET) $(HDRS)
 	@mkdir -p $(@D)
 	$(CC) $(CSTD) $(INC) -o $@ $(TARGET) -lm
+
+$(B)/native/libblacklion-fsw.so: $(CORE) bsp/bsp_mem.c bsp/bsp_lib.c $(HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) -fPIC -shared $(INC) -Ibsp -o $@ $(CORE) bsp/bsp_mem.c bsp/bsp_lib.c -lm
 
 $(B)/ppc/blacklion-fsw: $(TARGET) $(HDRS)
 	@mkdir -p $(@D)

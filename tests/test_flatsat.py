@@ -220,3 +220,25 @@ def test_the_native_build_records_the_powerpc_runs_bits(runs, tmp_path):
     assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
     (a, _), _ = runs[0]
     assert (tmp_path / "run" / "recording.blr").read_bytes() == (a / "recording.blr").read_bytes()
+
+
+def test_the_flatsat_in_one_process_follows_the_distributed_run(runs, monkeypatch):
+    """reference.flatsat: the spacecraft, the FSW (its native build, called in-process) and the
+    ground station's Router in one process and one thread, with a run's exchange timing. The
+    trajectory is the distributed run's bit for bit, and the procedure logs the same lines at
+    the same sim times: what bench/ring.py's flat-sat part times as the single-process flat-sat."""
+    from blacklion.nodes.basilisk import reference
+
+    monkeypatch.chdir(ROOT)  # the scenario's paths are the repository's, as for its nodes
+    timing = {}
+    library = ROOT / "fsw" / "build" / "native" / "libblacklion-fsw.so"
+    ref = reference.flatsat(scenario.load(SCENARIO), library, timing=timing)
+    (a, summary), _ = runs[0]
+    run = reference.from_recording(a, "sc")
+    assert len(run["sigma_bn"]) == summary["ticks"] == len(ref["sigma_bn"])
+    for q in reference.QUANTITIES:
+        assert np.array_equal(run[q], ref[q]), q
+    data = run["_data"]
+    assert ref["procedure"] == [x for ln in data["gs.procedure"]["line"] for x in ln]
+    assert any("sun error" in line for line in ref["procedure"])
+    assert timing["ticking_s"] > 0 and set(timing["parts_s"]) == {"spacecraft", "fsw", "ground"}

@@ -2,7 +2,7 @@
 
 ``make -C fsw`` (run by ``make fsw`` before pytest; the fixture runs the same incremental
 build) generates fsw/build/gen/datasheet_gen.h, builds fsw/build/native/{test_fsw,
-blacklion-fsw} and fsw/build/ppc/blacklion-fsw. The target executable is driven here the way
+blacklion-fsw, libblacklion-fsw.so} and fsw/build/ppc/blacklion-fsw. The target executable is driven here the way
 the SBC node will drive it: a register file prepared with blacklion.fsw.datasheet, the
 doorbell (blacklion.fsw.board.Board), telemetry decoded with the same datasheet.
 """
@@ -23,6 +23,7 @@ from blacklion.fsw.board import Board
 ROOT = Path(__file__).resolve().parents[1]
 FSW = ROOT / "fsw"
 NATIVE = FSW / "build" / "native" / "blacklion-fsw"
+LIBRARY = FSW / "build" / "native" / "libblacklion-fsw.so"
 PPC = FSW / "build" / "ppc" / "blacklion-fsw"
 QEMU = ["qemu-ppc", str(PPC)]
 
@@ -167,6 +168,35 @@ def test_native_and_powerpc_builds_write_identical_registers(fsw, ds, tmp_path):
         assert r.returncode == 0, r.stderr
         files.append(f.read_bytes())
     assert files[0] == files[1]
+
+
+def test_the_library_in_process_writes_the_executables_registers(fsw, ds, tmp_path):
+    """libblacklion-fsw.so (fsw/bsp/bsp_lib.c: the FSW called in the caller's process, the
+    single-process flat-sat's) runs the same cycles as the executable: same register file in,
+    60 cycles, the same bytes out."""
+    from blacklion.fsw.inprocess import InProcessFsw
+
+    f = tmp_path / "native.bin"
+    _prepared_register_file(ds, f)
+    prepared = f.read_bytes()
+    r = subprocess.run([str(NATIVE), "--regs", str(f), "--cycles", "60"], capture_output=True)
+    assert r.returncode == 0, r.stderr
+    lib = InProcessFsw(LIBRARY, ds)
+    assert bytes(lib.regs) == bytes(ds.new_register_file())  # reset: a fresh board
+    lib.regs[:] = prepared
+    for _ in range(60):
+        lib.cycle()
+    assert bytes(lib.regs) == f.read_bytes()
+    assert bytes(lib.regs) != prepared
+    size, address = lib.field("SBC", "fsw_cycles")
+    assert size.unpack_from(lib.regs, address) == (60,)
+
+
+def test_the_library_missing_is_named(tmp_path):
+    from blacklion.fsw.inprocess import InProcessFsw
+
+    with pytest.raises(FileNotFoundError, match="nope.so: no FSW library .make fsw"):
+        InProcessFsw(tmp_path / "nope.so")
 
 
 def test_fsw_refuses_a_register_file_without_the_board_magic(fsw, tmp_path):

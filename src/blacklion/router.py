@@ -253,6 +253,29 @@ class AsyncRouter(Router):
                 self._cv.notify_all()
         return delegate.join()
 
+    def start_application(self) -> threading.Thread:
+        """``main()`` on a thread of its own, for a driver that calls the Router's callbacks
+        itself in place of a Delegate (the single-process flat-sat,
+        ``nodes/basilisk/reference.flatsat``). Call it after initialize(); ``finish()`` ends
+        the application's waits, then join the thread."""
+        with self._cv:
+            self._app_running = True
+
+        def run() -> None:
+            try:
+                self.main()
+            except Exception as exc:  # noqa: BLE001 - the next route_out/step raises it
+                _log.exception("application main() failed")
+                self._app_error = exc
+            finally:
+                with self._cv:
+                    self._app_running = False
+                    self._cv.notify_all()
+
+        thread = threading.Thread(target=run, name="application", daemon=True)
+        thread.start()
+        return thread
+
     def send(self, name: str, msg: PbMessage) -> None:
         self.outbox.put((name, msg))
 

@@ -2,6 +2,8 @@
 
 - ``open_loop``: the spacecraft stepped alone, fed a voltage-profile node's profile with the
   same timing the distributed run has (``voltage_profile.router.applied_voltage``).
+- ``flatsat``: the flat-sat's spacecraft, flight software (the C FSW's native build, in-process)
+  and ground station in ONE process and one thread, with a Black Lion run's exchange timing.
 - ``closed_loop``: spacecraft and flight software in ONE Basilisk simulation (dynamics process
   first, flight software after it at the same time step, as in scenarioAttitudeFeedbackRW),
   either connected directly (``exchange_delay=False``: the command computed from the state at
@@ -136,6 +138,184 @@ def closed_loop(
     if timing is not None:
         timing["ticking_s"] = time.perf_counter() - t0
     return _stack(rows)
+
+
+def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
+    """The flat-sat (scenarios/flatsat.toml, a loaded ``scenario.Scenario``) in ONE process and
+    one thread: the spacecraft's Basilisk simulation stepped from Python, the flight software's
+    native build called in-process (``fsw.inprocess``: the same C source as the SBC node runs,
+    its registers written and read as the SBC node does, cpp/nodes/sbc_node.cpp) and the
+    ground station's Router called directly (its procedure on its own thread, as in the node).
+    No sockets, no serialization, no controller, no recording: what a monolithic simulation of
+    the same spacecraft, flight software and ground does, with the same exchange timing as a
+    Black Lion run (each tick: outputs of the tick, then the inputs, then the steps), so the
+    trajectory is the distributed run's, bit for bit.
+
+    Returns per tick k the state at t_k (``_row``), ``procedure``: the ground procedure's log
+    lines. ``timing``, if given, gets ``ticking_s`` (the tick loop alone) and ``parts_s``
+    (spacecraft, fsw, ground)."""
+    from blacklion.fsw.inprocess import InProcessFsw
+    from blacklion.nodes.basilisk.config import check_task_period
+    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
+    from blacklion.nodes.ground_station.router import GroundStationRouter
+    from blacklion.router import NodeContext
+    from blacklion.sim.v1.ground_pb2 import ProcedureLog
+    from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
+
+    def node(test):
+        found = [(i, n) for i, n in enumerate(scen.nodes) if test(n)]
+        if len(found) != 1:
+            raise ValueError(f"{scen.source}: the flat-sat reference needs one such node")
+        return found[0]
+
+    i_sc, sc_spec = node(lambda n: n.type == "basilisk")
+    _, sbc_spec = node(
+        lambda n: bool(n.command) and Path(n.command[0]).name == "blacklion-sbc-node"
+    )
+    i_gs, gs_spec = node(lambda n: n.type == "ground_station")
+    dt, t0, ticks = scen.dt_ns, scen.start_time_ns, scen.ticks
+
+    cfg = parse_sc(dict(sc_spec.config))
+    seeds = derive_seeds(node_seed(scen.seed, i_sc), SpacecraftModel.seeds_needed(cfg))
+    sim = SpacecraftSim(cfg, check_task_period(cfg.task_period_ns, dt), seeds)
+    sim.initialize()
+    m = sim.model
+    m.hold_views()  # each output read through a view held for the run: ~8x cheaper reads
+    n_wheels = cfg.wheels.count
+
+    sbc = dict(sbc_spec.config)
+    prefix = f"{sc_spec.name}."
+    st_names = [prefix + st.name for st in cfg.star_trackers]
+    heads = [st_names.index(name) for name in sbc.get("star_trackers", ["sc.st1", "sc.st2"])]
+    if sbc.get("rate", "sc.imu") != prefix + "imu":
+        raise ValueError(f"{scen.source}: the SBC's rate sensor is not {prefix}imu")
+    hz = int(sbc.get("cycle_hz", 10))
+    fsw = InProcessFsw(fsw_library)
+    regs = fsw.regs
+    f = fsw.field
+    st_fields = [
+        (f("IOB3", f"st{h}_valid"), f("IOB3", f"st{h}_time_tag_ns"), f("IOB3", f"st{h}_sigma_bn"))
+        for h in (1, 2)
+    ]
+    rate_fields = (
+        f("IOB3", "rate_valid"),
+        f("IOB3", "rate_time_tag_ns"),
+        f("IOB3", "rate_omega_b_rad_s"),
+    )
+    cycle_f, met_s_f, met_sub_f = (
+        f("SBC", "cycle"),
+        f("SBC", "met_seconds"),
+        f("SBC", "met_subseconds"),
+    )
+    up_bytes_f, dn_bytes_f = f("SBC", "up_bytes"), f("SBC", "dn_bytes")
+    up_queue, dn_queue = fsw.ds.register("SBC", "up_queue"), fsw.ds.register("SBC", "dn_queue")
+    volt_fields = [
+        f("IOB1", "wheel1_voltage"),
+        f("IOB2", "wheel2_voltage"),
+        f("IOB1", "wheel3_voltage"),
+        f("IOB2", "wheel4_voltage"),
+    ]
+
+    def put(field, *v):
+        field[0].pack_into(regs, field[1], *v)
+
+    def get(field):
+        return field[0].unpack_from(regs, field[1])[0]
+
+    uplinks = set(sbc.get("uplink", ["tc.uplink"]))
+    tm_name = f"{sbc_spec.name}.tm"
+    gs = GroundStationRouter()
+    ctx = NodeContext(gs_spec.name, dict(gs_spec.config), dt, t0, ticks, node_seed(scen.seed, i_gs))
+    gs.initialize(ctx)
+    gs._started(ctx)
+    if tm_name not in gs.wants:
+        raise ValueError(f"{scen.source}: the ground does not take {tm_name}")
+    app = gs.start_application()
+
+    rows, lines = [], []
+    voltage = [0.0] * n_wheels  # what the spacecraft applies (0 V until the FSW's first)
+    volts_out = tm_out = None  # the SBC's outputs, published the tick after they are made
+    up: list[bytes] = []
+    cycles = 0
+    part = {"spacecraft": 0.0, "fsw": 0.0, "ground": 0.0}
+    clock = time.perf_counter
+    start = clock()
+    try:
+        for k in range(ticks):
+            t, bsk_t = t0 + k * dt, k * dt
+            # the tick's outputs: the spacecraft's state and sensors at t, the ground's uplink
+            c0 = clock()
+            rows.append(_row(m))
+            st = [m.star_tracker(i) for i in heads]
+            rate = m.rate(bsk_t)
+            c1 = clock()
+            for name, msg in gs.route_out(t):
+                if name in uplinks:
+                    up.extend(msg.packet)
+                elif isinstance(msg, ProcedureLog):
+                    lines.extend(msg.line)
+            # the inputs: the voltages of the FSW's last tick, the downlink to the ground
+            if tm_out is not None:
+                gs.route_in(tm_name, tm_out, None)
+            c2 = clock()
+            if volts_out is not None:
+                voltage = volts_out
+            m.set_voltage(voltage, bsk_t)
+            sim.step_to(bsk_t + dt)
+            c3 = clock()
+            # the SBC's step: sensors into IOB3, the FSW cycles of [t, t + dt), the outputs
+            for (valid, tag, sigma), s in zip(st_fields, st, strict=True):
+                put(valid, 1 if s["valid"] else 0)
+                put(tag, s["time_tag_ns"] + t0)
+                put(sigma, *s["sigma_bn"])
+            valid, tag, omega = rate_fields
+            put(valid, 1 if rate["valid"] else 0)
+            put(tag, rate["time_tag_ns"] + t0 if rate["valid"] else 0)
+            put(omega, *rate["omega_pn_p_rad_s"])
+            packets = []
+            due = (bsk_t + dt) * hz // 1_000_000_000
+            while cycles < due:
+                put(cycle_f, cycles & 0xFFFFFFFF)
+                put(met_s_f, cycles // hz)
+                put(met_sub_f, (cycles % hz) * 65536 // hz)
+                if up and get(up_bytes_f) == 0:  # whole packets that fit; one too big is dropped
+                    q, used = b"", 0
+                    while used < len(up) and len(q) + len(up[used]) <= up_queue.count:
+                        q += up[used]
+                        used += 1
+                    del up[: max(used, 1)]
+                    if q:
+                        regs[up_queue.address : up_queue.address + len(q)] = q
+                        put(up_bytes_f, len(q))
+                fsw.cycle()
+                cycles += 1
+                n = get(dn_bytes_f)
+                dn = bytes(regs[dn_queue.address : dn_queue.address + n])
+                put(dn_bytes_f, 0)
+                pos = 0
+                while pos + 6 <= len(dn):
+                    size = ((dn[pos + 4] << 8) | dn[pos + 5]) + 7
+                    if pos + size > len(dn):
+                        break
+                    packets.append(dn[pos : pos + size])
+                    pos += size
+            volts_out = [get(v) for v in volt_fields]
+            tm_out = CcsdsPackets(time_tag_ns=t, packet=packets)
+            c4 = clock()
+            gs.step(t, dt)
+            c5 = clock()
+            part["spacecraft"] += (c1 - c0) + (c3 - c2)
+            part["fsw"] += c4 - c3
+            part["ground"] += (c2 - c1) + (c5 - c4)
+    finally:
+        gs.finish("completed")
+        app.join(10)
+    if timing is not None:
+        timing["ticking_s"] = clock() - start
+        timing["parts_s"] = part
+    out = _stack(rows)
+    out["procedure"] = lines
+    return out
 
 
 # -- the exchange-delay bound -------------------------------------------------------------------
