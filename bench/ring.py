@@ -333,16 +333,11 @@ def flatsat_one_process_s(repeat: int = 3) -> tuple[float, int, dict[str, float]
     library = root / "fsw" / "build" / "native" / "libblacklion-fsw.so"
     sc = scenario.load(root / "scenarios" / "flatsat.toml")
     best: dict = {}
-    here = os.getcwd()
-    os.chdir(root)  # the scenario's paths are the repository's, as for its nodes
-    try:
-        for _ in range(repeat):
-            timing: dict = {}
-            reference.flatsat(sc, library, timing)
-            if not best or timing["ticking_s"] < best["ticking_s"]:
-                best = timing
-    finally:
-        os.chdir(here)
+    for _ in range(repeat):
+        timing: dict = {}
+        reference.flatsat(sc, library, timing)
+        if not best or timing["ticking_s"] < best["ticking_s"]:
+            best = timing
     return best["ticking_s"], sc.ticks, best["parts_s"]
 
 
@@ -703,7 +698,8 @@ def main() -> None:
                 "The flat-sat in one process and one thread (`nodes/basilisk/reference.flatsat`: "
                 "the same spacecraft stepped from Python, the flight software's native build "
                 "called in-process with the SBC node's register traffic, the ground station's "
-                "Router called directly; the distributed run's trajectory and procedure log bit "
+                "Router called directly, decoding for its procedure but building no "
+                "GroundTelemetry; the distributed run's trajectory and procedure log bit "
                 "for bit, tests/test_flatsat.py; no sockets, serialization, controller or "
                 f"recording; the fastest of 3): {one_us:.0f} µs per tick ({parts}). Each "
                 "flat-sat run above over it:",

@@ -222,14 +222,13 @@ def test_the_native_build_records_the_powerpc_runs_bits(runs, tmp_path):
     assert (tmp_path / "run" / "recording.blr").read_bytes() == (a / "recording.blr").read_bytes()
 
 
-def test_the_flatsat_in_one_process_follows_the_distributed_run(runs, monkeypatch):
+def test_the_flatsat_in_one_process_follows_the_distributed_run(runs):
     """reference.flatsat: the spacecraft, the FSW (its native build, called in-process) and the
     ground station's Router in one process and one thread, with a run's exchange timing. The
     trajectory is the distributed run's bit for bit, and the procedure logs the same lines at
     the same sim times: what bench/ring.py's flat-sat part times as the single-process flat-sat."""
     from blacklion.nodes.basilisk import reference
 
-    monkeypatch.chdir(ROOT)  # the scenario's paths are the repository's, as for its nodes
     timing = {}
     library = ROOT / "fsw" / "build" / "native" / "libblacklion-fsw.so"
     ref = reference.flatsat(scenario.load(SCENARIO), library, timing=timing)

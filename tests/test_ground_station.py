@@ -350,3 +350,26 @@ def test_refilled_telemetry_is_what_a_fresh_build_gives():
         want = fresh._telemetry_message(new, bads).SerializeToString(deterministic=True)
         assert got == want, f"tick {i}"
     assert refills == 5  # ticks 1, 2, 4, 7 and 11; the others change shape or follow a bad packet
+
+
+def test_without_telemetry_the_station_decodes_for_its_procedure_only():
+    """``telemetry = false`` (the single-process flat-sat's ground): the packets are decoded
+    (the procedure's values, the counts) but no GroundTelemetry is declared or published."""
+    from blacklion.nodes.ground_station.router import GroundStationRouter
+    from blacklion.router import NodeContext
+
+    packet = dsm.load().encode_telemetry("ADCS_HK", 3)
+    seen = {}
+    for telemetry in (True, False):
+        r = GroundStationRouter()
+        r.initialize(NodeContext("gs", {"telemetry": telemetry}, 100_000_000, 0, 10, 1))
+        r.route_in("sbc.tm", CcsdsPackets(time_tag_ns=0, packet=[packet]), None)
+        seen[telemetry] = (
+            [name for name, _ in r.route_out(0)],
+            "gs.telemetry" in r.provides,
+            r.telemetry.decoded_total,
+            r.ground.value("ADCS_HK.cycle"),
+        )
+    assert seen[True][:3] == (["gs.telemetry"], True, 1)
+    assert seen[False][:3] == ([], False, 1)
+    assert seen[False][3] == seen[True][3] is not None

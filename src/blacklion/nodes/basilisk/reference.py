@@ -145,7 +145,8 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     one thread: the spacecraft's Basilisk simulation stepped from Python, the flight software's
     native build called in-process (``fsw.inprocess``: the same C source as the SBC node runs,
     its registers written and read as the SBC node does, cpp/nodes/sbc_node.cpp) and the
-    ground station's Router called directly (its procedure on its own thread, as in the node).
+    ground station's Router called directly (its procedure on its own thread, as in the node;
+    decoding for the procedure, with no GroundTelemetry built: ``telemetry = false``).
     No sockets, no serialization, no controller, no recording: what a monolithic simulation of
     the same spacecraft, flight software and ground does, with the same exchange timing as a
     Black Lion run (each tick: outputs of the tick, then the inputs, then the steps), so the
@@ -225,7 +226,10 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     uplinks = set(sbc.get("uplink", ["tc.uplink"]))
     tm_name = f"{sbc_spec.name}.tm"
     gs = GroundStationRouter()
-    ctx = NodeContext(gs_spec.name, dict(gs_spec.config), dt, t0, ticks, node_seed(scen.seed, i_gs))
+    # the ground decodes for its procedure, and builds no GroundTelemetry (the distributed run
+    # publishes and records it; a monolithic simulation keeps the decoded values it has)
+    config = {**gs_spec.config, "telemetry": False}
+    ctx = NodeContext(gs_spec.name, config, dt, t0, ticks, node_seed(scen.seed, i_gs))
     gs.initialize(ctx)
     gs._started(ctx)
     if tm_name not in gs.wants:

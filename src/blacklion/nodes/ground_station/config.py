@@ -27,6 +27,9 @@ CONFIG = {
     # a failed procedure (exception, timeout, refused command it did not catch) fails the node,
     # so the run aborts (per the node's policy); false: logged, the station keeps decoding
     "abort_on_failure": (bool, True),
+    # publish <node>.telemetry (GroundTelemetry: what was decoded, each tick it got packets);
+    # false: decode for the procedure only (the single-process flat-sat's ground)
+    "telemetry": (bool, True),
 }
 
 
@@ -38,6 +41,7 @@ class StationConfig:
     downlink: list[str]
     mdb: Path
     abort_on_failure: bool
+    telemetry: bool = True
 
 
 def resolve(value: str, source: str) -> Path:
@@ -108,7 +112,13 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Statio
     if why:
         raise f.at("mdb").error(why)
     return StationConfig(
-        procedure, dict(c["params"]), c["uplink"], list(c["downlink"]), mdb, c["abort_on_failure"]
+        procedure,
+        dict(c["params"]),
+        c["uplink"],
+        list(c["downlink"]),
+        mdb,
+        c["abort_on_failure"],
+        c["telemetry"],
     )
 
 

@@ -5,7 +5,8 @@
   route_in, on the Delegate thread) by the MDB (``ground/mdb.py``: the container's compiled
   plan, else space-packet-parser); the latest values feed the
   procedure, and ``<node>.telemetry`` (GroundTelemetry) publishes, the next tick, what was
-  decoded, the packets that were not (raw, with the reason) and the running counts.
+  decoded, the packets that were not (raw, with the reason) and the running counts (unless
+  ``telemetry = false``).
 - Uplink: ``ground.send`` validates and encodes with the MDB (refused commands never leave) and
   the packets go out the next tick as one CcsdsPackets on ``uplink``.
 - Time: the procedure waits in sim time (AsyncRouter.wait_until); lock-step makes it act at the
@@ -81,11 +82,9 @@ class GroundStationRouter(AsyncRouter):
         self.tm_name = f"{ctx.name}.telemetry"
         self.log_name = f"{ctx.name}.procedure"
         self.wants = {n: CcsdsPackets for n in self.cfg.downlink}
-        self.provides = {
-            self.uplink_name: CcsdsPackets,
-            self.tm_name: GroundTelemetry,
-            self.log_name: ProcedureLog,
-        }
+        self.provides = {self.uplink_name: CcsdsPackets, self.log_name: ProcedureLog}
+        if self.cfg.telemetry:
+            self.provides[self.tm_name] = GroundTelemetry
         self.procedure = load_procedure(self.cfg.procedure) if self.cfg.procedure else None
         self._lock = threading.Lock()
         self._uplink: list[bytes] = []
@@ -181,7 +180,7 @@ class GroundStationRouter(AsyncRouter):
                 )
             )
         new, bad = self.telemetry.take()
-        if new or bad:
+        if (new or bad) and self.cfg.telemetry:
             out.append((self.tm_name, self._telemetry_message(new, bad)))
         return out
 
