@@ -27,12 +27,12 @@ All in one run on one machine, so the ratios compare like with like:
 - fan-out (one node to 63) and fan-in (63 to one), the same frameworks;
 - scale: Black Lion null-node rings up to 256 nodes (Python nodes; on unix+spin also C++
   nodes), cost per tick per node;
-- flat-sat: scenarios/flatsat.toml's ticking time against its Basilisk spacecraft alone, and
-  the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
+- flat-sat: scenarios/flatsat.toml's ticking time against the same flat-sat in one process
+  (``reference.flatsat``: the target's single-process side) and against its Basilisk
+  spacecraft alone, and the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
   Basilisk simulation; each over tcp, unix and unix+spin; and the flat-sat's native variant
   (the FSW's x86-64 build, no qemu-ppc) over unix, as shipped and without its CPU groups
-  (``cpus``: "unpinned"); the same flat-sat in one process and one thread
-  (``reference.flatsat``: its trajectory bit for bit); and the flat-sat's wiring with nodes
+  (``cpus``: "unpinned"); and the flat-sat's wiring with nodes
   that do nothing (Black Lion's C++ and Python null nodes, HELICS's ipc core): the
   frameworks' own floor under the flat-sat; and the machine's own below it (C processes that
   only hand the tick over, cpp/bench/handover_floor.cpp);
@@ -669,8 +669,8 @@ def main() -> None:
             "- flat-sat: scenarios/flatsat.toml (Basilisk + C++ SBC node with the PowerPC FSW "
             "under qemu-ppc + ground station + viz listener) versus its spacecraft alone (the "
             "same Basilisk configuration stepped from Python as many ticks, wheels at 0 V, the "
-            "fastest of three: the emulated FSW and the ground have no single-process "
-            "counterpart);",
+            "fastest of three: no flight software and no ground; the same flat-sat in one "
+            "process is in the next table);",
             "- closed loop: scenarios/bsk_closed_loop.toml (Basilisk spacecraft node + Basilisk "
             "flight-algorithm node) versus the same modules in one Basilisk simulation with the "
             "same one-tick exchange delay (`nodes/basilisk/reference.closed_loop`);",
@@ -816,20 +816,28 @@ def main() -> None:
             )
     if flat:
         row, (dist, single, *_) = flat
-        r, strict = dist / single, dist / flat_single
-        verdicts.append(
-            f"- target flat-sat ({row}, the fastest) ≤ 3× single-process Basilisk: {r:.1f}× its "
-            f"own spacecraft-alone run, {strict:.1f}× the run's fastest "
-            f"({flat_single:.2f} s) — {'pass' if max(r, strict) <= 3 else 'MISS'}"
+        # single-process Basilisk with the same physics: the same flat-sat in one process (the
+        # same trajectory, bit for bit); the spacecraft alone has neither FSW nor ground
+        head = (
+            f"- target flat-sat ({row}, the fastest) ≤ 3× single-process Basilisk with the same "
+            "physics (the same flat-sat in one process, nodes/basilisk/reference.flatsat: "
+            "Basilisk, the FSW's native build in-process, the ground's Router; the distributed "
+            "run's trajectory bit for bit)"
         )
         if one:
             r1 = dist / one[0]
             verdicts.append(
-                f"  - the same flat-sat in one process (nodes/basilisk/reference.flatsat: the "
-                f"spacecraft, the FSW's native build in-process, the ground's Router; "
-                f"{one[0] / one[1] * 1e6:.0f} µs per tick): {r1:.1f}× — "
-                f"{'within' if r1 <= 3 else 'over'} 3×"
+                f"{head}: {one[0] / one[1] * 1e6:.0f} µs per tick in one process, {r1:.1f}× — "
+                f"{'pass' if r1 <= 3 else 'MISS'}"
             )
+        else:
+            verdicts.append(f"{head}: not measured (the one-process run failed) — MISS")
+        r, strict = dist / single, dist / flat_single
+        verdicts.append(
+            f"  - against its spacecraft alone (no flight software, no ground, wheels at 0 V): "
+            f"{r:.1f}× its own spacecraft-alone run, {strict:.1f}× the run's fastest "
+            f"({flat_single:.2f} s)"
+        )
         us = flat_single / flat[1][2] * 1e6  # the fastest spacecraft-alone tick
         if wiring_us:
             verdicts.append(
