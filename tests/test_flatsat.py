@@ -224,20 +224,27 @@ def test_the_native_build_records_the_powerpc_runs_bits(runs, tmp_path):
 
 def test_the_flatsat_in_one_process_follows_the_distributed_run(runs):
     """reference.flatsat: the spacecraft, the FSW (its native build, called in-process) and the
-    ground station's Router in one process and one thread, with a run's exchange timing. The
-    trajectory is the distributed run's bit for bit, and the procedure logs the same lines at
-    the same sim times: what bench/ring.py's flat-sat part times as the single-process flat-sat."""
+    ground station's Router in one process and one thread, with a run's exchange timing. Through
+    ``reference.compare(RUN_DIR)`` (the CLI's): the trajectory is the distributed run's bit for
+    bit, and the procedure logs the same lines at the same sim times. This is the one-process
+    flat-sat that bench/ring.py times."""
     from blacklion.nodes.basilisk import reference
 
-    timing = {}
-    library = ROOT / "fsw" / "build" / "native" / "libblacklion-fsw.so"
-    ref = reference.flatsat(scenario.load(SCENARIO), library, timing=timing)
     (a, summary), _ = runs[0]
-    run = reference.from_recording(a, "sc")
-    assert len(run["sigma_bn"]) == summary["ticks"] == len(ref["sigma_bn"])
-    for q in reference.QUANTITIES:
-        assert np.array_equal(run[q], ref[q]), q
-    data = run["_data"]
-    assert ref["procedure"] == [x for ln in data["gs.procedure"]["line"] for x in ln]
-    assert any("sun error" in line for line in ref["procedure"])
-    assert timing["ticking_s"] > 0 and set(timing["parts_s"]) == {"spacecraft", "fsw", "ground"}
+    r = reference.compare(a)
+    assert r["mode"] == "flat-sat" and r["ticks"] == summary["ticks"]
+    assert len(r["_ref"]["sigma_bn"]) == summary["ticks"]
+    assert r["bit_identical"] == dict.fromkeys(reference.QUANTITIES, True), r["max_abs_difference"]
+    assert r["procedure_log_equal"] is True
+    assert any("sun error" in line for line in r["_ref"]["procedure"])
+    assert r["tick_wall_s"]["one_process"] > 0
+
+
+def test_compare_names_a_run_it_has_no_reference_for(tmp_path):
+    from blacklion.nodes.basilisk import reference
+
+    nodes = [{"name": "sc", "type": "basilisk"}, {"name": "x", "type": "null"}]
+    (tmp_path / "scenario.json").write_text(json.dumps({"dt_ns": 1, "seed": 0, "nodes": nodes}))
+    (tmp_path / "summary.json").write_text(json.dumps({"ticks": 3}))
+    with pytest.raises(ValueError, match="no single-process reference for this run"):
+        reference.compare(tmp_path)

@@ -253,11 +253,12 @@ class AsyncRouter(Router):
                 self._cv.notify_all()
         return delegate.join()
 
-    def start_application(self) -> threading.Thread:
+    def start_application(self, ctx: NodeContext) -> threading.Thread:
         """``main()`` on a thread of its own, for a driver that calls the Router's callbacks
         itself in place of a Delegate (the single-process flat-sat,
-        ``nodes/basilisk/reference.flatsat``). Call it after initialize(); ``finish()`` ends
-        the application's waits, then join the thread."""
+        ``nodes/basilisk/reference.flatsat``). Call it after initialize(ctx); ``finish()``
+        ends the application's waits, then join the thread."""
+        self._started(ctx)
         with self._cv:
             self._app_running = True
 

@@ -11,7 +11,8 @@
   (``exchange_delay=True``: it acts over [t_k+1, t_k+2], 0 V in tick 0).
 
 ``python -m blacklion.nodes.basilisk.reference RUN_DIR`` compares a run's recording with the
-references its scenario implies and prints the figures.
+references its scenario implies and prints the figures (for a flat-sat run: whether each
+quantity is bit for bit the one-process run's, and both tick loops' wall times).
 
 Errors are relative to the signal's scale: max_k |run_k - ref_k| / max_k |ref_k| per quantity
 (per-sample relative errors are meaningless where a component crosses zero).
@@ -188,6 +189,8 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     prefix = f"{sc_spec.name}."
     st_names = [prefix + st.name for st in cfg.star_trackers]
     heads = [st_names.index(name) for name in sbc.get("star_trackers", ["sc.st1", "sc.st2"])]
+    if len(heads) != 2:
+        raise ValueError(f"{scen.source}: the SBC takes two star tracker heads, not {len(heads)}")
     if sbc.get("rate", "sc.imu") != prefix + "imu":
         raise ValueError(f"{scen.source}: the SBC's rate sensor is not {prefix}imu")
     hz = int(sbc.get("cycle_hz", 10))
@@ -210,6 +213,7 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     )
     up_bytes_f, dn_bytes_f = f("SBC", "up_bytes"), f("SBC", "dn_bytes")
     up_queue, dn_queue = fsw.ds.register("SBC", "up_queue"), fsw.ds.register("SBC", "dn_queue")
+    split = fsw.ds.split_packets  # whole packets (DatasheetError on a malformed downlink)
     volt_fields = [
         f("IOB1", "wheel1_voltage"),
         f("IOB2", "wheel2_voltage"),
@@ -231,10 +235,9 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     config = {**gs_spec.config, "telemetry": False}
     ctx = NodeContext(gs_spec.name, config, dt, t0, ticks, node_seed(scen.seed, i_gs))
     gs.initialize(ctx)
-    gs._started(ctx)
     if tm_name not in gs.wants:
         raise ValueError(f"{scen.source}: the ground does not take {tm_name}")
-    app = gs.start_application()
+    app = gs.start_application(ctx)
 
     rows, lines = [], []
     voltage = [0.0] * n_wheels  # what the spacecraft applies (0 V until the FSW's first)
@@ -296,13 +299,8 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
                 n = get(dn_bytes_f)
                 dn = bytes(regs[dn_queue.address : dn_queue.address + n])
                 put(dn_bytes_f, 0)
-                pos = 0
-                while pos + 6 <= len(dn):
-                    size = ((dn[pos + 4] << 8) | dn[pos + 5]) + 7
-                    if pos + size > len(dn):
-                        break
-                    packets.append(dn[pos : pos + size])
-                    pos += size
+                cuts = [i for i, _ in split(dn)] + [len(dn)]
+                packets += [dn[a:b] for a, b in zip(cuts, cuts[1:], strict=False)]
             volts_out = [get(v) for v in volt_fields]
             tm_out = CcsdsPackets(time_tag_ns=t, packet=packets)
             c4 = clock()
@@ -405,17 +403,60 @@ def _nodes(scen: dict, type_: str) -> list[tuple[int, dict]]:
     return [(i, n) for i, n in enumerate(scen["nodes"]) if n.get("type") == type_]
 
 
+def _is_sbc(node: dict) -> bool:
+    return bool(node.get("command")) and Path(node["command"][0]).name == "blacklion-sbc-node"
+
+
+def _compare_flatsat(run_dir: Path, scen: dict, summary: dict, run: dict, out: dict) -> dict:
+    """A flat-sat run against ``flatsat`` (the same flat-sat in one process), with the FSW
+    library of the repository the run's SBC node ran in."""
+    from types import SimpleNamespace
+
+    sbc = next(n for n in scen["nodes"] if _is_sbc(n))
+    library = Path(scen["base_dir"]) / (sbc.get("cwd") or ".") / "fsw/build/native"
+    nodes = [SimpleNamespace(**n) for n in scen["nodes"]]
+    timing: dict = {}
+    ref = flatsat(
+        SimpleNamespace(**{**scen, "ticks": summary["ticks"], "nodes": nodes}),
+        library / "libblacklion-fsw.so",
+        timing,
+    )
+    (_, gs), *_ = _nodes(scen, "ground_station")
+    data = run["_data"]
+    log = data.get(f"{gs['name']}.procedure")
+    out["mode"] = "flat-sat"
+    out["bit_identical"] = {q: bool(np.array_equal(run[q], ref[q])) for q in QUANTITIES}
+    out["max_abs_difference"] = {q: float(np.abs(run[q] - ref[q]).max()) for q in QUANTITIES}
+    out["procedure_log_equal"] = (
+        None if log is None else ref["procedure"] == [x for ln in log["line"] for x in ln]
+    )
+    out["tick_wall_s"] = {"distributed": summary["tick_wall_s"], "one_process": timing["ticking_s"]}
+    out["_ref"], out["_run"] = ref, run
+    return out
+
+
 def compare(run_dir) -> dict:
-    """Figures for a run of a spacecraft node driven by a voltage_profile node (open loop) or
-    a bsk_fsw node (closed loop)."""
+    """Figures for a run of a spacecraft node driven by a voltage_profile node (open loop), a
+    bsk_fsw node (closed loop), or the flat-sat's SBC and ground_station nodes."""
     run_dir = Path(run_dir)
     scen = json.loads((run_dir / "scenario.json").read_text())
     summary = json.loads((run_dir / "summary.json").read_text())
     dt_ns, ticks = scen["dt_ns"], summary["ticks"]
+    flat = bool(_nodes(scen, "ground_station")) and any(_is_sbc(n) for n in scen["nodes"])
+    if not _nodes(scen, "basilisk") or not (
+        flat or _nodes(scen, "voltage_profile") or _nodes(scen, "bsk_fsw")
+    ):
+        raise ValueError(
+            f"{run_dir}: no single-process reference for this run (it needs a basilisk node "
+            "with a voltage_profile or bsk_fsw node, or the flat-sat's SBC and ground_station "
+            "nodes)"
+        )
     (i_sc, sc_node), *_ = _nodes(scen, "basilisk")
     seed = node_seed(scen["seed"], i_sc)
     run = from_recording(run_dir, sc_node["name"])
     out: dict = {"ticks": ticks, "dt_ns": dt_ns}
+    if flat:
+        return _compare_flatsat(run_dir, scen, summary, run, out)
     if _nodes(scen, "voltage_profile"):
         (_, prof), *_ = _nodes(scen, "voltage_profile")
         ref = open_loop(sc_node["config"], prof["config"], dt_ns, ticks, seed)
