@@ -28,8 +28,10 @@ All in one run on one machine, so the ratios compare like with like:
 - scale: Black Lion null-node rings up to 256 nodes (Python nodes; on unix+spin also C++
   nodes), cost per tick per node;
 - flat-sat: scenarios/flatsat.toml's ticking time against the same flat-sat in one process
-  (``reference.flatsat``: the target's single-process side) and against its Basilisk
-  spacecraft alone, and the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
+  (``reference.flatsat``: the target's single-process side; the verdict takes the median of
+  --flat-rounds alternating rounds, default 5, the one-process run timed before and after each
+  round's distributed runs, as shipped and native) and against its Basilisk spacecraft alone,
+  and the Basilisk closed loop (scenarios/bsk_closed_loop.toml) against the same modules in one
   Basilisk simulation; each over tcp, unix and unix+spin; and the flat-sat's native variant
   (the FSW's x86-64 build, no qemu-ppc) over unix, as shipped and without its CPU groups
   (``cpus``: "unpinned"); and the flat-sat's wiring with nodes
@@ -341,6 +343,28 @@ def flatsat_one_process_s(repeat: int = 3) -> tuple[float, int, dict[str, float]
     return best["ticking_s"], sc.ticks, best["parts_s"]
 
 
+# the flat-sat target's rounds: (label, variant) of scenarios/flatsat.toml as shipped (unix)
+FLAT_CONFIGS = (("as shipped (PowerPC FSW under qemu-ppc)", None), ("native FSW", "native"))
+
+
+def flatsat_rounds(rounds: int) -> tuple[dict[str, list[float]], list[tuple]]:
+    """The flat-sat target in alternating rounds: the flat-sat in one process is timed before
+    and after one distributed run of each FLAT_CONFIGS, and each ratio divides by the mean of
+    the two (runs seconds apart, on a host whose speed drifts from minute to minute). Returns
+    the ratios per configuration and every one-process sample."""
+    ratios: dict[str, list[float]] = {label: [] for label, _ in FLAT_CONFIGS}
+    before = flatsat_one_process_s(1)
+    ones = [before]
+    for _ in range(rounds):
+        dist = {label: flatsat_s("unix", 0, variant)[0] for label, variant in FLAT_CONFIGS}
+        after = flatsat_one_process_s(1)
+        ones.append(after)
+        for label, d in dist.items():
+            ratios[label].append(d / ((before[0] + after[0]) / 2))
+        before = after
+    return ratios, ones
+
+
 def closed_loop_s(transport: str | None = None, spin_us: float = 0) -> tuple:
     """scenarios/bsk_closed_loop.toml (Basilisk spacecraft + Basilisk's flight algorithms, two
     nodes) at maximum pace, and the same modules in ONE Basilisk simulation with the same
@@ -445,6 +469,9 @@ def main() -> None:
     ap.add_argument("--only", default="ring,n1,n4,fan,scale,flatsat,protocol")
     ap.add_argument("--n1-rounds", type=int, default=5, help="alternating rounds of the N=1 part")
     ap.add_argument("--n4-rounds", type=int, default=5, help="alternating rounds of the N=4 part")
+    ap.add_argument(
+        "--flat-rounds", type=int, default=5, help="alternating rounds of the flat-sat target"
+    )
     ap.add_argument("--record", help="append the tables to this markdown file")
     ap.add_argument("--spin", type=float, default=SPIN_US, help="spin_us of the unix+spin runs")
     a = ap.parse_args()
@@ -615,7 +642,7 @@ def main() -> None:
             for c in N4_CONFIGS
             if n4["zmq"][c] and n4["ipc"][c]
         ]
-    flat = flat_single = wiring_us = floor_us = one = None
+    flat = flat_single = wiring_us = floor_us = one = flat_rounds = None
     if "flatsat" in parts:
         runs = {}
         for label, t, spin in (
@@ -631,8 +658,10 @@ def main() -> None:
         runs["flat-sat native FSW unix, unpinned"] = measure(
             "flatsat native unpinned", flatsat_s, "unix", 0, "native", False
         )
-        # the same spacecraft, FSW and ground in one process and one thread
-        one = measure("flatsat in one process", flatsat_one_process_s)
+        # the same spacecraft, FSW and ground in one process and one thread, alternating
+        flat_rounds = measure("flatsat rounds", flatsat_rounds, a.flat_rounds)
+        if flat_rounds:
+            one = min(flat_rounds[1], key=lambda v: v[0])  # the fastest one-process sample
         # the frameworks alone on that wiring, as many ticks, nodes that do no work: Black
         # Lion over unix without spinning as the scenario (C++ null nodes, and the Python null
         # node on the C++ Delegate as the scenario's Python nodes run), HELICS's ipc core
@@ -701,8 +730,8 @@ def main() -> None:
                 "Router called directly, decoding for its procedure but building no "
                 "GroundTelemetry; the distributed run's trajectory and procedure log bit "
                 "for bit, tests/test_flatsat.py; no sockets, serialization, controller or "
-                f"recording; the fastest of 3): {one_us:.0f} µs per tick ({parts}). Each "
-                "flat-sat run above over it:",
+                f"recording; the fastest of the {len(flat_rounds[1])} samples of the rounds "
+                f"below): {one_us:.0f} µs per tick ({parts}). Each flat-sat run above over it:",
                 "",
                 "| run | distributed µs/tick | one process µs/tick | × |",
                 "|---|---:|---:|---:|",
@@ -710,6 +739,19 @@ def main() -> None:
                     f"| {k} | {v[0] / v[2] * 1e6:.0f} | {one_us:.0f} | {v[0] / one[0]:.2f} |"
                     for k, v in runs.items()
                     if k.startswith("flat-sat") and v
+                ),
+                "",
+                f"The flat-sat target in {a.flat_rounds} alternating rounds (the one-process "
+                "flat-sat timed before and after each round's distributed runs, over unix as "
+                "shipped; × = distributed over the mean of the two):",
+                "",
+                "| configuration | × per round | median × |",
+                "|---|---|---:|",
+                *(
+                    f"| {label} | {' / '.join(f'{x:.2f}' for x in xs)} | "
+                    f"{statistics.median(xs):.2f} |"
+                    for label, xs in flat_rounds[0].items()
+                    if xs
                 ),
             ]
         lines += [
@@ -819,19 +861,25 @@ def main() -> None:
         # single-process Basilisk with the same physics: the same flat-sat in one process (the
         # same trajectory, bit for bit); the spacecraft alone has neither FSW nor ground
         head = (
-            f"- target flat-sat ({row}, the fastest) ≤ 3× single-process Basilisk with the same "
-            "physics (the same flat-sat in one process, nodes/basilisk/reference.flatsat: "
-            "Basilisk, the FSW's native build in-process, the ground's Router; the distributed "
-            "run's trajectory bit for bit)"
+            "≤ 3× single-process Basilisk with the same physics (the same flat-sat in one "
+            "process, nodes/basilisk/reference.flatsat: Basilisk, the FSW's native build "
+            "in-process, the ground's Router; the distributed run's trajectory bit for bit)"
         )
-        if one:
-            r1 = dist / one[0]
-            verdicts.append(
-                f"{head}: {one[0] / one[1] * 1e6:.0f} µs per tick in one process, {r1:.1f}× — "
-                f"{'pass' if r1 <= 3 else 'MISS'}"
-            )
+        if flat_rounds:
+            for label, xs in flat_rounds[0].items():
+                m = statistics.median(xs)
+                verdicts.append(
+                    f"- target flat-sat {label}, unix, median of {len(xs)} alternating rounds, "
+                    f"{head}: {m:.2f}× ({min(xs):.2f}–{max(xs):.2f}) — "
+                    f"{'pass' if m <= 3 else 'MISS'}"
+                )
         else:
-            verdicts.append(f"{head}: not measured (the one-process run failed) — MISS")
+            verdicts.append(f"- target flat-sat {head}: not measured (the rounds failed) — MISS")
+        if one:
+            verdicts.append(
+                f"  - {row}, the fastest single run: {dist / one[0]:.1f}× the fastest "
+                f"one-process sample ({one[0] / one[1] * 1e6:.0f} µs per tick)"
+            )
         r, strict = dist / single, dist / flat_single
         verdicts.append(
             f"  - against its spacecraft alone (no flight software, no ground, wheels at 0 V): "
