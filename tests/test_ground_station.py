@@ -289,6 +289,7 @@ def test_config_errors_name_the_file_and_field(tmp_path):
         ({"mdb": "none.xml"}, "config.mdb", "no such file"),
         ({"uplinks": "x"}, "config.uplinks", "unknown key"),
         ({"abort_on_failure": "yes"}, "config.abort_on_failure", "must be bool"),
+        ({"telemetry": 1}, "config.telemetry", "must be bool"),
     ]:
         with pytest.raises(scenario.ScenarioError) as e:
             parse(cfg, src, "config")
