@@ -248,3 +248,12 @@ def test_compare_names_a_run_it_has_no_reference_for(tmp_path):
     (tmp_path / "summary.json").write_text(json.dumps({"ticks": 3}))
     with pytest.raises(ValueError, match="no single-process reference for this run"):
         reference.compare(tmp_path)
+
+
+def test_the_one_process_flatsat_names_a_missing_node():
+    from blacklion.nodes.basilisk import reference
+
+    s = scenario.load(SCENARIO)
+    s.nodes = [n for n in s.nodes if n.name != "gs"]
+    with pytest.raises(ValueError, match="needs one ground_station node, the scenario has 0"):
+        reference.flatsat(s, ROOT / "fsw" / "build" / "native" / "libblacklion-fsw.so")

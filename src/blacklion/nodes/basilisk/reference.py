@@ -164,17 +164,21 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     from blacklion.sim.v1.ground_pb2 import ProcedureLog
     from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
 
-    def node(test):
+    def node(what, test):
         found = [(i, n) for i, n in enumerate(scen.nodes) if test(n)]
         if len(found) != 1:
-            raise ValueError(f"{scen.source}: the flat-sat reference needs one such node")
+            raise ValueError(
+                f"{scen.source}: the flat-sat reference needs one {what} node, "
+                f"the scenario has {len(found)}"
+            )
         return found[0]
 
-    i_sc, sc_spec = node(lambda n: n.type == "basilisk")
+    i_sc, sc_spec = node("basilisk", lambda n: n.type == "basilisk")
     _, sbc_spec = node(
-        lambda n: bool(n.command) and Path(n.command[0]).name == "blacklion-sbc-node"
+        "SBC (blacklion-sbc-node)",
+        lambda n: bool(n.command) and Path(n.command[0]).name == "blacklion-sbc-node",
     )
-    i_gs, gs_spec = node(lambda n: n.type == "ground_station")
+    i_gs, gs_spec = node("ground_station", lambda n: n.type == "ground_station")
     dt, t0, ticks = scen.dt_ns, scen.start_time_ns, scen.ticks
 
     cfg = parse_sc(dict(sc_spec.config))
