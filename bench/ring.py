@@ -322,25 +322,21 @@ def flatsat_s(
     return summary["tick_wall_s"], best, ticks, cpu_per_tick(summary)
 
 
-def flatsat_one_process_s(repeat: int = 3) -> tuple[float, int, dict[str, float]]:
+def flatsat_one_process_s() -> tuple[float, int, dict[str, float]]:
     """scenarios/flatsat.toml in one process and one thread (``reference.flatsat``: the
     spacecraft stepped from Python, the FSW's native build called in-process, the ground
     station's Router called directly; the distributed run's trajectory bit for bit,
-    tests/test_flatsat.py): the tick loop's wall time, the fastest of ``repeat``, and its
-    parts (spacecraft, fsw, ground) in seconds."""
+    tests/test_flatsat.py): the tick loop's wall time, the ticks, and its parts (spacecraft,
+    fsw, ground) in seconds."""
     from blacklion import scenario
     from blacklion.nodes.basilisk import reference
 
     root = Path(__file__).resolve().parent.parent
     library = root / "fsw" / "build" / "native" / "libblacklion-fsw.so"
     sc = scenario.load(root / "scenarios" / "flatsat.toml")
-    best: dict = {}
-    for _ in range(repeat):
-        timing: dict = {}
-        reference.flatsat(sc, library, timing)
-        if not best or timing["ticking_s"] < best["ticking_s"]:
-            best = timing
-    return best["ticking_s"], sc.ticks, best["parts_s"]
+    timing: dict = {}
+    reference.flatsat(sc, library, timing)
+    return timing["ticking_s"], sc.ticks, timing["parts_s"]
 
 
 # the flat-sat target's rounds: (label, variant) of scenarios/flatsat.toml as shipped (unix)
@@ -353,11 +349,11 @@ def flatsat_rounds(rounds: int) -> tuple[dict[str, list[float]], list[tuple]]:
     the two (runs seconds apart, on a host whose speed drifts from minute to minute). Returns
     the ratios per configuration and every one-process sample."""
     ratios: dict[str, list[float]] = {label: [] for label, _ in FLAT_CONFIGS}
-    before = flatsat_one_process_s(1)
+    before = flatsat_one_process_s()
     ones = [before]
     for _ in range(rounds):
         dist = {label: flatsat_s("unix", 0, variant)[0] for label, variant in FLAT_CONFIGS}
-        after = flatsat_one_process_s(1)
+        after = flatsat_one_process_s()
         ones.append(after)
         for label, d in dist.items():
             ratios[label].append(d / ((before[0] + after[0]) / 2))

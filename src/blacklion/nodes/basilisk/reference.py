@@ -411,7 +411,7 @@ def _is_sbc(node: dict) -> bool:
     return bool(node.get("command")) and Path(node["command"][0]).name == "blacklion-sbc-node"
 
 
-def _compare_flatsat(run_dir: Path, scen: dict, summary: dict, run: dict, out: dict) -> dict:
+def _compare_flatsat(scen: dict, summary: dict, run: dict, out: dict) -> dict:
     """A flat-sat run against ``flatsat`` (the same flat-sat in one process), with the FSW
     library of the repository the run's SBC node ran in."""
     from types import SimpleNamespace
@@ -460,7 +460,7 @@ def compare(run_dir) -> dict:
     run = from_recording(run_dir, sc_node["name"])
     out: dict = {"ticks": ticks, "dt_ns": dt_ns}
     if flat:
-        return _compare_flatsat(run_dir, scen, summary, run, out)
+        return _compare_flatsat(scen, summary, run, out)
     if _nodes(scen, "voltage_profile"):
         (_, prof), *_ = _nodes(scen, "voltage_profile")
         ref = open_loop(sc_node["config"], prof["config"], dt_ns, ticks, seed)
