@@ -20,11 +20,12 @@ import dataclasses
 import functools
 import importlib
 import math
+import operator
 import re
 import struct
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
@@ -34,6 +35,7 @@ from blacklion.timeline import decode_telecommand
 from blacklion.v1 import data_pb2
 
 MODES = ("always", "eventually", "never")
+_NO_END = 1 << 63  # a window without an end
 _ENVELOPE = data_pb2.DataEnvelope.FromString
 KEYS = {"name", "expect", "mode", "from", "until", "after", "within", "callback", "config"}
 _REF = re.compile(r"\{([^{}:]+):([^{}]+)\}")
@@ -110,20 +112,15 @@ class CheckSpecError(ValueError):
         super().__init__(f"{field}: {message}" if field else message)
 
 
-@dataclasses.dataclass(frozen=True)
-class Ref:
-    """One ``{MESSAGE:FIELD}``: a protobuf field path, or ``PACKET.field`` of telemetry."""
+class Ref(NamedTuple):
+    """One ``{MESSAGE:FIELD}``: a protobuf field path, or ``PACKET.field`` of telemetry. A
+    tuple: hashed for every value filed, by the tuple's own hash (a Python ``__hash__`` cost
+    more than the lookup)."""
 
     message: str
     path: str
     packet: str | None  # telemetry packet name (datasheet) if the path starts with one
     steps: tuple  # the field path after the packet name
-
-    def __post_init__(self):  # hashed for every value filed: once, not per lookup
-        object.__setattr__(self, "_hash", hash((self.message, self.path, self.packet, self.steps)))
-
-    def __hash__(self) -> int:
-        return self._hash
 
     @property
     def text(self) -> str:
@@ -399,6 +396,14 @@ def _field_getter(ref: Ref):
     return lambda data, offset: one.unpack_from(data, offset + at)[0]
 
 
+def _plain_getter(ref: Ref):
+    """A protobuf field path -> f(message) -> its value, as ``_value`` reads it (through
+    ``operator.attrgetter`` where the path has no index: a third of its cost)."""
+    if all(idx is None for _, idx in ref.steps):
+        return operator.attrgetter(".".join(name for name, _ in ref.steps))
+    return functools.partial(_value, steps=ref.steps)
+
+
 def _value(obj, steps):
     for name, idx in steps:
         obj = getattr(obj, name) if not isinstance(obj, dict) else obj[name]
@@ -477,6 +482,7 @@ class Checker:
         self._getters = {
             r: _field_getter(r) for rs in self._packets.values() for g in rs.values() for r in g
         }
+        self._plain_getters = {r: _plain_getter(r) for rs in self._plain.values() for r in rs}
         # per set of refs a message fills: the checks over them (_evaluate)
         self._watchers = {
             touched: [
@@ -490,6 +496,11 @@ class Checker:
         # the names, as bytes, an envelope must contain to be decoded at all (feed)
         self._wanted = re.compile(b"|".join(re.escape(m.encode()) for m in self._by_message))
         self._closed_t: int | None = None  # _close_windows ran for this time already
+        # no window ends before this (_close_windows; a decided check may leave it earlier)
+        self._next_end = min(
+            (st.window[1] for st in self.checks if st.window and st.window[1] is not None),
+            default=_NO_END,
+        )
         self._want_commands = any(st.spec.after for st in self.checks)
         self._callbacks = [st for st in self.checks if st.cb is not None]
         self._classes: dict[str, Any] = {}
@@ -549,50 +560,54 @@ class Checker:
         by_message, start = self._by_message, self.start_time_ns
         for env in envs:
             t = self.last_t_ns = env.sim_time_ns - start
-            self._close_windows(t)
+            if t != self._closed_t:  # the tick's other envelopes: nothing new to close
+                self._close_windows(t)
             # decoded only if something refers to it (most of a tick's envelopes: nothing)
+            name = env.name
             if (
-                env.name in by_message
+                name in by_message
                 or self._callbacks
                 or (self._want_commands and env.type == CCSDS_TYPE)
             ):
-                self._take(env, t)
+                self._take(env, t, name)
 
-    def _take(self, env, t: int) -> None:
+    def _take(self, env, t: int, name: str) -> None:
         """An envelope some check refers to (or every one, with callbacks): decoded and fed."""
-        refs = self._by_message.get(env.name)
-        is_ccsds = env.type == CCSDS_TYPE
-        cls = self._class(env.type)
-        msg = cls.FromString(env.payload) if cls is not None else None
-        if msg is None:
+        typ = env.type
+        cls = self._classes.get(typ) or self._class(typ)
+        if cls is None:
             return
+        msg = cls.FromString(env.payload)
+        is_ccsds = typ == CCSDS_TYPE
         if self._want_commands and is_ccsds:
             self._commands(msg, t)
-        if refs:
-            packets = self._packets.get(env.name) if is_ccsds else None
+        if name in self._by_message:
+            values = self.values
+            packets = self._packets.get(name) if is_ccsds else None
             if packets:
-                values, getters = self.values, self._getters
-                for name, data, at in _telemetry_at(msg):
-                    touched = packets.get(name)
+                getters = self._getters
+                for packet, data, at in _telemetry_at(msg):
+                    touched = packets.get(packet)
                     if touched:
                         for r in touched:
                             values[r] = getters[r](data, at)
                         self._evaluate(touched, t)
-            plain = self._plain[env.name]
+            plain = self._plain[name]
             if plain:
+                getters = self._plain_getters
                 for r in plain:
                     try:
-                        self.values[r] = _value(msg, r.steps)
+                        values[r] = getters[r](msg)
                     except (AttributeError, IndexError, KeyError):
-                        self.values.pop(r, None)
+                        values.pop(r, None)
                 self._evaluate(plain, t)
         if self._callbacks:
-            sample = Sample(env.name, env.publisher, env.tick, t / 1e9, env.type, msg)
+            sample = Sample(name, env.publisher, env.tick, t / 1e9, typ, msg)
             for st in self._callbacks:
                 if st.status != "pending":
                     continue
                 names = getattr(st.cb, "names", None)
-                if names is not None and env.name not in names:
+                if names is not None and name not in names:
                     continue
                 fn = st.cb.on_message if hasattr(st.cb, "on_message") else st.cb
                 try:
@@ -618,6 +633,8 @@ class Checker:
                     st.cmd_t = t
                     end = t + st.spec.within_ns if st.spec.within_ns is not None else None
                     st.window = (t, end)
+                    if end is not None:
+                        self._next_end = min(self._next_end, end)
                     # only the first such command opens a window: once every check has its
                     # own, the uplinks need not be decoded any more
                     self._want_commands = any(
@@ -626,14 +643,18 @@ class Checker:
 
     def _close_windows(self, t: int) -> None:
         """Data after a window's end: decide what the window decided."""
-        if t == self._closed_t:  # the tick's other envelopes: nothing new to close
-            return
         self._closed_t = t
+        if t < self._next_end:  # no window ends before the earliest end among them
+            return
+        next_end = _NO_END
         for st in self.checks:
             if st.status != "pending" or st.window is None or st.cb is not None:
                 continue
             if st.after_end(t):
                 self._finish_one(st, st.window[1])
+            elif st.window[1] is not None:
+                next_end = min(next_end, st.window[1])
+        self._next_end = next_end
 
     def _evaluate(self, touched: set, t: int) -> None:
         values = self.values
