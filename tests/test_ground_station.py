@@ -353,6 +353,50 @@ def test_refilled_telemetry_is_what_a_fresh_build_gives():
     assert refills == 5  # ticks 1, 2, 4, 7 and 11; the others change shape or follow a bad packet
 
 
+def test_refilled_telemetry_from_planned_packets_sets_what_changed_bit_for_bit(xml_path):
+    """Packets the MDB's compiled plan decodes refill the message setting only the values that
+    changed since the last tick: a tick that repeats every value, a value to 0.0 and then to
+    -0.0 (equal, but not the same bits), NaN twice and a label changing must each serialize as
+    a message built anew."""
+    from blacklion.ground.mdb import MissionDatabase
+
+    mdb, ds = MissionDatabase.load(xml_path), dsm.load()
+
+    def hk(seq, err, mode=1, sigma=(0.5, -0.25, 0.125)):
+        p = ds.encode_telemetry(
+            "ADCS_HK", seq, seconds=seq // 10, mode=mode, sun_error_rad=err, sigma_est=sigma
+        )
+        d = mdb.decode(p)
+        assert d.keys is mdb._plans["ADCS_HK"].keys  # the plan decoded it
+        return d
+
+    nan = float("nan")
+    ticks = [
+        hk(1, 0.25),
+        hk(2, 0.25),  # the same values (but seq)
+        hk(3, 0.0),
+        hk(4, -0.0),  # == 0.0: must still be set
+        hk(5, -0.0),
+        hk(6, nan),
+        hk(7, nan),
+        hk(8, 0.5, mode=2),  # the label changes
+        hk(9, 0.5, mode=2, sigma=(-0.0, 0.0, 1.0)),
+        hk(10, 0.5, mode=2, sigma=(0.0, -0.0, 1.0)),
+    ]
+    reused = _station()
+    refills = 0
+    for i, d in enumerate(ticks):
+        reused._tm_time_ns = 1000 * i
+        before = reused._tm
+        got = reused._telemetry_message([d], []).SerializeToString(deterministic=True)
+        refills += reused._tm is before
+        fresh = _station(reused.telemetry)
+        fresh._tm_time_ns = 1000 * i
+        want = fresh._telemetry_message([d], []).SerializeToString(deterministic=True)
+        assert got == want, f"tick {i}"
+    assert refills == len(ticks) - 1
+
+
 def test_without_telemetry_the_station_decodes_for_its_procedure_only():
     """``telemetry = false`` (the single-process flat-sat's ground): the packets are decoded
     (the procedure's values, the counts) but no GroundTelemetry is declared or published."""

@@ -10,7 +10,7 @@ import logging
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 from blacklion.ground.mdb import Decoded, DecodeError, MissionDatabase
 from blacklion.ground.procedure import CommandRefused, Ground, ProcedureError, UnknownParameter
@@ -36,18 +36,24 @@ class Undecoded:
 @dataclass
 class TelemetryStore:
     """Latest value of every parameter, and what arrived since ``take()`` (thread-safe: the node
-    ingests on its Delegate thread, the procedure reads on its own)."""
+    ingests on its Delegate thread, the procedure reads on its own). The latest packet of each
+    kind is kept, not its values: a value is looked up in it when asked for (``value``)."""
 
     mdb: MissionDatabase
-    latest: dict[str, Any] = field(default_factory=dict)
     decoded_total: int = 0
     undecoded_total: int = 0
     _new: list[Decoded] = field(default_factory=list)
     _bad: list[Undecoded] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    # packet name -> (the decode count when it came, the packet)
+    _last: dict[str, tuple[int, Decoded]] = field(default_factory=dict)
 
     def __post_init__(self):
         self.known = set(self.mdb.parameters())
+        self._packets_of: dict[str, list[str]] = {}  # API name -> the packets that carry it
+        for name in self.mdb.packet_parameters:
+            for api in self.mdb.packet_apis(name):
+                self._packets_of.setdefault(api, []).append(name)
 
     def ingest(self, packet: bytes, source: str = "") -> Decoded | None:
         """Decode one packet; an undecodable one is counted and kept raw (never dropped)."""
@@ -61,7 +67,7 @@ class TelemetryStore:
             return None
         with self._lock:
             self.decoded_total += 1
-            self.latest.update(d.values)
+            self._last[d.name] = (self.decoded_total, d)
             self._new.append(d)
         return d
 
@@ -71,7 +77,11 @@ class TelemetryStore:
                 f"unknown telemetry parameter {parameter!r} (known: {', '.join(sorted(self.known))})"
             )
         with self._lock:
-            return self.latest.get(parameter)
+            # the latest of the packets that carry it (a parameter may be in several)
+            last = [self._last[p] for p in self._packets_of.get(parameter, ()) if p in self._last]
+            if not last:
+                return None
+            return max(last, key=lambda e: e[0])[1].value(parameter)
 
     def take(self) -> tuple[list[Decoded], list[Undecoded]]:
         with self._lock:

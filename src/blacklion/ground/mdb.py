@@ -98,9 +98,16 @@ class _Plan:
     body: struct.Struct  # the whole-byte rest, from head_bytes to the end
     skip: int  # body values before the container's own (the secondary header)
     apis: tuple[str, ...]  # API names of the container's own parameters, in order
-    enums: tuple[tuple[str, dict[int, str]], ...]  # (API name, raw -> label)
+    enums: tuple[tuple[int, dict[int, str]], ...]  # (index in apis, raw -> label)
     seconds: int  # indices in the body of TM_SECONDS and TM_SUBSECONDS
     subseconds: int
+    keys: tuple[str, ...] = ()  # a Decoded's keys: apis, then <name>.seconds, .subseconds
+    index: dict[str, int] = field(default_factory=dict)  # keys -> position
+
+    def __post_init__(self):
+        keys = (*self.apis, f"{self.name}.seconds", f"{self.name}.subseconds")
+        object.__setattr__(self, "keys", keys)
+        object.__setattr__(self, "index", {k: i for i, k in enumerate(keys)})
 
 
 _STRUCT = {  # (kind, bits, signed) -> struct format character, big-endian
@@ -117,17 +124,93 @@ _STRUCT = {  # (kind, bits, signed) -> struct format character, big-endian
 }
 
 
-@dataclass
 class Decoded:
-    """One decoded telemetry packet: API names (``ADCS_HK.att_lock``) -> engineering values."""
+    """One decoded telemetry packet: API names (``ADCS_HK.att_lock``) -> engineering values
+    (``values``; an enumeration's label) and raw values (``raw``).
 
-    name: str
-    apid: int
-    seq: int
-    seconds: int
-    subseconds: int
-    values: dict[str, Any]
-    raw: dict[str, int | float]
+    The same in three tuples, in the same order: ``keys`` (the API names), ``raw_values`` and
+    ``eng_values``. A packet a ``_Plan`` decoded holds only these (its ``keys`` the plan's own
+    tuple), and builds the two dicts the first time they are asked for: the ground station
+    reads one value per tick for its procedure (``value``) and refills its GroundTelemetry
+    from the tuples, and two dicts of ~26 entries cost twice the struct unpack."""
+
+    __slots__ = (
+        "name",
+        "apid",
+        "seq",
+        "seconds",
+        "subseconds",
+        "keys",
+        "raw_values",
+        "eng_values",
+        "_values",
+        "_raw",
+        "_index",
+    )
+
+    def __init__(
+        self,
+        name: str,
+        apid: int,
+        seq: int,
+        seconds: int,
+        subseconds: int,
+        values: dict[str, Any],
+        raw: dict[str, int | float],
+    ):
+        self.name, self.apid, self.seq = name, apid, seq
+        self.seconds, self.subseconds = seconds, subseconds
+        self._values, self._raw = values, raw
+        self.keys = tuple(values)
+        self.eng_values = tuple(values.values())
+        self.raw_values = tuple(raw.get(k, v) for k, v in values.items())
+        self._index: dict[str, int] | None = None
+
+    @classmethod
+    def _planned(cls, plan: _Plan, apid, seq, seconds, subseconds, raw_values, eng_values):
+        d = cls.__new__(cls)
+        d.name, d.apid, d.seq, d.seconds, d.subseconds = plan.name, apid, seq, seconds, subseconds
+        d.keys, d.raw_values, d.eng_values = plan.keys, raw_values, eng_values
+        d._values = d._raw = None
+        d._index = plan.index
+        return d
+
+    @property
+    def values(self) -> dict[str, Any]:
+        if self._values is None:
+            self._values = dict(zip(self.keys, self.eng_values, strict=True))
+        return self._values
+
+    @property
+    def raw(self) -> dict[str, int | float]:
+        if self._raw is None:
+            self._raw = dict(zip(self.keys, self.raw_values, strict=True))
+        return self._raw
+
+    def value(self, api: str):
+        """One engineering value by API name (KeyError if the packet has none such)."""
+        if self._index is None:
+            self._index = {k: i for i, k in enumerate(self.keys)}
+        return self.eng_values[self._index[api]]
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Decoded):
+            return NotImplemented
+        return (self.name, self.apid, self.seq, self.seconds, self.subseconds) == (
+            other.name,
+            other.apid,
+            other.seq,
+            other.seconds,
+            other.subseconds,
+        ) and (self.values, self.raw) == (other.values, other.raw)
+
+    __hash__ = None  # mutable caches; compared by value
+
+    def __repr__(self) -> str:
+        return (
+            f"Decoded({self.name!r}, apid={self.apid:#x}, seq={self.seq}, "
+            f"seconds={self.seconds}, subseconds={self.subseconds}, values={self.values!r})"
+        )
 
 
 def stale(path: str | Path, datasheet: str | Path | bool = True, text: str | None = None) -> str:
@@ -365,9 +448,7 @@ class MissionDatabase:
         fmt = ">" + "".join(_STRUCT[param_type[p][:3]] for p in body)
         apis = tuple(self._api_name(name, k) for k in own)
         enums = tuple(
-            (api, param_type[k][3])
-            for api, k in zip(apis, own, strict=True)
-            if param_type[k][3] is not None
+            (i, param_type[k][3]) for i, k in enumerate(own) if param_type[k][3] is not None
         )
         return _Plan(
             name,
@@ -517,8 +598,6 @@ class MissionDatabase:
         return self._decode(packet, {})
 
     def _decode(self, packet: bytes, plans: dict[str, _Plan]) -> Decoded:
-        from space_packet_parser.exceptions import UnrecognizedPacketTypeError
-
         if len(packet) < dsm.PRIMARY_HEADER_BYTES:
             raise DecodeError(f"truncated: {len(packet)} bytes, shorter than a primary header")
         w0, w1, ln = struct.unpack_from(">HHH", packet, 0)
@@ -539,6 +618,8 @@ class MissionDatabase:
             d = _run_plan(plan, apid, w1 & 0x3FFF, packet)
             if d is not None:
                 return d
+        from space_packet_parser.exceptions import UnrecognizedPacketTypeError
+
         try:
             p = self.definition.parse_bytes(bytes(packet))
         except (UnrecognizedPacketTypeError, ValueError) as exc:
@@ -560,13 +641,14 @@ class MissionDatabase:
     def _api_name(self, container: str, parameter: str) -> str:
         return self.api_names.get(parameter, f"{container}.{parameter}")
 
+    def packet_apis(self, name: str) -> list[str]:
+        """The API names of one telemetry packet's values, in the order of its ``Decoded``."""
+        own = [self._api_name(name, k) for k in self.packet_parameters[name]]
+        return [*own, f"{name}.seconds", f"{name}.subseconds"]
+
     def parameters(self) -> list[str]:
         """Every telemetry parameter by API name."""
-        out = []
-        for name, params in self.packet_parameters.items():
-            out += [self._api_name(name, k) for k in params]
-            out += [f"{name}.seconds", f"{name}.subseconds"]
-        return out
+        return [api for name in self.packet_parameters for api in self.packet_apis(name)]
 
 
 def _plain_type(t, enc) -> tuple[str, int, bool, dict[int, str] | None] | None:
@@ -599,15 +681,15 @@ def _run_plan(plan: _Plan, apid: int, seq: int, packet) -> Decoded | None:
             if h >> shift & mask != v:
                 return None
     vals = plan.body.unpack_from(packet, plan.head_bytes)
-    raw = dict(zip(plan.apis, vals[plan.skip :], strict=True))
-    values = raw.copy()
-    for api, labels in plan.enums:
-        label = labels.get(raw[api])
-        if label is None:
-            return None
-        values[api] = label
     seconds, subseconds = vals[plan.seconds], vals[plan.subseconds]
-    name = plan.name
-    values[f"{name}.seconds"] = raw[f"{name}.seconds"] = seconds
-    values[f"{name}.subseconds"] = raw[f"{name}.subseconds"] = subseconds
-    return Decoded(name, apid, seq, seconds, subseconds, values, raw)
+    raw = (*vals[plan.skip :], seconds, subseconds)
+    eng = raw
+    if plan.enums:
+        eng = list(raw)
+        for i, labels in plan.enums:
+            label = labels.get(raw[i])
+            if label is None:
+                return None
+            eng[i] = label
+        eng = tuple(eng)
+    return Decoded._planned(plan, apid, seq, seconds, subseconds, raw, eng)

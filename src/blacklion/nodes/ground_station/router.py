@@ -199,15 +199,16 @@ class GroundStationRouter(AsyncRouter):
                     name=d.name, apid=d.apid, seq=d.seq, seconds=d.seconds, subseconds=d.subseconds
                 )
                 # add() fills the repeated field in place: half the cost of building each
-                # GroundParameter and appending (which copies it)
-                add, raw, held = p.parameter.add, d.raw, []
-                for k, v in d.values.items():
+                # GroundParameter and appending (which copies it). Each held parameter keeps
+                # the value it was last given (_refill sets only what changed)
+                add, held = p.parameter.add, []
+                for k, r, v in zip(d.keys, d.raw_values, d.eng_values, strict=True):
                     if isinstance(v, str):
-                        held.append((add(name=k, value=raw[k], label=v), True))
+                        held.append([add(name=k, value=r, label=v), True, r])
                     else:
-                        held.append((add(name=k, value=v), False))
+                        held.append([add(name=k, value=v), False, v])
                 if self._tm_shape is not None:
-                    self._tm_shape.append((d.name, tuple(d.values), p, held))
+                    self._tm_shape.append((d.name, d.keys, p, held))
             for u in bad:
                 msg.undecoded.append(
                     UndecodedPacket(packet=u.packet, reason=u.reason, source=u.source)
@@ -219,25 +220,36 @@ class GroundStationRouter(AsyncRouter):
 
     def _refill(self, new) -> bool:
         """Refill the last tick's message with ``new`` if it has the same shape; False (the
-        message half refilled, to be built anew) if not."""
+        message half refilled, to be built anew) if not. Only the values that changed are
+        set: half of an ADCS_HK's 26 stay the same tick after tick, and setting a field costs
+        ~20 times comparing it. A zero float is always set (0.0 == -0.0, but not bit for bit)."""
         shape = self._tm_shape
         if shape is None or len(shape) != len(new):
             return False
         for (name, keys, p, held), d in zip(shape, new, strict=True):
-            values = d.values
-            if d.name != name or tuple(values) != keys:
+            planned = d.keys is keys  # decoded by the same _Plan: the labels where they were
+            if not planned and (d.name != name or d.keys != keys):
                 return False
             p.apid, p.seq, p.seconds, p.subseconds = d.apid, d.seq, d.seconds, d.subseconds
-            raw = d.raw
-            for (param, label), (k, v) in zip(held, values.items(), strict=True):
-                if label:
+            if planned:  # a plan's values are their raw values, but for the labels
+                for h, r, v in zip(held, d.raw_values, d.eng_values, strict=True):
+                    if r != h[2] or (not r and type(r) is float):
+                        h[2] = r
+                        if h[1]:
+                            h[0].value, h[0].label = r, v
+                        else:
+                            h[0].value = r
+                continue
+            for h, r, v in zip(held, d.raw_values, d.eng_values, strict=True):
+                if h[1]:
                     if not isinstance(v, str):
                         return False
-                    param.value, param.label = raw[k], v
+                    if r != h[2] or (not r and type(r) is float):
+                        h[0].value, h[0].label, h[2] = r, v, r
                 elif isinstance(v, str):
                     return False
-                else:
-                    param.value = v
+                elif v != h[2] or (not v and type(v) is float):
+                    h[0].value = h[2] = v
         return True
 
     def route_in(self, name, msg, meta) -> None:
