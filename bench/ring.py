@@ -145,6 +145,9 @@ def blacklion_us_per_step(
 FLOOR_PINNED = "the machine alone, C processes, pinned as the scenario"
 SPIN_US = 100.0  # --spin: controller.spin_us of the "unix+spin" runs
 BEST = "Black Lion unix+spin"  # the configuration for a local run at maximum pace
+# "cost per tick per node stays flat as N grows": the largest per-node cost over N = 16..256
+# at most this many times the smallest (the issue gives no number)
+FLAT_X = 2.0
 
 FRAMEWORKS = {
     "Black Lion plain ipc": lambda n, e, s: blacklion_us_per_step(n, e, "ipc", s, batched=False),
@@ -910,10 +913,21 @@ def main() -> None:
             per = [(n, us / n) for n, t, us, _ in rows if t == label and us and n >= 16]
             if len(per) > 1:
                 lo, hi = min(v for _, v in per), max(v for _, v in per)
-                verdicts.append(
-                    f"  - µs per tick per node, {label}, N = "
+                line = (
+                    f"µs per tick per node, {label}, N = "
                     + ", ".join(f"{n}: {v:.0f}" for n, v in per)
-                    + f" (largest / smallest {hi / lo:.2f}×; the issue sets no number for flat)"
+                    + f" (largest / smallest {hi / lo:.2f}×)"
+                )
+                if label != best:
+                    verdicts.append(f"  - {line}")
+                    continue
+                # the issue sets no number for "flat": within FLAT_X over N = 16..256 (16 times
+                # the nodes) is this bench's reading; a per-node cost that grew with N would
+                # give up to 16×
+                span = max(n for n, _ in per) // min(n for n, _ in per)
+                verdicts.append(
+                    f"- target scale, flat: {line}, within {FLAT_X:g}× over {span}× the "
+                    f"nodes — {'pass' if hi / lo <= FLAT_X else 'MISS'}"
                 )
         runs_top = {t: r for n, t, us, r in rows if n == top and r is not None}
         slow = f"{best} new interpreters"
