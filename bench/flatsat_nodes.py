@@ -28,7 +28,6 @@ import json
 import os
 import statistics
 import sys
-import threading
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -148,20 +147,7 @@ def bench_gs(sc, by_tick, ticks):
     r = GroundStationRouter()
     ctx = ctx_for(sc, "gs", ticks)
     r.initialize(ctx)
-    r._started(ctx)
-    with r._cv:
-        r._app_running = True
-
-    def app():
-        try:
-            r.main()
-        finally:
-            with r._cv:
-                r._app_running = False
-                r._cv.notify_all()
-
-    th = threading.Thread(target=app, daemon=True)
-    th.start()
+    th = r.start_application(ctx)  # the procedure on its own thread, as under a Delegate
     try:
         return replay(r, "gs", dict(r.wants), by_tick, ticks, int(sc["dt_ns"]), 0)
     finally:
