@@ -49,11 +49,11 @@ class TelemetryStore:
     _last: dict[str, tuple[int, Decoded]] = field(default_factory=dict)
 
     def __post_init__(self):
-        self.known = set(self.mdb.parameters())
         self._packets_of: dict[str, list[str]] = {}  # API name -> the packets that carry it
         for name in self.mdb.packet_parameters:
             for api in self.mdb.packet_apis(name):
                 self._packets_of.setdefault(api, []).append(name)
+        self.known = self._packets_of.keys()  # every parameter (mdb.parameters())
 
     def ingest(self, packet: bytes, source: str = "") -> Decoded | None:
         """Decode one packet; an undecodable one is counted and kept raw (never dropped)."""

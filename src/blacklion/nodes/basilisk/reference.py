@@ -174,10 +174,7 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
         return found[0]
 
     i_sc, sc_spec = node("basilisk", lambda n: n.type == "basilisk")
-    _, sbc_spec = node(
-        "SBC (blacklion-sbc-node)",
-        lambda n: bool(n.command) and Path(n.command[0]).name == "blacklion-sbc-node",
-    )
+    _, sbc_spec = node("SBC (blacklion-sbc-node)", lambda n: _is_sbc_command(n.command))
     i_gs, gs_spec = node("ground_station", lambda n: n.type == "ground_station")
     dt, t0, ticks = scen.dt_ns, scen.start_time_ns, scen.ticks
 
@@ -407,8 +404,13 @@ def _nodes(scen: dict, type_: str) -> list[tuple[int, dict]]:
     return [(i, n) for i, n in enumerate(scen["nodes"]) if n.get("type") == type_]
 
 
+def _is_sbc_command(command) -> bool:
+    """A node command that runs the SBC node (cpp/nodes/sbc_node.cpp)."""
+    return bool(command) and Path(command[0]).name == "blacklion-sbc-node"
+
+
 def _is_sbc(node: dict) -> bool:
-    return bool(node.get("command")) and Path(node["command"][0]).name == "blacklion-sbc-node"
+    return _is_sbc_command(node.get("command"))
 
 
 def _compare_flatsat(scen: dict, summary: dict, run: dict, out: dict) -> dict:

@@ -231,22 +231,13 @@ class GroundStationRouter(AsyncRouter):
             if not planned and (d.name != name or d.keys != keys):
                 return False
             p.apid, p.seq, p.seconds, p.subseconds = d.apid, d.seq, d.seconds, d.subseconds
-            if planned:  # a plan's values are their raw values, but for the labels
-                for h, r, v in zip(held, d.raw_values, d.eng_values, strict=True):
-                    if r != h[2] or (not r and type(r) is float):
-                        h[2] = r
-                        if h[1]:
-                            h[0].value, h[0].label = r, v
-                        else:
-                            h[0].value = r
-                continue
             for h, r, v in zip(held, d.raw_values, d.eng_values, strict=True):
                 if h[1]:
-                    if not isinstance(v, str):
+                    if not planned and not isinstance(v, str):
                         return False
                     if r != h[2] or (not r and type(r) is float):
                         h[0].value, h[0].label, h[2] = r, v, r
-                elif isinstance(v, str):
+                elif not planned and isinstance(v, str):
                     return False
                 elif v != h[2] or (not v and type(v) is float):
                     h[0].value = h[2] = v
