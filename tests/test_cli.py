@@ -1,6 +1,8 @@
 import json
+import os
 import subprocess
 import sys
+import time
 
 from conftest import ROOT, TESTS
 
@@ -11,8 +13,15 @@ def blacklion(*args, timeout=120):
         capture_output=True,
         text=True,
         timeout=timeout,
-        env={"PYTHONPATH": str(TESTS), "PATH": "/usr/bin:/bin"},
+        env=_env(),
     )
+
+
+def _env(*first) -> dict:
+    """A clean environment; PYTHONPATH: ``first``, the test routers, then the caller's (which
+    may say which Black Lion is under test)."""
+    path = [*map(str, first), str(TESTS), os.environ.get("PYTHONPATH", "")]
+    return {"PYTHONPATH": os.pathsep.join(p for p in path if p), "PATH": "/usr/bin:/bin"}
 
 
 def test_run_and_inspect_the_example(tmp_path):
@@ -137,3 +146,50 @@ def test_a_node_process_loads_neither_the_report_nor_the_controller():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip().splitlines()[-1] == "[]"
+
+
+def _busy_run(tmp_path):
+    """`blacklion run` of the oscillators example halted at its breakpoint (1 s: it stays
+    running until resumed): (its process, its run directory, a ctl client)."""
+    from blacklion.controller.ctl import Client
+
+    osc = ROOT / "examples/oscillators"
+    s = tmp_path / "osc.toml"
+    s.write_text((osc / "scenario.toml").read_text() + "\n[[breakpoints]]\nat = 1.0\n")
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "blacklion", "run", str(s), "--out", str(out), "--quiet"]
+    first = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=_env(osc))
+    deadline = time.monotonic() + 60
+    while not (out / "endpoints.json").exists():
+        assert first.poll() is None and time.monotonic() < deadline, first.stderr.read()
+        time.sleep(0.02)
+    ctl = Client(out, timeout_s=10.0)
+    ctl.wait_halted()
+    assert json.loads((out / "summary.json").read_text())["status"] == "running"
+    return first, out, ctl
+
+
+def _files(d):
+    return {p: p.stat().st_mtime_ns for p in sorted(d.rglob("*")) if p.name != "summary.json"}
+
+
+def test_a_second_run_into_a_busy_run_directory_exits_2_and_changes_nothing(tmp_path):
+    from blacklion import recording
+
+    first, out, ctl = _busy_run(tmp_path)
+    try:
+        before = _files(out)
+        r = blacklion("run", str(ROOT / "examples/oscillators/scenario.toml"), "--out", str(out))
+        assert r.returncode == 2, r.stderr
+        assert r.stderr == f"blacklion: {out}: in use by another run (pid {first.pid})\n"
+        assert _files(out) == before  # nothing written: no scenario copy, no log, no recording
+        assert ctl("resume")["ok"]
+        _, err = first.communicate(timeout=60)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert first.returncode == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["ticks"] == 2000
+    assert len(recording.load(out)["m1.state"]) == 2000

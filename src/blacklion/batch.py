@@ -25,6 +25,7 @@ import time
 import tomllib
 from pathlib import Path
 
+from blacklion import rundir
 from blacklion.scenario import ScenarioError
 
 EXIT_FAILED, EXIT_USAGE, EXIT_CHECKS, EXIT_ABORTED = 1, 2, 3, 130
@@ -264,6 +265,7 @@ def run_one(spec_path: Path) -> int:
 
     spec = json.loads(Path(spec_path).read_text())
     _die_with_batch(spec.get("batch_pid"))
+    rundir.adopt(spec.get("lock_fd"), spec["out"])  # held since the batch wrote the spec
     try:
         s = build(spec)
     except ScenarioError as exc:
@@ -291,12 +293,18 @@ def _die_with_batch(batch_pid: int | None) -> None:
         sys.exit(EXIT_ABORTED)
 
 
-def _row(spec: dict, rc: int | None, wall_s: float, names: list[str]) -> dict:
-    run_dir = Path(spec["out"])
-    row = {"run": spec["index"], "dir": run_dir.name, "seed": spec["seed"]}
+def _cells(spec: dict, rc: int | None, wall_s: float, names: list[str]) -> dict:
+    """A run's row before anything is known of how it went."""
+    row = {"run": spec["index"], "dir": Path(spec["out"]).name, "seed": spec["seed"]}
     row.update(zip(names, spec["values"], strict=True))
     row.update(status="", exit_code=rc, wall_s=round(wall_s, 3), checks_passed=None)
     row.update(checks_failed=None, failed_checks="", why="")
+    return row
+
+
+def _row(spec: dict, rc: int | None, wall_s: float, names: list[str]) -> dict:
+    run_dir = Path(spec["out"])
+    row = _cells(spec, rc, wall_s, names)
     sp = run_dir / "summary.json"
     summary = None
     try:
@@ -455,16 +463,25 @@ def main(args) -> int:
         print(f"blacklion: {exc}", file=sys.stderr)
         return EXIT_USAGE
     names = [d.path for d in b["dispersions"]]
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with rundir.locked(out):  # the whole batch: its runs' directories and its tables
+            return _batch(out, specs, args, names, str(path), batch_seed)
+    except rundir.RunDirError as exc:
+        print(f"blacklion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _batch(out: Path, specs: list[dict], args, names: list[str], path: str, seed: int) -> int:
+    """Run every spec, write the tables; the exit code."""
     t0 = time.monotonic()
     rows, interrupted = _run_all(specs, args.jobs, names, args.quiet)
     rows.sort(key=lambda r: r["run"])
     present = [k for k in METRICS if any(k in r for r in rows)]
     summary = summarize(rows, present)
     info = {
-        "scenario": str(path),
+        "scenario": path,
         "variant": args.variant,
-        "batch_seed": batch_seed,
+        "batch_seed": seed,
         "jobs": args.jobs,
         "wall_s": time.monotonic() - t0,
         "interrupted": interrupted,
@@ -493,18 +510,31 @@ def _run_all(specs: list[dict], jobs: int, names: list[str], quiet: bool):
 
     def start(spec):
         run_dir = Path(spec["out"])
-        run_dir.mkdir(parents=True, exist_ok=True)
-        spec = {**spec, "batch_pid": os.getpid()}
-        (run_dir / "batch-run.json").write_text(json.dumps(spec, indent=2) + "\n")
-        log = open(run_dir / "batch.log", "wb")
-        p = subprocess.Popen(
-            [sys.executable, "-m", "blacklion.batch", "--one", str(run_dir / "batch-run.json")],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            start_new_session=True,  # Ctrl-C reaches the batch only, which stops each run
-        )
-        log.close()
+        try:  # before anything is written there; the run's process takes it over
+            lock = rundir.acquire(run_dir)
+        except rundir.RunDirError as exc:
+            rows.append({**_cells(spec, None, 0.0, names), "status": "failed", "why": str(exc)})
+            return
+        spec = {**spec, "batch_pid": os.getpid(), "lock_fd": lock}
+        try:
+            (run_dir / "batch-run.json").write_text(json.dumps(spec, indent=2) + "\n")
+            with open(run_dir / "batch.log", "wb") as log:
+                p = subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "blacklion.batch",
+                        "--one",
+                        str(run_dir / "batch-run.json"),
+                    ],
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    start_new_session=True,  # Ctrl-C reaches the batch only, which stops each run
+                    pass_fds=[lock],
+                )
+        finally:
+            rundir.release(run_dir)  # the run's process holds it now (the same open file)
         active[spec["index"]] = (p, time.monotonic(), spec)
         threading.Thread(target=lambda: done.put((spec["index"], p.wait())), daemon=True).start()
 

@@ -53,10 +53,17 @@ def _run(args, launch: bool) -> int:
         print(f"blacklion: {exc}", file=sys.stderr)
         return EXIT_USAGE
     out = Path(args.out) if args.out else runner.default_run_dir(s)
-    summary = runner.run(s, out, launch=launch, quiet=args.quiet)
+    from blacklion import rundir
     from blacklion.report.cli import after_run  # [report]: figures and report.md
 
-    if after_run(s, out, summary):
+    try:
+        with rundir.locked(out):  # the report too: nobody else writes there meanwhile
+            summary = runner.run(s, out, launch=launch, quiet=args.quiet)
+            report_failed = after_run(s, out, summary)
+    except rundir.RunDirError as exc:
+        print(f"blacklion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if report_failed:
         return EXIT_FAILED
     if summary["status"] == "completed" and summary.get("checks_failed"):
         return EXIT_CHECKS

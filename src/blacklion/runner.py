@@ -20,7 +20,7 @@ import time
 import uuid
 from pathlib import Path
 
-from blacklion import affinity, security
+from blacklion import affinity, rundir, security
 from blacklion.controller import Controller, Endpoints
 from blacklion.cpu import CpuMeter
 from blacklion.forkserver import ForkServer, ForkServerError, kill_group
@@ -305,10 +305,23 @@ def run(
     quiet: bool = False,
     endpoints: Endpoints | None = None,
 ) -> dict:
-    """Run a scenario end to end; returns the summary (also written to RUN_DIR/summary.json)."""
+    """Run a scenario end to end; returns the summary (also written to RUN_DIR/summary.json).
+    The run directory is locked first (rundir.py): rundir.RunDirError if another run has it."""
+    run_dir = Path(out) if out else default_run_dir(scenario)
+    with rundir.locked(run_dir):
+        return _run_locked(scenario, run_dir, launch=launch, quiet=quiet, endpoints=endpoints)
+
+
+def _run_locked(
+    scenario: Scenario,
+    run_dir: Path,
+    *,
+    launch: bool = True,
+    quiet: bool = False,
+    endpoints: Endpoints | None = None,
+) -> dict:
     cpus = cpu_plan(scenario, launch)  # before anything is made: a bad CPU is the scenario's
     unpinned = os.sched_getaffinity(0)  # what a node without cpus gets when others have some
-    run_dir = Path(out) if out else default_run_dir(scenario)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "logs").mkdir(exist_ok=True)
     if Path(scenario.source).is_file():
