@@ -4,6 +4,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from conftest import ROOT, TESTS
 
 
@@ -193,3 +194,30 @@ def test_a_second_run_into_a_busy_run_directory_exits_2_and_changes_nothing(tmp_
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["ticks"] == 2000
     assert len(recording.load(out)["m1.state"]) == 2000
+
+
+EXAMPLE = str(ROOT / "examples/oscillators/scenario.toml")
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["run", EXAMPLE, "--port", "99999"], "--port: must be 0..65535 (got 99999)"),
+        (["run", EXAMPLE, "--port", "-1"], "--port: must be 0..65535 (got -1)"),
+        (["run", EXAMPLE, "--duration", "1e400"], "--duration: must be a finite number"),
+        (["run", "LATE", "--duration", "1"], "--duration: the run's end (start_time + duration"),
+        (["run", EXAMPLE, "--pace", "1e-9"], "--pace: dt / pace is 1e+07 s of wall time"),
+        (["batch", EXAMPLE, "--duration", "1e400"], "--duration: must be a finite number"),
+    ],
+    ids=["port-high", "port-negative", "duration-inf", "duration-past-end", "pace", "batch"],
+)
+def test_an_override_past_what_a_run_can_take_exits_2_before_the_run(tmp_path, args, words):
+    late = tmp_path / "late.toml"  # ends 0.5 s before the largest sim time
+    late.write_text(
+        'dt = 0.1\nduration = 0.1\nstart_time = 9223372036\n[[nodes]]\nname = "a"\ntype = "null"\n'
+    )
+    out = tmp_path / "out"
+    r = blacklion(*[str(late) if a == "LATE" else a for a in args], "--out", str(out))
+    assert r.returncode == 2 and r.stderr.startswith("blacklion: "), r.stderr
+    assert r.stderr.count("\n") == 1 and words in r.stderr, r.stderr
+    assert not out.exists()

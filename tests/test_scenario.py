@@ -199,3 +199,69 @@ def test_bad_variants_name_the_file_and_the_variant(write_scenario, extra, varia
     with pytest.raises(sc.ScenarioError) as e:
         sc.load(path, variant)
     assert str(path) in str(e.value) and words in str(e.value)
+
+
+LIMIT = "past the largest sim time (2**63 - 1 ns = 9223372036.854775807 s)"
+POKE = '[[pokes]]\nnode = "a"\nvariable = "x"\nvalue = 1\n'
+
+
+PAST_LIMITS = [
+    ('start_time = "9223372036.8"\n' + GOOD, "start_time", LIMIT),
+    ("start_time = inf\n" + GOOD, "start_time", "must be a finite number of seconds"),
+    ("start_time = -9223372037\n" + GOOD, "start_time", "before the smallest sim time"),
+    (GOOD.replace("dt = 0.1", "dt = 1e300"), "dt", f"1e+300 s is {LIMIT}"),
+    (GOOD.replace("dt = 0.1", f"dt_ns = {2**63}"), "dt", LIMIT),
+    (GOOD.replace("duration = 1", f"ticks = {2**64}"), "ticks", LIMIT),
+    (GOOD.replace("duration = 1", "duration = 1e300"), "duration", LIMIT),
+    ("pace = 1e-9\n" + GOOD, "pace", "s of wall time per tick: at most 1000000 s"),
+    (TOP + "[controller]\ntock_timeout = 1e7\n" + NODES, "controller.tock_timeout", "at most"),
+    (
+        TOP + "[controller]\nregister_timeout = 1e7\n" + NODES,
+        "controller.register_timeout",
+        "at most",
+    ),
+    (
+        TOP + "[controller]\nphase_timeout = inf\n" + NODES,
+        "controller.phase_timeout",
+        "at most",
+    ),
+    (
+        TOP + "[controller]\nfinish_timeout = 1e7\n" + NODES,
+        "controller.finish_timeout",
+        "at most",
+    ),
+    (
+        TOP + f"[controller]\nmax_frame_bytes = {2**64}\n" + NODES,
+        "controller.max_frame_bytes",
+        "at most",
+    ),
+    (
+        TOP + "[controller]\nmax_control_rate = inf\n" + NODES,
+        "controller.max_control_rate",
+        "> 0",
+    ),
+    (TOP + "[controller]\nmax_data_rate = inf\n" + NODES, "controller.max_data_rate", "> 0"),
+    (GOOD + "tock_timeout = inf\n", "nodes[0].tock_timeout", "at most 1000000 s"),
+    (GOOD + "inject_delay_ms = -5\n", "nodes[0].inject_delay_ms", ">= 0 (got -5)"),
+    (GOOD + "inject_subscribe_delay_ms = nan\n", "nodes[0].inject_subscribe_delay_ms", ">= 0"),
+    (GOOD + "[[breakpoints]]\nat = 1e300\n", "breakpoints[0].at", LIMIT),
+    (GOOD + POKE + "at = 1e300\n", "pokes[0].at", LIMIT),
+    (GOOD + POKE + f"tick = {2**64}\n", "pokes[0].tick", "must be 0..2**63 - 1"),
+    (
+        GOOD + "[[checks]]\nname = 'c'\nexpect = '{a.x:v} < 1'\nwithin = inf\n",
+        "checks[0].within",
+        "from 0 to",
+    ),
+]
+
+
+@pytest.mark.parametrize("text,field,words", PAST_LIMITS, ids=[c[1] for c in PAST_LIMITS])
+def test_numbers_past_what_a_run_can_take_are_refused_naming_the_field(
+    write_scenario, text, field, words
+):
+    """Sim times must fit a signed 64-bit ns count (the end of the run included), timeouts the
+    nodes' idle timeouts derived from them; no NaN or infinity anywhere."""
+    with pytest.raises(sc.ScenarioError) as e:
+        load(write_scenario, text)
+    assert e.value.field == field, str(e.value)
+    assert words in str(e.value), str(e.value)

@@ -247,12 +247,7 @@ def build(spec: dict):
         ) from None
     s.variant = spec.get("variant")
     if spec.get("duration") is not None:
-        ns = sc.seconds_to_ns(spec["duration"], "--duration", "duration")
-        if ns <= 0 or ns % s.dt_ns:
-            raise ScenarioError(
-                "--duration", "", f"{spec['duration']} s is not a positive whole number of dt"
-            )
-        s.ticks = ns // s.dt_ns
+        s.ticks = sc.run_ticks(s, spec["duration"])
     if s.controller.transport == "tcp":  # parallel runs: each controller takes a free port
         s.controller = dataclasses.replace(s.controller, port=0)
     return s

@@ -147,12 +147,17 @@ class CheckSpec:
         return getattr(self, "_code", None)
 
 
+_MAX_S = (2**63 - 1) // 10**9  # whole seconds of the longest sim time (int64 ns)
+
+
 def _seconds(spec, key) -> int | None:
     if key not in spec:
         return None
     v = spec[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or v < 0:
-        raise CheckSpecError(key, f"must be a number of seconds >= 0 (got {v!r})")
+    if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= _MAX_S:
+        raise CheckSpecError(
+            key, f"must be a number of seconds from 0 to {_MAX_S:.0f} (sim time) (got {v!r})"
+        )
     return int(round(v * 1e9))
 
 

@@ -25,20 +25,16 @@ def _load_scenario(args, launch: bool = True):
         # started by hand (blacklion controller), mean tcp, as before
         s.controller = dataclasses.replace(s.controller, transport="tcp", transport_auto=False)
     if args.pace is not None:
-        s.pace = sc.parse_pace(args.pace)
+        s.pace = sc.parse_pace(args.pace, "--pace", "")
+        sc.wall_per_tick("--pace", "", s.dt_ns, s.pace)
     if args.duration is not None:
-        ns = sc.seconds_to_ns(args.duration, "--duration", "duration")
-        if ns <= 0 or ns % s.dt_ns:
-            raise sc.ScenarioError(
-                "--duration", "", f"{args.duration} s is not a positive whole number of dt"
-            )
-        s.ticks = ns // s.dt_ns
+        s.ticks = sc.run_ticks(s, args.duration)
     if args.transport:
         s.controller = dataclasses.replace(
             s.controller, transport=args.transport, transport_auto=False
         )
     if args.port is not None:
-        s.controller = dataclasses.replace(s.controller, port=args.port)
+        s.controller = dataclasses.replace(s.controller, port=sc.port("--port", "", args.port))
     return s
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import json
+import math
 import tomllib
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
@@ -20,6 +21,11 @@ from blacklion.protocol.wire import check_name
 from blacklion.transports import TRANSPORTS
 
 KINDS = ("sync", "async", "listener")
+#: sim time is a signed 64-bit count of ns (Tick.sim_time_ns): every time of a run must fit
+MAX_SIM_NS, MIN_SIM_NS = 2**63 - 1, -(2**63)
+#: the largest timeout, in s: the nodes' idle timeouts derived from them (2 x the longest, in
+#: ms) must fit their uint32 protobuf fields
+MAX_TIMEOUT_S = 1e6
 #: the Delegate a Python node runs on (its `engine`; cpp_engine.py for "cpp"; "auto", the
 #: default: "cpp" when it is built, else "python", cpp_engine.choose)
 ENGINES = ("python", "cpp", "auto")
@@ -145,9 +151,64 @@ def seconds_to_ns(value: Any, source: str, field: str) -> int:
         ns = Decimal(str(value)) * 1_000_000_000
     except InvalidOperation:
         raise ScenarioError(source, field, f"must be a number of seconds (got {value!r})") from None
+    if not ns.is_finite():
+        raise ScenarioError(source, field, f"must be a finite number of seconds (got {value!r})")
     if ns != ns.to_integral_value():
         raise ScenarioError(source, field, f"{value} s is not a whole number of nanoseconds")
     return int(ns)
+
+
+def _seconds(ns: int) -> str:
+    """``ns`` as exact seconds for a message (9223372036.854775807), or rounded if huge."""
+    if abs(ns) >= 10**30:
+        return f"{Decimal(ns).scaleb(-9):.4E}"
+    text = f"{Decimal(ns).scaleb(-9):f}"
+    return text.rstrip("0").rstrip(".") if "." in text else text
+
+
+def sim_time(source: str, field: str, ns: int, what: str) -> int:
+    """``ns`` if it is a sim time a run can have (a signed 64-bit ns count), else a
+    ScenarioError: past the limit it would wrap negative in the recording."""
+    if ns > MAX_SIM_NS:
+        limit = f"2**63 - 1 ns = {_seconds(MAX_SIM_NS)} s"
+        raise ScenarioError(source, field, f"{what} is past the largest sim time ({limit})")
+    if ns < MIN_SIM_NS:
+        limit = f"-2**63 ns = {_seconds(MIN_SIM_NS)} s"
+        raise ScenarioError(source, field, f"{what} is before the smallest sim time ({limit})")
+    return ns
+
+
+def run_ticks(s: Scenario, duration, source: str = "--duration") -> int:
+    """The ticks of ``duration`` seconds of ``s`` (``--duration``): a positive whole number of
+    dt whose end, after ``start_time``, is a sim time."""
+    ns = seconds_to_ns(duration, source, "")
+    if ns <= 0 or ns % s.dt_ns:
+        raise ScenarioError(source, "", f"{duration} s is not a positive whole number of dt")
+    _end(source, "", s.start_time_ns, ns)
+    return ns // s.dt_ns
+
+
+def _end(source: str, field: str, start_ns: int, duration_ns: int) -> None:
+    end = start_ns + duration_ns
+    sim_time(source, field, end, f"the run's end (start_time + duration = {_seconds(end)} s)")
+
+
+def port(source: str, field: str, v: int) -> int:
+    """A TCP port (0: any free one)."""
+    if not 0 <= v <= 65535:
+        raise ScenarioError(source, field, f"must be 0..65535 (got {v})")
+    return v
+
+
+def wall_per_tick(source: str, field: str, dt_ns: int, pace: float | None) -> None:
+    """A paced tick's wall time (dt / pace) goes into the nodes' idle timeouts too."""
+    if pace is not None and dt_ns / 1e9 / pace > MAX_TIMEOUT_S:
+        raise ScenarioError(
+            source,
+            field,
+            f"dt / pace is {dt_ns / 1e9 / pace:g} s of wall time per tick: at most "
+            f"{_num(MAX_TIMEOUT_S)} s",
+        )
 
 
 def parse_pace(value: Any, source: str = "--pace", field: str = "pace") -> float | None:
@@ -230,10 +291,36 @@ def _tuple(t):
     return t if isinstance(t, tuple) else (t,)
 
 
-def _positive(source, field, v):
-    if v is not None and not v > 0:
-        raise ScenarioError(source, field, f"must be > 0 (got {v!r})")
+def _positive(source, field, v, high=math.inf, unit=""):
+    """``v`` (None: unset) if it is a finite number > 0 and at most ``high``."""
+    return _within(source, field, v, 0, high, above=True, unit=unit)
+
+
+def _within(source, field, v, low, high=math.inf, *, above=False, unit=""):
+    """``v`` (None: unset) if it is a finite number from ``low`` (more than ``low`` if
+    ``above``) to ``high``, else a ScenarioError naming the field: NaN, infinities and
+    numbers past what the run can take are refused when the scenario loads, not in the run."""
+    if v is None:
+        return v
+    finite = not isinstance(v, float) or math.isfinite(v)  # (an int may be past any float)
+    ok = finite and (v > low if above else v >= low) and v <= high
+    if not ok:
+        got = f"{Decimal(v):.4E}" if isinstance(v, int) and abs(v) >= 10**30 else repr(v)
+        raise ScenarioError(source, field, f"must be {_range(low, high, above, unit)} (got {got})")
     return v
+
+
+def _range(low, high, above: bool, unit: str) -> str:
+    lo, hi = _num(low), _num(high)
+    if high == math.inf:
+        return f"{'>' if above else '>='} {lo}{unit}"
+    if above:
+        return f"more than {lo} and at most {hi}{unit}"
+    return f"{lo}..{hi}{unit}"
+
+
+def _num(x) -> str:
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
 
 
 def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = None) -> Scenario:
@@ -250,6 +337,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
     top.used.add("dt")
     if dt_ns <= 0:
         raise ScenarioError(source, "dt", f"must be > 0 (got {dt_ns} ns)")
+    sim_time(source, "dt", dt_ns, f"{data['dt_ns']} ns" if "dt_ns" in data else f"{data['dt']} s")
     if "ticks" in data and "duration" in data:
         raise ScenarioError(source, "duration", "give duration or ticks, not both")
     if "ticks" in data:
@@ -264,15 +352,20 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
             )
         ticks = dur_ns // dt_ns
     top.used.add("ticks")
+    length = "ticks" if "ticks" in data else "duration"  # the field that says the run's length
     if ticks <= 0:
-        raise ScenarioError(source, "duration", "must be at least one tick")
+        raise ScenarioError(source, length, "must be at least one tick")
     pace = parse_pace(top.get("pace", (str, int, float), default="max"), source)
+    wall_per_tick(source, "pace", dt_ns, pace)
     seed = top.get("seed", int, default=0)
     if seed < 0:
         raise ScenarioError(source, "seed", "must be >= 0")
-    start_ns = seconds_to_ns(
-        top.get("start_time", (int, float, str), default=0), source, "start_time"
+    start = top.get("start_time", (int, float, str), default=0)
+    start_ns = sim_time(
+        source, "start_time", seconds_to_ns(start, source, "start_time"), f"{start} s"
     )
+    # too long a run names its length; a start too late for it, the start
+    _end(source, length if ticks * dt_ns > MAX_SIM_NS else "start_time", start_ns, ticks * dt_ns)
 
     ctl = ControllerSpec()
     ctl_keys = set()  # controller keys the scenario sets (an unset transport is chosen below)
@@ -288,9 +381,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
                 f"must be one of {', '.join(TRANSPORTS)} (got {ctl.transport!r})",
             )
         ctl.host = t.get("host", str, default=ctl.host)
-        ctl.port = t.get("port", int, default=ctl.port)
-        if not 0 <= ctl.port <= 65535:
-            raise ScenarioError(source, "controller.port", f"must be 0..65535 (got {ctl.port})")
+        ctl.port = port(source, "controller.port", t.get("port", int, default=ctl.port))
         for key, attr in (
             ("tock_timeout", "tock_timeout_s"),
             ("register_timeout", "register_timeout_s"),
@@ -298,11 +389,13 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
             ("finish_timeout", "finish_timeout_s"),
         ):
             v = t.get(key, (int, float), default=getattr(ctl, attr))
-            setattr(ctl, attr, float(_positive(source, f"controller.{key}", v)))
-        ctl.max_frame_bytes = _positive(
+            v = _positive(source, f"controller.{key}", v, MAX_TIMEOUT_S, " s")
+            setattr(ctl, attr, float(v))
+        ctl.max_frame_bytes = _positive(  # ZMQ_MAXMSGSIZE is an int64
             source,
             "controller.max_frame_bytes",
             t.get("max_frame_bytes", int, default=ctl.max_frame_bytes),
+            2**63 - 1,
         )
         ctl.max_control_rate = float(
             _positive(
@@ -320,19 +413,13 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         )
         ctl.advertise = t.get("advertise", str)
         ctl.allow_insecure = t.get("allow_insecure", bool, default=False)
-        ctl.spin_us = float(t.get("spin_us", (int, float), default=ctl.spin_us))
+        spin = t.get("spin_us", (int, float), default=ctl.spin_us)
+        ctl.spin_us = float(_within(source, "controller.spin_us", spin, 0, 1e6, unit=" µs"))
         ctl.cpus = _cpus(source, t.f("cpus"), t.get("cpus", (list, str)))
-        if not 0 <= ctl.spin_us <= 1e6:
-            raise ScenarioError(
-                source, "controller.spin_us", f"must be 0..1000000 µs (got {ctl.spin_us:g})"
-            )
-        ctl.engine_slice_s = float(t.get("engine_slice", (int, float), default=ctl.engine_slice_s))
-        if not 0 < ctl.engine_slice_s <= 1:
-            raise ScenarioError(
-                source,
-                "controller.engine_slice",
-                f"must be more than 0 and at most 1 s (got {ctl.engine_slice_s:g})",
-            )
+        sl = t.get("engine_slice", (int, float), default=ctl.engine_slice_s)
+        ctl.engine_slice_s = float(
+            _within(source, "controller.engine_slice", sl, 0, 1, above=True, unit=" s")
+        )
         ctl.listener_feed = t.get("listener_feed", str, default=ctl.listener_feed)
         if ctl.listener_feed not in FEEDS:
             raise ScenarioError(
@@ -488,7 +575,9 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
             )
         tt = t.get("tock_timeout", (int, float))
         n.tock_timeout_s = (
-            float(_positive(source, t.f("tock_timeout"), tt)) if tt is not None else None
+            float(_positive(source, t.f("tock_timeout"), tt, MAX_TIMEOUT_S, " s"))
+            if tt is not None
+            else None
         )
         n.host = t.get("host", str)
         n.ssh_options = t.get("ssh_options", list, default=[])
@@ -550,10 +639,9 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
                 "is for nodes the runner starts on this machine: pin an external or remote "
                 "node where it starts (taskset -c)",
             )
-        n.inject_delay_ms = float(t.get("inject_delay_ms", (int, float), default=0))
-        n.inject_subscribe_delay_ms = float(
-            t.get("inject_subscribe_delay_ms", (int, float), default=0)
-        )
+        for key in ("inject_delay_ms", "inject_subscribe_delay_ms"):
+            v = _within(source, t.f(key), t.get(key, (int, float), default=0), 0)
+            setattr(n, key, float(v))
         t.done()
         nodes.append(n)
     if "transport" not in ctl_keys and _all_local(ctl_keys, sec, nodes):
@@ -717,6 +805,7 @@ def _breakpoints(raw: list, source: str) -> list:
             ns = seconds_to_ns(at, source, t.f("at"))
             if ns < 0:
                 raise ScenarioError(source, t.f("at"), f"must be >= 0 (got {at!r})")
+            sim_time(source, t.f("at"), ns, f"{at} s")
             out.append(Breakpoint(at_ns=ns))
             continue
         try:
@@ -758,9 +847,9 @@ def _pokes(raw: list, source: str, dt_ns: int, node_names: list[str]) -> list:
             ns = seconds_to_ns(at, source, t.f("at"))  # from the run's start (tick 0)
             if ns < 0:
                 raise ScenarioError(source, t.f("at"), f"must be >= 0 (got {at!r})")
-            tick = -(-ns // dt_ns)
-        if tick < 0:
-            raise ScenarioError(source, t.f("tick"), f"must be >= 0 (got {tick})")
+            tick = -(-sim_time(source, t.f("at"), ns, f"{at} s") // dt_ns)
+        if not 0 <= tick <= MAX_SIM_NS:  # (a tick number is a uint64 on the wire)
+            raise ScenarioError(source, t.f("tick"), f"must be 0..2**63 - 1 (got {tick})")
         if node not in node_names:
             raise ScenarioError(
                 source, t.f("node"), f"no node {node!r} (nodes: {', '.join(node_names)})"
