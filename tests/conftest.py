@@ -1,6 +1,7 @@
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -8,6 +9,15 @@ import pytest
 TESTS = Path(__file__).parent
 ROOT = TESTS.parent
 sys.path.insert(0, str(TESTS))
+
+# Nodes started by hand against a `blacklion controller` need their token (docs/security.md):
+# the tests' external nodes share this one, named by `token_file` in their scenarios
+# (``EXTERNAL``) and found by `blacklion node` in BLACKLION_NODE_TOKEN_FILE.
+NODE_TOKEN = Path(tempfile.mkdtemp(prefix="blacklion-tests-")) / "node.token"
+NODE_TOKEN.write_text("t" * 64 + "\n")
+NODE_TOKEN.chmod(0o600)
+os.environ["BLACKLION_NODE_TOKEN_FILE"] = str(NODE_TOKEN)
+EXTERNAL = f'external = true\ntoken_file = "{NODE_TOKEN}"\n'
 
 
 @pytest.fixture(scope="module")

@@ -58,7 +58,7 @@ BASE = 'dt = 0.1\nduration = 1\n[[nodes]]\nname = "a"\ntype = "null"\n'
             "checks[0].until",
             "after from",
         ),
-        ('name = "c"\nexpect = "{a.x:p} < 1"\nwithin = -1', "checks[0].within", ">= 0"),
+        ('name = "c"\nexpect = "{a.x:p} < 1"\nwithin = -1', "checks[0].within", "from 0 to"),
         ('name = "c"\nexpect = "{a.x:p} < 1"\nevery = 1', "checks[0].every", "unknown key"),
         ('name = "c"\ncallback = "nowhere_at_all:f"', "checks[0].callback", "cannot load"),
         (

@@ -3,6 +3,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from conftest import ROOT, TESTS
@@ -221,3 +222,136 @@ def test_an_override_past_what_a_run_can_take_exits_2_before_the_run(tmp_path, a
     assert r.returncode == 2 and r.stderr.startswith("blacklion: "), r.stderr
     assert r.stderr.count("\n") == 1 and words in r.stderr, r.stderr
     assert not out.exists()
+
+
+def _contents(d):
+    """Every file under ``d`` and what it holds (the run's lock file aside)."""
+    return {p: p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file() and p.name != ".lock"}
+
+
+@pytest.mark.parametrize(
+    "cmd,case",
+    [
+        ("run", "under-proc"),
+        ("run", "under-a-file"),
+        ("run", "logs-is-a-file"),
+        ("run", "scenario-not-utf8"),
+        ("batch", "under-proc"),
+        ("batch", "under-a-file"),
+        ("batch", "scenario-not-utf8"),
+    ],
+)
+def test_an_unusable_run_directory_or_a_scenario_not_utf8_exits_2_in_one_line_and_loses_nothing(
+    tmp_path, cmd, case
+):
+    """Before: a scenario that is not UTF-8, or a run directory whose logs is a file, was a
+    traceback (exit 1). The paths fail for root too (chmod would not)."""
+    old = tmp_path / "old-run"  # a run directory with a previous run's files
+    (old / "logs").mkdir(parents=True)
+    (old / "logs" / "m1.log").write_text("old log\n")
+    (old / "summary.json").write_text('{"status": "completed"}\n')
+    afile = tmp_path / "afile"
+    afile.write_text("not a directory\n")
+    scenario, out = EXAMPLE, old
+    if case == "under-proc":
+        out = Path("/proc/blacklion-x")
+        words = f"{out}: cannot use as a run directory: "
+    elif case == "under-a-file":
+        out = afile / "sub"
+        words = f"{out}: cannot use as a run directory: Not a directory"
+    elif case == "logs-is-a-file":
+        old = tmp_path / "logs-a-file"
+        old.mkdir()
+        (old / "logs").write_text("a file in the way\n")
+        out = old
+        words = f"{out}: cannot use as a run directory: {out}/logs: File exists"
+    else:
+        scenario = tmp_path / "latin1.toml"
+        scenario.write_bytes(b"\xff\xfe" + 'name = "caf\xe9"\n'.encode("latin-1"))
+        words = f"{scenario}: not UTF-8 text (byte 0xff at offset 0)"
+    before = _contents(tmp_path)
+    r = blacklion(cmd, str(scenario), "--out", str(out), "--duration", "0.1")
+    assert (r.returncode, r.stderr.count("\n")) == (2, 1), r.stderr
+    assert r.stderr.startswith(f"blacklion: {words}"), r.stderr
+    assert _contents(tmp_path) == before  # nothing changed, nothing lost
+    assert not Path("/proc/blacklion-x").exists()
+
+
+def test_a_scenario_run_again_from_its_run_directory_s_copy_completes(tmp_path):
+    """``blacklion run RUN_DIR/scenario.toml --out RUN_DIR`` (before: a SameFileError
+    traceback from copying the scenario onto itself)."""
+    out = tmp_path / "run"
+    out.mkdir()
+    s = out / "scenario.toml"
+    text = 'dt = 0.1\nduration = 0.5\n[[nodes]]\nname = "a"\ntype = "null"\n'
+    s.write_text(text)
+    r = blacklion("run", str(s), "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert s.read_text() == text
+    assert json.loads((out / "summary.json").read_text())["ticks"] == 5
+
+
+def test_the_final_line_s_ticks_per_s_are_over_the_ticking_time_it_prints(tmp_path):
+    """Before: "in 0.08 s wall (4394 ticks/s)" for 100 ticks: the wall time was the whole
+    run's, the rate over the ticking only. Now both numbers are the ticking's, as in
+    summary.json (tick_wall_s, ticks_per_s); the whole run's wall time (wall_s) beside them."""
+    import re
+
+    out = tmp_path / "run"
+    r = blacklion("run", EXAMPLE, "--out", str(out), "--duration", "5", "--transport", "unix")
+    assert r.returncode == 0, r.stderr
+    line = [ln for ln in r.stderr.splitlines() if ln.startswith("[blacklion] completed: ")][-1]
+    m = re.fullmatch(
+        r"\[blacklion\] completed: (\d+) ticks, sim \S+ s in (\d+(?:\.(\d+))?) s of ticking "
+        r"\((\d+) ticks/s; (\d+\.\d\d) s wall in all\), \d+ messages recorded -> .*",
+        line,
+    )
+    assert m, line
+    ticks, secs, rate, wall = int(m[1]), float(m[2]), int(m[4]), float(m[5])
+    half = 0.5 * 10 ** -len(m[3] or "")  # half the last digit printed
+    assert ticks == 500 and secs > 10 * half  # precise to better than 5 %
+    assert ticks / (secs + half) - 0.5 <= rate <= ticks / (secs - half) + 0.5, line
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["ticks"] == ticks
+    assert abs(summary["tick_wall_s"] - secs) <= half + 1e-9, (summary["tick_wall_s"], line)
+    assert f"{summary['ticks_per_s']:.0f}" == m[4]
+    assert (
+        abs(summary["wall_s"] - wall) <= 0.005 + 1e-9
+        and summary["wall_s"] >= summary["tick_wall_s"]
+    )
+
+
+def test_sigint_aborts_a_run_started_with_sigint_ignored(tmp_path):
+    """A run started as a background job (SIGINT ignored, as `cmd &` in a script leaves it)
+    is aborted by SIGINT as one started from a terminal: the runner installs its own handler."""
+    import signal
+
+    s = tmp_path / "slow.toml"
+    s.write_text((ROOT / "examples/oscillators/scenario.toml").read_text().replace('"max"', "1"))
+    out = tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "blacklion", "run", str(s), "--out", str(out), "--quiet"],
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(ROOT / "examples/oscillators"),
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                if json.loads((out / "summary.json").read_text()).get("ticks", 0) >= 3:
+                    break
+            except (OSError, ValueError):
+                pass
+            assert p.poll() is None and time.monotonic() < deadline, p.stderr.read()
+            time.sleep(0.05)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 130, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "aborted" and summary["error"] == "interrupted by SIGINT"

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, TESTS, build_cpp
+from conftest import EXTERNAL, ROOT, TESTS, build_cpp
 from google.protobuf import descriptor_pool, json_format, message_factory
 
 from blacklion import recording, runner, scenario
@@ -537,7 +537,7 @@ def cpp_proc(*args, exe=NULL_NODE, env=None):
 
 
 def test_refused_cpp_nodes_exit_2(cpp, tmp_path):
-    ctl, addr = external_controller(tmp_path, '[[nodes]]\nname = "a"\nexternal = true\n')
+    ctl, addr = external_controller(tmp_path, '[[nodes]]\nname = "a"\n' + EXTERNAL)
     try:
         unknown = cpp_proc("--controller", addr, "--name", "zz")
         assert unknown.wait(30) == 2
@@ -607,7 +607,7 @@ def _kill_the_controller_of_an_external_cpp_node(tmp_path, node_env=None, **kw):
     returns (the node's process, the controller address, when the kill happened)."""
     ctl, addr = external_controller(
         tmp_path,
-        '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n',
+        '[[nodes]]\nname = "a"\n' + EXTERNAL + 'config = { subscribe = ["a.out"] }\n',
         top=PACED,
         **kw,
     )
@@ -653,10 +653,11 @@ def test_external_cpp_node_over_unix_notices_a_dead_controller_at_once(cpp, tmp_
 
 
 def test_killed_external_cpp_node_is_named_by_the_controller(cpp, tmp_path):
-    """The C++ node asked for heartbeats; killed between paced ticks, it goes silent."""
+    """Killed between paced ticks, the C++ node's link ends: named at once (the heartbeat's
+    case, a node that stops but stays connected, is tests/test_runs.py's)."""
     ctl, addr = external_controller(
         tmp_path,
-        '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n',
+        '[[nodes]]\nname = "a"\n' + EXTERNAL + 'config = { subscribe = ["a.out"] }\n',
         top=PACED,
     )
     try:
@@ -665,13 +666,15 @@ def test_killed_external_cpp_node_is_named_by_the_controller(cpp, tmp_path):
         t0 = time.monotonic()
         a.kill()
         assert ctl.wait(30) == 1
-        assert time.monotonic() - t0 < 15
+        assert time.monotonic() - t0 < 2
     finally:
         ctl.kill()
         ctl.wait()
         a.wait()
     summary = json.loads((tmp_path / "run/summary.json").read_text())
-    assert "node 'a' went silent" in summary["error"] and "heartbeat" in summary["error"]
+    assert summary["error"] == (
+        "node 'a' closed its control link during phase 'ticking' (crashed or cut off?)"
+    )
 
 
 @pytest.mark.parametrize("transport", ["tcp", "unix"])
@@ -679,8 +682,9 @@ def test_sigterm_ends_a_cpp_node_cleanly(cpp, tmp_path, transport):
     report = tmp_path / "a.json"
     ctl, addr = external_controller(
         tmp_path,
-        '[[nodes]]\nname = "a"\nexternal = true\n'
-        f'config = {{ subscribe = ["a.x"], report = "{report}" }}\n',
+        '[[nodes]]\nname = "a"\n'
+        + EXTERNAL
+        + f'config = {{ subscribe = ["a.x"], report = "{report}" }}\n',
         top=PACED,
         transport=transport,
     )

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import TESTS
+from conftest import EXTERNAL, TESTS
 
 from blacklion.controller.ctl import Client, CtlError
 from blacklion.scenario import ScenarioError, from_dict
@@ -198,12 +198,22 @@ def test_bad_requests_get_clear_errors(tmp_path, procs):
     assert c("peek", node="zz", variable="x")["error"].startswith("unknown node 'zz'")
     import zmq
 
+    from blacklion import security
+
+    rogue = zmq.Context.instance().socket(zmq.REQ)  # without the run's ctl credential
+    rogue.connect(c.endpoint)
+    rogue.send(b'{"cmd": "resume"}')
     s = zmq.Context.instance().socket(zmq.REQ)
+    security.ClientPlain(
+        security.OPERATOR, security.read_token(out / security.CTL_TOKEN_FILE)
+    ).apply(s)
     s.connect(c.endpoint)
     s.send(b"not json")
     assert s.poll(5000)
     assert json.loads(s.recv())["error"].startswith("bad request")
     s.close(linger=0)
+    assert not rogue.poll(500) and c("status")["halted"]  # the rogue's resume never came
+    rogue.close(linger=0)
     assert c("resume")["ok"]
     assert finish(p)["rc"] == 0
 
@@ -225,8 +235,10 @@ def test_cli_ctl(tmp_path, procs):
     assert r.returncode == 0 and r.stdout.startswith("HALTED  tick 10/20  t = 0.1 s"), r
     r = ctl(str(out), "step", "2")
     assert r.returncode == 0 and "tick 12/20" in r.stdout, r
-    r = ctl("--endpoint", c.endpoint, "--json", "status")
+    r = ctl("--endpoint", c.endpoint, "--token-file", str(out / "ctl.token"), "--json", "status")
     assert json.loads(r.stdout)["tick"] == 12
+    r = ctl("--endpoint", c.endpoint, "--timeout", "1", "status")  # no credential: no answer
+    assert r.returncode == 3, r
     r = ctl(str(out), "resume", "extra")
     assert r.returncode == 2 and "needs no arguments" in r.stderr
     r = ctl(str(out), "peek", "a", "nope")
@@ -378,13 +390,13 @@ def test_core_halt_before_the_first_tick_step_and_resume_in_memory():
 
 
 def test_the_ctl_key_cannot_be_a_node(tmp_path, procs):
-    """With CURVE the run makes RUN_DIR/keys/ctl.key_secret for blacklion ctl; that key is
-    bound to '(ctl)', so it can drive the ctl channel but not register as a node."""
+    """With CURVE the run makes RUN_DIR/keys/ctl.key_secret for blacklion ctl; that key is an
+    operator's: it drives the ctl channel, and the nodes' sockets do not admit it at all."""
     from blacklion import Router, security
-    from blacklion.delegate import EXIT_PROTOCOL, Delegate
+    from blacklion.delegate import EXIT_CONTROLLER_LOST, Delegate
 
     path = scenario(tmp_path, "ctlkey", extra="[[breakpoints]]\nat = 0.05\n", ticks=10, curve=True)
-    path.write_text(path.read_text() + '[[nodes]]\nname = "x"\nexternal = true\nrequired = false\n')
+    path.write_text(path.read_text() + '[[nodes]]\nname = "x"\n' + EXTERNAL + "required = false\n")
     out = tmp_path / "ctlkey-run"
     p = start(path, out)
     procs.append(p)
@@ -393,11 +405,12 @@ def test_the_ctl_key_cannot_be_a_node(tmp_path, procs):
     keys = out / "keys"
     curve = security.client_curve(str(keys / "controller.key"), str(keys / "ctl.key_secret"))
     d = Delegate(Router(), "x", json.loads((out / "endpoints.json").read_text())["control"],
-                 curve=curve, connect_timeout_s=10)  # fmt: skip
-    assert d.run() == EXIT_PROTOCOL
-    assert "this CURVE key belongs to node '(ctl)', not 'x'" in d.error
+                 curve=curve, connect_timeout_s=2)  # fmt: skip
+    assert d.run() == EXIT_CONTROLLER_LOST  # refused in the CURVE handshake: no Welcome
     assert c("resume")["ok"]
-    assert finish(p)["rc"] == 0
+    r = finish(p)
+    assert r["rc"] == 0
+    assert json.loads((out / "summary.json").read_text())["stats"]["auth_denied"] >= 1
 
 
 def test_a_breakpoint_on_a_message_nobody_publishes_ends_the_run_before_the_first_tick():

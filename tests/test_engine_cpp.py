@@ -13,7 +13,7 @@ import sys
 import time
 
 import pytest
-from conftest import ROOT, TESTS, build_cpp
+from conftest import EXTERNAL, ROOT, TESTS, build_cpp
 from google.protobuf import descriptor_pb2
 from test_cpp_interop import run as interop_run
 from test_runs import _toml_inline, external_controller
@@ -186,7 +186,7 @@ def test_a_bad_engine_names_the_file_and_the_field(tmp_path, extra, words):
 
 def test_an_external_node_cannot_be_given_an_engine(tmp_path):
     p = tmp_path / "ext.toml"
-    p.write_text('dt = 0.1\nduration = 1\n[[nodes]]\nname = "a"\nexternal = true\nengine = "cpp"\n')
+    p.write_text('dt = 0.1\nduration = 1\n[[nodes]]\nname = "a"\n' + EXTERNAL + 'engine = "cpp"\n')
     with pytest.raises(scenario.ScenarioError, match=r"nodes\[0\]\.engine: .*--engine cpp"):
         scenario.load(p)
 

@@ -204,9 +204,11 @@ def test_duplicate_and_unknown_names_and_kind_mismatch_are_refused():
     nodes = [MemoryNode("a", wants=[]), MemoryNode("b")]
     bus = MemoryBus(plan([nodes[0]], ticks=2), nodes[:1])
     core = bus.controller
-    ident = b"x"
+    conns = iter(range(100))
 
-    def register(name, kind=control_pb2.NODE_KIND_SYNC):
+    def register(name, kind=control_pb2.NODE_KIND_SYNC, ident=None):
+        """Register on a new connection (a refusal closes the one it came on)."""
+        ident = ident or b"conn%d" % next(conns)
         core.on_control(
             ident,
             [
@@ -219,20 +221,25 @@ def test_duplicate_and_unknown_names_and_kind_mismatch_are_refused():
             0.0,
         )
         sent = [a for a in core.actions if isinstance(a, cc.Send)]
+        closed = [a.identity for a in core.actions if isinstance(a, cc.Close)]
         core.actions.clear()
-        return wire.decode_control(sent[0].data)
+        if not sent:
+            return None, None
+        field, msg = wire.decode_control(sent[0].data)
+        assert (field == "error") == (closed == [ident])  # every Error ends its link
+        return field, msg
 
-    field, msg = register("zz")
+    field, msg = register("zz", ident=b"x")
     assert (
         field == "error"
         and msg.code == control_pb2.ERROR_CODE_UNKNOWN_NODE
         and "'zz'" in msg.message
     )
+    assert register("a", ident=b"x") == (None, None)  # after its Error: nothing is taken
     field, msg = register("a", control_pb2.NODE_KIND_LISTENER)
     assert field == "error" and msg.code == control_pb2.ERROR_CODE_KIND_MISMATCH
     field, _ = register("a")
     assert field == "welcome"
-    ident = b"y"
     field, msg = register("a")
     assert field == "error" and msg.code == control_pb2.ERROR_CODE_DUPLICATE_NAME
     assert core.stats["refused_registrations"] >= 3
@@ -689,6 +696,7 @@ def test_a_hung_up_link_ends_the_grace_at_once():
     for order in ("exit first", "hang-up first"):
         nodes = ring(2)
         bus = _ticking(nodes)
+        bus.controller.plan.node("n1").local = True  # the runner's: its exit code will come
         identity = bus.controller.sessions["n1"].identity
         if order == "exit first":
             bus.controller.node_exited("n1", -9, bus.now)
@@ -699,6 +707,19 @@ def test_a_hung_up_link_ends_the_grace_at_once():
         bus._controller_actions()
         assert bus.done.status == "failed", order
         assert "node 'n1' was killed by signal 9 during phase 'ticking'" in bus.done.error
+
+
+def test_an_external_nodes_hang_up_fails_it_at_once():
+    """Nobody will report an external node's exit: its link's end is the news (before: the
+    run waited for the tock timeout)."""
+    nodes = ring(2)
+    bus = _ticking(nodes)
+    bus.controller.hung_up(bus.controller.sessions["n1"].identity, bus.now)
+    bus._controller_actions()
+    assert bus.done.status == "failed"
+    assert bus.done.error == (
+        "node 'n1' closed its control link during phase 'ticking' (crashed or cut off?)"
+    )
 
 
 def test_an_exited_node_with_on_failure_continue_is_dropped_after_the_grace():
@@ -749,8 +770,9 @@ def test_curve_peers_bound_to_names_cannot_register_or_publish_as_others():
     core = bus.controller
 
     def reg(name, peer):
+        ident = f"x{name}-{peer}".encode()  # a connection of its own (a refusal closes it)
         core.on_control(
-            b"x" + name.encode(),
+            ident,
             [
                 wire.encode_control(
                     register=control_pb2.Register(
@@ -761,9 +783,7 @@ def test_curve_peers_bound_to_names_cannot_register_or_publish_as_others():
             0.0,
             peer,
         )
-        sent = [
-            a for a in core.actions if isinstance(a, cc.Send) and a.identity == b"x" + name.encode()
-        ]
+        sent = [a for a in core.actions if isinstance(a, cc.Send) and a.identity == ident]
         core.actions.clear()
         return wire.decode_control(sent[0].data)
 
@@ -776,6 +796,59 @@ def test_curve_peers_bound_to_names_cannot_register_or_publish_as_others():
     before = core.stats["rejected_data"]
     core.on_data([b"n0.out\x00", env.SerializeToString()], 0.0, "n1")
     assert core.stats["rejected_data"] == before + 1
+
+
+def test_an_unbound_key_publishes_only_as_the_nodes_it_registered():
+    """Before: any allowed key that was bound to no node could forge a bound node's data."""
+    nodes = ring(2)
+    bus = MemoryBus(plan(nodes, ticks=4), nodes)
+    core = bus.controller
+    reg = control_pb2.Register(name="n0", kind=1, protocol_version=wire.PROTOCOL_VERSION)
+    core.on_control(b"k", [wire.encode_control(register=reg)], 0.0, "key:K")
+    core.actions.clear()
+    env = data_pb2.DataEnvelope(name="n1.out", publisher="n1", tick=0, count=1, type=T)
+    core.on_data([b"n1.out\x00", env.SerializeToString()], 0.0, "key:K")
+    assert core.stats["rejected_data"] == 1
+    assert core._may_publish_as("key:K", "n0") and not core._may_publish_as("key:K", "n1")
+    assert not core._may_publish_as("key:OTHER", "n0")
+
+
+def test_a_registration_needs_the_nodes_own_token():
+    nodes = ring(2)
+    p = plan(nodes, ticks=2)
+    p.nodes[0].token, p.nodes[1].token = "a" * 64, "b" * 64
+    bus = MemoryBus(p, nodes)
+    core = bus.controller
+
+    def register(token, ident):
+        reg = control_pb2.Register(
+            name="n0", kind=1, protocol_version=wire.PROTOCOL_VERSION, token=token
+        )
+        core.on_control(ident, [wire.encode_control(register=reg)], 0.0)
+        sent = [a for a in core.actions if isinstance(a, cc.Send)]
+        core.actions.clear()
+        return wire.decode_control(sent[0].data)
+
+    for i, token in enumerate(["", "b" * 64, "a" * 63]):
+        field, msg = register(token, b"r%d" % i)
+        assert field == "error" and msg.code == control_pb2.ERROR_CODE_UNAUTHORIZED, token
+    assert register("a" * 64, b"ok")[0] == "welcome"
+    assert core.stats["refused_registrations"] == 3
+
+
+def test_a_stale_marker_from_a_node_is_dropped():
+    """Only the controller marks a publisher stale (before: one forged EndOfTick(stale) ended
+    the run, blaming m1)."""
+    nodes = ring(2)
+    bus = _ticking(nodes)
+    core = bus.controller
+    eot = data_pb2.EndOfTick(publisher="n0", tick=core.tick + 1, stale=True)
+    before = core.stats["rejected_data"]
+    core.on_data([wire.eot_topic("n0"), eot.SerializeToString()], bus.now, "n0")
+    assert core.stats["rejected_data"] == before + 1 and "n0" not in core._stale
+    while bus.step():
+        pass
+    assert bus.done.status == "completed", bus.done.error
 
 
 def test_data_frames_are_rate_limited_per_curve_key():

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT, TESTS
+from conftest import EXTERNAL, NODE_TOKEN, ROOT, TESTS
 
 from blacklion import recording, runner, scenario
 
@@ -249,7 +249,7 @@ def external_controller(tmp_path, names):
     """`blacklion controller` on a free port for external nodes; returns (process, address)."""
     port = _free_port()
     p = tmp_path / "ext.toml"
-    nodes = "".join(f'[[nodes]]\nname = "{n}"\nexternal = true\n' for n in names)
+    nodes = "".join(f'[[nodes]]\nname = "{n}"\n' + EXTERNAL for n in names)
     p.write_text(f"dt = 0.1\nduration = 1\n[controller]\nport = {port}\n" + nodes)
     return bl(
         "controller", str(p), "--out", str(tmp_path / "run"), "--quiet"
@@ -275,6 +275,7 @@ def test_blacklion_controller_launches_no_node_even_when_the_scenario_could(tmp_
     p = tmp_path / "local.toml"
     p.write_text(
         f'dt = 0.1\nduration = 1\n[controller]\nport = {port}\n[[nodes]]\nname = "a"\ntype = "null"\n'
+        f'token_file = "{NODE_TOKEN}"\n'
     )
     ctl = bl("controller", str(p), "--out", str(tmp_path / "run"), "--quiet")
     na = bl("node", "--controller", f"tcp://127.0.0.1:{port}", "--name", "a", "--type", "null")
@@ -308,7 +309,10 @@ def test_version_mismatch_and_duplicate_name_are_refused_over_sockets(tmp_path):
 
     reg = wire.encode_control(
         register=control_pb2.Register(
-            name="a", kind=control_pb2.NODE_KIND_SYNC, protocol_version=wire.PROTOCOL_VERSION
+            name="a",
+            kind=control_pb2.NODE_KIND_SYNC,
+            protocol_version=wire.PROTOCOL_VERSION,
+            token=NODE_TOKEN.read_text().strip(),
         )
     )
     ctx = zmq.Context()
@@ -322,16 +326,18 @@ def test_version_mismatch_and_duplicate_name_are_refused_over_sockets(tmp_path):
     field, err = wire.decode_control(second.recv())
     assert field == "error" and err.code == control_pb2.ERROR_CODE_DUPLICATE_NAME
     assert "'a' is already registered" in err.message
-    # garbage on the control socket gets an error reply, and the controller goes on
+    # garbage on the control socket gets an error reply, and the controller goes on (the
+    # refusal closed second's link: libzmq's DEALER sends this on a new connection)
     second.send(b"\xff\xfe\xfd")
     assert (
         second.poll(10_000)
         and wire.decode_control(second.recv())[1].code == control_pb2.ERROR_CODE_BAD_MESSAGE
     )
-    ctx.destroy(linger=0)
-    # SIGTERM: the controller stops, says why, exits 130
+    # SIGTERM: the controller stops, says why, exits 130 (while 'a' is still connected: its
+    # link's end would fail it at once)
     ctl.terminate()
     assert ctl.wait(30) == 130
+    ctx.destroy(linger=0)
     summary = json.loads((tmp_path / "run/summary.json").read_text())
     assert summary["status"] == "aborted" and "SIGTERM" in summary["error"]
     assert (
@@ -357,7 +363,9 @@ def _rogue(run_dir, stop, sent):
     addr = json.loads(ep.read_text())
     ctx = zmq.Context()
     ctl, pub, sub = ctx.socket(zmq.DEALER), ctx.socket(zmq.PUB), ctx.socket(zmq.SUB)
+    reg = ctx.socket(zmq.DEALER)  # registers only (ctl's garbage closes its link each time)
     ctl.connect(addr["control"])
+    reg.connect(addr["control"])
     pub.connect(addr["frontend"])
     sub.connect(addr["backend"])  # subscribing is harmless: it must not disturb anyone
     sub.subscribe(b"")
@@ -372,16 +380,23 @@ def _rogue(run_dir, stop, sent):
         wire.encode_control(tock=control_pb2.Tock(tick=1)),
         wire.encode_control(ready_done=control_pb2.ReadyDone()),
         wire.encode_control(match_reply=control_pb2.MatchReply()),
-        wire.encode_control(  # not in the scenario (a real name could win the race: use CURVE)
+        wire.encode_control(  # not in the scenario (a real name needs its token)
             register=control_pb2.Register(name="zz", kind=1, protocol_version=wire.PROTOCOL_VERSION)
         ),
     ]
     for i in range(3000):
         if stop.is_set():
             break
-        ctl.send(rng.randbytes(rng.randrange(1, 200)))
-        ctl.send_multipart([b"a", b"b", b"c"])
-        ctl.send(out_of_order[i % len(out_of_order)])
+        try:  # (each Error closes the link: a DEALER reconnecting may not take more for now)
+            ctl.send(rng.randbytes(rng.randrange(1, 200)), zmq.NOBLOCK)
+            ctl.send_multipart([b"a", b"b", b"c"], zmq.NOBLOCK)
+            ctl.send(out_of_order[i % len(out_of_order)], zmq.NOBLOCK)
+        except zmq.Again:
+            pass
+        try:
+            reg.send(out_of_order[-1], zmq.NOBLOCK)
+        except zmq.Again:
+            pass
         pub.send_multipart([b"a.x\x00", rng.randbytes(50)])
         pub.send_multipart([b"a.x\x00", forged])
         pub.send(b"single frame")
@@ -422,9 +437,8 @@ def test_rogue_client_changes_nothing_in_the_recording(tmp_path):
     assert summary["status"] == "completed", summary["error"]
     assert sent[0] > 100
     st = summary["stats"]
-    assert (
-        st["rejected_control"] > 0 and st["rejected_data"] > 0 and st["refused_registrations"] > 0
-    )
+    assert st["rejected_control"] > 0 and st["refused_registrations"] > 0, st
+    assert st["rejected_data"] == 0, st  # its PUB has no token: not one frame got in
     assert (run_dir / "recording.blr").read_bytes() == (clean_dir / "recording.blr").read_bytes()
 
 
@@ -517,16 +531,18 @@ def _wait_json(path, timeout=30):
             time.sleep(0.02)
 
 
-def test_external_node_killed_between_ticks_is_named_by_heartbeat(tmp_path):
+@pytest.mark.parametrize("how", ["killed", "stopped"])
+def test_external_node_lost_between_ticks_is_named(tmp_path, how):
     """A node the runner did not start dies while it waits for the next (paced) Tick: no Tock
-    is pending, so only the heartbeat tells."""
+    is pending. Killed, its link's end tells at once (before: 5 s later, by heartbeat);
+    stopped (SIGSTOP: its link stays open), only the heartbeat tells."""
     import signal
 
     port = _free_port()
     p = tmp_path / "ext.toml"
     p.write_text(
         f"dt = 0.1\nduration = 10\npace = 0.01\n[controller]\nport = {port}\n"
-        '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n'
+        '[[nodes]]\nname = "a"\n' + EXTERNAL + 'config = { subscribe = ["a.out"] }\n'
     )
     ctl, addr = (
         bl("controller", str(p), "--out", str(tmp_path / "run"), "--quiet"),
@@ -542,12 +558,21 @@ def test_external_node_killed_between_ticks_is_named_by_heartbeat(tmp_path):
         assert time.monotonic() < deadline
         time.sleep(0.05)
     t0 = time.monotonic()
-    os.kill(a.pid, signal.SIGKILL)
-    assert ctl.wait(30) == 1
+    os.kill(a.pid, signal.SIGKILL if how == "killed" else signal.SIGSTOP)
+    try:
+        assert ctl.wait(30) == 1
+    finally:
+        a.kill()
     took = time.monotonic() - t0
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert "node 'a' went silent" in summary["error"] and "heartbeat" in summary["error"]
-    assert took < 15
+    if how == "killed":
+        assert summary["error"] == (
+            "node 'a' closed its control link during phase 'ticking' (crashed or cut off?)"
+        )
+        assert took < 2
+    else:
+        assert "node 'a' went silent" in summary["error"] and "heartbeat" in summary["error"]
+        assert took < 15
 
 
 @pytest.mark.parametrize("zmtp", ["1", "0"])
@@ -562,7 +587,7 @@ def test_external_node_notices_a_dead_controller(tmp_path, monkeypatch, zmtp):
     p = tmp_path / "ext.toml"
     p.write_text(
         f"dt = 0.1\nduration = 10\npace = 0.01\n[controller]\nport = {port}\n"
-        '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n'
+        '[[nodes]]\nname = "a"\n' + EXTERNAL + 'config = { subscribe = ["a.out"] }\n'
     )
     ctl = bl("controller", str(p), "--out", str(tmp_path / "run"), "--quiet")
     a = bl("node", "--controller", f"tcp://127.0.0.1:{port}", "--name", "a", "--type", "null")
@@ -628,7 +653,7 @@ def test_an_optional_external_node_joins_a_run_in_progress(tmp_path):
         f"dt = 0.1\nduration = 4\npace = 1\n[controller]\nport = {port}\n"
         f'[[nodes]]\nname = "a"\nrouter = "routers_for_tests:Reporter"\n{ENV}\n'
         f'config = {{ subscribe = ["late.x", "a.x"], report = "{tmp_path / "a.json"}" }}\n'
-        '[[nodes]]\nname = "late"\nexternal = true\nrequired = false\n'
+        '[[nodes]]\nname = "late"\n' + EXTERNAL + "required = false\n"
     )
     run = bl("run", str(p), "--out", str(tmp_path / "run"), "--quiet")
     rec = tmp_path / "run" / "recording.blr"

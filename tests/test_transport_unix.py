@@ -10,6 +10,7 @@ import threading
 import time
 
 import pytest
+from conftest import EXTERNAL
 
 from blacklion.transports import unix as ux
 
@@ -21,11 +22,15 @@ def server(tmp_path):
     s.close()
 
 
-def accept_one(server) -> int:
+def accept_one(server, trust: bool = True) -> int:
+    """The next connection's descriptor; ``trust``: as once its node has registered (frames up
+    to ``max_frame_bytes``, no handshake timeout), as the loop marks it."""
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline:
         fds = server.accept()
         if fds:
+            if trust:
+                server.trust(server.by_fd[fds[0]].identity)
             return fds[0]
         select.select([server.sock], [], [], 0.1)
     raise AssertionError("no connection")
@@ -229,7 +234,7 @@ def test_a_node_on_the_unix_link_sees_its_controller_die_at_once(tmp_path):
     p = tmp_path / "ext.toml"
     p.write_text(
         'dt = 0.1\nduration = 10\npace = 0.01\n[controller]\ntransport = "unix"\n'
-        '[[nodes]]\nname = "a"\nexternal = true\nconfig = { subscribe = ["a.out"] }\n'
+        '[[nodes]]\nname = "a"\n' + EXTERNAL + 'config = { subscribe = ["a.out"] }\n'
     )
     run = tmp_path / "run"
     bl = [sys.executable, "-m", "blacklion"]
@@ -264,3 +269,71 @@ def test_a_node_on_the_unix_link_sees_its_controller_die_at_once(tmp_path):
             if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait()
+
+
+def _frame(n: int) -> bytes:
+    return struct.pack(">I", n) + bytes(n)
+
+
+def test_an_unregistered_connection_may_send_small_frames_only(server):
+    raw = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    raw.connect(server.path)
+    fd = accept_one(server, trust=False)
+    raw.sendall(_frame(100) + struct.pack(">I", ux.PENDING_FRAME + 1))
+    select.select([fd], [], [], 5)
+    _, got, open_ = server.read(fd)
+    assert got == [[bytes(100)]] and not open_ and server.rejected == 1
+    assert "before the node has registered" in server.why
+    raw.close()
+
+
+def test_one_read_takes_at_most_the_budget_and_leaves_the_rest_queued(server):
+    raw = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    raw.connect(server.path)
+    fd = accept_one(server)
+    stream = _frame(1000) * (4 * ux.READ_BUDGET // 1004)
+    writer = threading.Thread(target=raw.sendall, args=(stream,), daemon=True)
+    writer.start()  # it blocks while the kernel's buffer is full: there is always more
+    select.select([fd], [], [], 5)
+    _, got, open_ = server.read(fd)
+    assert open_ and 0 < len(got) <= ux.READ_BUDGET // 1004 + 1
+    assert select.select([fd], [], [], 5)[0]  # the rest waits for the next turn
+    while writer.is_alive():
+        server.read(fd)
+    raw.close()
+
+
+def test_unregistered_connections_beyond_the_cap_close_the_oldest_and_time_out(server):
+    server.max_pending, server.handshake_s = 3, 0.5
+    peers, fds = [], []
+    for _ in range(5):
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.connect(server.path)
+        peers.append(s)
+        fds += server.accept(time.monotonic()) or [accept_one(server, trust=False)]
+    assert len(server.by_fd) == 3 and server.refused == 2
+    assert sorted(server.take_dropped()) == sorted(fds[:2])
+    server.trust(server.by_fd[fds[4]].identity)  # registered: stays
+    server.expire(time.monotonic() + 1)
+    assert list(server.by_fd) == [fds[4]] and server.expired == 2
+    for s in peers[:4]:
+        s.settimeout(5)
+        assert s.recv(10) == b""  # closed: the peer sees its end
+    for s in peers:
+        s.close()
+
+
+def test_after_an_error_the_connection_is_half_closed_and_what_it_sends_is_discarded(server):
+    link = ux.UnixLink(server.address)
+    fd = accept_one(server)
+    ident = server.by_fd[fd].identity
+    server.send(ident, b"error")
+    server.close_after(ident)
+    assert link.recv() == b"error"
+    link.send(b"ignored")
+    select.select([fd], [], [], 5)
+    _, got, _ = server.read(fd)
+    assert got == []
+    server.expire(time.monotonic() + ux.LINGER_S + 1)
+    assert fd not in server.by_fd
+    link.close()

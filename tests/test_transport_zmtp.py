@@ -72,36 +72,34 @@ def test_a_dealer_talks_to_the_server_with_frames_of_every_size(server, ctx):
     d.close(linger=0)
 
 
-def test_a_multi_frame_message_is_one_message_of_its_frames(server, ctx):
+def test_a_multi_frame_message_is_refused_at_its_first_frame(server, ctx):
+    """The control link carries one frame per message: a message of several frames closes the
+    link at once instead of being held (a peer that never ends one cannot pile up frames)."""
     d = ctx.socket(zmq.DEALER)
     d.connect(server.address)
     fd = accept_one(server)
-    d.send_multipart([b"one", bytes(300), b"three"])
     d.send(b"alone")
-    _, got, _ = read(server, fd, 2)
-    assert got == [[b"one", bytes(300), b"three"], [b"alone"]]
+    d.send_multipart([b"one", bytes(300), b"three"])
+    _, got, open_ = read(server, fd, 2, timeout=1)
+    assert got == [[b"alone"]] and not open_
+    assert server.rejected == 1 and "several frames" in server.why
 
 
-def test_the_last_frame_of_a_message_read_alone_still_ends_that_message(tmp_path):
-    """The reader's shortcut (one whole short frame read on its own) must not cut a message
-    whose first frames came in an earlier read."""
+def test_a_frame_with_more_closes_the_link_before_its_message_ends(tmp_path):
     s = zmtp.ZmtpControlServer(f"ipc://{tmp_path}/c", MAX)
     try:
         raw = raw_peer(s)
         fd = accept_one(s)
         raw.sendall(zmtp.frame(b"first", zmtp.MORE))
-        _, got, _ = read(s, fd, 1, timeout=0.3)
-        assert got == []
-        raw.sendall(zmtp.frame(b"last"))
-        _, got, open_ = read(s, fd, 1)
-        assert open_ and got == [[b"first", b"last"]]
+        _, got, open_ = read(s, fd, 1, timeout=0.5)
+        assert got == [] and not open_ and s.rejected == 1
         raw.close()
     finally:
         s.close()
 
 
 def test_bytes_fed_one_at_a_time_give_the_same_messages():
-    peer = zmtp.ZmtpPeer(MAX)
+    peer = zmtp.ZmtpPeer(MAX, multipart=True)
     ready = zmtp.command(b"READY", zmtp.properties({b"Socket-Type": b"DEALER", b"Identity": b""}))
     stream = zmtp.greeting() + ready + zmtp.frame(b"a", zmtp.MORE) + zmtp.frame(bytes(1000))
     got = []

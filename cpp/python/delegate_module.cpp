@@ -230,7 +230,7 @@ class Node {
     Node(py::object bridge, const std::string& name, const std::string& controller,
          const std::string& kind, double connect_timeout_s,
          std::optional<std::tuple<std::string, std::string, std::string>> curve,
-         const std::string& language, bool early_publish)
+         const std::string& language, bool early_publish, const std::string& token)
         : router_(std::make_unique<PyRouter>(std::move(bridge), kind_of(kind))) {
         blacklion::DelegateOptions o;
         o.kind = kind_of(kind);
@@ -241,6 +241,8 @@ class Node {
                 blacklion::Curve{std::get<0>(*curve), std::get<1>(*curve), std::get<2>(*curve)};
         }
         o.language = language;
+        // this node's secret for the run: given, else BLACKLION_NODE_TOKEN(_FILE) (as run_node)
+        o.token = token.empty() ? blacklion::token_from_env().value_or("") : token;
         delegate_ = std::make_unique<blacklion::Delegate>(*router_, name, controller, o);
         delegate_->set_early_publish(early_publish);
     }
@@ -266,10 +268,10 @@ PYBIND11_MODULE(_delegate, m) {
     py::class_<Node>(m, "Node")
         .def(py::init<py::object, const std::string&, const std::string&, const std::string&,
                       double, std::optional<std::tuple<std::string, std::string, std::string>>,
-                      const std::string&, bool>(),
+                      const std::string&, bool, const std::string&>(),
              py::arg("bridge"), py::arg("name"), py::arg("controller"), py::arg("kind"),
              py::arg("connect_timeout_s"), py::arg("curve"), py::arg("language"),
-             py::arg("early_publish"))
+             py::arg("early_publish"), py::arg("token") = "")
         .def("run", &Node::run)
         .def_property_readonly("error", &Node::error);
     m.attr("EXIT_TERMINATED") = blacklion::EXIT_TERMINATED;

@@ -3,6 +3,7 @@
 #include <cerrno>
 #include <condition_variable>
 #include <cstdlib>
+#include <cstring>
 #include <fcntl.h>
 #include <fstream>
 #include <functional>
@@ -145,6 +146,11 @@ void apply_curve(zmq::socket_t& s, const Curve& c) {
     s.set(zmq::sockopt::curve_secretkey, c.secret_key);
 }
 
+// Python's str.isspace() for ASCII (what read_token strips and refuses inside a token).
+bool is_space(char c) {
+    return c == ' ' || (c >= '\t' && c <= '\r') || (c >= '\x1c' && c <= '\x1f');
+}
+
 bool is_abort(v1::ErrorCode c) {
     return c == v1::ERROR_CODE_RUN_ABORTED || c == v1::ERROR_CODE_TIMEOUT ||
            c == v1::ERROR_CODE_CONFLICT;
@@ -159,8 +165,9 @@ struct Delegate::Impl {
           name(std::move(n)),
           controller(std::move(c)),
           core(name, kind, o.language.value_or(LANGUAGE), host_name(),
-               static_cast<std::uint32_t>(getpid()), true, env_batched()),
+               static_cast<std::uint32_t>(getpid()), true, env_batched(), o.token),
           curve(std::move(o.curve)),
+          token(std::move(o.token)),
           connect_timeout(o.connect_timeout),
           exit_grace(o.exit_grace),
           idle_timeout(o.connect_timeout),
@@ -175,6 +182,7 @@ struct Delegate::Impl {
     std::string name, controller;
     NodeCore core;
     std::optional<Curve> curve;
+    std::string token;  // "" = none; without CURVE the PLAIN password of the PUB and SUB
     milliseconds connect_timeout, exit_grace, idle_timeout;
     milliseconds hb_interval{0}, hb_timeout{0};  // from Welcome; 0 = no heartbeats
     Clock::time_point last_sent = Clock::now(), last_heard = Clock::now();
@@ -414,7 +422,7 @@ struct Delegate::Impl {
             if (e.from_controller && is_abort(e.code)) {
                 log("ERROR", std::string("run aborted by the controller: ") + e.what());
                 exit_code = EXIT_ABORTED;
-            } else if (e.from_controller) {  // refused (version, name, kind, ...): no answer
+            } else if (e.from_controller) {  // refused (version, name, token, ...): no answer
                 log("ERROR", std::string("refused by the controller: ") + e.what());
                 exit_code = EXIT_PROTOCOL;
             } else {  // we found the fault: tell the controller
@@ -566,16 +574,27 @@ struct Delegate::Impl {
         send(call("match", [&] { return core.match_reply(provides, fds); }));
     }
 
+    // CURVE on every socket; without it, the token as PLAIN password (user: the node's name)
+    // on the PUB and SUB (the control link carries it in Register). Python: Delegate._secure.
+    void secure_data(zmq::socket_t& s) {
+        if (curve) {
+            apply_curve(s, *curve);
+        } else if (!token.empty()) {
+            s.set(zmq::sockopt::plain_username, name);
+            s.set(zmq::sockopt::plain_password, token);
+        }
+    }
+
     void connect_data(const std::string& frontend, const std::string& backend) {
         pub.emplace(ctx, zmq::socket_type::pub);
         pub->set(zmq::sockopt::sndhwm, 0);  // never drop: loss would break the lock-step
         pub->set(zmq::sockopt::linger, 2000);
-        if (curve) apply_curve(*pub, *curve);
+        secure_data(*pub);
         pub->connect(frontend);
         sub.emplace(ctx, zmq::socket_type::sub);
         sub->set(zmq::sockopt::rcvhwm, kind == NodeKind::Listener ? 10000 : 0);
         sub->set(zmq::sockopt::linger, 0);
-        if (curve) apply_curve(*sub, *curve);
+        secure_data(*sub);
         sub->connect(backend);
     }
 
@@ -832,6 +851,44 @@ std::optional<Curve> curve_from_env() {
     return c;
 }
 
+// --- tokens ------------------------------------------------------------------------------
+
+std::string read_token(const std::string& path) {
+    std::ifstream f(path, std::ios::binary);
+    if (!f) {
+        throw std::invalid_argument(path + ": cannot read a token (" + std::strerror(errno) + ")");
+    }
+    std::string text((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    if (f.bad()) throw std::invalid_argument(path + ": cannot read a token (read error)");
+    for (char c : text) {
+        if (static_cast<unsigned char>(c) > 0x7f) {
+            throw std::invalid_argument(path + ": cannot read a token (not ASCII text)");
+        }
+    }
+    std::size_t b = 0, e = text.size();
+    while (b < e && is_space(text[b]))
+        ++b;
+    while (e > b && is_space(text[e - 1]))
+        --e;
+    text = text.substr(b, e - b);
+    if (text.empty() || text.size() > 255 || std::any_of(text.begin(), text.end(), is_space)) {
+        throw std::invalid_argument(path + ": not a token (one word of 1..255 characters)");
+    }
+    return text;
+}
+
+std::optional<std::string> token_from_env(const std::string& token_file) {
+    const char* t = std::getenv("BLACKLION_NODE_TOKEN");
+    if (t && *t) return std::string(t);
+    std::string path = token_file;
+    if (path.empty()) {
+        const char* f = std::getenv("BLACKLION_NODE_TOKEN_FILE");
+        path = f ? f : "";
+    }
+    if (path.empty()) return std::nullopt;
+    return read_token(path);
+}
+
 void handle_sigterm() {
     static std::once_flag once;
     std::call_once(once, [] {
@@ -858,7 +915,8 @@ NodeArgs parse_node_args(int argc, const char* const* argv) {
             value = arg.substr(eq + 1);
             has_value = true;
         }
-        if (key != "--controller" && key != "--name" && key != "--kind" && key != "--timeout") {
+        if (key != "--controller" && key != "--name" && key != "--kind" && key != "--timeout" &&
+            key != "--token-file") {
             continue;  // the program's own argument
         }
         if (!has_value) {
@@ -871,6 +929,9 @@ NodeArgs parse_node_args(int argc, const char* const* argv) {
             a.name = value;
         } else if (key == "--kind") {
             kind = value;
+        } else if (key == "--token-file") {
+            if (value.empty()) throw std::invalid_argument("--token-file needs a file name");
+            a.token_file = value;
         } else {
             double s = 0;
             try {
@@ -907,7 +968,12 @@ int run_node(Router& router, int argc, const char* const* argv) {
     NodeArgs a;
     try {
         a = parse_node_args(argc, argv);
-        Delegate d(router, a.name, a.controller, {a.kind, a.timeout, curve_from_env()});
+        DelegateOptions o;
+        o.kind = a.kind;
+        o.connect_timeout = a.timeout;
+        o.curve = curve_from_env();
+        o.token = token_from_env(a.token_file).value_or("");
+        Delegate d(router, a.name, a.controller, o);
         return run_delegate(d);
     } catch (const std::invalid_argument& e) {
         std::cerr << "run_node: " << e.what() << std::endl;

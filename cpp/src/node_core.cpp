@@ -5,11 +5,12 @@
 namespace blacklion {
 
 NodeCore::NodeCore(std::string name, NodeKind kind, std::string language, std::string host,
-                   std::uint32_t pid, bool heartbeats, bool batched)
+                   std::uint32_t pid, bool heartbeats, bool batched, std::string token)
     : name_(check_name(name, "node name")),
       kind_(kind),
       language_(std::move(language)),
       host_(std::move(host)),
+      token_(std::move(token)),
       pid_(pid),
       heartbeats_(heartbeats),
       want_batched_(batched && kind != NodeKind::Listener) {}
@@ -33,6 +34,7 @@ Bytes NodeCore::register_node() {
     r.set_pid(pid_);
     r.set_heartbeats(heartbeats_);
     r.set_batched(want_batched_);
+    r.set_token(token_);
     return send(r);
 }
 

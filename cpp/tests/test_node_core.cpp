@@ -54,6 +54,29 @@ TEST(NodeCore, RegisterCarriesNameKindVersionAndHeartbeats) {
     EXPECT_THROW(NodeCore("-bad", NodeKind::Sync), std::invalid_argument);
 }
 
+TEST(NodeCore, RegisterCarriesTheToken) {
+    NodeCore n("fsw", NodeKind::Sync, "c++17", "", 0, true, true, "0123abcd");
+    auto d = decode_control(n.register_node());
+    ASSERT_EQ(d.field, "register");
+    EXPECT_EQ(d.msg.register_().token(), "0123abcd");
+    NodeCore none("fsw", NodeKind::Sync);  // no token: the field stays empty
+    EXPECT_EQ(decode_control(none.register_node()).msg.register_().token(), "");
+}
+
+TEST(NodeCore, UnauthorizedIsARefusalFromTheController) {
+    NodeCore n("a", NodeKind::Sync, "c++17", "", 0, false, false, "wrong");
+    n.register_node();
+    try {
+        n.receive_control(control(error_msg(v1::ERROR_CODE_UNAUTHORIZED, "'a': wrong token")));
+        FAIL() << "no exception for UNAUTHORIZED";
+    } catch (const NodeProtocolError& e) {
+        EXPECT_EQ(e.code, v1::ERROR_CODE_UNAUTHORIZED);
+        EXPECT_TRUE(e.from_controller);
+        EXPECT_STREQ(e.what(), "'a': wrong token");
+    }
+    EXPECT_EQ(n.state(), State::Closed);
+}
+
 TEST(NodeCore, ControllerOfAnotherVersionIsRefusedByTheNode) {
     NodeCore n("a", NodeKind::Sync);
     n.register_node();

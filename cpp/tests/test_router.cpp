@@ -1,7 +1,11 @@
 // Router defaults, AsyncRouter's queues and clock (without a running application), descriptor
-// sets and the node command line.
+// sets, the node command line, and CURVE keys and tokens from the runner's environment.
+#include <cstdio>
 #include <cstdlib>
+#include <string>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include <google/protobuf/descriptor.pb.h>
 #include <gtest/gtest.h>
@@ -114,6 +118,95 @@ TEST(NodeArgs, FlagsThenEnvironment) {
     unsetenv("BLACKLION_CONTROLLER");
     unsetenv("BLACKLION_NODE_NAME");
     EXPECT_THROW(parse_node_args(1, bare), std::invalid_argument);
+}
+
+TEST(NodeArgs, TokenFileIsOursAndOptional) {
+    const char* argv[] = {"node", "--controller=tcp://h:1", "--name",
+                          "n1",   "--token-file",           "/run/n1.token"};
+    auto a = parse_node_args(6, argv);
+    EXPECT_EQ(a.token_file, "/run/n1.token");
+    EXPECT_EQ(a.name, "n1");
+    const char* eq[] = {"node", "--controller=tcp://h:1", "--name=n1", "--token-file=t"};
+    EXPECT_EQ(parse_node_args(4, eq).token_file, "t");
+    const char* none[] = {"node", "--controller=tcp://h:1", "--name=n1"};
+    EXPECT_EQ(parse_node_args(3, none).token_file, "");
+    const char* missing[] = {"node", "--controller=tcp://h:1", "--name=n1", "--token-file"};
+    EXPECT_THROW(parse_node_args(4, missing), std::invalid_argument);
+}
+
+namespace {
+std::string write_file(const std::string& name, const std::string& text) {
+    const std::string path = ::testing::TempDir() + "blacklion-test-" + name;
+    std::FILE* f = std::fopen(path.c_str(), "wb");
+    EXPECT_NE(f, nullptr);
+    std::fwrite(text.data(), 1, text.size(), f);
+    std::fclose(f);
+    return path;
+}
+
+// The what() of the std::invalid_argument `f` throws ("" if none).
+template <class F>
+std::string invalid(F&& f) {
+    try {
+        f();
+    } catch (const std::invalid_argument& e) {
+        return e.what();
+    }
+    return "";
+}
+}  // namespace
+
+TEST(Token, ComesFromTheEnvironmentThenItsFile) {
+    unsetenv("BLACKLION_NODE_TOKEN");
+    unsetenv("BLACKLION_NODE_TOKEN_FILE");
+    EXPECT_FALSE(token_from_env().has_value());
+    const auto file = write_file("n1.token", "  f1le-t0ken\n");  // whitespace around: stripped
+    EXPECT_EQ(token_from_env(file).value_or(""), "f1le-t0ken");
+    setenv("BLACKLION_NODE_TOKEN_FILE", file.c_str(), 1);
+    EXPECT_EQ(token_from_env().value_or(""), "f1le-t0ken");
+    const auto other = write_file("other.token", "0ther\r\n");
+    EXPECT_EQ(token_from_env(other).value_or(""), "0ther");  // the argument before the variable
+    setenv("BLACKLION_NODE_TOKEN", "from-env", 1);           // the token itself wins (as in Python)
+    EXPECT_EQ(token_from_env().value_or(""), "from-env");
+    EXPECT_EQ(token_from_env(other).value_or(""), "from-env");
+    setenv("BLACKLION_NODE_TOKEN", "", 1);  // empty: not set
+    EXPECT_EQ(token_from_env().value_or(""), "f1le-t0ken");
+    setenv("BLACKLION_NODE_TOKEN_FILE", "", 1);
+    EXPECT_FALSE(token_from_env().has_value());
+    unsetenv("BLACKLION_NODE_TOKEN");
+    unsetenv("BLACKLION_NODE_TOKEN_FILE");
+    EXPECT_EQ(read_token(write_file("long.token", std::string(255, 'x'))), std::string(255, 'x'));
+}
+
+TEST(Token, ABadFileIsAnErrorNamingIt) {
+    unsetenv("BLACKLION_NODE_TOKEN");
+    const std::string nowhere = ::testing::TempDir() + "blacklion-test-no-such.token";
+    EXPECT_EQ(
+        invalid([&] { token_from_env(nowhere); }).rfind(nowhere + ": cannot read a token (", 0),
+        0u);
+    setenv("BLACKLION_NODE_TOKEN_FILE", nowhere.c_str(), 1);
+    EXPECT_EQ(invalid([] { token_from_env(); }).rfind(nowhere + ": cannot read a token (", 0), 0u);
+    unsetenv("BLACKLION_NODE_TOKEN_FILE");
+    for (const auto& [name, text] :
+         std::vector<std::pair<std::string, std::string>>{{"empty.token", ""},
+                                                          {"blank.token", " \n\t\n"},
+                                                          {"two.token", "two words\n"},
+                                                          {"huge.token", std::string(256, 'x')}}) {
+        const auto path = write_file(name, text);
+        EXPECT_EQ(invalid([&] { read_token(path); }),
+                  path + ": not a token (one word of 1..255 characters)")
+            << name;
+        EXPECT_EQ(invalid([&] { token_from_env(path); }),
+                  path + ": not a token (one word of 1..255 characters)")
+            << name;
+    }
+    const auto latin = write_file("latin.token", "caf\xe9");
+    EXPECT_EQ(invalid([&] { read_token(latin); }),
+              latin + ": cannot read a token (not ASCII text)");
+    Router r;  // run_node: a usage error, before any connection
+    const char* argv[] = {"node", "--controller=tcp://127.0.0.1:1", "--name=n1", "--token-file",
+                          nowhere.c_str()};
+    EXPECT_EQ(run_node(r, 5, argv), EXIT_NODE_FAILURE);
 }
 
 TEST(Curve, KeysComeFromTheRunnersEnvironment) {

@@ -1,10 +1,14 @@
 // The unix transport's control link (framing, connect, the end of the link) and the adaptive
 // Spinner of src/blacklion/transports/unix.py, on real Unix sockets; and a Delegate over the
-// link against a test-double controller that hangs up, or whose Router fails at initialize.
+// link against a test-double controller that hangs up, or whose Router fails at initialize, or
+// that refuses the node's token, or checks how its data sockets log in (PLAIN with the token).
 #include <arpa/inet.h>
+#include <array>
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <cstdlib>
+#include <mutex>
 #include <netinet/in.h>
 #include <string>
 #include <sys/socket.h>
@@ -436,4 +440,187 @@ TEST(UnixDelegate, AnyOtherExceptionSendsItsTypeAndTheCallback) {
     ASSERT_TRUE(answer.has_error()) << answer.DebugString();
     EXPECT_EQ(answer.error().message(), "std::runtime_error: bad config\n  in Router::initialize");
     EXPECT_EQ(r.reason, "aborted: std::runtime_error: bad config");
+}
+
+// --- tokens (docs/security.md): Register.token, PLAIN on the data sockets ------------------
+
+namespace {
+// One length-prefixed frame from the controller's end of the unix link.
+std::string next_frame(Server& s) {
+    unsigned char h[4];
+    EXPECT_EQ(recv(s.peer, h, 4, MSG_WAITALL), 4);
+    const std::size_t n = (std::size_t{h[0]} << 24) | (h[1] << 16) | (h[2] << 8) | h[3];
+    return s.read_raw(n);
+}
+
+blacklion::v1::Control parsed(const std::string& frame) {
+    blacklion::v1::Control c;
+    EXPECT_TRUE(c.ParseFromString(frame));
+    return c;
+}
+
+blacklion::v1::Error error_of(blacklion::v1::ErrorCode code, const std::string& text) {
+    blacklion::v1::Error e;
+    e.set_code(code);
+    e.set_message(text);
+    e.set_protocol_version(blacklion::PROTOCOL_VERSION);
+    return e;
+}
+
+// The controller's ZAP handler (inproc://zeromq.zap.01 of its context): admits every
+// connection and keeps what each asked with.
+struct Zap {
+    struct Request {
+        std::string mechanism, username, password;
+    };
+    explicit Zap(zmq::context_t& ctx) : rep(ctx, zmq::socket_type::rep) {
+        rep.bind("inproc://zeromq.zap.01");
+        thread = std::thread([this] { serve(); });
+    }
+    ~Zap() {
+        stop = true;
+        thread.join();
+    }
+    void serve() {
+        while (!stop) {
+            zmq::pollitem_t it{rep.handle(), 0, ZMQ_POLLIN, 0};
+            zmq::poll(&it, 1, milliseconds(10));
+            if (!(it.revents & ZMQ_POLLIN)) continue;
+            std::vector<zmq::message_t> q;  // version, id, domain, address, identity, mechanism..
+            (void)zmq::recv_multipart(rep, std::back_inserter(q));
+            Request r{q.at(5).to_string(), q.size() > 6 ? q[6].to_string() : "",
+                      q.size() > 7 ? q[7].to_string() : ""};
+            std::array<zmq::const_buffer, 6> reply{
+                zmq::str_buffer("1.0"),  zmq::buffer(q.at(1).data(), q.at(1).size()),
+                zmq::str_buffer("200"),  zmq::str_buffer("OK"),
+                zmq::buffer(r.username), zmq::const_buffer()};
+            zmq::send_multipart(rep, reply);
+            std::lock_guard<std::mutex> lk(mu);
+            requests.push_back(std::move(r));
+            cv.notify_all();
+        }
+    }
+    // The first `n` requests, waiting for them up to 10 s.
+    std::vector<Request> wait_for(std::size_t n) {
+        std::unique_lock<std::mutex> lk(mu);
+        cv.wait_for(lk, seconds(10), [&] { return requests.size() >= n; });
+        return requests;
+    }
+    zmq::socket_t rep;
+    std::atomic<bool> stop{false};
+    std::mutex mu;
+    std::condition_variable cv;
+    std::vector<Request> requests;
+    std::thread thread;
+};
+
+struct DataLogins {
+    blacklion::v1::Register registered;
+    std::vector<Zap::Request> zap;  // the PUB's and the SUB's, in either order
+    int exit_code = -1;
+    std::string finished;  // the reason router.finish got
+};
+
+// Node "a" with `token` to InitializeDone against a controller whose frontend (SUB) and backend
+// (PUB) ask a ZAP handler, as the Python controller's do (PLAIN server if `plain`); then the
+// controller sends `last` (Finish or an Error).
+DataLogins data_logins(const std::string& token, bool plain, const blacklion::v1::Control& last) {
+    DataLogins out;
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    zmq::context_t ctx;
+    Zap zap(ctx);
+    zmq::socket_t frontend(ctx, zmq::socket_type::sub), backend(ctx, zmq::socket_type::pub);
+    for (auto* sock : {&frontend, &backend}) {
+        sock->set(zmq::sockopt::linger, 0);
+        sock->set(zmq::sockopt::zap_domain, "blacklion");
+        if (plain) sock->set(zmq::sockopt::plain_server, 1);
+        sock->bind("tcp://127.0.0.1:*");
+    }
+    std::thread controller([&] {
+        s.accept_one();
+        out.registered = parsed(next_frame(s)).register_();
+        blacklion::v1::Welcome w;
+        w.set_protocol_version(blacklion::PROTOCOL_VERSION);
+        w.set_run_id("r");
+        s.write_raw(frame(blacklion::encode_control(w)));
+        blacklion::v1::Initialize init;
+        init.set_frontend(frontend.get(zmq::sockopt::last_endpoint));
+        init.set_backend(backend.get(zmq::sockopt::last_endpoint));
+        init.set_dt_ns(100);
+        init.set_ticks(5);
+        s.write_raw(frame(blacklion::encode_control(init)));
+        EXPECT_TRUE(parsed(next_frame(s)).has_initialize_done());
+        out.zap = zap.wait_for(2);  // both data sockets have connected
+        std::string body;
+        last.SerializeToString(&body);
+        s.write_raw(frame(body));
+        if (last.has_finish()) {
+            EXPECT_TRUE(parsed(next_frame(s)).has_finish_done());
+        }
+    });
+    Quiet r;
+    blacklion::DelegateOptions o;
+    o.connect_timeout = milliseconds(20000);
+    o.exit_grace = milliseconds(0);
+    o.token = token;
+    blacklion::Delegate d(r, "a", s.address(), o);
+    out.exit_code = d.run();
+    controller.join();
+    out.finished = r.reason;
+    return out;
+}
+}  // namespace
+
+TEST(UnixDelegate, RegisterCarriesTheTokenAndUnauthorizedEndsTheNodeWithExit2) {
+    Server s;
+    s.bind_only();
+    s.listen_now();
+    blacklion::v1::Register registered;
+    std::thread controller([&] {
+        s.accept_one();
+        registered = parsed(next_frame(s)).register_();
+        s.write_raw(frame(blacklion::encode_control(
+            error_of(blacklion::v1::ERROR_CODE_UNAUTHORIZED, "node 'a': wrong token"))));
+    });
+    Quiet r;
+    blacklion::DelegateOptions o;
+    o.connect_timeout = milliseconds(20000);
+    o.exit_grace = milliseconds(0);
+    o.token = "s3cret-t0ken";
+    blacklion::Delegate d(r, "a", s.address(), o);
+    EXPECT_EQ(d.run(), blacklion::EXIT_PROTOCOL);
+    controller.join();
+    EXPECT_EQ(registered.name(), "a");
+    EXPECT_EQ(registered.token(), "s3cret-t0ken");
+    EXPECT_EQ(d.error(), "node 'a': wrong token");
+    EXPECT_EQ(r.reason, "aborted: node 'a': wrong token");
+}
+
+TEST(UnixDelegate, WithATokenThePubAndSubLogInWithPlainAsTheNodeWithoutCurve) {
+    blacklion::v1::Control finish;
+    finish.mutable_finish()->set_reason("completed");
+    auto got = data_logins("s3cret-t0ken", true, finish);
+    EXPECT_EQ(got.exit_code, blacklion::EXIT_OK);
+    EXPECT_EQ(got.registered.token(), "s3cret-t0ken");
+    ASSERT_EQ(got.zap.size(), 2u);
+    for (const auto& z : got.zap) {
+        EXPECT_EQ(z.mechanism, "PLAIN");
+        EXPECT_EQ(z.username, "a");
+        EXPECT_EQ(z.password, "s3cret-t0ken");
+    }
+    EXPECT_EQ(got.finished, "completed");
+}
+
+TEST(UnixDelegate, WithoutATokenTheDataSocketsStayNullAndAnyErrorEndsTheNode) {
+    blacklion::v1::Control bad;
+    *bad.mutable_error() = error_of(blacklion::v1::ERROR_CODE_BAD_MESSAGE, "unexpected tock");
+    auto got = data_logins("", false, bad);
+    EXPECT_EQ(got.exit_code, blacklion::EXIT_PROTOCOL);  // not an abort: exit 2
+    EXPECT_EQ(got.registered.token(), "");
+    ASSERT_EQ(got.zap.size(), 2u);
+    for (const auto& z : got.zap)
+        EXPECT_EQ(z.mechanism, "NULL");
+    EXPECT_EQ(got.finished, "aborted: unexpected tock");
 }

@@ -110,6 +110,7 @@ def _node(args) -> int:
 
     try:
         curve = security.client_curve(args.server_key, args.key)
+        token = security.token_from_env(token_file=args.token_file)
     except security.KeyError_ as exc:
         print(f"blacklion node: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -123,6 +124,7 @@ def _node(args) -> int:
                 kind=args.kind,
                 connect_timeout_s=args.timeout,
                 curve=curve,
+                token=token,
             )
         except native.NativeMissing as exc:
             print(f"blacklion node: --engine cpp: {exc}", file=sys.stderr)
@@ -134,6 +136,7 @@ def _node(args) -> int:
         kind=args.kind,
         connect_timeout_s=args.timeout,
         curve=curve,
+        token=token,
     )
     return run_delegate(d)
 
@@ -144,6 +147,22 @@ def _keys(args) -> int:
     for name in args.names:
         pub, sec = security.create_keys(Path(args.dir), name)
         print(f"{name}: public {pub}  secret {sec}  ({security.public_key(pub).decode()})")
+    return 0
+
+
+def _token(args) -> int:
+    from blacklion import security
+
+    path = Path(args.file)
+    if path.exists() and not args.force:
+        print(f"blacklion token: {path} exists (--force replaces it)", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        security.write_secret(path, security.new_token())
+    except OSError as exc:
+        print(f"blacklion token: {path}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(f"{path}: a new node token (mode 0600); name it in [[nodes]] token_file")
     return 0
 
 
@@ -169,13 +188,16 @@ def _inspect(args) -> int:
             f"(as of {summary.get('phase', '?')}); the recording below is complete up to its last tick"
         )
     else:
+        from blacklion.runner import seconds  # as the run's final line: ticks/s over that time
+
         print(f"run {run_dir}  scenario {summary['scenario']}  status {summary['status'].upper()}")
         if summary.get("error"):
             print(f"  error: {summary['error']}")
         print(
             f"  ticks {summary['ticks']}/{summary['ticks_planned']}  sim {summary['sim_time_ns'] / 1e9:g} s  "
-            f"wall {summary['wall_s']:.2f} s  {summary['ticks_per_s']:.0f} ticks/s  "
-            f"RTF {summary['real_time_factor']:.1f}x  transport {summary['transport']}"
+            f"ticking {seconds(summary.get('tick_wall_s', 0.0))} s  {summary['ticks_per_s']:.0f} ticks/s  "
+            f"RTF {summary['real_time_factor']:.1f}x  wall {summary['wall_s']:.2f} s  "
+            f"transport {summary['transport']}"
         )
         print(
             f"  {'node':<16} {'kind':<9} {'status':<10} {'ticks':>7} {'mean step µs':>13} "
@@ -272,9 +294,17 @@ def main(argv=None) -> int:
     q.add_argument(
         "--key", help="CURVE: this node's .key_secret file (default $BLACKLION_CURVE_KEY)"
     )
+    q.add_argument(
+        "--token-file",
+        help="without CURVE: the file holding this node's token (RUN_DIR/tokens/NAME.token, or "
+        "the scenario's token_file; default $BLACKLION_NODE_TOKEN, then $BLACKLION_NODE_TOKEN_FILE)",
+    )
     q = sub.add_parser("keys", help="create CURVE key pairs (NAME.key public, NAME.key_secret)")
     q.add_argument("dir", help="directory to write the keys into")
     q.add_argument("names", nargs="+", help="one key pair per name, e.g. controller ground sbc")
+    q = sub.add_parser("token", help="create a node token file for [[nodes]] token_file")
+    q.add_argument("file", help="the file to write (mode 0600)")
+    q.add_argument("--force", action="store_true", help="replace an existing file")
     q = sub.add_parser("report", help="figures and report.md from a run directory")
     from blacklion.report.cli import add_arguments as report_args
 
@@ -318,6 +348,8 @@ def main(argv=None) -> int:
         return batch.main(args)
     if args.cmd == "keys":
         return _keys(args)
+    if args.cmd == "token":
+        return _token(args)
     if args.cmd == "ctl":
         from blacklion.controller.ctl import main as _ctl
 

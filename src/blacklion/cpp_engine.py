@@ -19,7 +19,7 @@ import sys
 import threading
 import traceback
 
-from blacklion import native
+from blacklion import native, security
 from blacklion.delegate import OnAThread, class_for_type, descriptor_set_for, publishes_early
 from blacklion.protocol.node import Message
 from blacklion.router import NodeContext, Router, VariableError
@@ -133,12 +133,16 @@ class CppDelegate(OnAThread):
         kind: str | None = None,
         connect_timeout_s: float = 30.0,
         curve=None,
+        token: str | None = None,
     ):
         mod = native.load("_delegate")
         self.router = router
         self.name = name
         self.controller = controller
         self.kind = kind or router.kind
+        # this node's secret for the run: given, or BLACKLION_NODE_TOKEN(_FILE) (security.py);
+        # the C++ Delegate sends it in Register and, without CURVE, logs in with it on PUB/SUB
+        self.token = security.token_from_env(token)
         self.exit_code: int | None = None
         self.thread: threading.Thread | None = None
         self.initialized = threading.Event()  # set once router.initialize() has returned
@@ -156,6 +160,7 @@ class CppDelegate(OnAThread):
             keys,
             f"python {sys.version.split()[0]} (engine cpp)",
             early,
+            token=self.token or "",
         )
 
     @property
@@ -193,12 +198,19 @@ def run_cpp_delegate(
     kind: str | None = None,
     connect_timeout_s: float = 30.0,
     curve=None,
+    token: str | None = None,
 ) -> int:
     """``delegate.run_delegate`` on the C++ Delegate: the exit code. SIGTERM ends the run as
     there (finish("aborted: terminated"), exit code 143): the C++ Delegate's handler catches it
     and wakes whichever wait it is in."""
     d = CppDelegate(
-        router, name, controller, kind=kind, connect_timeout_s=connect_timeout_s, curve=curve
+        router,
+        name,
+        controller,
+        kind=kind,
+        connect_timeout_s=connect_timeout_s,
+        curve=curve,
+        token=token,
     )
     if d.kind == "async" and hasattr(router, "run_with"):
         return router.run_with(d)

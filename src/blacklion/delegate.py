@@ -20,6 +20,7 @@ import zmq
 from google.protobuf import descriptor_pb2, message_factory
 from google.protobuf import descriptor_pool as _pool
 
+from blacklion import security
 from blacklion.protocol import node as core_mod
 from blacklion.protocol.node import NodeCore, NodeProtocolError
 from blacklion.router import AsyncRouter, NodeContext, Router, VariableError
@@ -117,10 +118,13 @@ class Delegate(OnAThread):
         context: zmq.Context | None = None,
         connect_timeout_s: float = 30.0,
         curve=None,
+        token: str | None = None,
     ):
         self.router = router
         self.kind = kind or router.kind
         self.controller = controller
+        # this node's secret for the run: given, or BLACKLION_NODE_TOKEN(_FILE) (security.py)
+        self.token = security.token_from_env(token)
         self.core = NodeCore(
             name,
             self.kind,
@@ -131,6 +135,7 @@ class Delegate(OnAThread):
             # batched ticks (docs/protocol.md): BLACKLION_BATCHED=0 falls back to the plain
             # protocol (benchmarks compare the two)
             batched=os.environ.get("BLACKLION_BATCHED", "1") != "0",
+            token=self.token or "",
         )
         self.name = name
         # a context of its own unless given one: run() ends it, which sends what is still
@@ -238,8 +243,12 @@ class Delegate(OnAThread):
         return got
 
     def _secure(self, sock) -> None:
+        """CURVE on every socket; without it, the token as PLAIN password on PUB and SUB (the
+        control link carries it in Register)."""
         if self.curve is not None:
             self.curve.apply(sock)
+        elif self.token and sock.type in (zmq.PUB, zmq.SUB):
+            security.ClientPlain(self.name, self.token).apply(sock)
 
     def _try_send(self, make, *args):
         try:

@@ -11,6 +11,7 @@ import atexit
 import dataclasses
 import datetime as _dt
 import json
+import math
 import os
 import shutil
 import signal
@@ -42,7 +43,9 @@ atexit.register(_kill_all)
 
 def _die_with_parent():
     """preexec_fn: the kernel sends the child SIGTERM if the runner dies, however it dies
-    (SIGKILL included), so no node outlives its run."""
+    (SIGKILL included), so no node outlives its run. And SIGINT at its default, whatever the
+    runner inherited: a runner started as a background job (SIGINT ignored) starts the same
+    nodes as one started from a terminal (docs/scenario.md)."""
     import ctypes
 
     libc = ctypes.CDLL(None, use_errno=True)
@@ -50,6 +53,7 @@ def _die_with_parent():
 
     def preexec():
         prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
 
     return preexec
 
@@ -91,6 +95,13 @@ def _kill_group(p: subprocess.Popen, sig) -> None:
 
 
 _REMOTE_ENV = ("BLACKLION_", "PYTHONPATH", "PYTHONUNBUFFERED")
+#: what a node started over SSH gets on its stdin, in this order, never on a command line
+_SECRET_ENV = (security.NODE_KEY_ENV, security.TOKEN_ENV)
+
+
+def remote_stdin(env: dict[str, str]) -> bytes:
+    """The secrets ``remote_command`` reads on the remote side, one line each."""
+    return b"".join(env[v].encode() + b"\n" for v in _SECRET_ENV if v in env)
 
 
 def remote_command(spec: NodeSpec, command: list[str], env: dict[str, str], cwd) -> list[str]:
@@ -100,19 +111,10 @@ def remote_command(spec: NodeSpec, command: list[str], env: dict[str, str], cwd)
     import shlex
 
     keep = {k: v for k, v in env.items() if k.startswith(_REMOTE_ENV) or k in spec.env}
-    secret = keep.pop("BLACKLION_CURVE_KEY", None)
     words = ["cd", shlex.quote(str(cwd or Path.cwd())), "&&"]
-    if secret is not None:
-        words = [
-            "IFS=",
-            "read",
-            "-r",
-            "BLACKLION_CURVE_KEY",
-            "&&",
-            "export",
-            "BLACKLION_CURVE_KEY",
-            "&&",
-        ] + words
+    for var in reversed(_SECRET_ENV):  # read from stdin, one line each (remote_stdin)
+        if keep.pop(var, None) is not None:
+            words = ["IFS=", "read", "-r", var, "&&", "export", var, "&&"] + words
     remote = " ".join(
         words
         + ["exec", "env"]
@@ -120,6 +122,16 @@ def remote_command(spec: NodeSpec, command: list[str], env: dict[str, str], cwd)
         + [shlex.quote(c) for c in command]
     )
     return ["ssh", "-T", "-o", "BatchMode=yes", *spec.ssh_options, spec.host, remote]
+
+
+def external_command(spec: NodeSpec, controller: str, creds, scenario: Scenario) -> str:
+    """The command line that starts an external node by hand, with its credential."""
+    cmd = f"blacklion node --controller {controller} --name {spec.name} ..."
+    if creds.curve is not None:
+        return cmd + " --server-key RUN_DIR/keys/controller.key --key NODE.key_secret"
+    if spec.name in creds.token_files:
+        return cmd + f" --token-file {creds.token_files[spec.name]}"
+    return cmd + f" --token-file {Path(scenario.base_dir) / spec.token_file}"
 
 
 def node_command(spec: NodeSpec, controller: str) -> list[str]:
@@ -190,6 +202,7 @@ def make_plan(scenario: Scenario, run_id: str, launch: bool) -> cc.RunPlan:
                 on_failure=n.on_failure,
                 tock_timeout_s=n.tock_timeout_s,
                 config=n.config,
+                local=launch and n.launched and not n.host,
             )
             for n in scenario.nodes
         ],
@@ -322,36 +335,46 @@ def _run_locked(
 ) -> dict:
     cpus = cpu_plan(scenario, launch)  # before anything is made: a bad CPU is the scenario's
     unpinned = os.sched_getaffinity(0)  # what a node without cpus gets when others have some
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "logs").mkdir(exist_ok=True)
-    if Path(scenario.source).is_file():
-        shutil.copyfile(scenario.source, run_dir / "scenario.toml")
-    # what actually ran, after command-line overrides
-    (run_dir / "scenario.json").write_text(
-        json.dumps(dataclasses.asdict(scenario), indent=2, default=str) + "\n"
-    )
+    try:  # a path in the way (logs a file, scenario.json a directory): one line, exit 2
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "logs").mkdir(exist_ok=True)
+        if Path(scenario.source).is_file():
+            try:
+                shutil.copyfile(scenario.source, run_dir / "scenario.toml")
+            except shutil.SameFileError:  # run again from the run directory's own copy
+                pass
+        # what actually ran, after command-line overrides
+        (run_dir / "scenario.json").write_text(
+            json.dumps(dataclasses.asdict(scenario), indent=2, default=str) + "\n"
+        )
+    except OSError as exc:
+        raise rundir.RunDirError(_cannot_write(run_dir, exc)) from None
     run_id = uuid.uuid4().hex
     c = scenario.controller
     endpoints = endpoints or Endpoints(c.transport, c.host, c.port)
     plan = make_plan(scenario, run_id, launch)
-    curve, node_keys = None, {}
-    if scenario.security.curve:
-        local = [n.name for n in scenario.nodes if launch and n.launched]
-        curve, node_keys = security.server_curve(scenario, run_dir, local)
+    local = [n.name for n in scenario.nodes if launch and n.launched]
+    creds = security.run_credentials(scenario, run_dir, local)
+    curve = creds.curve
+    if curve is not None:
         plan.bound_names = set(curve.names.values())
+    for n in plan.nodes:  # without CURVE each node registers with its token (docs/security.md)
+        n.token = creds.auth.tokens.get(n.name)
     ctl = Controller(
         plan,
         run_dir,
         endpoints,
         max_frame_bytes=c.max_frame_bytes,
-        curve=curve,
+        auth=creds.auth,
         advertise=c.advertise,
         spin_us=c.spin_us,
         listener_feed=c.listener_feed,
         engine_slice_s=c.engine_slice_s,
+        handshake_s=c.handshake_timeout_s,
     )
     procs: dict[str, subprocess.Popen] = {}
     logs = []
+    reserve = _Reserve()  # so that the final summary can be written even out of descriptors
     reported: set[str] = set()
     status, error = "failed", ""
     core = None
@@ -398,16 +421,15 @@ def _run_locked(
         cwd = scenario.base_dir / spec.cwd if spec.cwd else None
         env = node_env(spec, scenario, ctl.control_endpoint, run_dir)
         env["BLACKLION_RESTART_COUNT"] = str(restarts.get(spec.name, 0))
-        if curve is not None:
-            env["BLACKLION_CURVE_SERVER_KEY"] = curve.public.decode()
-            env["BLACKLION_CURVE_KEY"] = str(node_keys[spec.name])
+        env.update(creds.node_env(spec.name))  # its token (or CURVE keys): nobody else's
         command = node_command(spec, ctl.control_endpoint)
+        secret = None
         if spec.host:
             if curve is not None:  # the key pair travels in the ssh channel, not as a file
-                pub, sec = security.key_pair(node_keys[spec.name])
-                env["BLACKLION_CURVE_KEY"] = f"{pub.decode()},{sec.decode()}"
+                pub, sec = security.key_pair(creds.node_keys[spec.name])
+                env[security.NODE_KEY_ENV] = f"{pub.decode()},{sec.decode()}"
+            secret = remote_stdin(env)  # so are the token and the key: in no process list
             command = remote_command(spec, command, env, cwd)
-        secret = env.get("BLACKLION_CURVE_KEY") if spec.host and curve is not None else None
         mask = cpus.get(spec.name, unpinned) if cpus and not spec.host else None
         if (spec.type or spec.router) and not (spec.host or spec.remote_python):
             p = fork_node(spec, command, env, cwd, lf, mask)
@@ -427,7 +449,7 @@ def _run_locked(
         except OSError as exc:
             raise RuntimeError(f"node {spec.name!r}: cannot start {spec.command}: {exc}") from None
         if secret:
-            p.stdin.write(secret.encode() + b"\n")
+            p.stdin.write(secret)
             p.stdin.close()
         _children.append(p)
         return p
@@ -500,12 +522,7 @@ def _run_locked(
                 if not spec.launched:
                     say(
                         f"waiting for external node {spec.name!r}: "
-                        f"blacklion node --controller {ctl.control_endpoint} --name {spec.name} ..."
-                        + (
-                            " --server-key RUN_DIR/keys/controller.key --key NODE.key_secret"
-                            if curve
-                            else ""
-                        )
+                        + external_command(spec, ctl.control_endpoint, creds, scenario)
                     )
                     continue
                 pending.append(spec)
@@ -586,10 +603,16 @@ def _run_locked(
         core = ctl.run()
         status, error = core.status, core.error
     except Exception as exc:  # noqa: BLE001 - reported in the summary, never lost
-        status, error = "failed", f"{type(exc).__name__}: {exc}"
+        core = ctl.core  # how far it got
+        status, error = "failed", f"the controller crashed: {type(exc).__name__}: {exc}"
         import traceback
 
-        (run_dir / "logs" / "controller-traceback.txt").write_text(traceback.format_exc())
+        reserve.release()  # a descriptor for the traceback and the summary, whatever ran out
+        try:
+            (run_dir / "logs" / "controller-traceback.txt").write_text(traceback.format_exc())
+            error += " (logs/controller-traceback.txt)"
+        except OSError:
+            pass
     finally:
         # our handlers stay until summary.json is written: a second SIGTERM or Ctrl-C while the
         # nodes stop (a batch's death can deliver two) must not kill the runner between its
@@ -629,12 +652,18 @@ def _run_locked(
             end = ctl.core.ticks_done * scenario.dt_ns if ctl.core else 0
             summary["checks"] = checker.finish(end)
             summary["checks_failed"] = sum(1 for c in summary["checks"] if not c["passed"])
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        reserve.release()
+        try:
+            write_json(run_dir / "summary.json", summary)
+        except OSError as exc:  # the nodes are stopped: say so in one line, exit 2
+            raise rundir.RunDirError(_cannot_write(run_dir, exc)) from None
     finally:
         _restore(old_handlers)
     print(
+        # ticks/s over the ticking (tick_wall_s), as summary.json; the whole run's wall time apart
         f"[blacklion] {summary['status']}: {summary['ticks']} ticks, sim {summary['sim_time_ns'] / 1e9:g} s in "
-        f"{summary['wall_s']:.2f} s wall ({summary['ticks_per_s']:.0f} ticks/s), "
+        f"{seconds(summary['tick_wall_s'])} s of ticking ({summary['ticks_per_s']:.0f} ticks/s; "
+        f"{summary['wall_s']:.2f} s wall in all), "
         f"{summary['messages_recorded']} messages recorded -> {run_dir}"
         + (f"\n[blacklion] error: {error}" if error else "")
         + (
@@ -647,6 +676,43 @@ def _run_locked(
         flush=True,
     )
     return summary
+
+
+class _Reserve:
+    """One descriptor held from the start of a run and given up at its end: a run whose
+    descriptors ran out (a flood of connections) still writes its final summary."""
+
+    def __init__(self):
+        try:
+            self.fd: int | None = os.open(os.devnull, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError:
+            self.fd = None
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def seconds(t: float) -> str:
+    """``t`` s to 4 significant digits, without an exponent (0.02282, 5.900, 123.4, 3000): the
+    final line's ticking time, so that ticks / it is the ticks/s beside it, rounding aside."""
+    if t <= 0:
+        return "0"
+    return f"{t:.{max(0, 3 - math.floor(math.log10(t)))}f}"
+
+
+def _cannot_write(run_dir: Path, exc: OSError) -> str:
+    """rundir.RunDirError's one line for a file of the run directory that cannot be written."""
+    where = f"{exc.filename}: " if exc.filename is not None else ""
+    return f"{run_dir}: cannot use as a run directory: {where}{exc.strerror or exc}"
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Write a JSON file whole or not at all (a reader never sees half of it)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
 
 
 def _loopback(host: str) -> bool:

@@ -65,6 +65,9 @@ class NodeSpec:
     # else auto (the C++ one where built: cpp_engine.choose)
     engine: str | None = None
     cpus: list[int] | str | None = None  # CPUs [0, 1] or a CPU group "a" (affinity.py)
+    # a fixed token for this node (blacklion token FILE), resolved against the scenario's
+    # directory; default: a fresh one for every run (docs/security.md)
+    token_file: str | None = None
 
     @property
     def launched(self) -> bool:
@@ -80,6 +83,8 @@ class ControllerSpec:
     register_timeout_s: float = 30.0
     phase_timeout_s: float = 30.0
     finish_timeout_s: float = 5.0
+    # a connection must finish its ZeroMQ handshake, and a control link register, within this
+    handshake_timeout_s: float = 10.0
     max_frame_bytes: int = 64 << 20
     max_control_rate: float = 20000.0  # control messages per second per connection
     max_data_rate: float = 200000.0  # data frames per second per CURVE key
@@ -100,6 +105,8 @@ class SecuritySpec:
     server_key: str | None = None  # the controller's .key_secret (default: made for the run)
     allowed: list[str] = dataclasses.field(default_factory=list)  # public key files or Z85 keys
     bound: dict[str, str] = dataclasses.field(default_factory=dict)  # node name -> its only key
+    # CURVE keys that may use the ctl channel (blacklion ctl): name -> public key file or Z85
+    operators: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -291,6 +298,12 @@ def _tuple(t):
     return t if isinstance(t, tuple) else (t,)
 
 
+def _resolve(base_dir: Path | None, path: str) -> Path:
+    """A path of the scenario, relative to the scenario file's directory."""
+    p = Path(path)
+    return p if p.is_absolute() else (base_dir or Path.cwd()) / p
+
+
 def _positive(source, field, v, high=math.inf, unit=""):
     """``v`` (None: unset) if it is a finite number > 0 and at most ``high``."""
     return _within(source, field, v, 0, high, above=True, unit=unit)
@@ -387,6 +400,7 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
             ("register_timeout", "register_timeout_s"),
             ("phase_timeout", "phase_timeout_s"),
             ("finish_timeout", "finish_timeout_s"),
+            ("handshake_timeout", "handshake_timeout_s"),
         ):
             v = t.get(key, (int, float), default=getattr(ctl, attr))
             v = _positive(source, f"controller.{key}", v, MAX_TIMEOUT_S, " s")
@@ -436,29 +450,18 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
         t = _Table(top.get("security", dict), source, "security")
         sec.curve = t.get("curve", bool, default=False)
         sec.server_key = t.get("server_key", str)
-        allowed = t.get("allowed", (list, dict), default=[])
-        from blacklion import security
-
         base = base_dir or Path.cwd()
+        allowed = _key_list(t, "allowed", source, base)
         if isinstance(allowed, dict):  # node name -> key: that key may only be that node
-            sec.bound = {}
-            for n, k in allowed.items():
-                if not isinstance(k, str):
-                    raise ScenarioError(
-                        source,
-                        f"security.allowed.{n}",
-                        f"must be a key file or Z85 key (got {k!r})",
-                    )
-                sec.bound[n] = k
-            items = [(f"security.allowed.{n}", k) for n, k in sec.bound.items()]
+            sec.bound = allowed
         else:
             sec.allowed = allowed
-            items = [(f"security.allowed[{i}]", k) for i, k in enumerate(allowed)]
-        for field, k in items:
-            try:
-                security.public_key(k, base)
-            except (security.KeyError_, TypeError) as exc:
-                raise ScenarioError(source, field, str(exc)) from None
+        ops = _key_list(t, "operators", source, base)
+        if not isinstance(ops, dict):  # a list: each operator by its key file's name
+            ops = {Path(k).stem if len(k) != 40 else f"key{i}": k for i, k in enumerate(ops)}
+        sec.operators = ops
+        from blacklion import security
+
         if sec.server_key:
             try:
                 security.key_pair(sec.server_key, base)
@@ -594,6 +597,14 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
             raise ScenarioError(
                 source, t.f("host"), "an external node is started by hand, not over SSH"
             )
+        n.token_file = t.get("token_file", str)
+        if n.token_file:
+            from blacklion import security
+
+            try:
+                security.read_token(_resolve(base_dir, n.token_file))
+            except security.KeyError_ as exc:
+                raise ScenarioError(source, t.f("token_file"), str(exc)) from None
         n.restart = t.get("restart", int, default=0)
         if n.restart < 0 or (n.restart and n.on_failure != "continue"):
             raise ScenarioError(
@@ -667,6 +678,26 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
     )
 
 
+def _key_list(t: _Table, key: str, source: str, base: Path) -> list[str] | dict[str, str]:
+    """``[security] allowed`` / ``operators``: a list of public keys (files or Z85), or a table
+    name -> key; every key must be readable now."""
+    from blacklion import security
+
+    raw = t.get(key, (list, dict), default=[])
+    if isinstance(raw, dict):
+        items = [(f"security.{key}.{n}", k) for n, k in raw.items()]
+    else:
+        items = [(f"security.{key}[{i}]", k) for i, k in enumerate(raw)]
+    for field, k in items:
+        if not isinstance(k, str):
+            raise ScenarioError(source, field, f"must be a key file or Z85 key (got {k!r})")
+        try:
+            security.public_key(k, base)
+        except security.KeyError_ as exc:
+            raise ScenarioError(source, field, str(exc)) from None
+    return raw
+
+
 def _all_local(ctl_keys: set, sec: SecuritySpec, nodes: list) -> bool:
     """An unset ``controller.transport`` is ``unix`` (the fastest here, docs/transports.md)
     when the run is on this machine alone: every node started by the runner without ``host``,
@@ -717,9 +748,15 @@ def load(path, variant: str | None = None) -> Scenario:
     (every variant is validated either way, so a broken one is found before anybody runs it)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(str(path), "", f"cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:  # TOML is UTF-8
+        raise ScenarioError(
+            str(path),
+            "",
+            f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})",
+        ) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

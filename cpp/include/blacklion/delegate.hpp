@@ -42,10 +42,25 @@ struct Curve {
 // is set; std::invalid_argument if only one is, or a key cannot be read.
 std::optional<Curve> curve_from_env();
 
+// A node's token for the run (src/blacklion/security.py, token_from_env): without CURVE the
+// controller admits a Register only with the node's own token, and the token is the node's
+// ZeroMQ PLAIN password (user name: the node's name) on its PUB and SUB. BLACKLION_NODE_TOKEN
+// (the token itself, as the runner hands it to the nodes it starts), else the file `token_file`
+// names, else the file BLACKLION_NODE_TOKEN_FILE names; nullopt if none is set.
+// std::invalid_argument naming the file if it cannot be read or holds no token (read_token).
+std::optional<std::string> token_from_env(const std::string& token_file = "");
+// The token in a file (`blacklion token`, or RUN_DIR/tokens/NAME.token): its text without the
+// surrounding whitespace, one word of 1..255 ASCII characters; else std::invalid_argument
+// "PATH: not a token (...)" or "PATH: cannot read a token (...)".
+std::string read_token(const std::string& path);
+
 struct DelegateOptions {
     std::optional<NodeKind> kind;                       // default: router.kind()
     std::chrono::milliseconds connect_timeout{30'000};  // wait this long for Welcome
     std::optional<Curve> curve;                         // CURVE on every socket if set
+    // This node's secret for the run ("" = none), sent in Register.token; without CURVE also
+    // the PLAIN password (user: the node's name) of the PUB and SUB. run_node: token_from_env().
+    std::string token;
     // After FinishDone, stay this long before closing. The Python runner fails a run when it
     // sees a node's process end before the controller has read that node's FinishDone, and a
     // C++ node can exit within a millisecond of sending it (docs: cpp/README.md, "Known issues").
@@ -94,7 +109,8 @@ class Delegate {
 };
 
 // Command line of a node: --controller ADDR, --name NAME (or --controller=ADDR ...), optional
-// --kind sync|async|listener and --timeout SECONDS (connect timeout); other arguments are left
+// --kind sync|async|listener, --timeout SECONDS (connect timeout) and --token-file PATH (the
+// file holding this node's token, if BLACKLION_NODE_TOKEN is not set); other arguments are left
 // to the program. Missing --controller/--name fall back to the BLACKLION_CONTROLLER and
 // BLACKLION_NODE_NAME environment variables, which the runner sets for nodes it starts.
 struct NodeArgs {
@@ -102,6 +118,7 @@ struct NodeArgs {
     std::string controller;
     std::optional<NodeKind> kind;
     std::chrono::milliseconds timeout{30'000};
+    std::string token_file;  // "" if not given
 };
 // Throws std::invalid_argument with a usage message.
 NodeArgs parse_node_args(int argc, const char* const* argv);
@@ -110,7 +127,8 @@ NodeArgs parse_node_args(int argc, const char* const* argv);
 int run_delegate(Delegate& delegate);
 
 // Run `router` as a node to the end of the run; returns the exit code for main() to return.
-// CURVE comes from curve_from_env(). A usage error is printed and returns 1.
+// CURVE comes from curve_from_env(), the token from token_from_env(--token-file). A usage error
+// (or an unreadable key or token file) is printed and returns 1.
 int run_node(Router& router, int argc, const char* const* argv);
 
 }  // namespace blacklion

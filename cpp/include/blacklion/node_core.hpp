@@ -161,8 +161,10 @@ class NodeCore {
     // how often to send them).
     // `batched`: ask for batched ticks (docs/protocol.md, "Batched ticks"); `batched()` is
     // true once Welcome accepted it: Tick then may carry data, tock() may carry early data.
+    // `token`: this node's secret for the run, sent in Register.token ("" = none).
     NodeCore(std::string name, NodeKind kind, std::string language = "c++17", std::string host = "",
-             std::uint32_t pid = 0, bool heartbeats = false, bool batched = false);
+             std::uint32_t pid = 0, bool heartbeats = false, bool batched = false,
+             std::string token = "");
 
     const std::string& name() const { return name_; }
     NodeKind kind() const { return kind_; }
@@ -233,6 +235,7 @@ class NodeCore {
     std::string name_;
     NodeKind kind_;
     std::string language_, host_;
+    std::string token_;
     std::uint32_t pid_;
     bool heartbeats_;
     bool want_batched_;

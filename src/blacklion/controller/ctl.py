@@ -1,9 +1,14 @@
 """The live control channel: ``blacklion ctl`` against a running controller.
 
 The controller binds one more socket, a ROUTER (``ctl`` in ``RUN_DIR/endpoints.json``; loopback
-tcp or ipc like the others, CURVE-protected when the run uses CURVE). A client (a REQ or
-DEALER socket) sends one frame, a JSON object ``{"cmd": ..., ...}``, and gets one JSON object
-back, always with ``"ok"`` (and ``"error"`` when not ok). Commands (docs/debugging.md):
+tcp or ipc like the others). Only operators get in (``security.CTL_DOMAIN``): without CURVE
+the ZeroMQ PLAIN user ``operator`` with the password in ``RUN_DIR/ctl.token`` (mode 0600, so
+only the user who started the run can read it); with CURVE the run's own ``keys/ctl`` pair
+or a key of ``[security] operators``. Every request but ``status`` is written, with who sent
+it (the credential, and the ``"by"`` the client says of itself), to ``RUN_DIR/ctl.log``.
+A client (a REQ or DEALER socket) sends one frame, a JSON object ``{"cmd": ..., ...}``, and
+gets one JSON object back, always with ``"ok"`` (and ``"error"`` when not ok). Commands
+(docs/debugging.md):
 
     {"cmd": "status"}
     {"cmd": "halt"}                                  halt at the next tick boundary
@@ -23,11 +28,14 @@ bytes, and is also the client (``request``).
 from __future__ import annotations
 
 import json
+import os
+import time
 from pathlib import Path
 
 import zmq
 
 MAX_REQUEST_BYTES = 1 << 20
+AUDIT_LOG = "ctl.log"  # RUN_DIR/ctl.log: every request but status, and who sent it
 _NOBLOCK, _EVENTS, _POLLIN = int(zmq.NOBLOCK), int(zmq.EVENTS), int(zmq.POLLIN)
 
 
@@ -52,30 +60,29 @@ class CtlServer:
         self.sock.linger = 0
         self.sock.maxmsgsize = MAX_REQUEST_BYTES
         self.rejected = 0
-        if controller.curve is not None:
-            controller.curve.apply(self.sock)
+        self.audit_path = Path(controller.run_dir) / AUDIT_LOG
+        auth = getattr(controller, "auth", None)
+        if auth is not None:
+            from blacklion.security import CTL_DOMAIN
+
+            auth.apply(self.sock, CTL_DOMAIN)
 
     def bind(self, endpoint: str) -> str:
         self.sock.bind(endpoint)
-        c = self.controller
-        if c.curve is not None:  # a key pair for `blacklion ctl RUN_DIR`, admitted for this run
-            from blacklion import security
-
-            _, sec = security.create_keys(c.run_dir / "keys", "ctl")
-            pub = security.key_pair(sec)[0]
-            if c.gatekeeper is not None:
-                c.gatekeeper.admit(pub)
-                c.gatekeeper.auth.names[pub] = "(ctl)"  # may not register or publish as a node
         return self.sock.getsockopt_string(zmq.LAST_ENDPOINT)
 
     def drain(self, core, now: float) -> None:
         for _ in range(100):
             if not self.sock.getsockopt(_EVENTS) & _POLLIN:
                 return
-            frames = self.sock.recv_multipart(_NOBLOCK)
-            self.handle(core, frames, now)
+            parts = self.sock.recv_multipart(_NOBLOCK, copy=False)
+            try:
+                who = parts[-1].get("User-Id")
+            except (zmq.ZMQError, KeyError):
+                who = None
+            self.handle(core, [p.bytes for p in parts], now, who)
 
-    def handle(self, core, frames: list[bytes], now: float) -> None:
+    def handle(self, core, frames: list[bytes], now: float, who: str | None = None) -> None:
         # [identity, (b"" from a REQ client), request]
         identity, rest = frames[0], frames[1:]
         delim = len(rest) == 2 and rest[0] == b""
@@ -89,8 +96,34 @@ class CtlServer:
             self.rejected += 1
             return self.reply(token, {"ok": False, "error": f"bad request: expected {exc}"})
         reply = self.dispatch(core, token, req, now)
+        if req["cmd"] != "status":
+            self._audit(core, req, who, reply)
         if reply is not None:
             self.reply(token, reply)
+
+    def _audit(self, core, req: dict, who: str | None, reply: dict | None) -> None:
+        """Who asked for what (``RUN_DIR/ctl.log``, one JSON object a line, and the
+        controller's log): the credential the ZAP handler admitted, and what the client says
+        of itself (``by``, not proven)."""
+        by = req.get("by") if isinstance(req.get("by"), str) else ""
+        entry = {
+            "wall": round(time.time(), 3),
+            "tick": getattr(core, "tick", None),
+            "who": who or "(unauthenticated)",
+            "by": by[:200],
+            "request": {k: v for k, v in req.items() if k != "by"},
+            "ok": None if reply is None else reply.get("ok"),  # None: answered later
+        }
+        if reply is not None and not reply.get("ok"):
+            entry["error"] = reply.get("error")
+        try:
+            with open(self.audit_path, "a") as f:
+                f.write(json.dumps(entry, sort_keys=True, default=str) + "\n")
+        except OSError:
+            pass
+        if hasattr(core, "_log"):
+            text = json.dumps(entry["request"], sort_keys=True, default=str)
+            core._log(f"ctl {text} from {entry['who']}" + (f" ({by[:200]})" if by else ""))
 
     def dispatch(self, core, token, req: dict, now: float) -> dict | None:
         cmd = req["cmd"]
@@ -166,8 +199,9 @@ class CtlServer:
 
 
 def locate(run_dir) -> tuple[str, object]:
-    """The ctl endpoint of a run directory (endpoints.json) and, with CURVE, the client keys
-    the controller made for it (RUN_DIR/keys/ctl.key_secret)."""
+    """The ctl endpoint of a run directory (endpoints.json) and the operator's credential the
+    controller made for it: with CURVE its keys (RUN_DIR/keys/ctl.key_secret), else the PLAIN
+    password in RUN_DIR/ctl.token."""
     run_dir = Path(run_dir)
     p = run_dir / "endpoints.json"
     if not p.exists():
@@ -176,13 +210,31 @@ def locate(run_dir) -> tuple[str, object]:
         ep = json.loads(p.read_text())["ctl"]
     except (ValueError, KeyError):
         raise CtlError(f"{p}: has no ctl endpoint (a controller without live control?)") from None
-    curve = None
+    from blacklion import security
+
     keys = run_dir / "keys"
     if (keys / "ctl.key_secret").exists():
-        from blacklion import security
+        cred = security.client_curve(str(keys / "controller.key"), str(keys / "ctl.key_secret"))
+        return ep, cred
+    token = run_dir / security.CTL_TOKEN_FILE
+    if not token.exists():
+        return ep, None
+    try:
+        return ep, security.ClientPlain(security.OPERATOR, security.read_token(token))
+    except security.KeyError_ as exc:
+        raise CtlError(f"{exc} (only the user who started the run may use its ctl)") from None
 
-        curve = security.client_curve(str(keys / "controller.key"), str(keys / "ctl.key_secret"))
-    return ep, curve
+
+def _by() -> str:
+    """What a client says of itself in each request (recorded, not proven)."""
+    import getpass
+    import socket
+
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):
+        user = str(os.getuid())
+    return f"{user}@{socket.gethostname()} pid {os.getpid()}"
 
 
 def request(endpoint: str, req: dict, timeout_s: float = 10.0, curve=None, context=None) -> dict:
@@ -190,13 +242,16 @@ def request(endpoint: str, req: dict, timeout_s: float = 10.0, curve=None, conte
     ctx = context or zmq.Context.instance()
     sock = ctx.socket(zmq.REQ)
     sock.linger = 0
-    if curve is not None:
+    if curve is not None:  # a security.ClientCurve or ClientPlain: the operator's credential
         curve.apply(sock)
     try:
         sock.connect(endpoint)
-        sock.send(json.dumps(req).encode())
+        sock.send(json.dumps({"by": _by(), **req}).encode())
         if not sock.poll(int(timeout_s * 1000)):
-            raise CtlError(f"no answer from {endpoint} within {timeout_s:g} s (has the run ended?)")
+            raise CtlError(
+                f"no answer from {endpoint} within {timeout_s:g} s (has the run ended? "
+                "without the run's credential the controller does not answer at all)"
+            )
         return json.loads(sock.recv())
     finally:
         sock.close()
@@ -272,6 +327,7 @@ def add_arguments(q) -> None:
     q.add_argument("--endpoint", help="the ctl endpoint (default: RUN_DIR/endpoints.json)")
     q.add_argument("--server-key", help="CURVE: the controller's public key (Z85 or .key file)")
     q.add_argument("--key", help="CURVE: an allowed .key_secret file")
+    q.add_argument("--token-file", help="without CURVE: the run's ctl.token (default: RUN_DIR's)")
     q.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for an answer")
     q.add_argument("--json", action="store_true", help="print the raw JSON answers")
     q.add_argument("words", nargs=argparse.REMAINDER, help="[RUN_DIR] COMMAND [ARGS]")
@@ -319,12 +375,19 @@ def main(args) -> int:
     words = list(args.words)
     try:
         if args.endpoint:
+            from blacklion import security
+
             endpoint = args.endpoint
             curve = None
             if args.server_key or args.key:
-                from blacklion import security
-
                 curve = security.client_curve(args.server_key, args.key)
+            elif args.token_file:
+                try:
+                    curve = security.ClientPlain(
+                        security.OPERATOR, security.read_token(args.token_file)
+                    )
+                except security.KeyError_ as exc:
+                    raise CtlError(str(exc)) from None
         else:
             if not words:
                 raise IndexError

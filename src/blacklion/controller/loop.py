@@ -3,6 +3,12 @@
 The controller is the only party that binds: one control ROUTER for every node, the broker's
 frontend SUB (nodes' PUBs connect) and backend PUB (nodes' SUBs connect), and a second,
 lossy backend PUB for listeners so that a slow listener can never slow the run.
+
+Nobody holds the loop: each turn reads every ready socket for a bounded time (``READ_SLICE_S``)
+and every link for a bounded number of bytes (``transports.unix.READ_BUDGET``), then runs the
+timers (heartbeats, deadlines) at the time it is then. The data sockets admit only the run's
+nodes (``security.ServerAuth``: their tokens as PLAIN passwords, or CURVE keys), and every frame
+read from them carries who sent it (the ZAP User-Id), which the core checks.
 """
 
 from __future__ import annotations
@@ -10,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -124,6 +131,19 @@ class Endpoints:
 
 #: longest the loop reads one socket's queued frames before it runs its timers (heartbeats)
 READ_SLICE_S = 0.02
+#: unregistered control connections held at once, beyond two per node of the scenario
+PENDING_LINKS = 64
+
+
+def _raise_fd_limit() -> None:
+    """Let the process open as many descriptors as it may (the soft limit up to the hard
+    one), as a server must: every node holds several connections."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != hard:
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+        except (ValueError, OSError):
+            pass
 
 
 class Controller:
@@ -135,11 +155,12 @@ class Controller:
         *,
         max_frame_bytes: int = DEFAULT_MAX_FRAME_BYTES,
         context: zmq.Context | None = None,
-        curve=None,
+        auth=None,
         advertise: str | None = None,
         spin_us: float = 0.0,
         listener_feed: str = "latest",
         engine_slice_s: float = ControllerSpec.engine_slice_s,  # scenario.py says why 50 ms
+        handshake_s: float = 10.0,
     ):
         self.plan = plan
         self.run_dir = Path(run_dir)
@@ -147,10 +168,13 @@ class Controller:
         self.max_frame_bytes = max_frame_bytes
         self.ctx = context or zmq.Context.instance()
         self.bound: dict[str, str] = {}
-        self.curve = curve  # security.ServerCurve or None
+        self.auth = auth  # security.ServerAuth (or None: every data connection is admitted)
+        self.curve = auth.curve if auth is not None else None  # security.ServerCurve or None
         self.gatekeeper = None
         self.advertise = advertise
         self.spin_us = spin_us  # poll without blocking this long before sleeping (unix.py)
+        # a connection must finish its handshake (and a control link register) within this
+        self.handshake_s = handshake_s
         # the tick engine runs this long, then the loop looks at everything else
         self.engine_slice_s = engine_slice_s
         # the control link's own server: unix links (transport unix), or ZMTP to the nodes'
@@ -187,15 +211,19 @@ class Controller:
         self.backend.sndhwm = 0
         self.listeners = c.socket(zmq.PUB)
         self.listeners.sndhwm = LISTENER_HWM
-        if self.curve is not None:
+        if self.auth is not None:
             from blacklion.security import Gatekeeper
 
-            self.gatekeeper = Gatekeeper(c, self.curve)
+            self.gatekeeper = Gatekeeper(c, self.auth)
         for s in (self.control, self.frontend, self.backend, self.listeners):
             s.linger = 1000
             s.maxmsgsize = self.max_frame_bytes  # ZeroMQ drops peers that send bigger frames
-            if self.curve is not None:
-                self.curve.apply(s)
+            s.handshake_ivl = int(1000 * self.handshake_s)  # a silent connection is closed
+            if s is self.control:  # a token travels in Register; CURVE is the handshake's
+                if self.curve is not None:
+                    self.auth.apply(s)
+            elif self.auth is not None:
+                self.auth.apply(s)
         if "control_unix" not in addr and self.curve is None and zmtp.enabled():
             try:  # the control endpoint is this process's own ZMTP server
                 self.links = zmtp.ZmtpControlServer(addr["control"], self.max_frame_bytes)
@@ -218,6 +246,9 @@ class Controller:
             self.bound["control_zmq"] = self.bound["control"]
             self.bound["control"] = self.links.address
         self.control_server = "libzmq" if self.links is None else self.links.kind
+        if self.links is not None:
+            self.links.handshake_s = self.handshake_s
+            self.links.max_pending = PENDING_LINKS + 2 * len(self.plan.nodes)
         from blacklion.controller.ctl import CtlServer
 
         self.ctl = CtlServer(self)
@@ -245,6 +276,7 @@ class Controller:
 
     def run(self) -> cc.ControllerCore:
         """Drive the run to its end; returns the core (status, stats, node summary)."""
+        _raise_fd_limit()
         if not self.bound:
             self.bind()
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -266,7 +298,8 @@ class Controller:
         poller.register(self.ctl.sock, zmq.POLLIN)
         ctl_sock = self.ctl.sock
         control = self.control
-        secure = self.curve is not None
+        secure = self.curve is not None  # control frames carry a CURVE User-Id
+        data_peer = self.auth is not None  # data frames carry a User-Id (PLAIN or CURVE)
         links = self.links
         links_fd = links.fileno() if links else None
         if links:
@@ -280,10 +313,13 @@ class Controller:
             return polled[0]
 
         next_poll = t_start
+        turn = t_start  # when the loop last started a turn, less the tick engine's time
         try:
             self._execute(core)
             while not core.done:
                 now = time.monotonic()
+                if now - turn > READ_SLICE_S + cc.STALL_S:  # stopped or starved, not waiting
+                    core.note_stall(now - turn, now)
                 dl = core.deadline()
                 timeout = 100 if dl is None else max(0, min(100, int((dl - now) * 1000) + 1))
                 if core.at_boundary:
@@ -295,6 +331,7 @@ class Controller:
                     due = self.feed.deadline()
                     if due is not None:  # held listener data: wake when it is due
                         timeout = max(1, min(timeout, int((due - now) * 1000) + 1))
+                asleep = time.monotonic()
                 if not timeout:
                     events = poller.poll(0)
                 elif spinner.spin(ready) if spinner.max_s else recorder.dirty and ready():
@@ -304,6 +341,9 @@ class Controller:
                     events = poller.poll(timeout)
                     spinner.blocked()
                 now = time.monotonic()
+                if now - asleep > timeout / 1000 + cc.STALL_S:  # stopped while it waited
+                    core.note_stall(now - asleep - timeout / 1000, now)
+                turn = now
                 for sock, ev in events:
                     if sock is ctl_sock:
                         self.ctl.drain(core, now)
@@ -312,14 +352,14 @@ class Controller:
                         self._link_event(core, sock, ev, now)
                         continue
                     if sock is control:
-                        on, limit = core.on_control, 1000
+                        on, limit, who = core.on_control, 1000, secure
                     else:
-                        on, limit = None, 10000
+                        on, limit, who = None, 10000, data_peer
                     # read what is queued without raising zmq.Again (exceptions cost µs);
                     # a flood (256 nodes' readiness probes on a slow host) is read a slice of
                     # READ_SLICE_S at a time: the rest stays queued, the timers below run
                     for i in range(limit):
-                        if secure:  # CURVE: who sent it (the ZAP User-Id) travels with the frame
+                        if who:  # who sent it (the ZAP User-Id) travels with the frame
                             frames, peer = _recv_with_peer(sock)
                         else:
                             frames, peer = sock.recv_multipart(_NOBLOCK), None
@@ -339,12 +379,17 @@ class Controller:
                     core.abort(self.stop_reason, status="aborted")
                 if now >= next_poll:
                     next_poll = now + 0.1
+                    if links is not None:
+                        links.expire(now)
+                        self._forget_dropped()
                     if self.on_poll:
                         self.on_poll(now)
                 engine_next = core.at_boundary and self.engine is not None
                 self._execute(core, defer=engine_next)
                 if engine_next:
+                    t_engine = time.monotonic()
                     self._run_engine(core)
+                    turn += time.monotonic() - t_engine  # waiting for nodes: not a stall
                     self._execute(core, defer=True)
         finally:
             end = time.monotonic()
@@ -423,15 +468,21 @@ class Controller:
             fd = args["fds"][i]
             if fd in links.by_fd:
                 core.hung_up(args["identities"][i], now)
-                self._poller.unregister(fd)
                 links.drop(fd)
+        self._forget_dropped()
 
     def _link_event(self, core: cc.ControllerCore, fd: int, ev: int, now: float) -> None:
         """A link's descriptor is ready: a new connection, frames, room to write, or EOF."""
         links, poller = self.links, self._poller
         if fd == links.fileno():
-            for c in links.accept():  # (a ZMTP link's handshake waits in outbuf if it must)
+            self._forget_dropped()  # (before a new connection may get a closed descriptor)
+            for c in links.accept(now):  # (a ZMTP link's handshake waits in outbuf if it must)
+                self._forget_dropped()
                 poller.register(c, zmq.POLLIN | (zmq.POLLOUT if links.by_fd[c].outbuf else 0))
+            self._forget_dropped()
+            core.stats["refused_connections"] = links.refused
+            return
+        if fd not in links.by_fd:  # closed earlier in this turn (evicted, expired, an Error)
             return
         if ev & _POLLOUT and links.flush(fd):
             poller.modify(fd, zmq.POLLIN)
@@ -445,12 +496,25 @@ class Controller:
         links = self.links
         for m in frames:  # messages: a list of frames each
             core.on_control(identity, m, now)
+        c = links.by_fd.get(fd)
+        if c is not None and not c.trusted and identity in core.by_identity:
+            links.trust(identity)  # its node registered: full-size frames, no handshake limit
         if links.rejected != rejected:  # an oversized or broken frame: the link is dropped
-            core.stats["rejected_control"] += links.rejected - rejected
-        if not open_:  # like a DEALER going away; its process watch or a timeout decides,
-            core.hung_up(identity, now)  # but nothing more can come from this link
-            self._poller.unregister(fd)
+            core.bad_control(identity, links.why or "a broken frame")
+        if not open_:  # nothing more can come from this link: the node is gone
+            core.hung_up(identity, now)
             links.drop(fd)
+            self._forget_dropped()
+
+    def _forget_dropped(self) -> None:
+        """Stop polling the descriptors the link server has closed."""
+        if self.links is None:  # (libzmq's ROUTER: no links of our own)
+            return
+        for fd in self.links.take_dropped():
+            try:
+                self._poller.unregister(fd)
+            except KeyError:
+                pass
 
     def _execute(self, core: cc.ControllerCore, defer: bool = False) -> None:
         """Carry out the core's actions. What no node waits for — the recording, live checks,
@@ -489,6 +553,9 @@ class Controller:
                 )
             elif t is cc.Log:
                 self._log(a.text)
+            elif t is cc.Close:
+                if links is not None and a.identity.startswith(STREAM_IDENTITIES):
+                    links.close_after(a.identity)
             elif t is cc.CtlReply:
                 self.ctl.reply(a.token, a.reply)
             elif t is cc.Done:

@@ -11,6 +11,7 @@ pacing, timeouts, refusals and the accounting of bad input.
 from __future__ import annotations
 
 import dataclasses
+import hmac
 import json
 from collections import deque
 from operator import itemgetter
@@ -21,6 +22,7 @@ from blacklion.protocol import wire
 from blacklion.protocol.breakpoints import Breakpoints
 from blacklion.protocol.faults import RECORD_PUBLISHER as FAULT_RECORD_PUBLISHER
 from blacklion.protocol.faults import FaultInjector
+from blacklion.protocol.loglimit import LogLimiter
 from blacklion.protocol.machine import Link, ProtocolError, Role, State
 from blacklion.transports import STREAM_IDENTITIES
 from blacklion.v1 import control_pb2, data_pb2, debug_pb2
@@ -45,6 +47,8 @@ class NodePlan:
     on_failure: str = "abort"  # or "continue": drop the node, mark its messages stale
     tock_timeout_s: float | None = None  # this node's own Tock timeout (default: the run's)
     config: dict = dataclasses.field(default_factory=dict)
+    token: str | None = None  # its secret for this run: Register must carry it (None: no check)
+    local: bool = False  # the runner started it: its exit code names a failure best
 
 
 @dataclasses.dataclass
@@ -117,11 +121,24 @@ class Log:
     text: str
 
 
+@dataclasses.dataclass(slots=True)
+class Close:
+    """The controller has sent this connection an Error: close it once that has left (every
+    Error ends its link, docs/protocol.md "Errors"); nothing more is read from it."""
+
+    identity: bytes
+
+
 POKE_RECORD_NAME = "controller.pokes"  # reserved: the poke records' message name
 POKE_RECORD_PUBLISHER = "controller"
 #: wall s a node's last messages may still be on their way after its process has ended (in
 #: ZeroMQ's I/O threads, or unread in a unix link's buffer): its Error says *why* it failed
 EXIT_GRACE_S = 0.5
+#: a loop turn this much longer than it should have been: the controller itself was stopped
+#: (SIGSTOP, a debugger, a suspended VM) or starved of CPU (``note_stall``)
+STALL_S = 1.0
+#: connections that got an Error remembered (libzmq's ROUTER cannot close one: ignore it)
+CLOSED_IDS = 4096
 
 
 @dataclasses.dataclass
@@ -160,6 +177,7 @@ class Session:
     last_heard: float = 0.0
     tick_sent_at: float = float("-inf")  # listeners: when the last Tick went to it (wall)
     hung_up: bool = False  # its unix link closed after its last frame was read
+    descriptors: object = None  # its MatchReply's FileDescriptorSet, if any
 
     @property
     def state(self) -> State:
@@ -225,6 +243,10 @@ class ControllerCore:
         }
         self._buckets: dict[bytes, list[float]] = {}  # identity -> [tokens, last refill]
         self._peer: str | None = None  # CURVE User-Id of the control message being handled
+        self._closed: dict[bytes, None] = {}  # unregistered connections sent an Error (bounded)
+        self._key_nodes: dict[str, set[str]] = {}  # unbound CURVE key -> nodes it registered
+        self.logs = LogLimiter()  # repeated lines (refusals, rejected frames) aggregated
+        self.stall: tuple[float, float] | None = None  # the controller's last stall: (s, ended)
         self.engine = False  # the I/O loop has the tick engine: plain ticks go to it
         self.engine_zmq = False  # ... on ZeroMQ control links too (tcp, ipc), not only unix
         self.at_boundary = False  # the next Tick is the tick engine's to send (engine_args)
@@ -293,8 +315,61 @@ class ControllerCore:
 
     # --- helpers ------------------------------------------------------------------------
 
-    def _log(self, text: str) -> None:
-        self.actions.append(Log(text))
+    def _log(self, text: str, kind: str | None = None) -> None:
+        """Log a line; one of a ``kind`` that may repeat (a peer's bad input) is aggregated
+        after its first few (``LogLimiter``)."""
+        if kind is None:
+            self.actions.append(Log(text))
+            return
+        for line in self.logs.lines(kind, text, self.now):
+            self.actions.append(Log(line))
+
+    def _error_to(self, identity: bytes, code: int, text: str) -> None:
+        """Send a connection an Error, which ends its link: closed once the Error has left;
+        an unregistered one is remembered so that nothing more from it is taken."""
+        self.actions.append(Send(identity, wire.error_bytes(code, text)))
+        self.actions.append(Close(identity))
+        if identity not in self.by_identity:
+            self._closed[identity] = None
+            if len(self._closed) > CLOSED_IDS:
+                self._closed.pop(next(iter(self._closed)))
+
+    def note_stall(self, gap_s: float, now: float) -> None:
+        """The I/O loop did not turn for ``gap_s`` (the controller was stopped or starved):
+        nobody could be heard meanwhile, so every clock that judges a node restarts from here,
+        and a failure that follows soon is told as the consequence it is (``_stall_text``)."""
+        self.now = now
+        self.stall = (gap_s, now)
+        self._log(f"the controller stalled for {gap_s:.1f} s (stopped or starved of CPU)")
+        for s in self.sessions.values():
+            s.last_heard = max(s.last_heard, now)
+        if self._tick_sent:
+            self._tick_sent_at += gap_s
+            self._tick_deadline = self._next_tock_deadline()
+        if self.phase_deadline is not None:
+            self.phase_deadline += gap_s
+        if self._inspect_deadline is not None:
+            self._inspect_deadline += gap_s
+
+    def _stall_text(self) -> str:
+        """Why a failure now is the controller's own: it stalled long enough for nodes to give
+        up on it (their heartbeat timeout) or for its clocks to mislead, and recently."""
+        if self.stall is None:
+            return ""
+        gap, ended = self.stall
+        hb = self.plan.heartbeat_timeout_s
+        # a node last heard us up to one heartbeat interval before the stall began
+        if gap + self.plan.heartbeat_interval_s < hb or self.now - ended > hb + 2 * EXIT_GRACE_S:
+            return ""
+        return (
+            f"the controller stalled for {gap:.1f} s (stopped or starved of CPU; a node gives "
+            f"up after {hb:g} s without hearing from it)"
+        )
+
+    def _bad_data(self, why: str) -> None:
+        """A data frame rejected: counted, and its reason logged (aggregated)."""
+        self.stats["rejected_data"] += 1
+        self._log(f"rejected a data frame: {why}", kind="rejected data frame")
 
     def _rate_ok(self, identity: bytes, now: float, rate: float | None = None) -> bool:
         """Token bucket per connection: a flood is dropped and counted, nodes at their normal
@@ -325,8 +400,8 @@ class ControllerCore:
 
     def _refuse(self, identity: bytes, code: int, text: str) -> None:
         self.stats["refused_registrations"] += 1
-        self._log(f"refused registration: {text}")
-        self.actions.append(Send(identity, wire.error_bytes(code, text)))
+        self._log(f"refused registration: {text}", kind="refused registration")
+        self._error_to(identity, code, text)
 
     def _live(self):
         return [s for s in self.sessions.values() if s.state is not State.CLOSED]
@@ -368,11 +443,14 @@ class ControllerCore:
         """Stop the run now: every live node gets Error(code, reason)."""
         if self.done:
             return
+        stalled = self._stall_text()
+        if stalled and status == "failed":  # name the real cause first
+            reason = f"{stalled}; then {reason}"
         self.status, self.error = status, reason
         self._log(f"run {status}: {reason}")
         for s in self._live():
             s.link.sent("error")
-            self.actions.append(Send(s.identity, wire.error_bytes(code, reason)))
+            self._error_to(s.identity, code, reason)
             if s.status not in ("failed",):
                 s.status = "aborted"
         self._enter_done()
@@ -381,10 +459,14 @@ class ControllerCore:
         self.phase = "done"
         self.phase_deadline = self._tick_deadline = self._next_tick_at = self._hb_due = None
         self._end_debugger()
+        for line in self.logs.flush():
+            self.actions.append(Log(line))
         self.actions.append(Done(self.status, self.error))
 
     def _fail_node(self, s: Session, why: str, code: int = E.ERROR_CODE_RUN_ABORTED) -> None:
         s.status = "failed"
+        if self._stall_text():  # it gave up on us, or we could not hear it: not its fault
+            s.status = "aborted"
         plan = self.plan.node(s.name)
         midrun = self.phase == "ticking" or self.phase.startswith("join")
         if midrun and plan is not None and plan.on_failure == "continue":
@@ -399,9 +481,7 @@ class ControllerCore:
         self._log(f"node {s.name!r} {why}; dropped, the run continues (on_failure = continue)")
         if s.state is not State.CLOSED:
             s.link.sent("error")
-            self.actions.append(
-                Send(s.identity, wire.error_bytes(E.ERROR_CODE_RUN_ABORTED, f"dropped: {why}"))
-            )
+            self._error_to(s.identity, E.ERROR_CODE_RUN_ABORTED, f"dropped: {why}")
         self._pending_tock.discard(s.name)
         if s.name in self._pub_names:
             self._stale.add(s.name)
@@ -458,37 +538,26 @@ class ControllerCore:
             self.stats["rate_limited"] += 1
             return
         name = self.by_identity.get(identity)
-        if len(frames) != 1:
-            self.stats["rejected_control"] += 1
-            self.actions.append(
-                Send(
-                    identity,
-                    wire.error_bytes(
-                        E.ERROR_CODE_BAD_MESSAGE, f"expected 1 frame, got {len(frames)}"
-                    ),
-                )
-            )
+        if name is None and identity in self._closed:
+            self.stats["rejected_control"] += 1  # after its Error: nothing more is taken
             return
+        if len(frames) != 1:
+            return self.bad_control(identity, f"expected 1 frame, got {len(frames)}")
         try:
             field, msg = wire.decode_control(frames[0])
         except wire.FrameError as exc:
-            self.stats["rejected_control"] += 1
-            self.actions.append(
-                Send(identity, wire.error_bytes(E.ERROR_CODE_BAD_MESSAGE, str(exc)))
-            )
-            return
+            return self.bad_control(identity, str(exc))
         if name is None:
             if field == "register":
                 self._register(identity, msg, now)
-            else:
+            elif field == "error":  # it is closing: nothing to answer
                 self.stats["rejected_control"] += 1
-                if field != "error":
-                    self.actions.append(
-                        Send(
-                            identity,
-                            wire.error_bytes(E.ERROR_CODE_BAD_MESSAGE, f"{field} before register"),
-                        )
-                    )
+                self._log(f"an unregistered connection sent Error: {msg.message}", "stray Error")
+                self.actions.append(Close(identity))
+                self._closed[identity] = None
+            else:
+                self._reconnected(peer)
+                self.bad_control(identity, f"{field} before register")
             return
         s = self.sessions[name]
         if s.state is State.CLOSED:
@@ -508,6 +577,34 @@ class ControllerCore:
             h = getattr(self, "_on_" + field)
         h(s, msg, now)
 
+    def _reconnected(self, peer: str | None) -> None:
+        """A registered node's CURVE key speaks on a new connection without registering: libzmq
+        dropped its old one (a frame above max_frame_bytes, a network fault) and its DEALER
+        reconnected by itself. The session cannot go on; say so now, not at a timeout."""
+        s = self.sessions.get(peer) if peer else None
+        if s is not None and s.state is not State.CLOSED:
+            self._fail_node(
+                s,
+                "lost its control connection (libzmq reconnected it: a frame above "
+                "controller.max_frame_bytes, or the network?)",
+            )
+
+    def bad_control(self, identity: bytes, why: str) -> None:
+        """A control frame that is no message of the protocol (or a link that broke its
+        framing, from the I/O loop): counted; a registered node has failed, saying why; an
+        unregistered connection gets Error{BAD_MESSAGE}, which closes it."""
+        self.stats["rejected_control"] += 1
+        name = self.by_identity.get(identity)
+        s = self.sessions.get(name) if name is not None else None
+        if s is None:
+            self._log(
+                f"rejected a control frame from an unregistered connection: {why}",
+                kind="rejected control frame",
+            )
+            self._error_to(identity, E.ERROR_CODE_BAD_MESSAGE, why)
+        elif s.state is not State.CLOSED and s.identity == identity:
+            self._fail_node(s, f"sent a bad control frame: {why}")
+
     def _register(self, identity: bytes, msg, now: float) -> None:
         if msg.protocol_version != wire.PROTOCOL_VERSION:
             return self._refuse(
@@ -523,6 +620,15 @@ class ControllerCore:
                 identity,
                 E.ERROR_CODE_UNKNOWN_NODE,
                 f"node {msg.name!r} is not in the scenario (nodes: {known})",
+            )
+        if plan.token is not None and not (
+            msg.token and hmac.compare_digest(msg.token.encode(), plan.token.encode())
+        ):
+            return self._refuse(
+                identity,
+                E.ERROR_CODE_UNAUTHORIZED,
+                f"node {msg.name!r} gave {'a wrong' if msg.token else 'no'} token (each node "
+                "of a run has its own: BLACKLION_NODE_TOKEN, or blacklion node --token-file)",
             )
         old = self.sessions.get(msg.name)
         if old is not None and old.state is State.CLOSED and self._can_join():
@@ -569,6 +675,8 @@ class ControllerCore:
                     else ""
                 ),
             )
+        if peer is not None and peer.startswith("key:"):  # its data: as this node only
+            self._key_nodes.setdefault(peer, set()).add(msg.name)
         s = Session(msg.name, identity, kind, msg.language, msg.host, msg.pid)
         s.heartbeats, s.last_heard = msg.heartbeats, now
         s.batched = msg.batched and kind != "listener"
@@ -646,6 +754,7 @@ class ControllerCore:
             self.abort(f"node {name!r} {how} before registering")
             return
         why = f"{how} during phase {self.phase!r}"
+        self._exited.pop(name, None)  # a hang-up's grace: the exit code says more
         if s.hung_up:  # its link's last frame has been read: nothing more can come
             self._fail_node(s, why)
             return
@@ -656,15 +765,26 @@ class ControllerCore:
         return name in self._exited
 
     def hung_up(self, identity: bytes, now: float) -> None:
-        """A node's link closed after its last frame was read (unix links; ZeroMQ does not
-        tell): if its process has ended, nothing more can come from it."""
+        """A node's link closed after its last frame was read (the controller's own links;
+        libzmq's ROUTER does not tell): nothing more can come from it, so it has failed now —
+        or, if the runner started it, once its exit code is known (at most EXIT_GRACE_S)."""
         name = self.by_identity.get(identity)
         s = self.sessions.get(name) if name is not None else None
         if s is None or s.identity != identity:
             return
         s.hung_up = True
+        self.now = now
         if name in self._exited:
             self._exit_now(name, now)
+            return
+        if self.done or s.state is State.CLOSED:
+            return
+        why = f"closed its control link during phase {self.phase!r} (crashed or cut off?)"
+        plan = self.plan.node(name)
+        if plan is not None and plan.local:
+            self._exited[name] = (s, why, now + EXIT_GRACE_S)  # its exit code may follow
+        else:
+            self._fail_node(s, why)
 
     def _exit_now(self, name: str, now: float) -> None:
         """The grace after a node's process ended is over: fail it, unless its link closed
@@ -802,12 +922,18 @@ class ControllerCore:
                 fds.ParseFromString(msg.descriptor_set)
             except Exception as exc:  # noqa: BLE001 - any decode failure is the node's fault
                 return self._fail_node(s, f"sent an undecodable descriptor set: {exc}")
-            have = {f.name for f in self._descriptors.file}
-            for f in fds.file:
+            s.descriptors = fds  # merged in node order at the ready phase: not arrival order
+        self._phase_reply(s, now)
+
+    def _merge_descriptors(self) -> None:
+        """Every node's descriptor set into ``_descriptors`` by file name, the first of each
+        name in node-name order (so ``schema.binpb`` is the same bytes in every rerun)."""
+        have = {f.name for f in self._descriptors.file}
+        for s in self.participants():
+            for f in s.descriptors.file if s.descriptors is not None else ():
                 if f.name not in have:
                     self._descriptors.file.add().CopyFrom(f)
                     have.add(f.name)
-        self._phase_reply(s, now)
 
     def topology(self) -> dict:
         subs: dict[str, list[str]] = {}
@@ -840,6 +966,7 @@ class ControllerCore:
             self._log(f"warning: nobody publishes {n!r} (wanted by {', '.join(who)})")
         self.publishers = sorted({p for p, _ in self.providers.values()})
         self._pub_names = {p: sorted(self.sessions[p].provides) for p in self.publishers}
+        self._merge_descriptors()
         fd = self.faults.record_descriptor()  # the fault records decode like any message
         if fd.name not in {f.name for f in self._descriptors.file}:
             self._descriptors.file.add().CopyFrom(fd)
@@ -933,19 +1060,18 @@ class ControllerCore:
             return
         try:
             kind, msg = wire.parse_frames(frames)
-        except wire.FrameError:
-            self.stats["rejected_data"] += 1
-            return
-        if peer is not None and not peer.startswith("key:"):
+        except wire.FrameError as exc:
+            return self._bad_data(str(exc))
+        if peer is not None:
             who = msg.node if kind in ("hello", "ready") else msg.publisher
-            if who != peer:  # the key is bound to another node: a forgery
-                self.stats["rejected_data"] += 1
-                return
+            if not self._may_publish_as(peer, who):  # a forgery: the sender is someone else
+                return self._bad_data(f"{peer!r} may not send as {who!r}")
         if sender is not None and (
             kind not in ("data", "eot") or msg.publisher != sender or msg.tick != self.tick + 1
         ):
-            self.stats["rejected_data"] += 1
-            return
+            return self._bad_data(f"a frame in {sender!r}'s Tock is not its own of the next tick")
+        if kind == "eot" and msg.stale:
+            return self._bad_data(f"a stale marker for {msg.publisher!r} (the controller's alone)")
         if kind == "hello":
             s = self.sessions.get(msg.node)
             if s is None or s.state is not State.READYING:
@@ -960,21 +1086,23 @@ class ControllerCore:
                 )
             )
             return
-        if kind == "ready" or self.phase != "ticking":
-            self.stats["rejected_data"] += 1
-            return
+        if kind == "ready":
+            return self._bad_data("a ready echo sent to the broker")
+        if self.phase != "ticking":
+            return self._bad_data(f"{kind} from {msg.publisher!r} in phase {self.phase!r}")
         if kind == "eot":
             if (
                 msg.publisher not in self._pub_names
                 or msg.publisher in self._stale
                 or msg.tick not in (self.tick, self.tick + 1)
             ):
-                self.stats["rejected_data"] += 1
-                return
+                return self._bad_data(
+                    f"EndOfTick({msg.tick}) from {msg.publisher!r}: not a live publisher's "
+                    f"of tick {self.tick} or {self.tick + 1}"
+                )
             seen = self._eot_seen.setdefault(msg.tick, set())
             if msg.publisher in seen:
-                self.stats["rejected_data"] += 1  # a second marker for the same tick
-                return
+                return self._bad_data(f"a second EndOfTick({msg.tick}) from {msg.publisher!r}")
             seen.add(msg.publisher)
             exp = self._expect.setdefault(msg.tick, {}).setdefault(msg.publisher, {})
             for c in msg.counts:
@@ -994,6 +1122,29 @@ class ControllerCore:
             return
         self._take_envelope(msg, frames, now, _hold)
 
+    def _why_not(self, msg) -> str:
+        """Why an envelope does not fit the wiring (for the log)."""
+        prov = self.providers.get(msg.name)
+        head = f"{msg.name!r} from {msg.publisher!r}"
+        if prov is None:
+            return f"{head}: nobody publishes that name"
+        if prov[0] != msg.publisher or msg.publisher in self._stale:
+            return f"{head}: its publisher is {prov[0]!r}" + (
+                " (dropped)" if msg.publisher in self._stale else ""
+            )
+        if prov[1] != msg.type:
+            return f"{head}: type {msg.type!r}, declared {prov[1]!r}"
+        if msg.count < 1:
+            return f"{head}: count 0"
+        return f"{head}: tick {msg.tick}, not {self.tick} or {self.tick + 1}"
+
+    def _may_publish_as(self, peer: str, who: str) -> bool:
+        """Whether the connection whose User-Id is ``peer`` may send frames as node ``who``: a
+        token's or bound key's node is itself; an unbound CURVE key, the nodes it registered."""
+        if peer.startswith("key:"):
+            return who in self._key_nodes.get(peer, ())
+        return who == peer
+
     def _take_envelope(self, msg, frames: list[bytes], now: float, _hold: bool) -> None:
         """A data envelope that passed ``on_data``'s checks of its source: check it against
         the wiring and the tick's counts, record and forward (or hold) it."""
@@ -1008,15 +1159,13 @@ class ControllerCore:
             or (k != t and k != t + 1)
             or count < 1
         ):
-            self.stats["rejected_data"] += 1
-            return
+            return self._bad_data(self._why_not(msg))
         seqs = self._seqs.get(k)
         if seqs is None:
             seqs = self._seqs[k] = set()
         key = (pub, msg.seq)
-        if key in seqs:
-            self.stats["rejected_data"] += 1  # a duplicate never counts towards completion
-            return
+        if key in seqs:  # a duplicate never counts towards completion
+            return self._bad_data(f"{name!r} from {pub!r}: seq {msg.seq} of tick {k} again")
         got_k = self._got.get(k)
         if got_k is None:
             got_k = self._got[k] = {}
@@ -1024,9 +1173,8 @@ class ControllerCore:
         if got is None:
             got = got_k[pub] = {}
         n = got.get(name, 0)
-        if n >= count:
-            self.stats["rejected_data"] += 1  # more than announced: a duplicate or a forgery
-            return
+        if n >= count:  # more than announced: a duplicate or a forgery
+            return self._bad_data(f"{name!r} from {pub!r}: more than its count {count} in tick {k}")
         got[name] = n + 1
         seqs.add(key)
         exp_k = self._expect.get(k)
@@ -1201,11 +1349,13 @@ class ControllerCore:
                     frames = [topic, f.body]
                     try:
                         env = wire.parse_envelope(topic, frames[1])
-                    except wire.FrameError:
-                        self.stats["rejected_data"] += 1
+                    except wire.FrameError as exc:
+                        self._bad_data(f"in {name!r}'s Tock: {exc}")
                         continue
                     if env.publisher != name or env.tick != self.tick + 1:
-                        self.stats["rejected_data"] += 1
+                        self._bad_data(
+                            f"a frame in {name!r}'s Tock is not its own of the next tick"
+                        )
                         continue
                     self._take_envelope(env, frames, now, True)
                 else:

@@ -156,8 +156,10 @@ class NodeCore:
         pid: int = 0,
         heartbeats: bool = False,
         batched: bool = False,
+        token: str = "",
     ):
         self.name = wire.check_name(name, "node name")
+        self.token = token  # this node's secret for the run (Register.token; docs/security.md)
         if kind not in wire.KIND_TO_PB:
             raise ValueError(f"node kind must be sync, async or listener, not {kind!r}")
         self.kind = kind
@@ -214,6 +216,7 @@ class NodeCore:
                 pid=self.pid,
                 heartbeats=self.heartbeats,
                 batched=self.want_batched,
+                token=self.token,
             ),
         )
 

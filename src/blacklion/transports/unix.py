@@ -5,13 +5,21 @@ Why: a lock-stepped tick is two small messages per node (Tick out, Tock back). O
 one hops through the sender's and the receiver's I/O threads, so it costs three thread
 wake-ups; on a virtual machine that halts idle cores each wake-up is tens of µs. Written
 straight to a Unix socket, the message wakes only its reader. Everything else (data plane,
-listeners, ``blacklion ctl``) stays on ZeroMQ ipc, and the bytes are the same ControlEnvelope
+listeners, ``blacklion ctl``) stays on ZeroMQ ipc, and the bytes are the same ``Control``
 frames a DEALER would carry, so the protocol does not know which link it runs over.
 
 Framing: each message is a 4-byte big-endian length, then that many bytes (one control
 frame). The controller drops a connection that announces a frame above its
 ``max_frame_bytes`` and counts it as a rejected control frame. The address is
 ``unix://`` + the socket's absolute path.
+
+What a connection may cost the controller (``UnixControlServer``, and so the ZMTP server over
+tcp and ipc too), whoever is on the other end: one read of at most ``READ_BUDGET`` bytes per
+loop turn; until the controller marks it ``trust``ed (its node registered) frames of at most
+``PENDING_FRAME`` bytes, at most ``max_pending`` such connections (a new one evicts the
+oldest) and ``handshake_s`` to register; accepts of at most ``ACCEPT_BATCH`` per turn, and
+running out of descriptors refuses (``refused``) instead of failing. A connection the
+controller has sent an Error is closed once the Error has left (``close_after``).
 
 Waiting (both sides, every transport): ``spin_us`` > 0 makes a waiter poll without blocking for
 up to that long (yielding the CPU between tries) before it sleeps in ``poll`` (``Spinner``); a
@@ -165,18 +173,46 @@ class UnixLink:
             self.sock.close()
 
 
-class _Conn:
-    __slots__ = ("sock", "identity", "inbuf", "outbuf")
+#: bytes read from one connection per loop turn (a peer that streams cannot hold the loop)
+READ_BUDGET = 1 << 18
+#: the largest frame a connection whose node has not registered may send (a Register is small)
+PENDING_FRAME = 1 << 16
+#: connections accepted per loop turn at most (a flood of connects waits in the kernel)
+ACCEPT_BATCH = 64
+#: after an Error: how long the controller waits for the peer to close before it does
+LINGER_S = 2.0
 
-    def __init__(self, sock: socket.socket, identity: bytes):
+
+class _Conn:
+    __slots__ = ("sock", "identity", "inbuf", "outbuf", "trusted", "born", "closing")
+
+    def __init__(self, sock: socket.socket, identity: bytes, born: float = 0.0):
         self.sock, self.identity = sock, identity
         self.inbuf = bytearray()
         self.outbuf = bytearray()
+        self.trusted = False  # its node registered: full-size frames, no handshake timeout
+        self.born = born  # when it was accepted (monotonic s)
+        self.closing: float | None = None  # an Error went out: close by then (monotonic s)
 
     @property
     def idle(self) -> bool:
         """Nothing half-sent or half-received: the tick engine may take the link."""
         return not self.outbuf
+
+
+def _reserve_fd() -> int | None:
+    """A descriptor held in reserve, to be given up when accept finds none left."""
+    try:
+        return os.open(os.devnull, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return None
+
+
+def _shut_wr(sock: socket.socket) -> None:
+    try:
+        sock.shutdown(socket.SHUT_WR)
+    except OSError:
+        pass
 
 
 class UnixControlServer:
@@ -202,6 +238,13 @@ class UnixControlServer:
         self.by_identity: dict[bytes, _Conn] = {}
         self._seq = 0
         self.rejected = 0  # connections dropped for an oversized or broken frame
+        self.why = ""  # the last rejection's reason
+        self.max_pending = 64  # connections whose node has not registered, at most
+        self.handshake_s = 10.0  # how long such a connection may take to register
+        self.refused = 0  # connections closed at accept: descriptors ran out, or evicted
+        self.expired = 0  # connections closed for not registering within handshake_s
+        self._dropped: list[int] = []  # descriptors closed here since take_dropped()
+        self._reserve: int | None = _reserve_fd()  # given up to accept-and-close at EMFILE
 
     @property
     def address(self) -> str:
@@ -210,20 +253,88 @@ class UnixControlServer:
     def fileno(self) -> int:
         return self.sock.fileno()
 
-    def accept(self) -> list[int]:
-        """Accept every waiting connection; returns their descriptors (to poll)."""
+    def accept(self, now: float | None = None) -> list[int]:
+        """Accept waiting connections, ``ACCEPT_BATCH`` at most; returns their descriptors
+        (to poll). Out of descriptors, one waiting connection is refused (closed at once) so
+        that the listening socket stops being readable; beyond ``max_pending`` unregistered
+        connections the oldest is evicted (``take_dropped`` says which)."""
+        now = time.monotonic() if now is None else now
         fds = []
-        while True:
+        for _ in range(ACCEPT_BATCH):
             try:
                 s, _ = self.sock.accept()
             except (BlockingIOError, InterruptedError):
-                return fds
+                break
+            except OSError as exc:
+                if exc.errno not in (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM):
+                    raise
+                self._refuse_one()
+                break
             s.setblocking(False)
             self._seq += 1
             c = self._connection(s, self.prefix + str(self._seq).encode())
+            c.born = now
             self.by_fd[s.fileno()] = c
             self.by_identity[c.identity] = c
             fds.append(s.fileno())
+            self._evict_beyond_pending()
+        return [fd for fd in fds if fd in self.by_fd]
+
+    def _refuse_one(self) -> None:
+        """No descriptor left: free the reserve, accept and close one connection, take the
+        reserve back. Counted in ``refused``; the run's own descriptors are not touched."""
+        self.refused += 1
+        if self._reserve is None:
+            return
+        os.close(self._reserve)
+        try:
+            s, _ = self.sock.accept()
+            s.close()
+        except OSError:
+            pass
+        self._reserve = _reserve_fd()
+
+    def _evict_beyond_pending(self) -> None:
+        pending = [c for c in self.by_fd.values() if not c.trusted and c.closing is None]
+        while len(pending) > self.max_pending:
+            oldest = min(pending, key=lambda c: c.born)
+            pending.remove(oldest)
+            self.refused += 1
+            self.drop(oldest.sock.fileno())
+
+    def trust(self, identity: bytes) -> None:
+        """Its node registered: full-size frames, no handshake timeout."""
+        c = self.by_identity.get(identity)
+        if c is not None:
+            c.trusted = True
+
+    def expire(self, now: float) -> None:
+        """Close connections that did not register within ``handshake_s``, and those that
+        were sent an Error and did not close within ``LINGER_S``."""
+        for c in list(self.by_fd.values()):
+            if c.closing is not None:
+                if now >= c.closing:
+                    self.drop(c.sock.fileno())
+            elif not c.trusted and now - c.born > self.handshake_s:
+                self.expired += 1
+                self.drop(c.sock.fileno())
+
+    def close_after(self, identity: bytes, now: float | None = None) -> None:
+        """The controller sent this connection an Error: write what is queued, then half-close
+        (so the peer reads the Error before it sees the end), discard what it still sends and
+        close at its end or after ``LINGER_S``."""
+        c = self.by_identity.get(identity)
+        if c is None or c.closing is not None:
+            return
+        c.closing = (time.monotonic() if now is None else now) + LINGER_S
+        c.inbuf.clear()
+        if not c.outbuf:
+            _shut_wr(c.sock)
+
+    def take_dropped(self) -> list[int]:
+        """Descriptors closed by the server itself since the last call (to stop polling)."""
+        out, self._dropped = self._dropped, []
+        return out
 
     def _connection(self, sock: socket.socket, identity: bytes) -> _Conn:
         """A new connection's state (a subclass greets its peer here)."""
@@ -232,21 +343,23 @@ class UnixControlServer:
     def _whole(self, c: _Conn, chunk: bytes) -> bytes | None:
         """The frame if ``chunk``, all that was read, is exactly one whole frame (the common
         case, without buffering), else None."""
-        if len(chunk) >= 4:
+        if len(chunk) >= 4 and c.trusted:
             (n,) = _HEADER.unpack_from(chunk)
             if len(chunk) == n + 4 and n <= self.max_frame_bytes:
                 return chunk[4:]
         return None
 
     def read(self, fd: int) -> tuple[bytes, list[list[bytes]], bool]:
-        """Everything queued on ``fd``: (identity, complete messages — each a list of frames,
-        one here —, whether it is still open)."""
+        """What is queued on ``fd``, ``READ_BUDGET`` bytes at most: (identity, complete
+        messages — each a list of frames, one here —, whether it is still open). The rest
+        stays in the kernel for the next turn (the descriptor stays readable)."""
         c = self.by_fd[fd]
         buf = c.inbuf
         open_ = True
-        while True:
+        budget = READ_BUDGET
+        while budget > 0:
             try:
-                chunk = c.sock.recv(1 << 16)
+                chunk = c.sock.recv(min(1 << 16, budget))
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
@@ -254,14 +367,24 @@ class UnixControlServer:
             if not chunk:
                 open_ = False
                 break
+            if c.closing is not None:  # after its Error: read to see the end, keep nothing
+                budget -= len(chunk)
+                continue
             if not buf:
                 whole = self._whole(c, chunk)
                 if whole is not None:
                     return c.identity, [[whole]], True
             buf += chunk
+            budget -= len(chunk)
             if len(chunk) < (1 << 16):
                 break
+        if c.closing is not None:
+            return c.identity, [], open_
         return self._frames(c, open_)
+
+    def frame_limit(self, c: _Conn) -> int:
+        """The largest frame ``c`` may send now."""
+        return self.max_frame_bytes if c.trusted else min(PENDING_FRAME, self.max_frame_bytes)
 
     def parse(self, fd: int) -> tuple[bytes, list[list[bytes]], bool]:
         """The complete messages already buffered for ``fd`` (the tick engine left them)."""
@@ -271,10 +394,14 @@ class UnixControlServer:
         buf = c.inbuf
         frames = []
         pos = 0
+        limit = self.frame_limit(c)
         while len(buf) - pos >= 4:
             (n,) = _HEADER.unpack_from(buf, pos)
-            if n > self.max_frame_bytes:
+            if n > limit:
                 self.rejected += 1
+                self.why = f"a {n}-byte frame (the limit is {limit}" + (
+                    ")" if c.trusted else " before the node has registered)"
+                )
                 open_ = False
                 break
             if len(buf) - pos - 4 < n:
@@ -324,18 +451,24 @@ class UnixControlServer:
                 return True
             raise
         del c.outbuf[:sent]
+        if not c.outbuf and c.closing is not None:
+            _shut_wr(c.sock)  # the Error has left
         return not c.outbuf
 
     def drop(self, fd: int) -> None:
         c = self.by_fd.pop(fd, None)
         if c is not None:
             self.by_identity.pop(c.identity, None)
+            self._dropped.append(fd)
             c.sock.close()
 
     def close(self) -> None:
         for fd in list(self.by_fd):
             self.drop(fd)
         self.sock.close()
+        if self._reserve is not None:
+            os.close(self._reserve)
+            self._reserve = None
         if self.path:
             try:
                 os.unlink(self.path)

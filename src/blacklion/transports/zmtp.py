@@ -20,9 +20,12 @@ What the controller accepts: a greeting with signature ``FF … 7F``, version 3 
 answers 3.0, which libzmq 4 speaks), mechanism NULL; a READY command whose ``Socket-Type`` is
 DEALER; then frames (flag bits 0 MORE, 1 LONG, 2 COMMAND). A PING command gets its PONG; an
 ERROR or an unknown command is ignored once the link is open. Anything else — a bad
-greeting, another mechanism or socket type, a frame above ``max_frame_bytes``, reserved flag
-bits, a message before READY — closes the link with a ZMTP ERROR and counts as a rejected
-frame, like libzmq's ``maxmsgsize``; the run goes on.
+greeting, another mechanism or socket type, a frame above ``max_frame_bytes`` (above
+``unix.PENDING_FRAME`` before the node has registered), reserved flag bits, a message before
+READY, a frame with MORE (the control link carries one frame per message, so a message of
+several frames is refused at its first, not held until it ends) — closes the link with a ZMTP
+ERROR and counts as a rejected frame, like libzmq's ``maxmsgsize``; the run goes on. Reads
+are bounded per loop turn as for the unix link (``unix.READ_BUDGET``).
 """
 
 from __future__ import annotations
@@ -139,10 +142,11 @@ class ZmtpPeer:
     the complete messages (each a list of frames); ``output`` holds what to write (a PONG).
     ``buf`` may be the connection's own input buffer: what is not yet a message stays there."""
 
-    __slots__ = ("max_frame", "state", "buf", "parts", "output")
+    __slots__ = ("max_frame", "state", "buf", "parts", "output", "multipart")
 
-    def __init__(self, max_frame: int, buf: bytearray | None = None):
+    def __init__(self, max_frame: int, buf: bytearray | None = None, multipart: bool = False):
         self.max_frame = max_frame
+        self.multipart = multipart  # accept messages of several frames (False: the controller)
         self.state = "greeting"  # -> "ready" (waiting for READY) -> "open"
         self.buf = bytearray() if buf is None else buf
         self.parts: list[bytes] = []  # frames of a message with MORE still to come
@@ -191,12 +195,17 @@ class ZmtpPeer:
                     self._command(body)
                 elif self.state != "open":
                     raise ZmtpError("a message before READY")
+                elif flags & MORE and not self.multipart:
+                    raise ZmtpError("a message of several frames (the control link takes one)")
                 elif flags & MORE:
                     self.parts.append(body)
                 else:
                     self.parts.append(body)
                     out.append(self.parts)
                     self.parts = []
+        except ZmtpError as exc:
+            exc.messages = out  # the messages before the bad frame still count
+            raise
         finally:
             del buf[:pos]
         return out
@@ -265,7 +274,6 @@ class ZmtpControlServer(ux.UnixControlServer):
         sock, path = _bind_address(endpoint)
         self._serve(sock, path, max_frame_bytes)
         self.tcp = sock.family != socket.AF_UNIX
-        self.why = ""  # the last rejection's reason
 
     @property
     def address(self) -> str:
@@ -277,7 +285,7 @@ class ZmtpControlServer(ux.UnixControlServer):
     def _connection(self, sock: socket.socket, identity: bytes) -> _Conn:
         if self.tcp:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as libzmq does
-        c = _Conn(sock, identity, self.max_frame_bytes)
+        c = _Conn(sock, identity, min(ux.PENDING_FRAME, self.max_frame_bytes))
         try:  # a new socket's buffer takes it at once; what does not waits in outbuf
             sent = sock.send(HANDSHAKE)
         except (BlockingIOError, InterruptedError):
@@ -286,6 +294,12 @@ class ZmtpControlServer(ux.UnixControlServer):
             sent = len(HANDSHAKE)
         c.outbuf += HANDSHAKE[sent:]
         return c
+
+    def trust(self, identity: bytes) -> None:
+        super().trust(identity)
+        c = self.by_identity.get(identity)
+        if c is not None:
+            c.peer.max_frame = self.max_frame_bytes
 
     def _whole(self, c: _Conn, chunk: bytes) -> bytes | None:
         if chunk[0] == 0 and len(chunk) > 1 and len(chunk) == chunk[1] + 2:
@@ -305,7 +319,7 @@ class ZmtpControlServer(ux.UnixControlServer):
                 c.sock.send(command(b"ERROR", bytes((len(reason),)) + reason))
             except OSError:
                 pass
-            return c.identity, [], False
+            return c.identity, getattr(exc, "messages", []), False
         if peer.output:  # a PONG
             c.outbuf += peer.output
             peer.output.clear()
