@@ -437,3 +437,26 @@ def test_an_oversized_frame_from_a_node_fails_it_at_once(tmp_path):
     assert time.monotonic() - t0 < 3
     assert summary["status"] == "failed"
     assert summary["error"].startswith("node 'x' sent a bad control frame: a 200000-byte frame")
+
+
+def test_the_deterministic_files_of_a_run_are_the_same_bytes_in_a_rerun(tmp_path):
+    """Before: schema.binpb took each file from whichever MatchReply arrived first."""
+    outs = []
+    for i in range(2):
+        out = tmp_path / f"run{i}"
+        r = subprocess.run(
+            [PY, "-m", "blacklion", "run", str(OSC / "scenario.toml"), "--out", str(out)]
+            + ["--duration", "2", "--quiet"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stderr
+        outs.append(out)
+    for name in ("recording.blr", "schema.binpb", "scenario.toml"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    topo = [json.loads((o / "topology.json").read_text()) for o in outs]
+    for t in topo:  # its nodes' pids are the processes', not the run's
+        for n in t["nodes"].values():
+            n.pop("pid")
+    assert topo[0] == topo[1]

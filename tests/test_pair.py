@@ -1032,3 +1032,59 @@ def test_a_node_checks_the_frames_of_a_tick_like_its_sub():
     core.receive_data([wire.eot_topic("a"), eot.SerializeToString()])
     msgs = core.tick_data()
     assert [(m.name, m.seq, m.payload) for m in msgs] == [("a.x", 0, b"p")]
+
+
+def test_the_schema_takes_each_file_from_the_first_node_by_name_not_by_arrival():
+    """schema.binpb must be the same bytes in every rerun (before: the first MatchReply to
+    arrive won)."""
+    from google.protobuf import descriptor_pb2
+
+    def fds(node):
+        s = descriptor_pb2.FileDescriptorSet()
+        s.file.add(name=f"{node}.proto", package=node)
+        s.file.add(name="shared.proto", package=f"from_{node}")  # the same file, two copies
+        return s
+
+    out = []
+    for arrival in (("n0", "n1"), ("n1", "n0")):
+        nodes = ring(2)
+        core = _ticking(nodes).controller
+        core._descriptors = descriptor_pb2.FileDescriptorSet()
+        for name in arrival:
+            core.sessions[name].descriptors = fds(name)
+        core._merge_descriptors()
+        out.append(core._descriptors.SerializeToString())
+    assert out[0] == out[1]
+    files = descriptor_pb2.FileDescriptorSet.FromString(out[0]).file
+    assert [f.name for f in files] == ["n0.proto", "shared.proto", "n1.proto"]
+    assert files[1].package == "from_n0"
+
+
+def test_garbage_before_register_closes_the_connection_and_its_register_is_not_taken():
+    """Every Error ends its link: a node whose first frame was garbage is refused, not
+    welcomed on the same link later (before: it was, and then exited as refused)."""
+    nodes = ring(2)
+    bus = MemoryBus(plan(nodes), nodes)
+    core = bus.controller
+    core.on_control(b"g", [b"\xff\xfe"], 0.0)
+    reg = control_pb2.Register(name="n0", kind=1, protocol_version=wire.PROTOCOL_VERSION)
+    core.on_control(b"g", [wire.encode_control(register=reg)], 0.0)
+    sent = [a for a in core.actions if isinstance(a, cc.Send)]
+    assert len(sent) == 1 and wire.decode_control(sent[0].data)[1].code == (
+        control_pb2.ERROR_CODE_BAD_MESSAGE
+    )
+    assert [a.identity for a in core.actions if isinstance(a, cc.Close)] == [b"g"]
+    assert "n0" not in core.sessions and core.stats["rejected_control"] == 2
+
+
+def test_a_bound_key_speaking_on_a_new_connection_fails_its_node_at_once():
+    """libzmq's DEALER reconnects by itself when its link is dropped (a frame above
+    max_frame_bytes): its next message comes on a connection that never registered."""
+    nodes = ring(2)
+    bus = _ticking(nodes)
+    core = bus.controller
+    hb = wire.encode_control(heartbeat=control_pb2.Heartbeat())
+    core.on_control(b"new-connection", [hb], bus.now, "n1")
+    bus._controller_actions()
+    assert bus.done.status == "failed"
+    assert bus.done.error.startswith("node 'n1' lost its control connection (libzmq reconnected")
