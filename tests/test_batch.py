@@ -193,13 +193,24 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize("how", ["ctrl-c", "kill-9"])
+def _ignore_sigint():
+    """preexec_fn: SIGINT ignored, as a background job (``cmd &`` in a script) inherits it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "ctrl-c-started-ignoring-sigint", "kill-9"])
 def test_ctrl_c_or_kill_stops_every_run_and_leaves_no_process(write_scenario, tmp_path, how):
+    """ctrl-c-started-ignoring-sigint: the batch started with SIGINT ignored behaves the same
+    (before: it ignored the Ctrl-C and its runs went on)."""
     path = write_scenario(SCENARIO.replace("duration = 2.0", "duration = 60.0\npace = 1"))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "blacklion", "batch", path, "--runs", "3", "--jobs", "2"]
     p = subprocess.Popen(
-        [*cmd, "--out", out], stderr=subprocess.PIPE, text=True, start_new_session=True
+        [*cmd, "--out", out],
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=_ignore_sigint if how == "ctrl-c-started-ignoring-sigint" else None,
     )
     try:
         pids: dict[int, list[int]] = {}
@@ -214,7 +225,7 @@ def test_ctrl_c_or_kill_stops_every_run_and_leaves_no_process(write_scenario, tm
                     pids[i] = [d["controller"], *d["nodes"].values()]  # the run's runner too
             time.sleep(0.05)
         assert len(pids) == 2, "runs did not start"
-        if how == "ctrl-c":
+        if how != "kill-9":
             os.killpg(p.pid, signal.SIGINT)  # what Ctrl-C in a terminal does
         else:
             p.kill()  # the batch alone, SIGKILL: its runs learn it from the kernel
@@ -222,7 +233,7 @@ def test_ctrl_c_or_kill_stops_every_run_and_leaves_no_process(write_scenario, tm
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
-    assert p.returncode == (130 if how == "ctrl-c" else -signal.SIGKILL), err
+    assert p.returncode == (130 if how != "kill-9" else -signal.SIGKILL), err
     for pid in [q for v in pids.values() for q in v]:
         deadline = time.monotonic() + 20
         while _alive(pid) and time.monotonic() < deadline:
@@ -232,9 +243,9 @@ def test_ctrl_c_or_kill_stops_every_run_and_leaves_no_process(write_scenario, tm
         s = json.loads((out / f"run-{i:04d}" / "summary.json").read_text())
         assert s["status"] == "aborted"
         assert s["error"] == (
-            "interrupted by SIGINT" if how == "ctrl-c" else "interrupted by SIGTERM"
+            "interrupted by SIGINT" if how != "kill-9" else "interrupted by SIGTERM"
         )
-    if how == "ctrl-c":
+    if how != "kill-9":
         table = rows(out)
         assert [r["status"] for r in table] == ["aborted", "aborted", "not run"]
         assert "interrupted" in table[0]["why"]

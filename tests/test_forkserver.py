@@ -89,6 +89,29 @@ def test_a_forked_node_is_the_process_popen_would_start(tmp_path, monkeypatch, f
     assert (tmp_path / "run" / "logs" / "forkserver.txt").exists() == (fork == "1")
 
 
+def _ignore_sigint():
+    """preexec_fn: SIGINT ignored, as a background job (``cmd &`` in a script) inherits it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("fork", ["1", "0"])
+def test_nodes_start_with_sigint_at_its_default_when_the_runner_ignores_it(
+    tmp_path, monkeypatch, fork
+):
+    """`blacklion run` started with SIGINT ignored starts the nodes one started from a
+    terminal would: SIGINT at its default, forked or not (before: both inherited SIG_IGN)."""
+    monkeypatch.setenv("BLACKLION_FORK", fork)
+    nodes = [_process(tmp_path, "a", subscribe=["b.x"]), _process(tmp_path, "b")]
+    s = scen(tmp_path, "unix", nodes, duration=0.5)
+    out = tmp_path / "run"
+    p = bl("run", s.source, "--out", str(out), "--quiet", preexec_fn=_ignore_sigint)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 0, err
+    assert ("fork_server" in json.loads((out / "pids.json").read_text())) == (fork == "1")
+    for n in "ab":
+        assert json.loads((tmp_path / f"{n}.json").read_text())["sigint_python"], n
+
+
 def test_forked_and_popen_nodes_record_the_same_bytes(tmp_path, monkeypatch):
     nodes = [
         node("a", subscribe=["c.x"]),

@@ -215,7 +215,7 @@ def read_data(path, variant: str | None) -> tuple[dict, dict | None]:
     from blacklion import scenario as sc
 
     sc.load(path, variant)  # validates everything, [batch] and every variant included
-    data = tomllib.loads(Path(path).read_text())
+    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
     variants = data.pop("variants", {})
     raw_batch = data.pop("batch", None)
     if variant is not None:
@@ -267,7 +267,11 @@ def run_one(spec_path: Path) -> int:
         print(f"blacklion: {exc}", file=sys.stderr)
         return EXIT_USAGE
     out = Path(spec["out"])
-    summary = runner.run(s, out, quiet=True)
+    try:
+        summary = runner.run(s, out, quiet=True)
+    except rundir.RunDirError as exc:  # the run's "why" in the batch's tables
+        print(f"blacklion: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     if after_run(s, out, summary):
         return EXIT_FAILED
     if summary["status"] == "completed" and summary.get("checks_failed"):
@@ -547,7 +551,13 @@ def _run_all(specs: list[dict], jobs: int, names: list[str], quiet: bool):
                 flush=True,
             )
 
-    old = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # SIGINT too: Python leaves it ignored if it was at start (a batch started as a background
+    # job, `cmd &` in a script), and Ctrl-C or `kill -INT` must stop the batch either way;
+    # each run's process then starts with SIGINT at its default (its handler reset by exec)
+    old = {
+        sig: signal.signal(sig, signal.default_int_handler)
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         while pending or active:
             while pending and len(active) < jobs:
@@ -576,7 +586,8 @@ def _run_all(specs: list[dict], jobs: int, names: list[str], quiet: bool):
         for spec in pending:
             rows.append({**_row(spec, None, 0.0, names), "status": "not run", "why": "interrupted"})
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     return rows, interrupted
 
 

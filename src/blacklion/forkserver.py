@@ -6,7 +6,8 @@ docs/benchmarks.md). The runner therefore starts one fork server per run (``pyth
 blacklion.forkserver FD``): it imports what every ``blacklion node`` needs once, then forks a
 child per node. The child becomes exactly what ``python -m blacklion node ...`` would have
 been: its own session and process group, its environment, working directory, log file as
-stdout and stderr, /dev/null as stdin, the parent-death signal, ``sys.argv``, ``sys.path``
+stdout and stderr, /dev/null as stdin, the parent-death signal, SIGINT at its default
+(Python's KeyboardInterrupt, whatever the server inherited), ``sys.argv``, ``sys.path``
 (its working directory, then its own PYTHONPATH), its process title; then it runs
 ``blacklion.cli.main`` and ends as an interpreter would, minus the module teardown (``_end``).
 
@@ -169,6 +170,9 @@ def _become_node(req: dict, fds: list[int], server: int, prctl, own, n_path: int
     """In the forked child: the process ``subprocess.Popen`` would have started."""
     signal.set_wakeup_fd(-1)
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+    # what a new interpreter has with SIGINT at its default, which is what the runner gives
+    # every node (runner._die_with_parent), whatever the server itself inherited
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     sock, wake_r, wake_w = own
     sock.close()
     os.close(wake_r)
