@@ -277,6 +277,15 @@ def test_an_unusable_run_directory_or_a_scenario_not_utf8_exits_2_in_one_line_an
     assert not Path("/proc/blacklion-x").exists()
 
 
+def test_a_run_secret_that_cannot_be_written_is_a_one_line_error(tmp_path):
+    out = tmp_path / "run"
+    (out / "ctl.token").mkdir(parents=True)  # in the way of the ctl channel's credential
+    r = blacklion("run", EXAMPLE, "--out", str(out), "--duration", "0.1")
+    assert (r.returncode, r.stderr.count("\n")) == (2, 1), r.stderr
+    assert r.stderr.startswith(f"blacklion: {out}: cannot use as a run directory: "), r.stderr
+    assert "ctl.token" in r.stderr and (out / "ctl.token").is_dir()
+
+
 def test_a_scenario_run_again_from_its_run_directory_s_copy_completes(tmp_path):
     """``blacklion run RUN_DIR/scenario.toml --out RUN_DIR`` (before: a SameFileError
     traceback from copying the scenario onto itself)."""

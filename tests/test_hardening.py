@@ -30,13 +30,12 @@ PY = sys.executable
 OSC = ROOT / "examples" / "oscillators"
 
 
-def start_run(tmp_path, *args, env=None, preexec_fn=None, duration="6", pace="1"):
-    """The oscillator example over tcp (2 nodes), paced: a run of ``duration`` s of wall time.
-    Returns (process, run directory, endpoints) once the controller listens."""
+def start(tmp_path, scenario, *args, env=None, preexec_fn=None):
+    """``blacklion run SCENARIO ARGS`` into tmp_path/run; (process, run directory, endpoints)
+    once the controller listens."""
     out = tmp_path / "run"
     p = subprocess.Popen(
-        [PY, "-m", "blacklion", "run", str(OSC / "scenario.toml"), "--out", str(out)]
-        + ["--transport", "tcp", "--duration", duration, "--pace", pace, "--quiet", *args],
+        [PY, "-m", "blacklion", "run", str(scenario), "--out", str(out), "--quiet", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -50,6 +49,16 @@ def start_run(tmp_path, *args, env=None, preexec_fn=None, duration="6", pace="1"
         assert time.monotonic() < deadline, "the run did not start"
         time.sleep(0.02)
     return p, out, json.loads(ep.read_text())
+
+
+def start_run(tmp_path, *args, duration="6", pace="1", **kw):
+    """The oscillator example over tcp (2 nodes), paced: a run of ``duration`` s of wall time."""
+    return start(
+        tmp_path,
+        OSC / "scenario.toml",
+        *("--transport", "tcp", "--duration", duration, "--pace", pace, *args),
+        **kw,
+    )
 
 
 def finish(p, out, timeout=90) -> dict:
@@ -183,18 +192,7 @@ def test_the_handshake_timeout_is_the_scenarios(tmp_path):
     sc.write_text(
         (OSC / "scenario.toml").read_text().replace("port = 0", "port = 0\nhandshake_timeout = 1")
     )
-    out = tmp_path / "run"
-    p = subprocess.Popen(
-        [PY, "-m", "blacklion", "run", str(sc), "--out", str(out), "--pace", "1"]
-        + ["--duration", "4", "--quiet"],
-        env={**os.environ, "PYTHONPATH": str(OSC)},
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    while not (out / "endpoints.json").exists():
-        assert p.poll() is None, p.stderr.read()
-        time.sleep(0.02)
-    ep = json.loads((out / "endpoints.json").read_text())
+    p, out, ep = start(tmp_path, sc, "--pace", "1", "--duration", "4", env={"PYTHONPATH": str(OSC)})
     s = socket.create_connection(hostport(ep["control"]))
     s.settimeout(10)
     t0 = time.monotonic()
@@ -408,16 +406,7 @@ def test_an_oversized_frame_from_a_node_fails_it_at_once(tmp_path):
         "max_frame_bytes = 100000\n[[nodes]]\nname = 'x'\nexternal = true\n"
         f"token_file = '{token}'\n"
     )
-    out = tmp_path / "run"
-    p = subprocess.Popen(
-        [PY, "-m", "blacklion", "run", str(sc), "--out", str(out), "--quiet"],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    while not (out / "endpoints.json").exists():
-        assert p.poll() is None, p.stderr.read()
-        time.sleep(0.02)
-    ep = json.loads((out / "endpoints.json").read_text())
+    p, out, ep = start(tmp_path, sc)
     ctx = zmq.Context()
     d = ctx.socket(zmq.DEALER)
     d.connect(ep["control"])
@@ -460,3 +449,43 @@ def test_the_deterministic_files_of_a_run_are_the_same_bytes_in_a_rerun(tmp_path
         for n in t["nodes"].values():
             n.pop("pid")
     assert topo[0] == topo[1]
+
+
+CRASH = """
+import sys
+from blacklion.controller import loop
+from blacklion.cli import main
+
+turns = [0]
+orig = loop.Controller._execute
+
+
+def crash(self, core, defer=False):
+    turns[0] += 1
+    if core.phase == "ticking" and core.tick > 50:
+        raise RuntimeError("injected for the test")
+    return orig(self, core, defer)
+
+
+loop.Controller._execute = crash
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def test_a_crashed_controller_still_leaves_a_final_summary_and_no_process(tmp_path):
+    """Before: a crash (here injected; EMFILE was one) left summary.json "running"."""
+    out = tmp_path / "run"
+    r = subprocess.run(
+        [PY, "-c", CRASH, "run", str(OSC / "scenario.toml"), "--out", str(out), "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    summary = json.loads((out / "summary.json").read_text())
+    assert r.returncode == 1 and summary["status"] == "failed"
+    assert summary["error"].startswith("the controller crashed: RuntimeError: injected")
+    assert "injected for the test" in (out / "logs" / "controller-traceback.txt").read_text()
+    pids = json.loads((out / "pids.json").read_text())["nodes"].values()
+    for pid in pids:
+        assert not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text()
+    assert len(recording.load(out)["m1.state"]) > 0  # what was recorded stays readable

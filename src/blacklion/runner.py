@@ -354,7 +354,10 @@ def _run_locked(
     endpoints = endpoints or Endpoints(c.transport, c.host, c.port)
     plan = make_plan(scenario, run_id, launch)
     local = [n.name for n in scenario.nodes if launch and n.launched]
-    creds = security.run_credentials(scenario, run_dir, local)
+    try:  # the run's secrets (keys/, tokens/, ctl.token) are files of the run directory too
+        creds = security.run_credentials(scenario, run_dir, local)
+    except OSError as exc:
+        raise rundir.RunDirError(_cannot_write(run_dir, exc)) from None
     curve = creds.curve
     if curve is not None:
         plan.bound_names = set(curve.names.values())

@@ -456,6 +456,9 @@ class Controller:
         if res["listener_frames"] and core.has_listeners:  # sent with the slice's records
             self._later += [cc.Forward(list(f), to_nodes=False) for f in res["listener_frames"]]
         now = time.monotonic()
+        late = now - args["until"]  # a slice ends at its deadline, give or take a tick
+        if late > cc.STALL_S:  # stopped or starved inside the slice: before what it saw
+            core.note_stall(late, now)
         core.engine_adopt(args, res, now)
         # what the engine left unread (after an unusual frame), then the hang-ups
         for c in conns:
