@@ -180,8 +180,8 @@ struct ConnectFailed : std::runtime_error {
 };
 
 // A node's end of the control link: a plain AF_UNIX stream socket (Python: UnixLink). Each
-// message is a 4-byte big-endian length, then that many bytes: one Control frame (control.proto), the
-// bytes a DEALER would carry. recv() takes exactly one frame off the socket, so what was not
+// message is a 4-byte big-endian length, then that many bytes: one Control frame (control.proto),
+// the bytes a DEALER would carry. recv() takes exactly one frame off the socket, so what was not
 // read yet stays in the kernel and polling fd() never misses a queued frame.
 // A node's end of a control link on a plain stream socket, without libzmq:
 //  - unix://PATH: the unix transport's framing, a 4-byte big-endian length and the frame;
