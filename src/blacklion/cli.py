@@ -166,6 +166,22 @@ def _token(args) -> int:
     return 0
 
 
+def _datasheet(args) -> int:
+    """Every problem of the datasheet, ``FILE:LINE: field: what`` (exit 2), or its map."""
+    from blacklion.fsw import check
+
+    problems = check.check(args.file)
+    for pr in problems:
+        print(f"{args.file}:{pr}", file=sys.stderr)
+    if problems:
+        return EXIT_USAGE
+    if args.action == "show":
+        print(check.show(args.file))
+    else:
+        print(f"{args.file}: ok")
+    return 0
+
+
 def _inspect(args) -> int:
     from blacklion import recording
 
@@ -305,6 +321,9 @@ def main(argv=None) -> int:
     q = sub.add_parser("token", help="create a node token file for [[nodes]] token_file")
     q.add_argument("file", help="the file to write (mode 0600)")
     q.add_argument("--force", action="store_true", help="replace an existing file")
+    q = sub.add_parser("datasheet", help="check a board's datasheet, or print its register map")
+    q.add_argument("action", choices=["check", "show"])
+    q.add_argument("file", help="the datasheet TOML (docs/datasheet.md), e.g. fsw/datasheet.toml")
     q = sub.add_parser("report", help="figures and report.md from a run directory")
     from blacklion.report.cli import add_arguments as report_args
 
@@ -350,6 +369,8 @@ def main(argv=None) -> int:
         return _keys(args)
     if args.cmd == "token":
         return _token(args)
+    if args.cmd == "datasheet":
+        return _datasheet(args)
     if args.cmd == "ctl":
         from blacklion.controller.ctl import main as _ctl
 

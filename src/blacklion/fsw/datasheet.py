@@ -290,7 +290,10 @@ def load(path: str | os.PathLike | None = None) -> Datasheet:
     raw = tomllib.loads(path.read_text())
     board = raw["board"]
     if board.get("endianness") != "big":
-        raise DatasheetError("board.endianness: the flight computer is big-endian")
+        raise DatasheetError(
+            f"board.endianness: {board.get('endianness')!r}: the SBC node and this codec drive "
+            "big-endian boards only today (`blacklion datasheet check` reads either order)"
+        )
     size = board["register_file_bytes"]
     devices: dict[str, Device] = {}
     spans: list[tuple[int, int, str]] = []
