@@ -3,11 +3,17 @@
 #   make -C fsw native     # build/native/test_fsw, build/native/blacklion-fsw,
 #                          # build/native/libblacklion-fsw.so (the FSW in a caller's process)
 #   make -C fsw ppc        # build/ppc/blacklion-fsw: static 32-bit big-endian PowerPC ELF
+#   make -C fsw cross      # ppc and build/{arm,aarch64,riscv64}/blacklion-fsw: static ELFs for
+#                          # 32-bit little-endian ARM (armhf), aarch64 and riscv64 (qemu-arm,
+#                          # qemu-aarch64, qemu-riscv64 run them; same register file, same bits)
 #   make -C fsw check      # run the native unit tests
 # The C header build/gen/datasheet_gen.h is generated from datasheet.toml (never committed).
 PYTHON    ?= python3
 CC        ?= gcc
 PPC_CC    ?= powerpc-linux-gnu-gcc
+ARM_CC    ?= arm-linux-gnueabihf-gcc
+AARCH64_CC ?= aarch64-linux-gnu-gcc
+RISCV64_CC ?= riscv64-linux-gnu-gcc
 B         := build
 GEN       := $(B)/gen/datasheet_gen.h
 CSTD      := -std=c99 -Wall -Wextra -Werror -Wno-missing-field-initializers -O2
@@ -16,8 +22,8 @@ CORE      := src/adcs_math.c src/ccsds.c src/adcs.c src/exec.c bsp/bsp_regs.c
 HDRS      := $(wildcard include/*.h src/*.h bsp/*.h) $(GEN)
 TARGET    := $(CORE) bsp/bsp_target.c src/main.c
 
-.PHONY: all native ppc check clean
-all: native ppc check
+.PHONY: all native ppc arm aarch64 riscv64 cross check clean
+all: native cross check
 
 $(GEN): datasheet.toml tools/gen_header.py ../src/blacklion/fsw/datasheet.py
 	$(PYTHON) tools/gen_header.py --out $@
@@ -25,6 +31,10 @@ $(GEN): datasheet.toml tools/gen_header.py ../src/blacklion/fsw/datasheet.py
 
 native: $(B)/native/test_fsw $(B)/native/blacklion-fsw $(B)/native/libblacklion-fsw.so
 ppc: $(B)/ppc/blacklion-fsw
+arm: $(B)/arm/blacklion-fsw
+aarch64: $(B)/aarch64/blacklion-fsw
+riscv64: $(B)/riscv64/blacklion-fsw
+cross: ppc arm aarch64 riscv64
 
 $(B)/native/test_fsw: $(CORE) bsp/bsp_mem.c tests/test_fsw.c $(HDRS)
 	@mkdir -p $(@D)
@@ -41,6 +51,20 @@ $(B)/native/libblacklion-fsw.so: $(CORE) bsp/bsp_mem.c bsp/bsp_lib.c $(HDRS)
 $(B)/ppc/blacklion-fsw: $(TARGET) $(HDRS)
 	@mkdir -p $(@D)
 	$(PPC_CC) $(CSTD) -mcpu=750 -static $(INC) -o $@ $(TARGET) -lm
+
+# -ffp-contract=off: no fused multiply-add (aarch64 and riscv64 have one), so every target
+# rounds as the PowerPC build does (-std=c99 implies it already; said here for the record)
+$(B)/arm/blacklion-fsw: $(TARGET) $(HDRS)
+	@mkdir -p $(@D)
+	$(ARM_CC) $(CSTD) -ffp-contract=off -static $(INC) -o $@ $(TARGET) -lm
+
+$(B)/aarch64/blacklion-fsw: $(TARGET) $(HDRS)
+	@mkdir -p $(@D)
+	$(AARCH64_CC) $(CSTD) -ffp-contract=off -static $(INC) -o $@ $(TARGET) -lm
+
+$(B)/riscv64/blacklion-fsw: $(TARGET) $(HDRS)
+	@mkdir -p $(@D)
+	$(RISCV64_CC) $(CSTD) -ffp-contract=off -static $(INC) -o $@ $(TARGET) -lm
 
 check: $(B)/native/test_fsw
 	$(B)/native/test_fsw

@@ -115,3 +115,53 @@ def test_the_command_exits_2_with_a_line_per_problem_and_0_on_the_shipped_datash
         text=True,
     )
     assert r.returncode == 0 and "| 0x0c40 | IOB1 | wheel1_voltage | f32 | 4 | fsw |" in r.stdout
+
+
+def test_the_seds_export_holds_every_register_and_field_at_its_size(tmp_path):
+    """No SEDS schema is packaged here: the document is checked structurally — every device's
+    and packet's container adds up to its size, each register at its offset and byte order."""
+    import xml.etree.ElementTree as ET
+
+    from blacklion.fsw import datasheet, seds
+
+    ns = {"s": "http://www.ccsds.org/schema/sois/seds"}
+    for path in (ROOT / "fsw" / "datasheet.toml", _write(tmp_path, GOOD)):
+        root = ET.fromstring(seds.seds(path))
+        types = root.find("s:Package/s:DataTypeSet", ns)
+        bits = {}
+        for e in types:
+            tag = e.tag.split("}")[1]
+            if tag == "IntegerDataType":
+                bits[e.get("name")] = int(e.find("s:IntegerDataEncoding", ns).get("sizeInBits"))
+            elif tag == "FloatDataType":
+                enc = e.find("s:FloatDataEncoding", ns).get("encodingAndPrecision")
+                bits[e.get("name")] = 32 if enc.endswith("single") else 64
+        for e in types.findall("s:ArrayDataType", ns):
+            n = int(e.find("s:DimensionList/s:Dimension", ns).get("size"))
+            bits[e.get("name")] = n * bits[e.get("dataTypeRef")]
+
+        def layout(name):
+            c = types.find(f"s:ContainerDataType[@name='{name}']", ns)
+            at, out = 0, {}
+            for e in c.find("s:EntryList", ns):
+                if e.tag.endswith("PaddingEntry"):
+                    at += int(e.get("sizeInBits"))
+                else:
+                    out[e.get("name")] = (at // 8, e.get("type"))
+                    at += bits[e.get("type")]
+            return at // 8, out
+
+        raw = __import__("tomllib").loads(path.read_text())
+        order = "be" if raw["board"]["endianness"] == "big" else "le"
+        for d in raw["devices"]:
+            size, regs = layout(d["name"])
+            assert size == d["size"], d["name"]
+            for r in d["registers"]:
+                off, t = regs[r["name"]]
+                assert off == r["offset"], (d["name"], r["name"])
+                assert t.startswith(r["type"]) and (r["type"] == "u8" or f"_{order}" in t)
+        if path.name == "datasheet.toml":
+            ds = datasheet.load(path)
+            for p in ds.telemetry.values():
+                size, _ = layout(p.name)
+                assert size == p.length - datasheet.TM_HEADER_BYTES, p.name

@@ -222,6 +222,28 @@ def test_the_native_build_records_the_powerpc_runs_bits(runs, tmp_path):
     assert (tmp_path / "run" / "recording.blr").read_bytes() == (a / "recording.blr").read_bytes()
 
 
+@pytest.mark.parametrize("target", ["arm", "aarch64", "riscv64"])
+def test_every_target_variant_records_the_powerpc_runs_bits(runs, tmp_path, target):
+    """The flight software cross-built for another board's processor, under its qemu-user:
+    only the flight computer's executable and emulator differ, and the whole 10-minute
+    recording equals the PowerPC run's."""
+    a, b = scenario.load(SCENARIO), scenario.load(SCENARIO, target)
+    ppc, other = a.node("sbc").config, b.node("sbc").config
+    assert other["fsw"] == f"fsw/build/{target}/blacklion-fsw"
+    assert other["emulator"] == [{"arm": "qemu-arm"}.get(target, f"qemu-{target}")]
+    drop = ("fsw", "emulator")
+    assert {k: v for k, v in ppc.items() if k not in drop} == {
+        k: v for k, v in other.items() if k not in drop
+    }
+    summary = runner.run(b, tmp_path / "run", quiet=True)
+    assert summary["status"] == "completed", summary["error"]
+    assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
+    (run_a, _), _ = runs[0]
+    assert (tmp_path / "run" / "recording.blr").read_bytes() == (
+        run_a / "recording.blr"
+    ).read_bytes()
+
+
 def test_the_flatsat_in_one_process_follows_the_distributed_run(runs):
     """reference.flatsat: the spacecraft, the FSW (its native build, called in-process) and the
     ground station's Router in one process and one thread, with a run's exchange timing. Through

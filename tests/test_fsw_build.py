@@ -26,6 +26,12 @@ NATIVE = FSW / "build" / "native" / "blacklion-fsw"
 LIBRARY = FSW / "build" / "native" / "libblacklion-fsw.so"
 PPC = FSW / "build" / "ppc" / "blacklion-fsw"
 QEMU = ["qemu-ppc", str(PPC)]
+# the other targets `make -C fsw cross` builds: (compiler, qemu-user, what `file` says)
+TARGETS = {
+    "arm": ("arm-linux-gnueabihf-gcc", "qemu-arm", "ELF 32-bit LSB executable, ARM, EABI5"),
+    "aarch64": ("aarch64-linux-gnu-gcc", "qemu-aarch64", "ELF 64-bit LSB executable, ARM aarch64"),
+    "riscv64": ("riscv64-linux-gnu-gcc", "qemu-riscv64", "ELF 64-bit LSB executable, UCB RISC-V"),
+}
 
 
 def _need(tool: str) -> None:
@@ -38,8 +44,11 @@ def fsw():
     """The FSW, built (incrementally)."""
     for t in ("gcc", "powerpc-linux-gnu-gcc", "qemu-ppc", "file"):
         _need(t)
+    for cc, qemu, _ in TARGETS.values():
+        _need(cc)
+        _need(qemu)
     r = subprocess.run(
-        ["make", "-C", str(FSW), f"PYTHON={sys.executable}", "native", "ppc"],
+        ["make", "-C", str(FSW), f"PYTHON={sys.executable}", "native", "cross"],
         capture_output=True,
         text=True,
         timeout=300,
@@ -162,6 +171,25 @@ def test_native_and_powerpc_builds_write_identical_registers(fsw, ds, tmp_path):
     byte-identical register file (explicit big-endian access, no FMA contraction in C99)."""
     files = []
     for name, cmd in (("native", [str(NATIVE)]), ("ppc", QEMU)):
+        f = tmp_path / f"{name}.bin"
+        _prepared_register_file(ds, f)
+        r = subprocess.run([*cmd, "--regs", str(f), "--cycles", "60"], capture_output=True)
+        assert r.returncode == 0, r.stderr
+        files.append(f.read_bytes())
+    assert files[0] == files[1]
+
+
+@pytest.mark.parametrize("target", list(TARGETS))
+def test_every_cross_build_writes_the_powerpc_builds_registers(fsw, ds, tmp_path, target):
+    """The same source for a little-endian ARM, aarch64 or riscv64 board, under that target's
+    qemu-user: a static ELF of its kind, and the PowerPC build's register file, byte for byte
+    (the register file is the datasheet's byte order, whatever the processor's)."""
+    _, qemu, kind = TARGETS[target]
+    elf = FSW / "build" / target / "blacklion-fsw"
+    out = subprocess.run(["file", str(elf)], capture_output=True, text=True).stdout
+    assert kind in out and "statically linked" in out, out
+    files = []
+    for name, cmd in (("ppc", QEMU), (target, [qemu, str(elf)])):
         f = tmp_path / f"{name}.bin"
         _prepared_register_file(ds, f)
         r = subprocess.run([*cmd, "--regs", str(f), "--cycles", "60"], capture_output=True)

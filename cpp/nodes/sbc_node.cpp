@@ -712,6 +712,7 @@ class SbcRouter : public blacklion::Router {
         }
         if (r != 1 || a != 'c') throw std::runtime_error("the FSW stopped: " + reap());
         ++cycles_;
+        if (k == 0) check_first_cycle();
         // drain the downlink queue into whole packets
         const std::uint32_t n = regs_.u32(BL_SBC_DN_BYTES_ADDR);
         if (n > BL_SBC_DN_QUEUE_BYTES) throw std::runtime_error("SBC.dn_bytes out of range");
@@ -726,6 +727,21 @@ class SbcRouter : public blacklion::Router {
             tm.add_packet(dn.substr(pos, len));
             pos += len;
         }
+    }
+
+    // A flight software that acks the doorbell but does not keep this register map (another
+    // board's addresses, the other byte order) would run on with zeros: after the first cycle
+    // the FSW must have counted it in SBC.fsw_cycles, as fsw/datasheet.toml says it does.
+    void check_first_cycle() {
+        const std::uint32_t n = regs_.u32(BL_SBC_FSW_CYCLES_ADDR);
+        if (n == 1) return;
+        char got[32];
+        std::snprintf(got, sizeof got, "%#x", n);
+        throw std::runtime_error(
+            std::string("the FSW acknowledged its first cycle but SBC.fsw_cycles (register ") +
+            std::to_string(BL_SBC_FSW_CYCLES_ADDR) + ") is " + got +
+            ", not 1: it does not keep the register map of fsw/datasheet.toml (another board's "
+            "addresses or byte order?); `blacklion datasheet show fsw/datasheet.toml` lists it");
     }
 
     std::string reap() {

@@ -177,6 +177,10 @@ def _datasheet(args) -> int:
         return EXIT_USAGE
     if args.action == "show":
         print(check.show(args.file))
+    elif args.action == "seds":
+        from blacklion.fsw import seds
+
+        sys.stdout.write(seds.seds(args.file))
     else:
         print(f"{args.file}: ok")
     return 0
@@ -321,8 +325,10 @@ def main(argv=None) -> int:
     q = sub.add_parser("token", help="create a node token file for [[nodes]] token_file")
     q.add_argument("file", help="the file to write (mode 0600)")
     q.add_argument("--force", action="store_true", help="replace an existing file")
-    q = sub.add_parser("datasheet", help="check a board's datasheet, or print its register map")
-    q.add_argument("action", choices=["check", "show"])
+    q = sub.add_parser(
+        "datasheet", help="check a board's datasheet; print its register map, or it as SEDS XML"
+    )
+    q.add_argument("action", choices=["check", "show", "seds"])
     q.add_argument("file", help="the datasheet TOML (docs/datasheet.md), e.g. fsw/datasheet.toml")
     q = sub.add_parser("report", help="figures and report.md from a run directory")
     from blacklion.report.cli import add_arguments as report_args
