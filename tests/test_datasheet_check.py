@@ -140,7 +140,7 @@ def test_the_seds_export_holds_every_register_and_field_at_its_size(tmp_path):
             n = int(e.find("s:DimensionList/s:Dimension", ns).get("size"))
             bits[e.get("name")] = n * bits[e.get("dataTypeRef")]
 
-        def layout(name):
+        def layout(name, types=types, bits=bits):
             c = types.find(f"s:ContainerDataType[@name='{name}']", ns)
             at, out = 0, {}
             for e in c.find("s:EntryList", ns):

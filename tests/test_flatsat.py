@@ -222,6 +222,20 @@ def test_the_native_build_records_the_powerpc_runs_bits(runs, tmp_path):
     assert (tmp_path / "run" / "recording.blr").read_bytes() == (a / "recording.blr").read_bytes()
 
 
+def test_the_board_variant_wired_by_data_records_the_sbc_nodes_bits(runs, tmp_path):
+    """The generic board node (type = "board"), the SBC's register map read from the datasheet
+    and its wiring given in the scenario: the same 10 minutes, byte for byte."""
+    b = scenario.load(SCENARIO, "board")
+    assert b.node("sbc").type == "board" and b.node("sbc").command is None
+    summary = runner.run(b, tmp_path / "run", quiet=True)
+    assert summary["status"] == "completed", summary["error"]
+    assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
+    (run_a, _), _ = runs[0]
+    assert (tmp_path / "run" / "recording.blr").read_bytes() == (
+        run_a / "recording.blr"
+    ).read_bytes()
+
+
 @pytest.mark.parametrize("target", ["arm", "aarch64", "riscv64"])
 def test_every_target_variant_records_the_powerpc_runs_bits(runs, tmp_path, target):
     """The flight software cross-built for another board's processor, under its qemu-user:

@@ -66,6 +66,9 @@ REGISTRY: dict[str, NodeType] = {
     "bsk_fsw": NodeType(
         "blacklion.nodes.bsk_fsw.router:FswRouter", "sync", "blacklion.nodes.bsk_fsw.config"
     ),
+    "board": NodeType(
+        "blacklion.nodes.board.router:BoardRouter", "sync", "blacklion.nodes.board.config"
+    ),
     "voltage_profile": NodeType(
         "blacklion.nodes.voltage_profile.router:VoltageProfileRouter",
         "sync",

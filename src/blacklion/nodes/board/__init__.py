@@ -1,0 +1,1 @@
+"""The generic board node (``type = "board"``): any FSW executable on any register map."""

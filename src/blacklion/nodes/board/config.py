@@ -1,0 +1,186 @@
+"""Config of the board node: the board's datasheet, the FSW, and the wiring — which message
+fields go into which registers each tick, which registers make which messages, which queues
+carry CCSDS packets. Checked when the scenario loads (one line naming the field), against the
+datasheet and the protobuf types, before any node starts."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import operator
+import shutil
+from pathlib import Path
+
+from google.protobuf import symbol_database
+
+CONFIG = {  # key -> (type, default); the shapes are checked by validate()
+    "datasheet": (str, ""),  # the board's datasheet (docs/datasheet.md); required
+    "fsw": (str, ""),  # the FSW executable; required
+    "emulator": (list, []),  # e.g. ["qemu-arm"]; [] = run the executable natively
+    "cycle_hz": ((int, float), 0),  # FSW cycles per sim second; 0 = the datasheet's
+    "identity": (dict, {}),  # register -> value, written once before the FSW starts
+    "clock": (dict, {}),  # cycle / seconds / subseconds -> register, written every cycle
+    "done": (str, ""),  # register the FSW counts its cycles in: checked after the first
+    "inputs": (list, []),  # [{message, type, registers = {register: field path(s)}}]
+    "outputs": (list, []),  # [{message, type, time_tag, fields = {field: register(s)}}]
+    "uplink": (dict, {}),  # {messages = [...], queue, length}: CcsdsPackets in
+    "downlink": (dict, {}),  # {message, queue, length}: CcsdsPackets out
+    "regfile": (str, ""),  # the register file's path ("" = a temporary file)
+}
+PROTO_MODULES = ("blacklion.sim.v1.spacecraft_pb2", "blacklion.sim.v1.ground_pb2")
+CLOCK_KEYS = ("cycle", "seconds", "subseconds")
+
+
+@dataclasses.dataclass
+class Input:
+    message: str
+    cls: type
+    writes: list  # (register, getter, scale, offset)
+
+
+@dataclasses.dataclass
+class Output:
+    message: str
+    cls: type
+    time_tag: str
+    fields: list  # (field, [registers], repeated)
+
+
+def _err(source, field, text):
+    from blacklion.scenario import ScenarioError
+
+    return ScenarioError(source, field, text)
+
+
+def message_class(type_name: str, source: str, field: str) -> type:
+    for m in PROTO_MODULES:
+        importlib.import_module(m)
+    try:
+        return symbol_database.Default().GetSymbol(type_name)
+    except KeyError:
+        raise _err(source, field, f"no protobuf message type {type_name!r}") from None
+
+
+def _field_kind(cls, path: str, source: str, field: str):
+    """Walk ``a.b.c`` in the message type; returns the last field's descriptor."""
+    desc, fd = cls.DESCRIPTOR, None
+    for part in path.split("."):
+        if desc is None or part not in desc.fields_by_name:
+            raise _err(source, field, f"{cls.DESCRIPTOR.full_name} has no field {path!r}")
+        fd = desc.fields_by_name[part]
+        desc = fd.message_type
+    if fd.message_type is not None:
+        raise _err(source, field, f"{path!r} is a message, not a number: name its fields")
+    return fd
+
+
+def _resolve(path: str, source: str) -> Path:
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    return Path(source).parent / p
+
+
+@dataclasses.dataclass
+class Board:
+    """The config as the node uses it (``parse``)."""
+
+    cfg: dict  # the plain config (defaults filled)
+    regs: object  # fsw.regmap.RegisterMap
+    inputs: list[Input]
+    outputs: list[Output]
+
+
+def validate(config: dict, source: str, field: str) -> dict:
+    """The plain config, with defaults; every problem a ScenarioError naming its field."""
+    return parse(config, source, field).cfg
+
+
+def parse(config: dict, source: str, field: str) -> Board:
+    from blacklion.fsw.datasheet import DatasheetError
+    from blacklion.fsw.regmap import RegisterMap
+    from blacklion.nodes import validate_config
+
+    cfg = validate_config(CONFIG, config, source, field)
+    for key in ("datasheet", "fsw"):
+        if not cfg[key]:
+            raise _err(source, f"{field}.{key}", "required")
+    try:
+        regs = RegisterMap(_resolve(cfg["datasheet"], source))
+    except (OSError, DatasheetError) as exc:
+        raise _err(source, f"{field}.datasheet", str(exc)) from None
+    if cfg["emulator"] and shutil.which(cfg["emulator"][0]) is None:
+        raise _err(source, f"{field}.emulator", f"{cfg['emulator'][0]!r} is not installed")
+
+    def reg(name, where):
+        try:
+            return regs.reg(name, where)
+        except DatasheetError as exc:
+            raise _err(source, where, str(exc)) from None
+
+    for r in list(cfg["identity"]) + [cfg["done"]] * bool(cfg["done"]):
+        reg(r, f"{field}.identity")
+    for k, r in cfg["clock"].items():
+        if k not in CLOCK_KEYS:
+            raise _err(source, f"{field}.clock.{k}", f"unknown (known: {', '.join(CLOCK_KEYS)})")
+        reg(r, f"{field}.clock.{k}")
+    inputs = [_input(x, source, f"{field}.inputs[{i}]", reg) for i, x in enumerate(cfg["inputs"])]
+    outputs = [
+        _output(x, source, f"{field}.outputs[{i}]", reg) for i, x in enumerate(cfg["outputs"])
+    ]
+    for key, need in (
+        ("uplink", ("messages", "queue", "length")),
+        ("downlink", ("message", "queue", "length")),
+    ):
+        q = cfg[key]
+        if q:
+            missing = [k for k in need if k not in q]
+            if missing:
+                raise _err(source, f"{field}.{key}", f"needs {', '.join(need)}")
+            reg(q["queue"], f"{field}.{key}.queue")
+            reg(q["length"], f"{field}.{key}.length")
+    return Board(cfg, regs, inputs, outputs)
+
+
+def _input(x, source, where, reg) -> Input:
+    if not isinstance(x, dict) or not {"message", "type", "registers"} <= set(x):
+        raise _err(source, where, "needs message, type, registers = { REGISTER = FIELD }")
+    cls = message_class(x["type"], source, f"{where}.type")
+    writes = []
+    for r, spec in x["registers"].items():
+        w = f"{where}.registers.{r}"
+        info = reg(r, w)
+        spec = spec if isinstance(spec, dict) else {"field": spec}
+        paths = spec.get("field")
+        paths = paths if isinstance(paths, list) else [paths]
+        for p in paths:
+            if not isinstance(p, str):
+                raise _err(source, w, f"a field path like 'sigma_bn.x' (got {p!r})")
+            _field_kind(cls, p, source, w)
+        if not info.is_bytes and len(paths) != info.count:
+            raise _err(source, w, f"{len(paths)} field(s) for a register of {info.count}")
+        scale, offset = float(spec.get("scale", 1.0)), float(spec.get("offset", 0.0))
+        get = operator.attrgetter(*paths)
+        writes.append((r, get, scale, offset, len(paths) > 1, info.type))
+    return Input(x["message"], cls, writes)
+
+
+def _output(x, source, where, reg) -> Output:
+    if not isinstance(x, dict) or not {"message", "type", "fields"} <= set(x):
+        raise _err(source, where, "needs message, type, fields = { FIELD = REGISTER(S) }")
+    cls = message_class(x["type"], source, f"{where}.type")
+    out = []
+    for f, regs in x["fields"].items():
+        w = f"{where}.fields.{f}"
+        fd = _field_kind(cls, f, source, w)
+        regs = regs if isinstance(regs, list) else [regs]
+        for r in regs:
+            reg(r, w)
+        repeated = fd.is_repeated
+        if not repeated and (len(regs) != 1 or reg(regs[0], w).count != 1):
+            raise _err(source, w, f"{f!r} holds one value: name one scalar register")
+        out.append((f, regs, repeated))
+    tt = x.get("time_tag", "")
+    if tt:
+        _field_kind(cls, tt, source, f"{where}.time_tag")
+    return Output(x["message"], cls, tt, out)

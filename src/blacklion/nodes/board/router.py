@@ -1,0 +1,260 @@
+"""The board node: a flight software executable in the loop on its own register map.
+
+Everything board-specific is data (config.py): the datasheet gives the registers (any byte
+order), the wiring says which message fields go into which registers and which registers make
+which messages. Each tick, as the SBC node does (fsw/README.md, "Board protocol"): the inputs
+received this tick are written (registers of a message that did not come are written as that
+message's defaults: zeros, not valid), then the doorbell rings once per FSW cycle due in the
+tick — the clock registers and the uplink queue first, the ack waited for, the downlink queue
+drained after — and the outputs read once the cycles are done are published at the next tick,
+time-tagged with the tick they answer.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import mmap
+import os
+import signal
+import subprocess
+import tempfile
+
+from blacklion.nodes.board.config import parse
+from blacklion.router import NodeContext, Router, VariableError
+from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
+
+
+def _die_with_parent() -> None:
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class BoardRouter(Router):
+    kind = "sync"
+
+    def initialize(self, ctx: NodeContext) -> None:
+        b = parse(ctx.config, f"node {ctx.name}", "config")
+        self.cfg, self.map, self.inputs, self.outputs = b.cfg, b.regs, b.inputs, b.outputs
+        own = lambda n: n if "." in n else f"{ctx.name}.{n}"  # noqa: E731
+        self.wants = {i.message: i.cls for i in self.inputs}
+        self.got = {i.message: None for i in self.inputs}
+        self.provides = {own(o.message): o.cls for o in self.outputs}
+        self.out_names = [own(o.message) for o in self.outputs]
+        up, dn = self.cfg["uplink"], self.cfg["downlink"]
+        for n in up.get("messages", []):
+            self.wants[n] = CcsdsPackets
+        self.dn_name = own(dn["message"]) if dn else None
+        if dn:
+            self.provides[self.dn_name] = CcsdsPackets
+        self.hz = int(self.cfg["cycle_hz"] or self.map.board["cycle_hz"])
+        self._compile()
+        self.start_ns, self.cycles, self.up, self.pending = ctx.start_time_ns, 0, [], None
+        self._open_regfile()
+        for r, v in self.cfg["identity"].items():
+            self.map.write(self.regs, r, v)
+        self._launch()
+
+    def _compile(self) -> None:
+        """Each tick's register accesses as bound struct calls at fixed addresses (the tick's
+        cost is these: no look-ups by name)."""
+        regs = self.map.regs
+
+        def put(name):
+            r = regs[name]
+            return r.st.pack_into, r.address
+
+        self._in = [
+            (inp.message, inp.cls, [(*put(r), get, sc, off, many, t[0] in "ui")
+                                    for r, get, sc, off, many, t in inp.writes])
+            for inp in self.inputs
+        ]  # fmt: skip
+        self._clock = [(put(self.cfg["clock"][k]), k) for k in self.cfg["clock"]]
+        dn = self.cfg["downlink"]
+        if dn:  # (queue address, its size, the length register's Struct and address)
+            q, n = regs[dn["queue"]], regs[dn["length"]]
+            self._dn = (q.address, q.size, n.st, n.address)
+        self._out = []
+        for name, o in zip(self.out_names, self.outputs, strict=True):
+            fields = [(f, [(regs[r].st.unpack_from, regs[r].address) for r in rs], rep)
+                      for f, rs, rep in o.fields]  # fmt: skip
+            self._out.append((name, o.cls, o.time_tag, fields))
+
+    def _open_regfile(self) -> None:
+        path = self.cfg["regfile"]
+        if not path:
+            fd, path = tempfile.mkstemp(prefix="blacklion-board-")
+            self._remove = path
+        else:
+            fd, self._remove = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600), None
+        os.ftruncate(fd, self.map.size)
+        self.regs = mmap.mmap(fd, self.map.size)
+        os.close(fd)
+        self.path = path
+
+    def _launch(self) -> None:
+        bell_r, self.bell = os.pipe()
+        self.ack, ack_w = os.pipe()
+        cmd = [*self.cfg["emulator"], self.cfg["fsw"]]
+        args = ["--regs", self.path, "--doorbell", str(bell_r), "--ack", str(ack_w)]
+        self.proc = subprocess.Popen(
+            cmd + args, pass_fds=(bell_r, ack_w), preexec_fn=_die_with_parent
+        )
+        os.close(bell_r)
+        os.close(ack_w)
+
+    # --- the tick -------------------------------------------------------------------------
+
+    def route_in(self, name, msg, meta) -> None:
+        if name in self.got:
+            self.got[name] = msg
+        else:  # an uplink: whole CCSDS packets
+            self.up.extend(msg.packet)
+
+    def step(self, t_ns: int, dt_ns: int) -> None:
+        self._write_inputs()
+        due = (t_ns + dt_ns - self.start_ns) * self.hz // 1_000_000_000
+        tm = CcsdsPackets(time_tag_ns=t_ns)
+        while self.cycles < due:
+            self._cycle(tm)
+        self.pending = [(name, self._read_output(*o, t_ns)) for name, *o in self._out]
+        if self.dn_name:
+            self.pending.append((self.dn_name, tm))
+
+    def route_out(self, t_ns: int):
+        return self.pending or []
+
+    def _write_inputs(self) -> None:
+        buf, got = self.regs, self.got
+        for message, cls, writes in self._in:
+            msg = got[message] or cls()
+            got[message] = None  # held for this tick's cycles only
+            for pack, at, get, scale, offset, many, integer in writes:
+                v = get(msg)
+                if scale != 1.0 or offset:
+                    v = [x * scale + offset for x in v] if many else v * scale + offset
+                if many:
+                    pack(buf, at, *v)
+                else:
+                    pack(buf, at, int(v) if integer else v)
+
+    def _read_output(self, cls, time_tag, fields, t_ns: int):
+        buf, msg = self.regs, cls()
+        if time_tag:
+            setattr(msg, time_tag, t_ns)
+        for f, readers, repeated in fields:
+            vals = [x for unpack, at in readers for x in unpack(buf, at)]
+            if repeated:
+                getattr(msg, f).extend(vals)
+            else:
+                _set(msg, f, vals[0])
+        return msg
+
+    def _cycle(self, tm) -> None:
+        m, k, hz, buf = self.map, self.cycles, self.hz, self.regs
+        for (pack, at), what in self._clock:
+            if what == "cycle":
+                pack(buf, at, k & 0xFFFFFFFF)
+            elif what == "seconds":
+                pack(buf, at, k // hz)
+            else:
+                pack(buf, at, (k % hz) * 65536 // hz)
+        up = self.cfg["uplink"]
+        if up and self.up and m.read(self.regs, up["length"]) == 0:
+            self._fill_uplink(up)
+        os.write(self.bell, b"c")
+        if os.read(self.ack, 1) != b"c":
+            raise RuntimeError(f"the FSW stopped: {self._reap()}")
+        self.cycles += 1
+        if k == 0 and self.cfg["done"]:
+            n = m.read(self.regs, self.cfg["done"])
+            if n != 1:
+                raise RuntimeError(
+                    f"the FSW acknowledged its first cycle but {self.cfg['done']} is {n:#x}, "
+                    f"not 1: it does not keep the register map of {self.map.path} (addresses or "
+                    "byte order?); `blacklion datasheet show` lists it"
+                )
+        dn = self.cfg["downlink"]
+        if dn:
+            self._drain_downlink(dn, tm)
+
+    def _fill_uplink(self, up) -> None:
+        """Whole packets that fit the queue; the rest wait for a later cycle."""
+        cap, q, used = self.map.regs[up["queue"]].size, b"", 0
+        while used < len(self.up) and len(q) + len(self.up[used]) <= cap:
+            q += self.up[used]
+            used += 1
+        del self.up[: max(used, 1)]  # one larger than the queue is dropped: never readable
+        if q:
+            r = self.map.regs[up["queue"]]
+            self.regs[r.address : r.address + len(q)] = q
+            self.map.write(self.regs, up["length"], len(q))
+
+    def _drain_downlink(self, dn, tm) -> None:
+        at, size, length, length_at = self._dn
+        buf = self.regs
+        (n,) = length.unpack_from(buf, length_at)
+        if n > size:
+            raise RuntimeError(f"{dn['length']} = {n}: more than {dn['queue']} holds")
+        data = buf[at : at + n]
+        length.pack_into(buf, length_at, 0)
+        pos, packets = 0, tm.packet
+        while pos + 6 <= n:
+            ln = ((data[pos + 4] << 8) | data[pos + 5]) + 7
+            if pos + ln > n:
+                break
+            packets.append(data[pos : pos + ln])
+            pos += ln
+
+    def _reap(self) -> str:
+        rc = self.proc.wait()
+        return f"exit code {rc}" if rc >= 0 else f"signal {-rc}"
+
+    # --- debugger and the end -------------------------------------------------------------
+
+    def variables(self):
+        """Every scalar register by its datasheet name (arrays by element: NAME[i])."""
+        out = {}
+        for name, r in self.map.regs.items():
+            if r.is_bytes:
+                continue
+            for i in range(r.count):
+                key = name if r.count == 1 else f"{name}[{i}]"
+                out[key] = (self._getter(name, i, r.count), self._setter(name, i, r.count, r.type))
+        return out
+
+    def _getter(self, name, i, count):
+        return lambda: (
+            self.map.read(self.regs, name) if count == 1 else self.map.read(self.regs, name)[i]
+        )
+
+    def _setter(self, name, i, count, t):
+        def put(v):
+            if t[0] in "ui" and not isinstance(v, int):
+                raise VariableError(f"{name} is {t}: an integer")
+            if count == 1:
+                return self.map.write(self.regs, name, v)
+            vals = self.map.read(self.regs, name)
+            vals[i] = v
+            self.map.write(self.regs, name, vals)
+
+        return put
+
+    def finish(self, reason: str) -> None:
+        proc = getattr(self, "proc", None)
+        if proc is not None and proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(2)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        if getattr(self, "_remove", None):
+            try:
+                os.unlink(self._remove)
+            except OSError:
+                pass
+
+
+def _set(msg, path: str, value) -> None:
+    *head, last = path.split(".")
+    for p in head:
+        msg = getattr(msg, p)
+    setattr(msg, last, value)

@@ -1,0 +1,158 @@
+"""The generic board node (type = "board"): a flight software of one's own, on its own register
+map and byte order, in the loop with no C++ and no new node type (issue 38)."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from blacklion import recording, runner, scenario
+from blacklion.nodes import REGISTRY
+from blacklion.nodes.board.router import BoardRouter
+from blacklion.router import NodeContext
+
+EXAMPLE = ROOT / "examples" / "rate_damping"
+
+
+@pytest.fixture(scope="module")
+def example():
+    if shutil.which("arm-linux-gnueabihf-gcc") is None or shutil.which("qemu-arm") is None:
+        pytest.fail("arm-linux-gnueabihf-gcc and qemu-arm needed: run `make deps`")
+    r = subprocess.run(["make", "-C", str(EXAMPLE), "-s"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return EXAMPLE
+
+
+def test_a_flight_software_of_ones_own_damps_the_rates_on_a_little_endian_arm_board(
+    example, tmp_path
+):
+    """Its own datasheet (little-endian, three wheels), its own C under qemu-arm, the wiring as
+    data: every voltage is the FSW's law of the previous tick's gyro sample, in float32."""
+    out = tmp_path / "run"
+    summary = runner.run(scenario.load(example / "scenario.toml"), out, quiet=True)
+    assert summary["status"] == "completed", summary["error"]
+    d = recording.load(out)
+    cols = ["omega_pn_p_rad_s.x", "omega_pn_p_rad_s.y", "omega_pn_p_rad_s.z"]
+    omega = d["body.gyro"][cols].to_numpy()
+    volts = np.stack(d["fc.voltage"]["voltage_v"].to_numpy())
+    assert (d["fc.voltage"]["tick"].to_numpy() == np.arange(1, len(omega))).all()
+    law = np.clip(200.0 * omega[:-1], -10.0, 10.0).astype(np.float32).astype(np.float64)
+    assert (volts == law).all()  # bit for bit: the byte order and the conversions are right
+    assert (np.abs(omega[-1]) < np.abs(omega[0]) / 10).all()
+
+
+def test_the_example_needs_nothing_outside_its_folder(example):
+    """No new C++, no new node type: its nodes are a registered type and a router of its own
+    folder, and nothing under src/ or cpp/ knows of it."""
+    s = scenario.load(example / "scenario.toml")
+    for n in s.nodes:
+        assert (n.type in REGISTRY) or (
+            n.router and (example / f"{n.router.split(':')[0]}.py").exists()
+        )
+    hits = subprocess.run(
+        ["git", "grep", "-l", "rate_damping", "--", "src", "cpp"], capture_output=True, text=True, cwd=ROOT
+    ).stdout  # fmt: skip
+    assert hits == ""
+
+
+BASE = """dt = 0.1
+ticks = 5
+[[nodes]]
+name = "fc"
+type = "board"
+[nodes.config]
+datasheet = "{ds}"
+fsw = "{fsw}"
+emulator = {emulator}
+"""
+INPUT = """[[nodes.config.inputs]]
+message = "body.gyro"
+type = "{type}"
+registers = {{ "{reg}" = {field} }}
+"""
+
+
+@pytest.mark.parametrize(
+    "extra,emulator,field,words",
+    [
+        ("", '["qemu-nosuch"]', "nodes[0].config.emulator", "'qemu-nosuch' is not installed"),
+        (INPUT.format(type="blacklion.sim.v1.RateMeasurement", reg="GYRO.nope", field='"valid"'),
+         "[]", "nodes[0].config.inputs[0].registers.GYRO.nope", "no register 'GYRO.nope'"),
+        (INPUT.format(type="blacklion.sim.v1.RateMeasurement", reg="GYRO.valid", field='"vaild"'),
+         "[]", "nodes[0].config.inputs[0].registers.GYRO.valid", "has no field 'vaild'"),
+        (INPUT.format(type="blacklion.sim.v1.Nope", reg="GYRO.valid", field='"valid"'),
+         "[]", "nodes[0].config.inputs[0].type", "no protobuf message type"),
+        (INPUT.format(type="blacklion.sim.v1.RateMeasurement", reg="GYRO.omega", field='"valid"'),
+         "[]", "nodes[0].config.inputs[0].registers.GYRO.omega", "1 field(s) for a register of 3"),
+    ],
+    ids=["emulator", "register", "field", "type", "count"],
+)  # fmt: skip
+def test_a_bad_wiring_is_a_one_line_error_naming_the_field(tmp_path, extra, emulator, field, words):
+    p = tmp_path / "s.toml"
+    p.write_text(
+        BASE.format(ds=EXAMPLE / "datasheet.toml", fsw="/bin/true", emulator=emulator) + extra
+    )
+    with pytest.raises(scenario.ScenarioError) as e:
+        scenario.load(p)
+    assert e.value.field == field, str(e.value)
+    assert words in str(e.value)
+
+
+def test_a_datasheet_with_errors_is_refused_naming_its_line(tmp_path):
+    ds = tmp_path / "ds.toml"
+    ds.write_text(
+        (EXAMPLE / "datasheet.toml")
+        .read_text()
+        .replace('offset = 0x08, type = "f64"', 'offset = 0x04, type = "f64"')
+    )
+    p = tmp_path / "s.toml"
+    p.write_text(BASE.format(ds=ds, fsw="/bin/true", emulator="[]"))
+    with pytest.raises(scenario.ScenarioError) as e:
+        scenario.load(p)
+    assert e.value.field == "nodes[0].config.datasheet"
+    assert f"{ds}:" in str(e.value) and "not aligned for f64" in str(e.value)
+
+
+ALIEN = """#!/usr/bin/env python3
+import os, sys
+a = sys.argv
+bell, ack = int(a[a.index("--doorbell") + 1]), int(a[a.index("--ack") + 1])
+while os.read(bell, 1):
+    os.write(ack, b"c")
+"""
+
+
+def test_a_fsw_that_does_not_keep_the_register_map_stops_the_run_with_the_reason(tmp_path):
+    fsw = tmp_path / "alien"
+    fsw.write_text(ALIEN)
+    fsw.chmod(0o755)
+    p = tmp_path / "s.toml"
+    p.write_text(
+        BASE.format(ds=EXAMPLE / "datasheet.toml", fsw=fsw, emulator="[]")
+        + 'done = "CTRL.fsw_cycles"\n'
+    )
+    summary = runner.run(scenario.load(p), tmp_path / "run", quiet=True)
+    assert summary["status"] == "failed"
+    assert "CTRL.fsw_cycles is 0x0, not 1" in summary["error"], summary["error"]
+
+
+def test_every_register_of_the_datasheet_is_a_variable_for_peek_and_poke(example, tmp_path):
+    s = scenario.load(example / "scenario.toml")
+    cfg = dict(s.node("fc").config, fsw=str(example / "build" / "fsw-native"), emulator=[])
+    cfg["datasheet"] = str(example / "datasheet.toml")
+    r = BoardRouter()
+    r.initialize(NodeContext("fc", cfg, 100_000_000, 0, 10, 0))
+    try:
+        r.route_in("body.gyro", r.wants["body.gyro"](valid=True), None)
+        r.step(0, 100_000_000)
+        vs = r.variables()
+        assert {"CTRL.fsw_cycles", "GYRO.omega[2]", "WHEELS.voltage[0]"} <= set(vs)
+        assert vs["CTRL.fsw_cycles"][0]() == 1 and vs["CTRL.magic"][0]() == 0x4D594252
+        vs["GYRO.omega[1]"][1](0.01)  # poke one element: the others stay
+        assert r.map.read(r.regs, "GYRO.omega") == [0.0, 0.01, 0.0]
+    finally:
+        r.finish("completed")
