@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -22,7 +23,11 @@ EXAMPLE = ROOT / "examples" / "rate_damping"
 def example():
     if shutil.which("arm-linux-gnueabihf-gcc") is None or shutil.which("qemu-arm") is None:
         pytest.fail("arm-linux-gnueabihf-gcc and qemu-arm needed: run `make deps`")
-    r = subprocess.run(["make", "-C", str(EXAMPLE), "-s"], capture_output=True, text=True)
+    r = subprocess.run(
+        ["make", "-C", str(EXAMPLE), "-s", f"PYTHON={sys.executable}"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     return EXAMPLE
 
@@ -43,6 +48,17 @@ def test_a_flight_software_of_ones_own_damps_the_rates_on_a_little_endian_arm_bo
     law = np.clip(200.0 * omega[:-1], -10.0, 10.0).astype(np.float32).astype(np.float64)
     assert (volts == law).all()  # bit for bit: the byte order and the conversions are right
     assert (np.abs(omega[-1]) < np.abs(omega[0]) / 10).all()
+    # the ground decodes the FSW's own packets with the XTCE made from the same datasheet
+    hk = [
+        {p["name"]: p["value"] for p in pkt["parameter"]}
+        for row in d["gs.telemetry"]["packet"]
+        for pkt in row
+        if pkt["name"] == "RD_HK"
+    ]
+    # one per cycle: the board publishes tick k's at k + 1, the ground its decode at k + 2
+    assert len(hk) == len(omega) - 2
+    assert [h["RD_HK.cycle"] for h in hk] == list(range(len(hk)))
+    assert [[h[f"RD_HK.voltage_v[{i}]"] for i in range(3)] for h in hk] == volts[:-1].tolist()
 
 
 def test_the_example_needs_nothing_outside_its_folder(example):

@@ -4,6 +4,7 @@ fsw/README.md and the Python codec all follow it, nothing keeps a twin by hand."
 from __future__ import annotations
 
 import re
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -91,7 +92,7 @@ def test_register_map_is_consistent(ds):
         (('offset = 0x008, type = "u32"', 'offset = 0x004, type = "u32"'), "overlaps"),
         (("base = 0x0C80", "base = 0x0C40"), "overlaps"),
         (("code = 2", "code = 1"), "function code must be unique"),
-        (('endianness = "big"', 'endianness = "little"'), "big-endian"),
+        (('endianness = "big"', 'endianness = "middle"'), "must be 'big' or 'little'"),
     ],
 )
 def test_bad_datasheets_are_refused(tmp_path, edit, message):
@@ -136,3 +137,20 @@ def test_telemetry_round_trip_is_big_endian(ds):
     assert p["wheel_voltage_v"] == [1.0, -2.0, 0.5, 10.0]
     with pytest.raises(datasheet.DatasheetError, match="truncated"):
         ds.decode_packets(pkt[:-1])
+
+
+def test_a_little_endian_board_reads_and_writes_its_registers_little_endian(tmp_path):
+    """The byte order is the datasheet's (a little-endian ARM board of one's own); the CCSDS
+    packets stay big-endian."""
+    p = tmp_path / "le.toml"
+    p.write_text((FSW / "datasheet.toml").read_text().replace('"big"', '"little"'))
+    le = datasheet.load(p)
+    regs = le.new_register_file()
+    assert regs[:4] == (0x424C5342).to_bytes(4, "little")
+    le.write(regs, "IOB1", "wheel1_voltage", 1.5)
+    a = le.register("IOB1", "wheel1_voltage").address
+    assert (
+        regs[a : a + 4] == struct.pack("<f", 1.5) and le.read(regs, "IOB1", "wheel1_voltage") == 1.5
+    )
+    pkt = le.encode_command("NOOP", seq=1)
+    assert pkt[:2] == (0x1800 | le.tc_apid).to_bytes(2, "big")

@@ -13,7 +13,15 @@
 
 #define REGS_BYTES 256
 #define CTRL_MAGIC 0x00
+#define CTRL_CYCLE 0x04
 #define CTRL_FSW_CYCLES 0x08
+#define CTRL_MET_SECONDS 0x0C
+#define CTRL_MET_SUBSECONDS 0x10
+#define TM_DN_BYTES 0xC0
+#define TM_DN_QUEUE 0xC8
+#define TM_DN_QUEUE_BYTES 56
+#define RD_HK_APID 0x0B0
+#define RD_HK_BYTES 40
 #define GYRO_VALID 0x40
 #define GYRO_OMEGA 0x48
 #define WHEELS_VOLTAGE 0x80
@@ -43,6 +51,33 @@ static void put_f32(uint8_t* p, float f) {
     put32(p, b);
 }
 
+static void be(uint8_t* p, uint32_t v, int n) { /* CCSDS packets: big-endian */
+    for (int i = 0; i < n; ++i) p[i] = (uint8_t)(v >> (8 * (n - 1 - i)));
+}
+static void be_f32(uint8_t* p, float f) {
+    uint32_t b;
+    memcpy(&b, &f, 4);
+    be(p, b, 4);
+}
+
+/* RD_HK (datasheet.toml): primary header, MET seconds and subseconds, cycle, omega, voltages */
+static void housekeeping(uint8_t* r, uint32_t seq, const float omega[3], const float volts[3]) {
+    uint32_t used = le32(r + TM_DN_BYTES);
+    if (used + RD_HK_BYTES > TM_DN_QUEUE_BYTES) return; /* the board has not drained: drop */
+    uint8_t* p = r + TM_DN_QUEUE + used;
+    be(p, 0x0800u | RD_HK_APID, 2);          /* version 0, telemetry, secondary header */
+    be(p + 2, 0xC000u | (seq & 0x3FFFu), 2); /* unsegmented, sequence count */
+    be(p + 4, RD_HK_BYTES - 7, 2);
+    be(p + 6, le32(r + CTRL_MET_SECONDS), 4);
+    be(p + 10, le32(r + CTRL_MET_SUBSECONDS) & 0xFFFFu, 2);
+    be(p + 12, le32(r + CTRL_CYCLE), 4);
+    for (int i = 0; i < 3; ++i) {
+        be_f32(p + 16 + 4 * i, omega[i]);
+        be_f32(p + 28 + 4 * i, volts[i]);
+    }
+    put32(r + TM_DN_BYTES, used + RD_HK_BYTES);
+}
+
 static const char* arg(int argc, char** argv, const char* name) {
     for (int i = 1; i + 1 < argc; ++i)
         if (strcmp(argv[i], name) == 0) return argv[i + 1];
@@ -64,15 +99,20 @@ int main(int argc, char** argv) {
         return 1;
     }
     char c;
+    uint32_t seq = 0;
     while (read(bell, &c, 1) == 1) {
         const int valid = le32(r + GYRO_VALID) == 1;
+        float omega[3], volts[3];
         for (int i = 0; i < 3; ++i) {
             /* the body gets the opposite of the wheel's torque: spinning a wheel up along the
              * body's rate brakes the body */
             double v = valid ? GAIN_V_PER_RAD_S * f64_at(r + GYRO_OMEGA + 8 * i) : 0.0;
             v = v > LIMIT_V ? LIMIT_V : v < -LIMIT_V ? -LIMIT_V : v;
-            put_f32(r + WHEELS_VOLTAGE + 4 * i, (float)v);
+            omega[i] = (float)f64_at(r + GYRO_OMEGA + 8 * i);
+            volts[i] = (float)v;
+            put_f32(r + WHEELS_VOLTAGE + 4 * i, volts[i]);
         }
+        housekeeping(r, seq++, omega, volts);
         put32(r + CTRL_FSW_CYCLES, le32(r + CTRL_FSW_CYCLES) + 1);
         if (write(ack, &c, 1) != 1) return 1;
     }

@@ -181,6 +181,14 @@ def _datasheet(args) -> int:
         from blacklion.fsw import seds
 
         sys.stdout.write(seds.seds(args.file))
+    elif args.action == "xtce":
+        from blacklion.fsw import datasheet
+        from blacklion.ground import xtce
+
+        if not args.out:
+            print("blacklion datasheet xtce: --out FILE is needed", file=sys.stderr)
+            return EXIT_USAGE
+        print(xtce.write(args.out, datasheet.load(args.file)))
     else:
         print(f"{args.file}: ok")
     return 0
@@ -326,10 +334,12 @@ def main(argv=None) -> int:
     q.add_argument("file", help="the file to write (mode 0600)")
     q.add_argument("--force", action="store_true", help="replace an existing file")
     q = sub.add_parser(
-        "datasheet", help="check a board's datasheet; print its register map, or it as SEDS XML"
+        "datasheet",
+        help="check a board's datasheet; print its register map, it as SEDS XML, or its XTCE",
     )
-    q.add_argument("action", choices=["check", "show", "seds"])
+    q.add_argument("action", choices=["check", "show", "seds", "xtce"])
     q.add_argument("file", help="the datasheet TOML (docs/datasheet.md), e.g. fsw/datasheet.toml")
+    q.add_argument("--out", help="xtce: the XTCE mission database to write (for the ground)")
     q = sub.add_parser("report", help="figures and report.md from a run directory")
     from blacklion.report.cli import add_arguments as report_args
 

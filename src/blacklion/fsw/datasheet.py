@@ -3,7 +3,8 @@
 One source of truth for the FSW's C header (``fsw/tools/gen_header.py`` loads this module by
 path), the SBC node and the ground: ``load()`` checks the file (alignment, overlaps, sizes)
 and gives a ``Datasheet`` that encodes telecommands, decodes telemetry and reads or writes
-registers of a register file (a ``bytearray`` or an ``mmap``), always big-endian.
+registers of a register file (a ``bytearray`` or an ``mmap``) in the board's byte order
+(``board.endianness``; the shipped board's is big-endian), CCSDS packets always big-endian.
 
 Only the standard library is used, so the generator runs without the project's venv.
 """
@@ -47,6 +48,7 @@ class Register:
     count: int
     access: str
     description: str
+    order: str = ">"  # the board's byte order: ">" big-endian, "<" little-endian
 
     @property
     def size(self) -> int:
@@ -54,7 +56,7 @@ class Register:
 
     @property
     def fmt(self) -> str:
-        return ">" + (
+        return self.order + (
             f"{self.count}s"
             if self.type == "u8" and self.count > 1
             else TYPES[self.type][0] * self.count
@@ -289,11 +291,11 @@ def load(path: str | os.PathLike | None = None) -> Datasheet:
     path = Path(path or os.environ.get("BLACKLION_FSW_DATASHEET") or DEFAULT_PATH)
     raw = tomllib.loads(path.read_text())
     board = raw["board"]
-    if board.get("endianness") != "big":
+    if board.get("endianness") not in ("big", "little"):
         raise DatasheetError(
-            f"board.endianness: {board.get('endianness')!r}: the SBC node and this codec drive "
-            "big-endian boards only today (`blacklion datasheet check` reads either order)"
+            f"board.endianness: must be 'big' or 'little' (got {board.get('endianness')!r})"
         )
+    order = ">" if board["endianness"] == "big" else "<"  # the registers'; packets: big
     size = board["register_file_bytes"]
     devices: dict[str, Device] = {}
     spans: list[tuple[int, int, str]] = []
@@ -314,6 +316,7 @@ def load(path: str | os.PathLike | None = None) -> Datasheet:
                 r.get("count", 1),
                 r["access"],
                 r.get("description", ""),
+                order,
             )
             if reg.offset % TYPES[reg.type][1]:
                 raise DatasheetError(f"{where}: offset {reg.offset:#x} not aligned")

@@ -24,6 +24,8 @@ CONFIG = {
     "uplink": (str, ""),  # CcsdsPackets telecommands are published here; "" = "<node>.uplink"
     "downlink": (list, ["sbc.tm"]),  # CcsdsPackets names to decode
     "mdb": (str, DEFAULT_MDB),  # the XTCE mission database (make mdb)
+    # the board datasheet the mdb was generated from ("" = fsw/datasheet.toml): checked
+    "datasheet": (str, ""),
     # a failed procedure (exception, timeout, refused command it did not catch) fails the node,
     # so the run aborts (per the node's policy); false: logged, the station keeps decoding
     "abort_on_failure": (bool, True),
@@ -42,6 +44,7 @@ class StationConfig:
     mdb: Path
     abort_on_failure: bool
     telemetry: bool = True
+    datasheet: Path | bool = True  # what mdb must have been generated from (True: the default)
 
 
 def resolve(value: str, source: str) -> Path:
@@ -108,7 +111,10 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Statio
         raise f.at("mdb").error(f"{c['mdb']!r}: no such file ({mdb}){hint}")
     from blacklion.ground.mdb import stale
 
-    why = stale(mdb)
+    datasheet = resolve(c["datasheet"], source) if c["datasheet"] else True
+    if datasheet is not True and not datasheet.is_file():
+        raise f.at("datasheet").error(f"{c['datasheet']!r}: no such file ({datasheet})")
+    why = stale(mdb, datasheet)
     if why:
         raise f.at("mdb").error(why)
     return StationConfig(
@@ -119,6 +125,7 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Statio
         mdb,
         c["abort_on_failure"],
         c["telemetry"],
+        datasheet,
     )
 
 
@@ -128,4 +135,6 @@ def validate(config: dict, source: str, field: str) -> dict:
     if p.procedure is not None:
         out["procedure"] = _shown(p.procedure)
     out["mdb"] = _shown(p.mdb)
+    if p.datasheet is not True:
+        out["datasheet"] = _shown(p.datasheet)
     return out

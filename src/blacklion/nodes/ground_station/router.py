@@ -76,7 +76,7 @@ class GroundStationRouter(AsyncRouter):
         self.cfg = parse(ctx.config, f"node {ctx.name}", "config")
         self.name = ctx.name
         self.start_ns, self.dt_ns = ctx.start_time_ns, ctx.dt_ns
-        self.mdb = MissionDatabase.load(self.cfg.mdb)
+        self.mdb = MissionDatabase.load(self.cfg.mdb, self.cfg.datasheet)
         self.telemetry = TelemetryStore(self.mdb)
         self.uplink_name = self.cfg.uplink or f"{ctx.name}.uplink"
         self.tm_name = f"{ctx.name}.telemetry"
