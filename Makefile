@@ -109,9 +109,11 @@ cpp-format:
 cpp-format-check: deps
 	clang-format --dry-run --Werror $(CPP_SOURCES)
 
-# Flight software (fsw/): generate the datasheet header, build native and PowerPC, unit tests.
+# Flight software (fsw/): generate the datasheet header, build native and the cross targets,
+# unit tests; and the rate-damping example's FSW and XTCE (docs/bring-your-own-fsw.md).
 fsw: deps venv
 	$(MAKE) -C fsw PYTHON=$(abspath $(PY))
+	$(MAKE) -C examples/rate_damping PYTHON=$(abspath $(PY))
 
 # Yamcs (ground/yamcs/pom.xml): yamcs-core and yamcs-web with their dependencies from Maven
 # Central into build/yamcs/lib, the classpath the yamcs node starts Yamcs with; again only when

@@ -140,6 +140,8 @@ def test_every_example_scenario_loads():
     )
     assert files
     for f in files:
+        if f.name == "datasheet.toml":  # a board's datasheet (docs/datasheet.md), no scenario
+            continue
         sc.load(f)
 
 
