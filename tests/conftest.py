@@ -92,3 +92,23 @@ def procs():
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+ALIEN_FSW = """#!/usr/bin/env python3
+# A flight software of another board: it keeps the doorbell/ack handshake but not this
+# register map (it never counts its cycles)
+import os, sys
+a = sys.argv
+bell, ack = int(a[a.index("--doorbell") + 1]), int(a[a.index("--ack") + 1])
+while os.read(bell, 1):
+    os.write(ack, b"c")
+"""
+
+
+@pytest.fixture
+def alien_fsw(tmp_path):
+    """An executable that acks every doorbell and touches no register."""
+    p = tmp_path / "alien-fsw"
+    p.write_text(ALIEN_FSW)
+    p.chmod(0o755)
+    return p

@@ -282,7 +282,7 @@ normal = { mean = 3.0, std = 0.0 }
     assert s.controller.transport == "unix" or s.controller.port == 0
 
 
-def test_a_busy_batch_or_run_directory_is_refused_and_left_alone(write_scenario, tmp_path):
+def test_a_busy_batch_or_run_directory_is_refused_and_left_alone(write_scenario, tmp_path, procs):
     """A batch holds its directory, and each run its own, from before anything is written
     there to the end: a second batch, or a run into one of its runs, exits 2 naming the holder."""
     from blacklion import recording
@@ -292,40 +292,34 @@ def test_a_busy_batch_or_run_directory_is_refused_and_left_alone(write_scenario,
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "blacklion", "batch", path, "--runs", "1", "--out", out]
     first = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
-    try:
-        run = out / "run-0000"
-        deadline = time.monotonic() + 60
-        while not (run / "endpoints.json").exists():
-            assert first.poll() is None and time.monotonic() < deadline, first.stderr.read()
-            time.sleep(0.02)
-        ctl = Client(run, timeout_s=10.0)
-        ctl.wait_halted()
-        runner_pid = json.loads((run / "summary.json").read_text())["controller_pid"]
-        before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "summary.json"}
-        r = batch(path, "--runs", "1", "--out", out)
-        assert (r.returncode, r.stderr) == (
-            2,
-            f"blacklion: {out}: in use by another run (pid {first.pid})\n",
-        )
-        r = subprocess.run(
-            [sys.executable, "-m", "blacklion", "run", path, "--out", run],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert (r.returncode, r.stderr) == (
-            2,
-            f"blacklion: {run}: in use by another run (pid {runner_pid})\n",
-        )
-        assert {
-            p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "summary.json"
-        } == before
-        assert ctl("resume")["ok"]
-        _, err = first.communicate(timeout=60)
-    finally:
-        if first.poll() is None:
-            first.kill()
-            first.wait()
+    procs.append(first)  # killed at the test's end if still running
+    run = out / "run-0000"
+    deadline = time.monotonic() + 60
+    while not (run / "endpoints.json").exists():
+        assert first.poll() is None and time.monotonic() < deadline, first.stderr.read()
+        time.sleep(0.02)
+    ctl = Client(run, timeout_s=10.0)
+    ctl.wait_halted()
+    runner_pid = json.loads((run / "summary.json").read_text())["controller_pid"]
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "summary.json"}
+    r = batch(path, "--runs", "1", "--out", out)
+    assert (r.returncode, r.stderr) == (
+        2,
+        f"blacklion: {out}: in use by another run (pid {first.pid})\n",
+    )
+    r = subprocess.run(
+        [sys.executable, "-m", "blacklion", "run", path, "--out", run],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert (r.returncode, r.stderr) == (
+        2,
+        f"blacklion: {run}: in use by another run (pid {runner_pid})\n",
+    )
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.name != "summary.json"} == before
+    assert ctl("resume")["ok"]
+    _, err = first.communicate(timeout=60)
     assert first.returncode == 0, err
     assert [r["status"] for r in rows(out)] == ["completed"]
     assert len(recording.load(out / "run-0000")["m1.state"]) == 200

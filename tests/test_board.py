@@ -133,19 +133,10 @@ def test_a_datasheet_with_errors_is_refused_naming_its_line(tmp_path):
     assert f"{ds}:" in str(e.value) and "not aligned for f64" in str(e.value)
 
 
-ALIEN = """#!/usr/bin/env python3
-import os, sys
-a = sys.argv
-bell, ack = int(a[a.index("--doorbell") + 1]), int(a[a.index("--ack") + 1])
-while os.read(bell, 1):
-    os.write(ack, b"c")
-"""
-
-
-def test_a_fsw_that_does_not_keep_the_register_map_stops_the_run_with_the_reason(tmp_path):
-    fsw = tmp_path / "alien"
-    fsw.write_text(ALIEN)
-    fsw.chmod(0o755)
+def test_a_fsw_that_does_not_keep_the_register_map_stops_the_run_with_the_reason(
+    tmp_path, alien_fsw
+):
+    fsw = alien_fsw
     p = tmp_path / "s.toml"
     p.write_text(
         BASE.format(ds=EXAMPLE / "datasheet.toml", fsw=fsw, emulator="[]")

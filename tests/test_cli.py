@@ -175,22 +175,18 @@ def _files(d):
     return {p: p.stat().st_mtime_ns for p in sorted(d.rglob("*")) if p.name != "summary.json"}
 
 
-def test_a_second_run_into_a_busy_run_directory_exits_2_and_changes_nothing(tmp_path):
+def test_a_second_run_into_a_busy_run_directory_exits_2_and_changes_nothing(procs, tmp_path):
     from blacklion import recording
 
     first, out, ctl = _busy_run(tmp_path)
-    try:
-        before = _files(out)
-        r = blacklion("run", str(ROOT / "examples/oscillators/scenario.toml"), "--out", str(out))
-        assert r.returncode == 2, r.stderr
-        assert r.stderr == f"blacklion: {out}: in use by another run (pid {first.pid})\n"
-        assert _files(out) == before  # nothing written: no scenario copy, no log, no recording
-        assert ctl("resume")["ok"]
-        _, err = first.communicate(timeout=60)
-    finally:
-        if first.poll() is None:
-            first.kill()
-            first.wait()
+    procs.append(first)  # killed at the test's end if still running
+    before = _files(out)
+    r = blacklion("run", str(ROOT / "examples/oscillators/scenario.toml"), "--out", str(out))
+    assert r.returncode == 2, r.stderr
+    assert r.stderr == f"blacklion: {out}: in use by another run (pid {first.pid})\n"
+    assert _files(out) == before  # nothing written: no scenario copy, no log, no recording
+    assert ctl("resume")["ok"]
+    _, err = first.communicate(timeout=60)
     assert first.returncode == 0, err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["ticks"] == 2000

@@ -222,18 +222,24 @@ def test_the_native_build_records_the_powerpc_runs_bits(runs, tmp_path):
     assert (tmp_path / "run" / "recording.blr").read_bytes() == (a / "recording.blr").read_bytes()
 
 
-def test_the_board_variant_wired_by_data_records_the_sbc_nodes_bits(runs, tmp_path):
-    """The generic board node (type = "board"), the SBC's register map read from the datasheet
-    and its wiring given in the scenario: the same 10 minutes, byte for byte."""
-    b = scenario.load(SCENARIO, "board")
-    assert b.node("sbc").type == "board" and b.node("sbc").command is None
-    summary = runner.run(b, tmp_path / "run", quiet=True)
+def _records_the_first_runs_bits(s, runs, tmp_path) -> None:
+    """Run ``s``: every check passes and its recording is the shipped flat-sat's, byte for
+    byte."""
+    summary = runner.run(s, tmp_path / "run", quiet=True)
     assert summary["status"] == "completed", summary["error"]
     assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
     (run_a, _), _ = runs[0]
     assert (tmp_path / "run" / "recording.blr").read_bytes() == (
         run_a / "recording.blr"
     ).read_bytes()
+
+
+def test_the_board_variant_wired_by_data_records_the_sbc_nodes_bits(runs, tmp_path):
+    """The generic board node (type = "board"), the SBC's register map read from the datasheet
+    and its wiring given in the scenario: the same 10 minutes, byte for byte."""
+    b = scenario.load(SCENARIO, "board")
+    assert b.node("sbc").type == "board" and b.node("sbc").command is None
+    _records_the_first_runs_bits(b, runs, tmp_path)
 
 
 @pytest.mark.parametrize("target", ["arm", "aarch64", "riscv64"])
@@ -249,13 +255,7 @@ def test_every_target_variant_records_the_powerpc_runs_bits(runs, tmp_path, targ
     assert {k: v for k, v in ppc.items() if k not in drop} == {
         k: v for k, v in other.items() if k not in drop
     }
-    summary = runner.run(b, tmp_path / "run", quiet=True)
-    assert summary["status"] == "completed", summary["error"]
-    assert [c["status"] for c in summary["checks"]] == ["passed"] * 4, summary["checks"]
-    (run_a, _), _ = runs[0]
-    assert (tmp_path / "run" / "recording.blr").read_bytes() == (
-        run_a / "recording.blr"
-    ).read_bytes()
+    _records_the_first_runs_bits(b, runs, tmp_path)
 
 
 def test_the_flatsat_in_one_process_follows_the_distributed_run(runs):

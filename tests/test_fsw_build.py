@@ -166,17 +166,19 @@ def test_self_test_under_qemu_ppc_decoded_with_the_datasheet(fsw, ds, tmp_path):
     assert last["wheel_voltage_v"] == [0.0] * 4  # MONITOR: no control
 
 
+def _after_60_cycles(ds, tmp_path: Path, cmd: list[str]) -> bytes:
+    """The register file a build leaves after 60 free-running cycles on the prepared one."""
+    f = tmp_path / f"{Path(cmd[-1]).parent.name}-{len(cmd)}.bin"
+    _prepared_register_file(ds, f)
+    r = subprocess.run([*cmd, "--regs", str(f), "--cycles", "60"], capture_output=True)
+    assert r.returncode == 0, r.stderr
+    return f.read_bytes()
+
+
 def test_native_and_powerpc_builds_write_identical_registers(fsw, ds, tmp_path):
     """Same source, same inputs: the x86-64 build and the PowerPC build under qemu leave a
     byte-identical register file (explicit big-endian access, no FMA contraction in C99)."""
-    files = []
-    for name, cmd in (("native", [str(NATIVE)]), ("ppc", QEMU)):
-        f = tmp_path / f"{name}.bin"
-        _prepared_register_file(ds, f)
-        r = subprocess.run([*cmd, "--regs", str(f), "--cycles", "60"], capture_output=True)
-        assert r.returncode == 0, r.stderr
-        files.append(f.read_bytes())
-    assert files[0] == files[1]
+    assert _after_60_cycles(ds, tmp_path, [str(NATIVE)]) == _after_60_cycles(ds, tmp_path, QEMU)
 
 
 @pytest.mark.parametrize("target", list(TARGETS))
@@ -188,14 +190,7 @@ def test_every_cross_build_writes_the_powerpc_builds_registers(fsw, ds, tmp_path
     elf = FSW / "build" / target / "blacklion-fsw"
     out = subprocess.run(["file", str(elf)], capture_output=True, text=True).stdout
     assert kind in out and "statically linked" in out, out
-    files = []
-    for name, cmd in (("ppc", QEMU), (target, [qemu, str(elf)])):
-        f = tmp_path / f"{name}.bin"
-        _prepared_register_file(ds, f)
-        r = subprocess.run([*cmd, "--regs", str(f), "--cycles", "60"], capture_output=True)
-        assert r.returncode == 0, r.stderr
-        files.append(f.read_bytes())
-    assert files[0] == files[1]
+    assert _after_60_cycles(ds, tmp_path, [qemu, str(elf)]) == _after_60_cycles(ds, tmp_path, QEMU)
 
 
 def test_the_library_in_process_writes_the_executables_registers(fsw, ds, tmp_path):

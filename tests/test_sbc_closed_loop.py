@@ -140,22 +140,11 @@ def test_sun_pointing_error_falls_below_one_degree(run):
     assert err[-1] < 0.1, err[-1]
 
 
-ALIEN_FSW = """#!/usr/bin/env python3
-# A flight software of another board: it keeps the doorbell/ack handshake but not this
-# register map (it never counts its cycles in SBC.fsw_cycles)
-import os, sys
-a = sys.argv
-bell, ack = int(a[a.index("--doorbell") + 1]), int(a[a.index("--ack") + 1])
-while os.read(bell, 1):
-    os.write(ack, b"c")
-"""
-
-
-def test_a_flight_software_of_another_register_map_stops_the_run_with_the_reason(tmp_path):
+def test_a_flight_software_of_another_register_map_stops_the_run_with_the_reason(
+    tmp_path, alien_fsw
+):
     """Before: such a FSW ran on with zeros in every register and the run completed."""
-    fsw = tmp_path / "alien-fsw"
-    fsw.write_text(ALIEN_FSW)
-    fsw.chmod(0o755)
+    fsw = alien_fsw
     sc = tmp_path / "s.toml"
     sc.write_text(
         f'dt = 0.1\nticks = 20\n[[nodes]]\nname = "sbc"\ncommand = ["{SBC}"]\n'
