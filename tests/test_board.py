@@ -118,6 +118,18 @@ def test_a_bad_wiring_is_a_one_line_error_naming_the_field(tmp_path, extra, emul
     assert words in str(e.value)
 
 
+def test_an_elf_of_the_other_byte_order_is_refused_unless_it_says_it_reads_either(tmp_path):
+    ppc = ROOT / "fsw" / "build" / "ppc" / "blacklion-fsw"  # big-endian; the datasheet: little
+    p = tmp_path / "s.toml"
+    p.write_text(BASE.format(ds=EXAMPLE / "datasheet.toml", fsw=ppc, emulator="[]"))
+    with pytest.raises(scenario.ScenarioError) as e:
+        scenario.load(p)
+    assert e.value.field == "nodes[0].config.fsw"
+    assert "is a big-endian ELF, the datasheet's registers are little-endian" in str(e.value)
+    p.write_text(p.read_text() + 'elf_byte_order = "any"\n')
+    assert scenario.load(p).node("fc").config["elf_byte_order"] == "any"
+
+
 def test_a_datasheet_with_errors_is_refused_naming_its_line(tmp_path):
     ds = tmp_path / "ds.toml"
     ds.write_text(

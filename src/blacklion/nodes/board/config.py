@@ -26,6 +26,9 @@ CONFIG = {  # key -> (type, default); the shapes are checked by validate()
     "uplink": (dict, {}),  # {messages = [...], queue, length}: CcsdsPackets in
     "downlink": (dict, {}),  # {message, queue, length}: CcsdsPackets out
     "regfile": (str, ""),  # the register file's path ("" = a temporary file)
+    # "datasheet": an ELF fsw must be of the datasheet's byte order; "any": it reads its
+    # registers byte by byte in the datasheet's order, whatever its processor's
+    "elf_byte_order": (str, "datasheet"),
 }
 PROTO_MODULES = ("blacklion.sim.v1.spacecraft_pb2", "blacklion.sim.v1.ground_pb2")
 CLOCK_KEYS = ("cycle", "seconds", "subseconds")
@@ -111,6 +114,7 @@ def parse(config: dict, source: str, field: str) -> Board:
         raise _err(source, f"{field}.datasheet", str(exc)) from None
     if cfg["emulator"] and shutil.which(cfg["emulator"][0]) is None:
         raise _err(source, f"{field}.emulator", f"{cfg['emulator'][0]!r} is not installed")
+    _check_elf(cfg, regs.order, source, field)
 
     def reg(name, where):
         try:
@@ -140,6 +144,31 @@ def parse(config: dict, source: str, field: str) -> Board:
             reg(q["queue"], f"{field}.{key}.queue")
             reg(q["length"], f"{field}.{key}.length")
     return Board(cfg, regs, inputs, outputs)
+
+
+def _check_elf(cfg: dict, order: str, source: str, field: str) -> None:
+    """An ELF built for the other byte order than the board's registers would read them
+    byte-swapped (zeros and garbage, no error): refused unless it says it reads them in the
+    datasheet's order itself (``elf_byte_order = "any"``)."""
+    mode = cfg["elf_byte_order"]
+    if mode not in ("datasheet", "any"):
+        raise _err(source, f"{field}.elf_byte_order", f"'datasheet' or 'any' (got {mode!r})")
+    fsw = _resolve(cfg["fsw"], source)
+    try:
+        head = fsw.read_bytes()[:6] if mode == "datasheet" and fsw.is_file() else b""
+    except OSError:
+        head = b""
+    if head[:4] != b"\x7fELF" or head[5] not in (1, 2):
+        return  # not (yet) there, or not an ELF: the run says so when it starts it
+    elf = "little" if head[5] == 1 else "big"
+    if elf != order:
+        raise _err(
+            source,
+            f"{field}.fsw",
+            f"{cfg['fsw']} is a {elf}-endian ELF, the datasheet's registers are {order}-endian "
+            "(a FSW that reads them byte by byte in the datasheet's order: elf_byte_order = "
+            '"any")',
+        )
 
 
 def _input(x, source, where, reg) -> Input:
