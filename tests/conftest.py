@@ -1,7 +1,9 @@
+import json
 import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -112,3 +114,15 @@ def alien_fsw(tmp_path):
     p.write_text(ALIEN_FSW)
     p.chmod(0o755)
     return p
+
+
+def run_endpoints(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0) -> dict:
+    """The run's endpoints.json once its controller has written it (atomically), while
+    ``proc`` — the run — is alive; its stderr if it ends first."""
+    ep = Path(run_dir) / "endpoints.json"
+    deadline = time.monotonic() + timeout
+    while not ep.exists():
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else "the run ended"
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.02)
+    return json.loads(ep.read_text())

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import run_endpoints
 
 from blacklion import scenario as sc
 from blacklion.scenario import ScenarioError
@@ -294,10 +295,7 @@ def test_a_busy_batch_or_run_directory_is_refused_and_left_alone(write_scenario,
     first = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     procs.append(first)  # killed at the test's end if still running
     run = out / "run-0000"
-    deadline = time.monotonic() + 60
-    while not (run / "endpoints.json").exists():
-        assert first.poll() is None and time.monotonic() < deadline, first.stderr.read()
-        time.sleep(0.02)
+    run_endpoints(run, first)
     ctl = Client(run, timeout_s=10.0)
     ctl.wait_halted()
     runner_pid = json.loads((run / "summary.json").read_text())["controller_pid"]

@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, TESTS
+from conftest import ROOT, TESTS, run_endpoints
 
 
 def blacklion(*args, timeout=120):
@@ -161,10 +161,7 @@ def _busy_run(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "blacklion", "run", str(s), "--out", str(out), "--quiet"]
     first = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=_env(osc))
-    deadline = time.monotonic() + 60
-    while not (out / "endpoints.json").exists():
-        assert first.poll() is None and time.monotonic() < deadline, first.stderr.read()
-        time.sleep(0.02)
+    run_endpoints(out, first)
     ctl = Client(out, timeout_s=10.0)
     ctl.wait_halted()
     assert json.loads((out / "summary.json").read_text())["status"] == "running"

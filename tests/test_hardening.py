@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 import zmq
-from conftest import ROOT
+from conftest import ROOT, run_endpoints
 
 from blacklion import recording, security
 from blacklion.protocol import wire
@@ -42,13 +42,7 @@ def start(tmp_path, scenario, *args, env=None, preexec_fn=None):
         env={**os.environ, **(env or {})},
         preexec_fn=preexec_fn,
     )
-    ep = out / "endpoints.json"
-    deadline = time.monotonic() + 60
-    while not ep.exists():
-        assert p.poll() is None, p.stderr.read()
-        assert time.monotonic() < deadline, "the run did not start"
-        time.sleep(0.02)
-    return p, out, json.loads(ep.read_text())
+    return p, out, run_endpoints(out, p)
 
 
 def start_run(tmp_path, *args, duration="6", pace="1", **kw):

@@ -23,7 +23,6 @@ the node a CURVE key is bound to), ``key:<Z85>`` for a CURVE key bound to no nod
 from __future__ import annotations
 
 import dataclasses
-import hmac
 import logging
 import os
 import secrets
@@ -33,6 +32,8 @@ from pathlib import Path
 import zmq
 import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
+
+from blacklion.protocol.wire import tokens_equal
 
 log = logging.getLogger("blacklion.security")
 ZAP_DOMAIN = b"blacklion"  # the nodes' sockets: control (libzmq), frontend, backend, listeners
@@ -150,11 +151,6 @@ def token_from_env(token: str | None = None, token_file: str | None = None) -> s
         return os.environ[TOKEN_ENV]
     path = token_file or os.environ.get(TOKEN_FILE_ENV)
     return read_token(path) if path else None
-
-
-def tokens_equal(given: str, expected: str) -> bool:
-    """Compare secrets in constant time (a timing difference would leak the token)."""
-    return hmac.compare_digest(given.encode(), expected.encode())
 
 
 @dataclasses.dataclass

@@ -11,7 +11,6 @@ pacing, timeouts, refusals and the accounting of bad input.
 from __future__ import annotations
 
 import dataclasses
-import hmac
 import json
 from collections import deque
 from operator import itemgetter
@@ -621,9 +620,7 @@ class ControllerCore:
                 E.ERROR_CODE_UNKNOWN_NODE,
                 f"node {msg.name!r} is not in the scenario (nodes: {known})",
             )
-        if plan.token is not None and not (
-            msg.token and hmac.compare_digest(msg.token.encode(), plan.token.encode())
-        ):
+        if plan.token is not None and not (msg.token and wire.tokens_equal(msg.token, plan.token)):
             return self._refuse(
                 identity,
                 E.ERROR_CODE_UNAUTHORIZED,

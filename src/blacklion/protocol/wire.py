@@ -17,6 +17,7 @@ protocol topics apart from message names, which may not contain control characte
 
 from __future__ import annotations
 
+import hmac
 import re
 
 from google.protobuf.message import DecodeError
@@ -45,6 +46,12 @@ _Control, _DataEnvelope = control_pb2.Control, data_pb2.DataEnvelope
 
 class FrameError(ValueError):
     """A frame that does not follow the documented layout."""
+
+
+def tokens_equal(given: str, expected: str) -> bool:
+    """Compare secrets in constant time (a timing difference would leak the token): the
+    controller's Register check and the ZAP handler's PLAIN check (security.py) share it."""
+    return hmac.compare_digest(given.encode(), expected.encode())
 
 
 def check_name(name: str, what: str = "name") -> str:

@@ -171,10 +171,16 @@ def _check_elf(cfg: dict, order: str, source: str, field: str) -> None:
         )
 
 
+def _entry(x, wiring: str, usage: str, source: str, where: str) -> type:
+    """An input or output table's message class, after checking it has message, type and its
+    ``wiring`` table (``usage`` says what that holds)."""
+    if not isinstance(x, dict) or not {"message", "type", wiring} <= set(x):
+        raise _err(source, where, f"needs message, type, {wiring} = {usage}")
+    return message_class(x["type"], source, f"{where}.type")
+
+
 def _input(x, source, where, reg) -> Input:
-    if not isinstance(x, dict) or not {"message", "type", "registers"} <= set(x):
-        raise _err(source, where, "needs message, type, registers = { REGISTER = FIELD }")
-    cls = message_class(x["type"], source, f"{where}.type")
+    cls = _entry(x, "registers", "{ REGISTER = FIELD }", source, where)
     writes = []
     for r, spec in x["registers"].items():
         w = f"{where}.registers.{r}"
@@ -195,9 +201,7 @@ def _input(x, source, where, reg) -> Input:
 
 
 def _output(x, source, where, reg) -> Output:
-    if not isinstance(x, dict) or not {"message", "type", "fields"} <= set(x):
-        raise _err(source, where, "needs message, type, fields = { FIELD = REGISTER(S) }")
-    cls = message_class(x["type"], source, f"{where}.type")
+    cls = _entry(x, "fields", "{ FIELD = REGISTER(S) }", source, where)
     out = []
     for f, regs in x["fields"].items():
         w = f"{where}.fields.{f}"
