@@ -114,16 +114,7 @@ def _zmtp_stream(addr, payload):
     "how",
     [
         "garbage",
-        pytest.param(
-            "empty-frames",
-            marks=pytest.mark.xfail(
-                strict=False,
-                reason="known, open: a flood of empty ZMTP frames (each a message of its own: "
-                "131072 per 256 KiB read) sometimes stalls the run past 90 s (1 of 3 full runs "
-                "on 2026-12-25, more under load); to fix: bound the messages taken from one "
-                "connection per loop turn, not only its bytes",
-            ),
-        ),
+        "empty-frames",
         "more-frames",
     ],
 )
@@ -400,6 +391,42 @@ def test_twenty_thousand_refused_registrations_are_logged_as_a_few_lines(tmp_pat
     assert log.count("refused registration") <= 10, log[-2000:]
     assert "more like the above" in log
     assert (out / "summary.json").stat().st_size < 64 << 10
+
+
+def _external_x(tmp_path):
+    """A run of one external node ``x`` (with a token) over tcp; (process, out, endpoints,
+    its Register's bytes)."""
+    token = tmp_path / "x.token"
+    subprocess.run([PY, "-m", "blacklion", "token", str(token)], check=True)
+    sc = tmp_path / "s.toml"
+    sc.write_text(
+        "dt = 0.1\nticks = 10\n[controller]\ntransport = 'tcp'\nport = 0\n"
+        "max_frame_bytes = 100000\n[[nodes]]\nname = 'x'\nexternal = true\n"
+        f"token_file = '{token}'\n"
+    )
+    p, out, ep = start(tmp_path, sc)
+    reg = control_pb2.Register(
+        protocol_version=wire.PROTOCOL_VERSION,
+        name="x",
+        kind=control_pb2.NODE_KIND_SYNC,
+        token=security.read_token(token),
+    )
+    return p, out, ep, control_pb2.Control(register=reg).SerializeToString()
+
+
+def test_what_follows_a_register_in_the_same_write_is_taken_once_it_is_welcome(tmp_path):
+    """Before registering a connection's messages are taken one at a time (a flood of empty
+    frames costs one); the one after the Register is not left waiting for more bytes."""
+    p, out, ep, reg = _external_x(tmp_path)
+    link = zmtp.ZmtpLink(ep["control"])
+    t0 = time.monotonic()
+    link.sock.sendall(zmtp.frame(reg) + zmtp.frame(b"\xff not a control message"))
+    assert control_pb2.Control.FromString(link.recv()).WhichOneof("body") == "welcome"
+    summary = finish(p, out, timeout=30)
+    link.close()
+    assert time.monotonic() - t0 < 5
+    assert summary["status"] == "failed"
+    assert summary["error"].startswith("node 'x' sent a bad control frame"), summary["error"]
 
 
 def test_an_oversized_frame_from_a_node_fails_it_at_once(tmp_path):

@@ -281,9 +281,24 @@ def test_an_unregistered_connection_may_send_small_frames_only(server):
     fd = accept_one(server, trust=False)
     raw.sendall(_frame(100) + struct.pack(">I", ux.PENDING_FRAME + 1))
     select.select([fd], [], [], 5)
-    _, got, open_ = server.read(fd)
-    assert got == [[bytes(100)]] and not open_ and server.rejected == 1
+    _, got, open_ = server.read(fd)  # one message per read before it registers
+    assert got == [[bytes(100)]] and open_ and server.rejected == 0
+    _, got, open_ = server.parse(fd)
+    assert got == [] and not open_ and server.rejected == 1
     assert "before the node has registered" in server.why
+    raw.close()
+
+
+def test_before_its_node_registers_a_connection_gives_one_message_per_read(server):
+    raw = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    raw.connect(server.path)
+    fd = accept_one(server, trust=False)
+    raw.sendall(_frame(7) + _frame(0) * 5000)
+    select.select([fd], [], [], 5)
+    assert server.read(fd)[1] == [[bytes(7)]]
+    server.trust(server.by_fd[fd].identity)
+    _, rest, open_ = server.parse(fd)
+    assert open_ and rest == [[b""]] * 5000
     raw.close()
 
 

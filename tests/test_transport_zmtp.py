@@ -356,3 +356,19 @@ def test_zmtp_and_libzmq_ends_pair_every_way_with_the_same_recording(
     assert run("zl", "1", "0") == base  # libzmq DEALERs to the ZMTP endpoint
     assert run("lz", "0", "1") == base  # ZMTP links to libzmq's ROUTER
     assert run("ll", "0", "0") == base  # libzmq at both ends, as before
+
+
+def test_before_its_node_registers_a_connection_gives_one_message_per_read(server):
+    """A flood of empty frames (each a message) costs the loop one message per turn until the
+    connection is trusted; then what waited is parsed, in order."""
+    raw = raw_peer(server)
+    fd = accept_one(server, trust=False)
+    raw.sendall(zmtp.frame(b"register") + zmtp.frame(b"") * 5000)
+    _, got, open_ = read(server, fd, 1)
+    assert got == [[b"register"]] and open_
+    _, more, _ = server.read(fd)  # nothing new on the socket: still one at a time
+    assert more == [[b""]]
+    server.trust(server.by_fd[fd].identity)
+    _, rest, open_ = server.parse(fd)
+    assert open_ and rest == [[b""]] * 4999
+    raw.close()

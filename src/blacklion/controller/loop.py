@@ -522,6 +522,10 @@ class Controller:
         c = links.by_fd.get(fd)
         if c is not None and not c.trusted and identity in core.by_identity:
             links.trust(identity)  # its node registered: full-size frames, no handshake limit
+            if c.inbuf and open_:  # what came after its Register (ux.UNTRUSTED_MESSAGES)
+                frames = links.parse(fd)[1]
+                for m in frames:
+                    core.on_control(identity, m, now)
         if links.rejected != rejected:  # an oversized or broken frame: the link is dropped
             core.bad_control(identity, links.why or "a broken frame")
         if not open_:  # nothing more can come from this link: the node is gone

@@ -16,7 +16,7 @@ frame). The controller drops a connection that announces a frame above its
 What a connection may cost the controller (``UnixControlServer``, and so the ZMTP server over
 tcp and ipc too), whoever is on the other end: one read of at most ``READ_BUDGET`` bytes per
 loop turn; until the controller marks it ``trust``ed (its node registered) frames of at most
-``PENDING_FRAME`` bytes, at most ``max_pending`` such connections (a new one evicts the
+``PENDING_FRAME`` bytes and ``UNTRUSTED_MESSAGES`` messages per read, at most ``max_pending`` such connections (a new one evicts the
 oldest) and ``handshake_s`` to register; accepts of at most ``ACCEPT_BATCH`` per turn, and
 running out of descriptors refuses (``refused``) instead of failing. A connection the
 controller has sent an Error is closed once the Error has left (``close_after``).
@@ -177,6 +177,9 @@ class UnixLink:
 READ_BUDGET = 1 << 18
 #: the largest frame a connection whose node has not registered may send (a Register is small)
 PENDING_FRAME = 1 << 16
+#: messages taken per read from a connection whose node has not registered: its Register (the
+#: rest waits, unparsed, for its answer; a flood of empty frames costs one message, not 2^17)
+UNTRUSTED_MESSAGES = 1
 #: connections accepted per loop turn at most (a flood of connects waits in the kernel)
 ACCEPT_BATCH = 64
 #: after an Error: how long the controller waits for the peer to close before it does
@@ -393,10 +396,11 @@ class UnixControlServer:
 
     def _frames(self, c: _Conn, open_: bool) -> tuple[bytes, list[list[bytes]], bool]:
         buf = c.inbuf
-        frames = []
+        frames: list[list[bytes]] = []
         pos = 0
         limit = self.frame_limit(c)
-        while len(buf) - pos >= 4:
+        most = None if c.trusted else UNTRUSTED_MESSAGES
+        while len(buf) - pos >= 4 and (most is None or len(frames) < most):
             (n,) = _HEADER.unpack_from(buf, pos)
             if n > limit:
                 self.rejected += 1

@@ -25,7 +25,8 @@ greeting, another mechanism or socket type, a frame above ``max_frame_bytes`` (a
 READY, a frame with MORE (the control link carries one frame per message, so a message of
 several frames is refused at its first, not held until it ends) — closes the link with a ZMTP
 ERROR and counts as a rejected frame, like libzmq's ``maxmsgsize``; the run goes on. Reads
-are bounded per loop turn as for the unix link (``unix.READ_BUDGET``).
+are bounded per loop turn as for the unix link (``unix.READ_BUDGET``), and so are the messages
+taken from a connection that has not registered (``unix.UNTRUSTED_MESSAGES``).
 """
 
 from __future__ import annotations
@@ -164,8 +165,9 @@ class ZmtpPeer:
         self.buf += data
         return self.messages()
 
-    def messages(self) -> list[list[bytes]]:
-        """The complete messages in what is buffered (``feed`` without new bytes)."""
+    def messages(self, limit: int | None = None) -> list[list[bytes]]:
+        """The complete messages in what is buffered (``feed`` without new bytes); at most
+        ``limit`` of them (the rest stays buffered, unparsed)."""
         buf = self.buf
         out: list[list[bytes]] = []
         pos = 0
@@ -176,7 +178,7 @@ class ZmtpPeer:
                     return out
                 pos = GREETING_SIZE
                 self.state = "ready"
-            while len(buf) - pos >= 2:
+            while len(buf) - pos >= 2 and (limit is None or len(out) < limit):
                 flags = buf[pos]
                 if flags & ~(MORE | LONG | COMMAND):
                     raise ZmtpError(f"reserved frame flags {flags:#04x}")
@@ -316,8 +318,8 @@ class ZmtpControlServer(ux.UnixControlServer):
 
     def _frames(self, c, open_: bool) -> tuple[bytes, list[list[bytes]], bool]:
         peer = c.peer  # its buffer is c.inbuf: unread bytes stay where the tick engine looks
-        try:
-            messages = peer.messages()
+        try:  # before it has registered, one message at a time (ux.UNTRUSTED_MESSAGES)
+            messages = peer.messages(None if c.trusted else ux.UNTRUSTED_MESSAGES)
         except ZmtpError as exc:
             self.rejected += 1
             self.why = str(exc)
