@@ -19,6 +19,18 @@ const (
 	Listener Kind = 3
 )
 
+func (k Kind) String() string {
+	switch k {
+	case Sync:
+		return "sync"
+	case Async:
+		return "async"
+	case Listener:
+		return "listener"
+	}
+	return fmt.Sprintf("Kind(%d)", int(k))
+}
+
 // ParseKind reads "sync", "async" or "listener".
 func ParseKind(s string) (Kind, error) {
 	switch s {

@@ -8,6 +8,7 @@ import (
 	"os/signal"
 	"runtime"
 	"strings"
+	"sync"
 	"syscall"
 	"time"
 
@@ -33,7 +34,7 @@ const ProbeInterval = 20 * time.Millisecond
 
 // Options of a Delegate.
 type Options struct {
-	Kind           Kind          // default Sync
+	Kind           Kind          // 0: the Router's own (Kinded), else Sync
 	ConnectTimeout time.Duration // wait this long for Welcome (default 30 s)
 	Token          string        // Register.token and the PLAIN password of PUB and SUB
 	Batched        bool          // ask for batched ticks (Run: unless BLACKLION_BATCHED=0)
@@ -60,7 +61,10 @@ type Delegate struct {
 	lastSent   time.Time
 	ticks      uint64
 	matched    map[string]string // name -> type
-	Err        string            // why the run ended badly ("" if it did not)
+	// closed once Initialize has returned (async nodes: Main starts then)
+	initialized chan struct{}
+	initOnce    sync.Once
+	Err         string // why the run ended badly ("" if it did not)
 }
 
 type routerFailure struct{ err error }
@@ -75,11 +79,18 @@ var errTerminated = errors.New("terminated by SIGTERM")
 
 // NewDelegate makes a Delegate for `router` named `name` at the control endpoint `addr`.
 func NewDelegate(router Router, name, addr string, opt Options) (*Delegate, error) {
+	if k, ok := router.(Kinded); ok && opt.Kind == 0 {
+		opt.Kind = k.NodeKind()
+	}
 	if opt.Kind == 0 {
 		opt.Kind = Sync
 	}
-	if opt.Kind == Async {
-		return nil, fmt.Errorf("async nodes are not supported by the Go Delegate yet")
+	_, isAsync := router.(AsyncRouter)
+	if opt.Kind == Async && !isAsync {
+		return nil, fmt.Errorf("an async node needs an AsyncRouter (embed blacklion.AsyncBase, define Main)")
+	}
+	if isAsync && opt.Kind != Async {
+		return nil, fmt.Errorf("an AsyncRouter runs as an async node, not as a %s node", opt.Kind)
 	}
 	if opt.ConnectTimeout == 0 {
 		opt.ConnectTimeout = 30 * time.Second
@@ -140,8 +151,35 @@ func (d *Delegate) reader(s zmq4.Socket, control bool) {
 	}
 }
 
-// Run takes part in one run from registration to Finish; returns the exit code.
-func (d *Delegate) Run() (code int) {
+// Run takes part in one run from registration to Finish; returns the exit code. For an async
+// node (AsyncRouter) the Delegate runs on a goroutine of its own and Main on the calling one,
+// started once Initialize has returned; Run returns when both have ended.
+func (d *Delegate) Run() int {
+	app, ok := d.router.(AsyncRouter)
+	if !ok || d.opt.Kind != Async {
+		return d.run()
+	}
+	a := app.async()
+	a.setAppRunning(true)
+	d.initialized = make(chan struct{})
+	done := make(chan int, 1)
+	go func() {
+		code := d.run()
+		a.Finish("aborted: " + d.Err) // wakes WaitUntil if the Router's Finish was not called
+		done <- code
+	}()
+	select {
+	case <-d.initialized:
+		runMain(app, d.name)
+	case code := <-done:
+		a.setAppRunning(false)
+		return code
+	}
+	a.setAppRunning(false)
+	return <-done
+}
+
+func (d *Delegate) run() (code int) {
 	d.ctx, d.cancel = context.WithCancel(context.Background())
 	signal.Notify(d.sigterm, syscall.SIGTERM)
 	defer signal.Stop(d.sigterm)
@@ -350,6 +388,12 @@ func (d *Delegate) loop() int {
 				DtNs: in.GetDtNs(), StartTimeNs: in.GetStartTimeNs(), Ticks: in.GetTicks(),
 				Seed: in.GetSeed(), FirstTick: in.GetFirstTick()}
 			d.call("Initialize", func() error { return d.router.Initialize(ctx) })
+			if app, ok := d.router.(AsyncRouter); ok {
+				app.async().afterInitialize(ctx)
+			}
+			if d.initialized != nil {
+				d.initOnce.Do(func() { close(d.initialized) })
+			}
 			d.send(d.core.InitializeDone())
 		case *blv1.Control_DesiredNamesRequest:
 			d.send(d.core.DesiredNames(sortedKeys(d.router.Ports().Wants)))
@@ -486,8 +530,9 @@ func (d *Delegate) tick(t *blv1.Tick) {
 	}
 	d.call("Step", func() error { return d.router.Step(t.GetSimTimeNs(), t.GetDtNs()) })
 	var early [][][]byte
-	if !t.GetHold() && len(d.core.PublishNames()) > 0 && k+1 < d.ticks {
-		// the state after this step is what the next Tick would publish: send it now
+	if d.opt.Kind == Sync && !t.GetHold() && len(d.core.PublishNames()) > 0 && k+1 < d.ticks {
+		// the state after this step is what the next Tick would publish: send it now (an
+		// async node's application may still send: it publishes at the next Tick)
 		early = d.publish(t.GetSimTimeNs()+t.GetDtNs(), k+1, !d.core.Batched())
 	}
 	d.send(d.core.Tock(uint64(time.Since(t0).Nanoseconds()), early))

@@ -12,13 +12,13 @@ import (
 // [--token-file F] (or --flag=value); BLACKLION_CONTROLLER and BLACKLION_NODE_NAME otherwise.
 type Args struct {
 	Name, Controller, TokenFile string
-	Kind                        Kind
+	Kind                        Kind // 0 without --kind: the Router's own (Kinded), else sync
 	Timeout                     time.Duration
 }
 
 // ParseArgs reads the command line (os.Args[1:]); other arguments are refused.
 func ParseArgs(argv []string) (Args, error) {
-	a := Args{Kind: Sync, Timeout: 30 * time.Second}
+	a := Args{Timeout: 30 * time.Second}
 	for i := 0; i < len(argv); i++ {
 		key, val, has := strings.Cut(argv[i], "=")
 		if !has {

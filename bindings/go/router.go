@@ -25,7 +25,8 @@ type Context struct {
 // Router is the node-specific code. The Delegate calls, in this order: Initialize once; then
 // per tick RouteOut -> RouteIn (per message, sorted by (publisher, seq)) -> Step; Finish once,
 // also when the run is aborted. An error returned by any of them fails the node
-// (Error{NODE_FAILURE}, exit code 1). Embed Base for the provides/wants/variables tables.
+// (Error{NODE_FAILURE}, exit code 1). Embed Base for the provides/wants/variables tables, or
+// AsyncBase for an async node (AsyncRouter).
 type Router interface {
 	Ports() *Base
 	Initialize(ctx Context) error
@@ -33,6 +34,12 @@ type Router interface {
 	RouteIn(m Message) error
 	Step(tNs, dtNs int64) error
 	Finish(reason string)
+}
+
+// Kinded is a Router that says its own kind (a listener, an AsyncRouter): the kind it registers
+// as when Options.Kind (the command line's --kind) is not given; otherwise Sync.
+type Kinded interface {
+	NodeKind() Kind
 }
 
 // Base holds what a Router publishes, wants and exposes; embed it (its methods do nothing).
