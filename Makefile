@@ -137,7 +137,7 @@ $(YAMCS_LIB)/.stamp: ground/yamcs/pom.xml $(shell find ground/yamcs/src -name '*
 # change (stamp files): the C API's libblacklion.so installed into build/prefix with its
 # pkg-config file, the C oscillator built against it, the C++ one against its CMake package,
 # the Go module's generated code (protoc-gen-go from the Go module proxy), its tests and the Go
-# oscillator.
+# commands (the oscillator, the null node, zmq4's raw round trip, the async ground, a listener).
 BINDINGS := build
 PROTOC_GEN_GO_VERSION := v1.36.12
 GO_SOURCES = $(shell find bindings/go -name '*.go' -not -path '*/pb/*') bindings/go/go.mod
@@ -177,7 +177,7 @@ bindings/go/pb/.stamp: $(PROTOS) bindings/go/gen.sh $(BINDINGS)/go/protoc-gen-go
 
 $(BINDINGS)/go/.tested: bindings/go/pb/.stamp $(GO_SOURCES)
 	cd bindings/go && test -z "$$(gofmt -l $$(find . -name '*.go' -not -path './pb/*'))" && go vet ./... && go test ./...
-	cd bindings/go && for c in oscillator null-node raw-rtt; do \
+	cd bindings/go && for c in oscillator null-node raw-rtt ground listener; do \
 	  go build -o $(abspath $(BINDINGS)/go)/blacklion-go-$$c ./cmd/blacklion-go-$$c || exit 1; done
 	touch $@
 

@@ -195,8 +195,9 @@ def test_the_c_node_leaks_nothing_under_leak_sanitizer(how, tmp_path):
 
 
 CURVE = ["c", "cpp", "java", "rust"]  # Go's zmq4 has no CURVE: its refusal is in go's own tests
-ASYNC_REFUSED = ["go", "java", "rust"]  # C and C++ run async nodes (the C API's main callback)
+ASYNC_REFUSED = ["java", "rust"]  # C and C++ run async nodes (the C API's main callback)
 LISTENERS = {
+    "go": BUILD / "go" / "blacklion-go-listener",
     "java": BUILD / "java" / "blacklion-java-listener",
     "rust": BUILD / "rust" / "blacklion-rust-listener",
 }
@@ -238,6 +239,84 @@ def test_an_async_node_is_refused_at_once_naming_the_delegate(lang):
     r = subprocess.run([*argv, "--kind", "async"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 1
     assert re.search(r"async nodes are not supported by the \w+ Delegate", r.stderr), r.stderr
+
+
+ASYNC_GROUNDS = {  # each language's twin of the C++ test node's ground role
+    "go": BUILD / "go" / "blacklion-go-ground",
+}
+CPP_TEST_NODE = (
+    Path(os.environ.get("BLACKLION_CPP_BUILD", ROOT / "build" / "cpp"))
+    / "tests"
+    / "blacklion-test-node"
+)
+GROUND_TOP = 'ticks = 200\n[recording]\nnames = ["ground.cmd"]\n'
+
+
+def ground_ring(tmp_path, name, cmd, **config):
+    """The Python oscillator pair and an async ground (``cmd``) that sends ground.cmd at 0.3 s
+    and 0.7 s and hears m1.state: (summary, run dir, the ground's report file)."""
+    report = tmp_path / f"{name}-ground.json"
+    cfg = {"subscribe": ["m1.state"], "at_s": [0.3, 0.7], "report": str(report), **config}
+    inline = "{ " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in cfg.items()) + " }"
+    ground = (
+        f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(cmd)}\n'
+        f"config = {inline}\n"
+    )
+    summary, d = run(tmp_path, name, [node("m1"), node("m2"), ground], top=GROUND_TOP)
+    return summary, d, report
+
+
+@pytest.fixture(scope="module")
+def cpp_ground_recording(tmp_path_factory):
+    """The recording of the ring with the C++ test node's ground (the reference)."""
+    if not CPP_TEST_NODE.is_file():
+        pytest.skip(f"{CPP_TEST_NODE} is not built: run `make cpp`")
+    tmp = tmp_path_factory.mktemp("cpp-ground")
+    summary, d, _ = ground_ring(tmp, "cpp", [str(CPP_TEST_NODE), "--role", "ground"])
+    assert summary["status"] == "completed", summary["error"]
+    return (d / "recording.blr").read_bytes()
+
+
+def _ground(lang):
+    if not ASYNC_GROUNDS[lang].is_file():
+        pytest.skip(f"{ASYNC_GROUNDS[lang]} is not built: run `make bindings`")
+    return [str(ASYNC_GROUNDS[lang])]
+
+
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_an_async_ground_sends_at_its_sim_times_as_the_cpp_one(
+    lang, cpp_ground_recording, tmp_path
+):
+    """Lock-step: the application's commands go out at the ticks of 0.3 s and 0.7 s, and the
+    run records the bytes of the same ring with the C++ ground."""
+    from blacklion import recording
+
+    summary, d, report = ground_ring(tmp_path, lang, _ground(lang))
+    assert summary["status"] == "completed", summary["error"]
+    assert summary["nodes"]["ground"]["language"].startswith(LANGUAGE[lang])
+    assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
+    assert json.loads(report.read_text()) == {
+        "reason": "completed",
+        "seen": 200,
+        "sent_at_ns": [300_000_000, 700_000_000],
+    }
+    cmd = recording.load(d)["ground.cmd"]
+    assert list(cmd["tick"]) == [30, 70]
+    assert list(cmd["sim_time_ns"]) == [300_000_000, 700_000_000]
+    assert list(cmd["position_m"]) == [0.0, 1.0]
+    assert list(cmd["velocity_m_s"]) == [0.3, 0.7]
+    assert (d / "recording.blr").read_bytes() == cpp_ground_recording
+
+
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_a_failing_async_application_is_a_node_failure(lang, tmp_path):
+    summary, _, _ = ground_ring(tmp_path, lang, _ground(lang), broken=True)
+    assert summary["status"] == "failed"
+    err = summary["error"]
+    assert "node 'ground' failed" in err and "the application failed" in err, err
+    assert "ground script bug" in err, err
+    assert summary["nodes"]["ground"]["exit_code"] == 1
+    assert summary["nodes"]["m1"]["exit_code"] == 3
 
 
 def test_sigterm_exits_143(lang, tmp_path, procs):
