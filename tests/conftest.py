@@ -1,3 +1,4 @@
+import contextlib
 import json
 import os
 import subprocess
@@ -126,3 +127,32 @@ def run_endpoints(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0) 
         assert time.monotonic() < deadline, "the run did not start"
         time.sleep(0.02)
     return json.loads(ep.read_text())
+
+
+#: Debian's Chromium for Playwright: headless in a container, nothing from the network
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+@contextlib.contextmanager
+def browser_page(width: int, height: int):
+    """A page of the system Chromium (``/usr/bin/chromium``) under Playwright, and the list of
+    the page's uncaught errors; the browser is closed at the end, whatever happened."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": width, "height": height})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            yield page, errors
+        finally:
+            browser.close()

@@ -21,7 +21,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, browser_page
 
 from blacklion import recording, scenario
 from blacklion.nodes.viz import server as viz_server
@@ -31,15 +31,6 @@ from blacklion.sim.v1 import spacecraft_pb2 as pb
 
 OPEN_LOOP = (ROOT / "scenarios" / "bsk_open_loop.toml").read_text()
 ARTIFACTS = ROOT / "build" / "test-artifacts"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 VIZ_NODE = """
 [[nodes]]
 name = "viz"
@@ -89,10 +80,7 @@ class Run:
         def ready():
             if self.p.poll() is not None:
                 raise AssertionError(f"the run ended before the viz node served: {self.console()}")
-            try:
-                return json.loads(path.read_text())
-            except (OSError, ValueError):
-                return None
+            return _json(path)
 
         return wait_for(ready, timeout_s, "viz.json")
 
@@ -386,8 +374,6 @@ def test_a_stalled_browser_blocks_only_its_own_stream(server):
 
 @needs_libs
 def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_path):
-    from playwright.sync_api import sync_playwright
-
     # 30 s of sim time at twice real time: ~15 s for the browser to watch (a slow host's
     # Chromium start and page load take several of them)
     path = write_scenario(open_loop(30, "2", "config = { max_fps = 20 }"))
@@ -396,69 +382,60 @@ def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_p
     try:
         info = run.viz_info()
         assert info["url"].startswith("http://127.0.0.1:") and info["status"] == "serving"
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1440, "height": 900})
-                errors = []
-                page.on("pageerror", lambda e: errors.append(str(e)))
-                page.goto(info["url"])
-                page.wait_for_function(
-                    "() => window.blViz && blViz.last && blViz.last.truth && blViz.last.tick >= 0",
-                    timeout=60_000,
-                )
-                # the run's status shows while it runs (checked first: the run goes on)
-                page.wait_for_function(
-                    "() => document.querySelector('#run-status').innerText.includes('RUNNING')",
-                    timeout=30_000,
-                )
-                first = page.inner_text("#sigma"), page.inner_text("#tick")
-                page.wait_for_function(
-                    "([s, k]) => document.querySelector('#sigma').innerText !== s"
-                    " && document.querySelector('#tick').innerText !== k",
-                    arg=list(first),
-                    timeout=30_000,
-                )
-                second = page.inner_text("#sigma"), page.inner_text("#tick")
-                assert second != first and "/ 300" in second[1]
-                # the 3D view is a live WebGL canvas, drawn with the spacecraft on it
-                assert page.evaluate(
-                    "() => blViz.view !== null && blViz.view.renderer.getContext() !== null"
-                )
-                assert page.is_hidden("#nogl")
-                canvas = page.locator("#attitude").screenshot()
-                # wheel bars and node table are filled in
-                page.wait_for_function(
-                    "() => document.querySelectorAll('#wheels .wheel').length === 4"
-                    " && document.querySelector('#nodes').innerText.includes('sc')"
-                )
-                # the screenshot once the plots have something to show (the run goes on)
-                page.wait_for_function("() => blViz.last.tick >= 120", timeout=60_000)
-                page.screenshot(path=str(shot))
-                # the rotation the view draws with is Basilisk's [NB] = [BN]^T
-                from Basilisk.utilities import RigidBodyKinematics as rbk
+        with browser_page(1440, 900) as (page, errors):
+            page.goto(info["url"])
+            page.wait_for_function(
+                "() => window.blViz && blViz.last && blViz.last.truth && blViz.last.tick >= 0",
+                timeout=60_000,
+            )
+            # the run's status shows while it runs (checked first: the run goes on)
+            page.wait_for_function(
+                "() => document.querySelector('#run-status').innerText.includes('RUNNING')",
+                timeout=30_000,
+            )
+            first = page.inner_text("#sigma"), page.inner_text("#tick")
+            page.wait_for_function(
+                "([s, k]) => document.querySelector('#sigma').innerText !== s"
+                " && document.querySelector('#tick').innerText !== k",
+                arg=list(first),
+                timeout=30_000,
+            )
+            second = page.inner_text("#sigma"), page.inner_text("#tick")
+            assert second != first and "/ 300" in second[1]
+            # the 3D view is a live WebGL canvas, drawn with the spacecraft on it
+            assert page.evaluate(
+                "() => blViz.view !== null && blViz.view.renderer.getContext() !== null"
+            )
+            assert page.is_hidden("#nogl")
+            canvas = page.locator("#attitude").screenshot()
+            # wheel bars and node table are filled in
+            page.wait_for_function(
+                "() => document.querySelectorAll('#wheels .wheel').length === 4"
+                " && document.querySelector('#nodes').innerText.includes('sc')"
+            )
+            # the screenshot once the plots have something to show (the run goes on)
+            page.wait_for_function("() => blViz.last.tick >= 120", timeout=60_000)
+            page.screenshot(path=str(shot))
+            # the rotation the view draws with is Basilisk's [NB] = [BN]^T
+            from Basilisk.utilities import RigidBodyKinematics as rbk
 
-                for sigma in ([0.1, 0.2, -0.3], [0.4, 0.2, 0.1], [-0.7, 0.05, 0.6]):
-                    got = page.evaluate("s => blViz.dcmBodyToInertial(s)", sigma)
-                    want = rbk.MRP2C(sigma).T
-                    assert (
-                        max(abs(got[i][j] - want[i][j]) for i in range(3) for j in range(3)) < 1e-12
-                    )
-                page.wait_for_function("() => blViz.last.finished === 'completed'", timeout=60_000)
-                assert "COMPLETED" in page.inner_text("#run-status")
-                # no more data; dragging still orbits the camera and redraws the view
-                renders = page.evaluate("() => blViz.view.renders")
-                box = page.locator("#attitude").bounding_box()
-                x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
-                page.mouse.move(x, y)
-                page.mouse.down()
-                page.mouse.move(x + 120, y + 30, steps=5)
-                page.mouse.up()
-                page.wait_for_function(f"() => blViz.view.renders > {renders}")
-                shown = page.evaluate("() => blViz.last.truth")
-                assert errors == []
-            finally:
-                browser.close()
+            for sigma in ([0.1, 0.2, -0.3], [0.4, 0.2, 0.1], [-0.7, 0.05, 0.6]):
+                got = page.evaluate("s => blViz.dcmBodyToInertial(s)", sigma)
+                want = rbk.MRP2C(sigma).T
+                assert max(abs(got[i][j] - want[i][j]) for i in range(3) for j in range(3)) < 1e-12
+            page.wait_for_function("() => blViz.last.finished === 'completed'", timeout=60_000)
+            assert "COMPLETED" in page.inner_text("#run-status")
+            # no more data; dragging still orbits the camera and redraws the view
+            renders = page.evaluate("() => blViz.view.renders")
+            box = page.locator("#attitude").bounding_box()
+            x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+            page.mouse.move(x, y)
+            page.mouse.down()
+            page.mouse.move(x + 120, y + 30, steps=5)
+            page.mouse.up()
+            page.wait_for_function(f"() => blViz.view.renders > {renders}")
+            shown = page.evaluate("() => blViz.last.truth")
+            assert errors == []
         run.wait()
     finally:
         run.stop()
@@ -489,37 +466,28 @@ ENV_ORBIT = (  # the flat-sat's environment variant: in the Earth's umbra for it
 
 @needs_libs
 def test_the_page_shows_the_earth_and_the_eclipse(write_scenario, tmp_path):
-    from playwright.sync_api import sync_playwright
-
     text = open_loop(12, "2", 'config = { environment = "auto" }')
     orbit = next(line for line in text.splitlines() if line.startswith("orbit = "))
     path = write_scenario(text.replace(orbit + "\n", ENV_ORBIT))
     run = Run(path, tmp_path / "run")
     try:
         info = run.viz_info()
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1200, "height": 800})
-                errors = []
-                page.on("pageerror", lambda e: errors.append(str(e)))
-                page.goto(info["url"])
-                page.wait_for_function(
-                    "() => window.blViz && blViz.last && blViz.last.environment"
-                    " && blViz.last.truth && blViz.view.earth.visible",
-                    timeout=60_000,
-                )
-                assert page.is_visible("#eclipse-row")
-                assert page.inner_text("#eclipse") == "umbra"
-                shown = page.evaluate(
-                    "() => ({r: blViz.last.truth.r_n_m, shadow: blViz.last.environment.shadow_factor,"
-                    " at: blViz.view.earth.position.toArray(), scale: blViz.view.earth.scale.x,"
-                    " light: blViz.view.sunLight.intensity})"
-                )
-                texts = page.evaluate("() => [0, 0.4, 1].map(blViz.eclipseText)")
-                assert errors == []
-            finally:
-                browser.close()
+        with browser_page(1200, 800) as (page, errors):
+            page.goto(info["url"])
+            page.wait_for_function(
+                "() => window.blViz && blViz.last && blViz.last.environment"
+                " && blViz.last.truth && blViz.view.earth.visible",
+                timeout=60_000,
+            )
+            assert page.is_visible("#eclipse-row")
+            assert page.inner_text("#eclipse") == "umbra"
+            shown = page.evaluate(
+                "() => ({r: blViz.last.truth.r_n_m, shadow: blViz.last.environment.shadow_factor,"
+                " at: blViz.view.earth.position.toArray(), scale: blViz.view.earth.scale.x,"
+                " light: blViz.view.sunLight.intensity})"
+            )
+            texts = page.evaluate("() => [0, 0.4, 1].map(blViz.eclipseText)")
+            assert errors == []
         run.wait()
     finally:
         run.stop()
@@ -581,7 +549,6 @@ def test_a_browser_that_never_reads_does_not_change_a_max_pace_run(write_scenari
 def test_the_page_shows_the_fsw_cpu_of_a_full_system_board(tmp_path):
     """The flat-sat's arm-baremetal variant with the viz asking for sbc.cpu: the page shows the
     FSW's cycle against its frame, as the newest FswCpu says."""
-    from playwright.sync_api import sync_playwright
 
     import blacklion
 
@@ -595,24 +562,15 @@ def test_the_page_shows_the_fsw_cpu_of_a_full_system_board(tmp_path):
     t = threading.Thread(target=lambda: done.update(r=sc.run(out)), daemon=True)
     t.start()
     info = wait_for(lambda: _json(out / "viz.json"), 90, "viz.json")
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1200, "height": 800})
-            errors = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(info["url"])
-            page.wait_for_function(
-                "() => window.blViz && blViz.last && blViz.last.cpu", timeout=60_000
-            )
-            assert page.is_visible("#cpu-row")
-            shown, cpu, text = page.evaluate(
-                "() => [document.getElementById('cpu').textContent, blViz.last.cpu,"
-                " blViz.cpuText(blViz.last.cpu)]"
-            )
-            assert errors == []
-        finally:
-            browser.close()
+    with browser_page(1200, 800) as (page, errors):
+        page.goto(info["url"])
+        page.wait_for_function("() => window.blViz && blViz.last && blViz.last.cpu", timeout=60_000)
+        assert page.is_visible("#cpu-row")
+        shown, cpu, text = page.evaluate(
+            "() => [document.getElementById('cpu').textContent, blViz.last.cpu,"
+            " blViz.cpuText(blViz.last.cpu)]"
+        )
+        assert errors == []
     t.join(120)
     assert done["r"].status == "completed", done["r"].summary.get("error")
     assert cpu["frame_ns"] == 100_000_000 and cpu["cycles"] == 1

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, browser_page
 
 from blacklion import recording, runner, scenario
 
@@ -31,15 +31,6 @@ ARTIFACT = ROOT / "build" / "test-artifacts" / "yamcs.png"
 DURATION_S = 50.0  # sim seconds at pace 1: the live checks below must fit in it
 PARAMS = {"monitor_at_s": 2.0, "lock_timeout_s": 30.0, "sun_point_at_s": 12.0, "sun_timeout_s": 0}
 Q = "/BlackLion/ADCS_HK_"
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 needs_all = pytest.mark.skipif(
     not (
@@ -289,44 +280,36 @@ def test_slow_yamcs_start_keeps_the_telemetry_until_it_is_up(tmp_path, monkeypat
 # ---- live: while the run goes --------------------------------------------------------------@needs_all
 def test_web_interface_shows_adcs_housekeeping(live, tmp_path):
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
-    from playwright.sync_api import sync_playwright
 
     url = live.info["displays"]["ADCS_HK"]
     assert url.endswith("/telemetry/displays/files/ADCS_HK.par?c=blacklion__realtime")
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
-            page.goto(url, timeout=60_000)
-            # the parameter table fills in with live values: wait for the mode's label
-            page.get_by_text("SUN_POINT").first.wait_for(timeout=60_000)
-            page.get_by_text("ADCS_HK_cmd_accept").first.wait_for(timeout=10_000)
-            text = page.inner_text("body")
-            shot = tmp_path / "yamcs.png"
-            page.screenshot(path=str(shot), full_page=True)
-            # manual commanding, as a person would: Commanding > Send a command > NOOP > Send
-            before = live.value("cmd_accept")
-            page.goto(
-                url.split("/telemetry/")[0]
-                + "/commanding/send/BlackLion/NOOP?c="
-                + url.split("?c=")[1]
-            )
-            send = page.get_by_role("button", name="Send")
-            acks = page.get_by_text("Yamcs acknowledgments").first
-            for attempt in range(3):
-                send.click()
-                try:
-                    acks.wait_for(timeout=10_000)
-                    break
-                except PlaywrightTimeout:
-                    # a click that landed before the form was ready sends nothing (seen once
-                    # under load): click again, but only if no command went out
-                    if attempt == 2 or live.value("cmd_accept") != before:
-                        raise
-            wait(lambda: live.value("cmd_accept") == before + 1, 10, "the GUI's NOOP", live)
-            page.screenshot(path=str(tmp_path / "yamcs-command.png"), full_page=True)
-        finally:
-            browser.close()
+    with browser_page(1400, 1000) as (page, errors):
+        page.goto(url, timeout=60_000)
+        # the parameter table fills in with live values: wait for the mode's label
+        page.get_by_text("SUN_POINT").first.wait_for(timeout=60_000)
+        page.get_by_text("ADCS_HK_cmd_accept").first.wait_for(timeout=10_000)
+        text = page.inner_text("body")
+        shot = tmp_path / "yamcs.png"
+        page.screenshot(path=str(shot), full_page=True)
+        # manual commanding, as a person would: Commanding > Send a command > NOOP > Send
+        before = live.value("cmd_accept")
+        page.goto(
+            url.split("/telemetry/")[0] + "/commanding/send/BlackLion/NOOP?c=" + url.split("?c=")[1]
+        )
+        send = page.get_by_role("button", name="Send")
+        acks = page.get_by_text("Yamcs acknowledgments").first
+        for attempt in range(3):
+            send.click()
+            try:
+                acks.wait_for(timeout=10_000)
+                break
+            except PlaywrightTimeout:
+                # a click that landed before the form was ready sends nothing (seen once
+                # under load): click again, but only if no command went out
+                if attempt == 2 or live.value("cmd_accept") != before:
+                    raise
+        wait(lambda: live.value("cmd_accept") == before + 1, 10, "the GUI's NOOP", live)
+        page.screenshot(path=str(tmp_path / "yamcs-command.png"), full_page=True)
     ARTIFACT.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(shot, ARTIFACT)
     shutil.copyfile(tmp_path / "yamcs-command.png", ARTIFACT.with_name("yamcs-command.png"))
@@ -343,7 +326,6 @@ def test_web_interface_shows_alarms_verifiers_history_and_events(live, tmp_path)
     limit alarm of the datasheet, the command history shows the procedure's SET_MODE with its
     Complete verifier OK (SUCCESS), a parameter's chart is drawn from the parameter archive's
     samples (points, not an empty plot), and the event list shows the FSW's events."""
-    from playwright.sync_api import sync_playwright
 
     from blacklion.ground.mdb import MissionDatabase
 
@@ -353,45 +335,40 @@ def test_web_interface_shows_alarms_verifiers_history_and_events(live, tmp_path)
     }
     base, c = live.info["url"], "?c=blacklion__realtime"
     wait(lambda: live.value("mode") in ("MONITOR", "SUN_POINT"), 60, "the first command", live)
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1400, "height": 1000})
-            # alarms: a row naming a parameter the datasheet limits
-            page.goto(base + "/alarms" + c, timeout=60_000)
-            page.get_by_text("/BlackLion/ADCS_HK_").first.wait_for(timeout=60_000)
-            rows = page.locator("tr").all_inner_texts()
-            shown = {w for r in rows for w in r.split() if w.startswith("/BlackLion/")}
-            assert shown and shown <= limited, (shown, rows)
-            page.screenshot(path=str(tmp_path / "alarms.png"), full_page=True)
-            # command history: SET_MODE, its completion SUCCESS (the Complete verifier)
-            page.goto(base + "/commanding/history" + c, timeout=60_000)
-            row = page.locator("tr", has_text="/BlackLion/SET_MODE").first
-            row.wait_for(timeout=60_000)
-            page.locator("tr", has_text="/BlackLion/SET_MODE").filter(
-                has_text="SUCCESS"
-            ).first.wait_for(timeout=60_000)
-            page.screenshot(path=str(tmp_path / "commands.png"), full_page=True)
-            # a parameter's chart: the archive's samples it is drawn from hold points
-            with page.expect_response(
-                lambda r: "/parameters/BlackLion/ADCS_HK_cycle/samples" in r.url, timeout=60_000
-            ) as got:
-                page.goto(
-                    base + "/telemetry/parameters/BlackLion/ADCS_HK_cycle/-/chart" + c,
-                    timeout=60_000,
-                )
-            samples = got.value.json().get("sample", [])
-            assert sum(s.get("n", 0) for s in samples) >= 10, samples[:3]
-            page.locator("canvas").first.wait_for(timeout=30_000)
-            page.screenshot(path=str(tmp_path / "chart.png"), full_page=True)
-            # the event list: the FSW's mode change and the accepted command, source FSW
-            page.goto(base + "/events" + c, timeout=60_000)
-            page.locator("tr", has_text="MODE_CHANGED").first.wait_for(timeout=60_000)
-            events = page.locator("tr", has_text="FSW").all_inner_texts()
-            assert any("CMD_ACCEPTED" in e for e in events), events
-            page.screenshot(path=str(tmp_path / "events.png"), full_page=True)
-        finally:
-            browser.close()
+    with browser_page(1400, 1000) as (page, errors):
+        # alarms: a row naming a parameter the datasheet limits
+        page.goto(base + "/alarms" + c, timeout=60_000)
+        page.get_by_text("/BlackLion/ADCS_HK_").first.wait_for(timeout=60_000)
+        rows = page.locator("tr").all_inner_texts()
+        shown = {w for r in rows for w in r.split() if w.startswith("/BlackLion/")}
+        assert shown and shown <= limited, (shown, rows)
+        page.screenshot(path=str(tmp_path / "alarms.png"), full_page=True)
+        # command history: SET_MODE, its completion SUCCESS (the Complete verifier)
+        page.goto(base + "/commanding/history" + c, timeout=60_000)
+        row = page.locator("tr", has_text="/BlackLion/SET_MODE").first
+        row.wait_for(timeout=60_000)
+        page.locator("tr", has_text="/BlackLion/SET_MODE").filter(
+            has_text="SUCCESS"
+        ).first.wait_for(timeout=60_000)
+        page.screenshot(path=str(tmp_path / "commands.png"), full_page=True)
+        # a parameter's chart: the archive's samples it is drawn from hold points
+        with page.expect_response(
+            lambda r: "/parameters/BlackLion/ADCS_HK_cycle/samples" in r.url, timeout=60_000
+        ) as got:
+            page.goto(
+                base + "/telemetry/parameters/BlackLion/ADCS_HK_cycle/-/chart" + c,
+                timeout=60_000,
+            )
+        samples = got.value.json().get("sample", [])
+        assert sum(s.get("n", 0) for s in samples) >= 10, samples[:3]
+        page.locator("canvas").first.wait_for(timeout=30_000)
+        page.screenshot(path=str(tmp_path / "chart.png"), full_page=True)
+        # the event list: the FSW's mode change and the accepted command, source FSW
+        page.goto(base + "/events" + c, timeout=60_000)
+        page.locator("tr", has_text="MODE_CHANGED").first.wait_for(timeout=60_000)
+        events = page.locator("tr", has_text="FSW").all_inner_texts()
+        assert any("CMD_ACCEPTED" in e for e in events), events
+        page.screenshot(path=str(tmp_path / "events.png"), full_page=True)
     for name in ("alarms", "commands", "chart", "events"):
         shutil.copyfile(tmp_path / f"{name}.png", ARTIFACT.with_name(f"yamcs-{name}.png"))
 
