@@ -182,8 +182,9 @@ $(BINDINGS)/go/.tested: bindings/go/pb/.stamp $(GO_SOURCES)
 	touch $@
 
 # The Rust crate (bindings/rust): fmt, clippy (if installed), its tests (the shared vectors) and
-# its example nodes (the oscillator, a listener, the null node of bench/delegates.py), all in
-# the release profile so that they share one build; cargo's own cache in build/rust/target;
+# its example nodes (the oscillator, a listener, the null node of bench/delegates.py, the async
+# ground of tests/test_conformance.py), all in the release profile so that they share one
+# build; cargo's own cache in build/rust/target;
 # links the system libzmq (bindings/rust/.cargo/config.toml).
 RUST_SOURCES = $(shell find bindings/rust -type f -not -path '*/target/*') $(PROTOS)
 $(BINDINGS)/rust/.tested: $(RUST_SOURCES)
@@ -191,7 +192,7 @@ $(BINDINGS)/rust/.tested: $(RUST_SOURCES)
 	  cargo fmt --check && \
 	  { ! cargo clippy --version > /dev/null 2>&1 || cargo clippy -q --release --all-targets -- -D warnings; } && \
 	  cargo test -q --release && cargo build -q --release --examples
-	cp $(addprefix $(BINDINGS)/rust/target/release/examples/blacklion-rust-,oscillator listener null-node) $(BINDINGS)/rust/
+	cp $(addprefix $(BINDINGS)/rust/target/release/examples/blacklion-rust-,oscillator listener null-node ground) $(BINDINGS)/rust/
 	touch $@
 
 # The Java module (bindings/java): `mvn install` makes the protobuf classes (protoc from Maven

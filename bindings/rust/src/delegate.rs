@@ -39,6 +39,8 @@ pub struct Curve {
 /// Options of a Delegate.
 #[derive(Clone, Debug)]
 pub struct Options {
+    /// Sync, Listener, or Async (the Router is then an [`AsyncRouter`](crate::AsyncRouter)'s
+    /// side of the queues: see [`run_async_node`](crate::run_async_node)).
     pub kind: Kind,
     /// Wait this long for Welcome (default 30 s).
     pub connect_timeout: Duration,
@@ -170,9 +172,6 @@ impl<'r> Delegate<'r> {
         addr: &str,
         opt: Options,
     ) -> Result<Delegate<'r>, String> {
-        if opt.kind == Kind::Async {
-            return Err("async nodes are not supported by the Rust Delegate yet".into());
-        }
         let unix = addr.starts_with("unix://");
         if !unix && !addr.starts_with("tcp://") && !addr.starts_with("ipc://") {
             return Err(format!("controller '{addr}': not a tcp://, ipc:// or unix:// address"));
@@ -684,7 +683,8 @@ impl<'r> Delegate<'r> {
         let r = self.router.step(t.sim_time_ns, t.dt_ns);
         self.call("step", r)?;
         let mut early = vec![];
-        if !t.hold && !self.core.publish_names().is_empty() && k + 1 < self.ticks {
+        let early_publish = self.opt.kind == Kind::Sync; // async: the app's sends come later
+        if early_publish && !t.hold && !self.core.publish_names().is_empty() && k + 1 < self.ticks {
             // the state after this step is what the next Tick would publish: send it now
             let batched = self.core.batched();
             early = self.publish(t.sim_time_ns + t.dt_ns, k + 1, !batched)?;

@@ -6,8 +6,12 @@
 //! - [`Core`]: the node rules without I/O (the twin of src/blacklion/protocol/node.py).
 //! - [`Delegate`]: the sockets and the wait loop around a [`Core`].
 //! - [`Router`]: the node's own code; [`Ports`] holds what it provides, wants and exposes.
-//! - [`run_node`]: the node's command line and environment, as the other Delegates.
+//! - [`AsyncRouter`]: an async node's code, its application on a thread of its own talking to
+//!   the run through an [`App`] (send, inbox, wait_until; lock-step by default).
+//! - [`run_node`], [`run_async_node`]: the node's command line and environment, as the other
+//!   Delegates.
 
+mod async_node;
 mod core;
 mod delegate;
 mod link;
@@ -39,12 +43,13 @@ pub mod pb {
 pub use pb::blacklion::v1;
 
 pub use crate::core::{Core, DataResult, Kind, Message, NodeError, Publication, Stats};
+pub use async_node::{App, AsyncRouter};
 pub use delegate::{
     Delegate, Options, EXIT_ABORTED, EXIT_CONTROLLER_LOST, EXIT_NODE_FAILURE, EXIT_OK,
     EXIT_PROTOCOL, EXIT_TERMINATED, PROBE_INTERVAL,
 };
 pub use machine::{transitions, Role, State, Transition, STATES};
-pub use node::{parse_args, run_node, token_from_env, Args};
+pub use node::{parse_args, run_async_node, run_node, token_from_env, Args};
 pub use router::{
     descriptor_set, float_text, Context, Ports, Router, RouterError, Variable, DESCRIPTORS,
 };

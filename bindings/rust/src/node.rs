@@ -1,6 +1,7 @@
 //! A node's command line and environment, as the Python, C++ and Go Delegates read them.
 use std::time::Duration;
 
+use crate::async_node::{self, AsyncRouter};
 use crate::core::Kind;
 use crate::delegate::{Curve, Delegate, Options, EXIT_NODE_FAILURE};
 use crate::router::Router;
@@ -13,7 +14,8 @@ pub struct Args {
     pub name: String,
     pub controller: String,
     pub token_file: String,
-    pub kind: Kind,
+    /// `--kind`; None: the Router's own (sync for a [`Router`], async for an [`AsyncRouter`]).
+    pub kind: Option<Kind>,
     pub timeout: Duration,
 }
 
@@ -23,7 +25,7 @@ pub fn parse_args<S: AsRef<str>>(argv: &[S]) -> Result<Args, String> {
         name: String::new(),
         controller: String::new(),
         token_file: String::new(),
-        kind: Kind::Sync,
+        kind: None,
         timeout: Duration::from_secs(30),
     };
     let mut i = 0;
@@ -41,7 +43,7 @@ pub fn parse_args<S: AsRef<str>>(argv: &[S]) -> Result<Args, String> {
             "--controller" => a.controller = val,
             "--name" => a.name = val,
             "--token-file" => a.token_file = val,
-            "--kind" => a.kind = val.parse()?,
+            "--kind" => a.kind = Some(val.parse()?),
             "--timeout" => {
                 let s: f64 = val.parse().map_err(|_| format!("--timeout {val}: not seconds"))?;
                 if !(s > 0.0 && s.is_finite()) {
@@ -134,32 +136,64 @@ pub(crate) fn curve_from_env() -> Result<Option<Curve>, String> {
     Ok(Some(Curve { server_public, public, secret }))
 }
 
-/// Runs `router` as a node to the end of the run; returns the exit code for
-/// `std::process::exit`. `argv` is the command line without the program name.
-pub fn run_node<S: AsRef<str>>(router: &mut dyn Router, argv: &[S]) -> i32 {
-    let setup = || -> Result<(Args, Options), String> {
-        let a = parse_args(argv)?;
-        let opt = Options {
-            kind: a.kind,
-            connect_timeout: a.timeout,
-            token: token_from_env(&a.token_file)?,
-            batched: std::env::var("BLACKLION_BATCHED").map_or(true, |v| v != "0"),
-            curve: curve_from_env()?,
-            zmtp: std::env::var("BLACKLION_ZMTP").map_or(true, |v| v != "0"),
-        };
-        Ok((a, opt))
-    };
-    let (a, opt) = match setup() {
-        Ok(x) => x,
-        Err(e) => {
-            eprintln!("run_node: {e}");
-            return EXIT_NODE_FAILURE;
+/// The command line and the environment as a Delegate's options; `async_router`: the node's
+/// code is an [`AsyncRouter`] (kind async, and only that), else a [`Router`] (sync or listener).
+fn setup<S: AsRef<str>>(argv: &[S], async_router: bool) -> Result<(Args, Options), String> {
+    let a = parse_args(argv)?;
+    let kind = match (a.kind, async_router) {
+        (None, false) => Kind::Sync,
+        (None, true) | (Some(Kind::Async), true) => Kind::Async,
+        (Some(Kind::Async), false) => {
+            return Err("kind async needs an AsyncRouter: run it with run_async_node".into())
         }
+        (Some(k), true) => return Err(format!("an AsyncRouter runs as kind async, not {k:?}")),
+        (Some(k), false) => k,
     };
+    let opt = Options {
+        kind,
+        connect_timeout: a.timeout,
+        token: token_from_env(&a.token_file)?,
+        batched: std::env::var("BLACKLION_BATCHED").map_or(true, |v| v != "0"),
+        curve: curve_from_env()?,
+        zmtp: std::env::var("BLACKLION_ZMTP").map_or(true, |v| v != "0"),
+    };
+    Ok((a, opt))
+}
+
+fn run_delegate(router: &mut dyn Router, a: &Args, opt: Options) -> i32 {
     match Delegate::new(router, &a.name, &a.controller, opt) {
         Ok(mut d) => d.run(),
         Err(e) => {
             eprintln!("run_node: {e}");
+            EXIT_NODE_FAILURE
+        }
+    }
+}
+
+/// Runs `router` as a node (sync, or a listener with `--kind listener`) to the end of the run;
+/// returns the exit code for `std::process::exit`. `argv` is the command line without the
+/// program name.
+pub fn run_node<S: AsRef<str>>(router: &mut dyn Router, argv: &[S]) -> i32 {
+    match setup(argv, false) {
+        Ok((a, opt)) => run_delegate(router, &a, opt),
+        Err(e) => {
+            eprintln!("run_node: {e}");
+            EXIT_NODE_FAILURE
+        }
+    }
+}
+
+/// Runs `router` as an async node (docs/writing-a-node.md, "Async nodes"): the Delegate on a
+/// thread of its own, the application (`router.main`) on this one once `initialize` has
+/// returned; returns the Delegate's exit code (1 if the application failed) once both are done.
+pub fn run_async_node<S: AsRef<str>>(router: &mut dyn AsyncRouter, argv: &[S]) -> i32 {
+    match setup(argv, true) {
+        Ok((a, opt)) => {
+            let name = a.name.clone();
+            async_node::run_with(router, &name, move |r| run_delegate(r, &a, opt))
+        }
+        Err(e) => {
+            eprintln!("run_async_node: {e}");
             EXIT_NODE_FAILURE
         }
     }
@@ -183,13 +217,30 @@ mod tests {
         ])
         .unwrap();
         assert_eq!(a.controller, "tcp://127.0.0.1:5");
-        assert_eq!((a.name.as_str(), a.kind, a.token_file.as_str()), ("m1", Kind::Listener, "/t"));
+        assert_eq!(
+            (a.name.as_str(), a.kind, a.token_file.as_str()),
+            ("m1", Some(Kind::Listener), "/t")
+        );
         assert_eq!(a.timeout, Duration::from_millis(2500));
         let e = parse_args(&["--name", "m1", "--controller", "x", "--bogus", "1"]).unwrap_err();
         assert_eq!(e, "unknown argument --bogus");
         assert_eq!(parse_args(&["--name"]).unwrap_err(), "--name needs a value");
         assert!(parse_args(&["--name", "a", "--controller", "b", "--kind", "fast"]).is_err());
         assert!(parse_args(&["--name", "a", "--controller", "b", "--timeout", "-1"]).is_err());
+    }
+
+    #[test]
+    fn the_kind_is_the_routers_unless_given_and_must_fit_it() {
+        let base = ["--name", "g", "--controller", "tcp://127.0.0.1:1"];
+        let with = |k: &'static str| [&base[..], &["--kind", k]].concat();
+        assert_eq!(setup(&base, false).unwrap().1.kind, Kind::Sync);
+        assert_eq!(setup(&base, true).unwrap().1.kind, Kind::Async);
+        assert_eq!(setup(&with("async"), true).unwrap().1.kind, Kind::Async);
+        assert_eq!(setup(&with("listener"), false).unwrap().1.kind, Kind::Listener);
+        let e = setup(&with("async"), false).unwrap_err();
+        assert_eq!(e, "kind async needs an AsyncRouter: run it with run_async_node");
+        let e = setup(&with("sync"), true).unwrap_err();
+        assert_eq!(e, "an AsyncRouter runs as kind async, not Sync");
     }
 
     #[test]
