@@ -195,7 +195,15 @@ def test_the_c_node_leaks_nothing_under_leak_sanitizer(how, tmp_path):
 
 
 CURVE = ["c", "cpp", "java", "rust"]  # Go's zmq4 has no CURVE: its refusal is in go's own tests
-ASYNC_REFUSED = ["go", "java", "rust"]  # C and C++ run async nodes (the C API's main callback)
+ASYNC_REFUSED = ["go", "java"]  # C and C++ run async nodes (the C API's main callback)
+ASYNC_GROUNDS = {  # twins of the C++ test node's ground role; config broken = true: broken-ground
+    "rust": BUILD / "rust" / "blacklion-rust-ground",
+}
+CPP_TEST_NODE = (  # tests/test_cpp_interop.py's TEST_NODE: the reference ground (--role ground)
+    Path(os.environ.get("BLACKLION_CPP_BUILD", ROOT / "build" / "cpp"))
+    / "tests"
+    / "blacklion-test-node"
+)
 LISTENERS = {
     "java": BUILD / "java" / "blacklion-java-listener",
     "rust": BUILD / "rust" / "blacklion-rust-listener",
@@ -238,6 +246,69 @@ def test_an_async_node_is_refused_at_once_naming_the_delegate(lang):
     r = subprocess.run([*argv, "--kind", "async"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 1
     assert re.search(r"async nodes are not supported by the \w+ Delegate", r.stderr), r.stderr
+
+
+def ground_ring(tmp_path, name, command, **config):
+    """The Python oscillator pair and an async ground node run by ``command``, which sends
+    ground.cmd at 0.3 s and 0.7 s (recorded: no node wants it) and receives m1.state;
+    (summary, run dir, the ground's report)."""
+    report = tmp_path / f"{name}-ground.json"
+    cfg = {"subscribe": ["m1.state"], "at_s": [0.3, 0.7], "report": str(report), **config}
+    ground = (
+        f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(command)}\n'
+        "config = { " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in cfg.items()) + " }\n"
+    )
+    top = 'ticks = 200\n[recording]\nnames = ["m1.state", "m2.state", "ground.cmd"]\n'
+    summary, d = run(tmp_path, name, [node("m1"), node("m2"), ground], top=top)
+    return summary, d, json.loads(report.read_text()) if report.exists() else None
+
+
+@pytest.fixture(scope="module")
+def cpp_ground_run(tmp_path_factory):
+    """The ring with the C++ test node's ground role: the bytes every language's ground records."""
+    if not CPP_TEST_NODE.is_file():
+        pytest.skip(f"{CPP_TEST_NODE} is not built: run `make cpp`")
+    tmp = tmp_path_factory.mktemp("cpp-ground")
+    summary, d, report = ground_ring(tmp, "cpp", [str(CPP_TEST_NODE), "--role", "ground"])
+    assert summary["status"] == "completed", summary["error"]
+    return (d / "recording.blr").read_bytes(), report
+
+
+@pytest.fixture
+def ground(lang):
+    """The language's async ground node (ASYNC_GROUNDS), skipped if it is not built."""
+    if not ASYNC_GROUNDS[lang].is_file():
+        pytest.skip(f"{ASYNC_GROUNDS[lang]} is not built: run `make bindings`")
+    return ASYNC_GROUNDS[lang]
+
+
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_an_async_ground_sends_in_lock_step_and_records_the_cpp_grounds_bytes(
+    lang, ground, cpp_ground_run, tmp_path
+):
+    from blacklion import recording
+
+    summary, d, report = ground_ring(tmp_path, lang, [str(ground)])
+    assert summary["status"] == "completed", summary["error"]
+    assert summary["nodes"]["ground"]["language"].startswith(LANGUAGE[lang])
+    assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
+    seen = summary["ticks"]  # m1.state, every tick
+    assert report == {"reason": "completed", "seen": seen, "sent_at_ns": [300_000_000, 700_000_000]}
+    assert report == cpp_ground_run[1]
+    cmd = recording.load(d)["ground.cmd"]
+    assert list(cmd["tick"]) == [30, 70] and list(cmd["sim_time_ns"]) == [300_000_000, 700_000_000]
+    assert list(cmd["position_m"]) == [0.0, 1.0] and list(cmd["velocity_m_s"]) == [0.3, 0.7]
+    assert (d / "recording.blr").read_bytes() == cpp_ground_run[0]
+
+
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_a_failing_async_application_is_a_node_failure_naming_it(lang, ground, tmp_path):
+    summary, _, report = ground_ring(tmp_path, lang, [str(ground)], broken=True)
+    assert summary["status"] == "failed"
+    assert "node 'ground' failed" in summary["error"], summary["error"]
+    assert "the application failed" in summary["error"] and "ground script bug" in summary["error"]
+    assert summary["nodes"]["ground"]["exit_code"] == 1
+    assert report is None
 
 
 def test_sigterm_exits_143(lang, tmp_path, procs):
