@@ -1,6 +1,6 @@
 """The Rust Delegate (bindings/rust) beyond the conformance suite (tests/test_conformance.py):
 every transport and control link, the plain protocol, the null node (CURVE, a listener,
-SIGTERM and async's refusal are in the conformance suite). The nodes are built by `make bindings` (build/rust); skipped, naming the command, when
+SIGTERM and async nodes are in the conformance suite). The nodes are built by `make bindings` (build/rust); skipped, naming the command, when
 they are not.
 """
 
