@@ -248,7 +248,7 @@ def test_an_async_node_is_refused_at_once_naming_the_delegate(lang):
     assert re.search(r"async nodes are not supported by the \w+ Delegate", r.stderr), r.stderr
 
 
-def ground_ring(tmp_path, name, command, **config):
+def ground_ring(tmp_path, name, command, top="ticks = 200\n", **config):
     """The Python oscillator pair and an async ground node run by ``command``, which sends
     ground.cmd at 0.3 s and 0.7 s (recorded: no node wants it) and receives m1.state;
     (summary, run dir, the ground's report)."""
@@ -258,7 +258,7 @@ def ground_ring(tmp_path, name, command, **config):
         f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(command)}\n'
         "config = { " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in cfg.items()) + " }\n"
     )
-    top = 'ticks = 200\n[recording]\nnames = ["m1.state", "m2.state", "ground.cmd"]\n'
+    top = f'{top}[recording]\nnames = ["m1.state", "m2.state", "ground.cmd"]\n'
     summary, d = run(tmp_path, name, [node("m1"), node("m2"), ground], top=top)
     return summary, d, json.loads(report.read_text()) if report.exists() else None
 
@@ -309,6 +309,41 @@ def test_a_failing_async_application_is_a_node_failure_naming_it(lang, ground, t
     assert "the application failed" in summary["error"] and "ground script bug" in summary["error"]
     assert summary["nodes"]["ground"]["exit_code"] == 1
     assert report is None
+
+
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_sigterm_ends_an_async_node_and_its_application_exit_143(lang, ground, tmp_path):
+    """SIGTERM to the async node mid-run (paced): the Delegate ends, the application's
+    wait_until returns false with the reason, and the node exits 143."""
+    import threading
+
+    out, done = tmp_path / lang, {}
+
+    def terminate_mid_run():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "summary" not in done:
+            try:
+                ticks = json.loads((out / "summary.json").read_text()).get("ticks", 0)
+                pid = json.loads((out / "pids.json").read_text())["nodes"]["ground"]
+            except (OSError, ValueError, KeyError):
+                ticks = 0
+            if ticks >= 40:
+                os.kill(pid, signal.SIGTERM)
+                done["terminated"] = ticks
+                return
+            time.sleep(0.02)
+
+    t = threading.Thread(target=terminate_mid_run, daemon=True)
+    t.start()
+    summary, d, report = ground_ring(tmp_path, lang, [str(ground)], top="ticks = 600\npace = 1\n")
+    done["summary"] = summary
+    t.join()
+    assert "terminated" in done, "the ground was not terminated"
+    assert summary["status"] == "failed" and summary["ticks"] < 600
+    assert summary["nodes"]["ground"]["exit_code"] == 143
+    assert "terminated by SIGTERM" in (d / "logs" / "ground.log").read_text()
+    assert report["reason"] == "aborted: terminated"
+    assert report["sent_at_ns"] == [300_000_000, 700_000_000][: len(report["sent_at_ns"])]
 
 
 def test_sigterm_exits_143(lang, tmp_path, procs):
