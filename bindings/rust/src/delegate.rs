@@ -683,7 +683,8 @@ impl<'r> Delegate<'r> {
         let r = self.router.step(t.sim_time_ns, t.dt_ns);
         self.call("step", r)?;
         let mut early = vec![];
-        let early_publish = self.opt.kind == Kind::Sync; // async: the app's sends come later
+        // not async (as the C++ Delegate): the application's sends go out at the next Tick
+        let early_publish = self.opt.kind == Kind::Sync;
         if early_publish && !t.hold && !self.core.publish_names().is_empty() && k + 1 < self.ticks {
             // the state after this step is what the next Tick would publish: send it now
             let batched = self.core.batched();
