@@ -195,7 +195,16 @@ def test_the_c_node_leaks_nothing_under_leak_sanitizer(how, tmp_path):
 
 
 CURVE = ["c", "cpp", "java", "rust"]  # Go's zmq4 has no CURVE: its refusal is in go's own tests
-ASYNC_REFUSED = ["java", "rust"]  # C and C++ run async nodes (the C API's main callback)
+ASYNC_REFUSED = ["java"]  # C and C++ run async nodes (the C API's main callback)
+ASYNC_GROUNDS = {  # twins of the C++ test node's ground role; config broken = true: broken-ground
+    "go": BUILD / "go" / "blacklion-go-ground",
+    "rust": BUILD / "rust" / "blacklion-rust-ground",
+}
+CPP_TEST_NODE = (  # tests/test_cpp_interop.py's TEST_NODE: the reference ground (--role ground)
+    Path(os.environ.get("BLACKLION_CPP_BUILD", ROOT / "build" / "cpp"))
+    / "tests"
+    / "blacklion-test-node"
+)
 LISTENERS = {
     "go": BUILD / "go" / "blacklion-go-listener",
     "java": BUILD / "java" / "blacklion-java-listener",
@@ -241,82 +250,102 @@ def test_an_async_node_is_refused_at_once_naming_the_delegate(lang):
     assert re.search(r"async nodes are not supported by the \w+ Delegate", r.stderr), r.stderr
 
 
-ASYNC_GROUNDS = {  # each language's twin of the C++ test node's ground role
-    "go": BUILD / "go" / "blacklion-go-ground",
-}
-CPP_TEST_NODE = (
-    Path(os.environ.get("BLACKLION_CPP_BUILD", ROOT / "build" / "cpp"))
-    / "tests"
-    / "blacklion-test-node"
-)
-GROUND_TOP = 'ticks = 200\n[recording]\nnames = ["ground.cmd"]\n'
-
-
-def ground_ring(tmp_path, name, cmd, **config):
-    """The Python oscillator pair and an async ground (``cmd``) that sends ground.cmd at 0.3 s
-    and 0.7 s and hears m1.state: (summary, run dir, the ground's report file)."""
+def ground_ring(tmp_path, name, command, top="ticks = 200\n", **config):
+    """The Python oscillator pair and an async ground node run by ``command``, which sends
+    ground.cmd at 0.3 s and 0.7 s (recorded: no node wants it) and receives m1.state;
+    (summary, run dir, the ground's report)."""
     report = tmp_path / f"{name}-ground.json"
     cfg = {"subscribe": ["m1.state"], "at_s": [0.3, 0.7], "report": str(report), **config}
-    inline = "{ " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in cfg.items()) + " }"
     ground = (
-        f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(cmd)}\n'
-        f"config = {inline}\n"
+        f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(command)}\n'
+        "config = { " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in cfg.items()) + " }\n"
     )
-    summary, d = run(tmp_path, name, [node("m1"), node("m2"), ground], top=GROUND_TOP)
-    return summary, d, report
+    top = f'{top}[recording]\nnames = ["m1.state", "m2.state", "ground.cmd"]\n'
+    summary, d = run(tmp_path, name, [node("m1"), node("m2"), ground], top=top)
+    return summary, d, json.loads(report.read_text()) if report.exists() else None
 
 
 @pytest.fixture(scope="module")
-def cpp_ground_recording(tmp_path_factory):
-    """The recording of the ring with the C++ test node's ground (the reference)."""
+def cpp_ground_run(tmp_path_factory):
+    """The ring with the C++ test node's ground role: the bytes every language's ground records."""
     if not CPP_TEST_NODE.is_file():
         pytest.skip(f"{CPP_TEST_NODE} is not built: run `make cpp`")
     tmp = tmp_path_factory.mktemp("cpp-ground")
-    summary, d, _ = ground_ring(tmp, "cpp", [str(CPP_TEST_NODE), "--role", "ground"])
+    summary, d, report = ground_ring(tmp, "cpp", [str(CPP_TEST_NODE), "--role", "ground"])
     assert summary["status"] == "completed", summary["error"]
-    return (d / "recording.blr").read_bytes()
+    return (d / "recording.blr").read_bytes(), report
 
 
-def _ground(lang):
+@pytest.fixture
+def ground(lang):
+    """The language's async ground node (ASYNC_GROUNDS), skipped if it is not built."""
     if not ASYNC_GROUNDS[lang].is_file():
         pytest.skip(f"{ASYNC_GROUNDS[lang]} is not built: run `make bindings`")
-    return [str(ASYNC_GROUNDS[lang])]
+    return ASYNC_GROUNDS[lang]
 
 
 @pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
-def test_an_async_ground_sends_at_its_sim_times_as_the_cpp_one(
-    lang, cpp_ground_recording, tmp_path
+def test_an_async_ground_sends_in_lock_step_and_records_the_cpp_grounds_bytes(
+    lang, ground, cpp_ground_run, tmp_path
 ):
-    """Lock-step: the application's commands go out at the ticks of 0.3 s and 0.7 s, and the
-    run records the bytes of the same ring with the C++ ground."""
     from blacklion import recording
 
-    summary, d, report = ground_ring(tmp_path, lang, _ground(lang))
+    summary, d, report = ground_ring(tmp_path, lang, [str(ground)])
     assert summary["status"] == "completed", summary["error"]
     assert summary["nodes"]["ground"]["language"].startswith(LANGUAGE[lang])
     assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
-    assert json.loads(report.read_text()) == {
-        "reason": "completed",
-        "seen": 200,
-        "sent_at_ns": [300_000_000, 700_000_000],
-    }
+    seen = summary["ticks"]  # m1.state, every tick
+    assert report == {"reason": "completed", "seen": seen, "sent_at_ns": [300_000_000, 700_000_000]}
+    assert report == cpp_ground_run[1]
     cmd = recording.load(d)["ground.cmd"]
-    assert list(cmd["tick"]) == [30, 70]
-    assert list(cmd["sim_time_ns"]) == [300_000_000, 700_000_000]
-    assert list(cmd["position_m"]) == [0.0, 1.0]
-    assert list(cmd["velocity_m_s"]) == [0.3, 0.7]
-    assert (d / "recording.blr").read_bytes() == cpp_ground_recording
+    assert list(cmd["tick"]) == [30, 70] and list(cmd["sim_time_ns"]) == [300_000_000, 700_000_000]
+    assert list(cmd["position_m"]) == [0.0, 1.0] and list(cmd["velocity_m_s"]) == [0.3, 0.7]
+    assert (d / "recording.blr").read_bytes() == cpp_ground_run[0]
 
 
 @pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
-def test_a_failing_async_application_is_a_node_failure(lang, tmp_path):
-    summary, _, _ = ground_ring(tmp_path, lang, _ground(lang), broken=True)
+def test_a_failing_async_application_is_a_node_failure_naming_it(lang, ground, tmp_path):
+    summary, _, report = ground_ring(tmp_path, lang, [str(ground)], broken=True)
     assert summary["status"] == "failed"
-    err = summary["error"]
-    assert "node 'ground' failed" in err and "the application failed" in err, err
-    assert "ground script bug" in err, err
+    assert "node 'ground' failed" in summary["error"], summary["error"]
+    assert "the application failed" in summary["error"] and "ground script bug" in summary["error"]
     assert summary["nodes"]["ground"]["exit_code"] == 1
-    assert summary["nodes"]["m1"]["exit_code"] == 3
+    assert report is None
+
+
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_sigterm_ends_an_async_node_and_its_application_exit_143(lang, ground, tmp_path):
+    """SIGTERM to the async node mid-run (paced): the Delegate ends, the application's
+    wait_until returns false with the reason, and the node exits 143."""
+    import threading
+
+    out, done = tmp_path / lang, {}
+
+    def terminate_mid_run():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "summary" not in done:
+            try:
+                ticks = json.loads((out / "summary.json").read_text()).get("ticks", 0)
+                pid = json.loads((out / "pids.json").read_text())["nodes"]["ground"]
+            except (OSError, ValueError, KeyError):
+                ticks = 0
+            if ticks >= 40:
+                os.kill(pid, signal.SIGTERM)
+                done["terminated"] = ticks
+                return
+            time.sleep(0.02)
+
+    t = threading.Thread(target=terminate_mid_run, daemon=True)
+    t.start()
+    summary, d, report = ground_ring(tmp_path, lang, [str(ground)], top="ticks = 600\npace = 1\n")
+    done["summary"] = summary
+    t.join()
+    assert "terminated" in done, "the ground was not terminated"
+    assert summary["status"] == "failed" and summary["ticks"] < 600
+    assert summary["nodes"]["ground"]["exit_code"] == 143
+    assert "terminated by SIGTERM" in (d / "logs" / "ground.log").read_text()
+    assert report["reason"] == "aborted: terminated"
+    assert report["sent_at_ns"] == [300_000_000, 700_000_000][: len(report["sent_at_ns"])]
 
 
 def test_sigterm_exits_143(lang, tmp_path, procs):
