@@ -331,37 +331,33 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(
-        prog="blacklion", description="Black Lion distributed spacecraft simulation"
-    )
-    p.add_argument(
-        "--version",
-        action=_VersionAction,
-        help="the package's, the compiled C++ library's and the protocol's version",
-    )
-    sub = p.add_subparsers(dest="cmd", required=True)
+def _scenario_args(q) -> None:
+    q.add_argument("scenario", help="scenario TOML file")
+    q.add_argument("--out", help="run directory (default runs/<name>-<time>)")
+    q.add_argument("--pace", help="'max' or a real-time factor (1 = real time)")
+    q.add_argument("--variant", help="apply the scenario's [variants.<name>] (e.g. yamcs)")
+    q.add_argument("--duration", type=float, help="sim seconds (overrides the scenario)")
+    q.add_argument("--transport", choices=list(TRANSPORTS))
+    q.add_argument("--port", type=int, help="control port for tcp (0 = any free port)")
+    q.add_argument("--quiet", action="store_true", help="no progress lines")
 
-    def scenario_args(q):
-        q.add_argument("scenario", help="scenario TOML file")
-        q.add_argument("--out", help="run directory (default runs/<name>-<time>)")
-        q.add_argument("--pace", help="'max' or a real-time factor (1 = real time)")
-        q.add_argument("--variant", help="apply the scenario's [variants.<name>] (e.g. yamcs)")
-        q.add_argument("--duration", type=float, help="sim seconds (overrides the scenario)")
-        q.add_argument("--transport", choices=list(TRANSPORTS))
-        q.add_argument("--port", type=int, help="control port for tcp (0 = any free port)")
-        q.add_argument("--quiet", action="store_true", help="no progress lines")
 
+def _add_run(sub) -> None:
     q = sub.add_parser("run", help="run a scenario: controller plus every local node")
-    scenario_args(q)
+    _scenario_args(q)
     q.add_argument(
         "--compare",
         metavar="GOLDEN_RUN_DIR",
         help="compare the recording with this golden run at the end (the scenario's [compare] "
         "tolerances apply): exit 4 if it departs beyond tolerance (docs/regression.md)",
     )
+    q.set_defaults(handler=lambda args: _run(args, launch=True))
     q = sub.add_parser("controller", help="run only the controller; every node is started by hand")
-    scenario_args(q)
+    _scenario_args(q)
+    q.set_defaults(handler=lambda args: _run(args, launch=False))
+
+
+def _add_node(sub) -> None:
     q = sub.add_parser("node", help="run one Python node against a controller")
     q.add_argument(
         "--controller",
@@ -398,12 +394,21 @@ def main(argv=None) -> int:
         help="without CURVE: the file holding this node's token (RUN_DIR/tokens/NAME.token, or "
         "the scenario's token_file; default $BLACKLION_NODE_TOKEN, then $BLACKLION_NODE_TOKEN_FILE)",
     )
+    q.set_defaults(handler=_node)
+
+
+def _add_credentials(sub) -> None:
     q = sub.add_parser("keys", help="create CURVE key pairs (NAME.key public, NAME.key_secret)")
     q.add_argument("dir", help="directory to write the keys into")
     q.add_argument("names", nargs="+", help="one key pair per name, e.g. controller ground sbc")
+    q.set_defaults(handler=_keys)
     q = sub.add_parser("token", help="create a node token file for [[nodes]] token_file")
     q.add_argument("file", help="the file to write (mode 0600)")
     q.add_argument("--force", action="store_true", help="replace an existing file")
+    q.set_defaults(handler=_token)
+
+
+def _add_datasheet(sub) -> None:
     q = sub.add_parser(
         "datasheet",
         help="check a board's datasheet; print its register map, it as SEDS XML, or its XTCE",
@@ -411,21 +416,50 @@ def main(argv=None) -> int:
     q.add_argument("action", choices=["check", "show", "seds", "xtce"])
     q.add_argument("file", help="the datasheet TOML (docs/datasheet.md), e.g. fsw/datasheet.toml")
     q.add_argument("--out", help="xtce: the XTCE mission database to write (for the ground)")
-    q = sub.add_parser("report", help="figures and report.md from a run directory")
+    q.set_defaults(handler=_datasheet)
+
+
+def _add_after_the_run(sub) -> None:
+    """The tools that read a run directory: report, timeline, diff, inspect."""
+    from blacklion.diff.cli import add_arguments as diff_args
     from blacklion.report.cli import add_arguments as report_args
 
+    q = sub.add_parser("report", help="figures and report.md from a run directory")
     report_args(q)
+    q.set_defaults(handler=_lazy("blacklion.report.cli", "run"))
     q = sub.add_parser(
         "timeline", help="telecommands, their acceptance and the telemetry that followed"
     )
     q.add_argument("run_dir")
     q.add_argument("--json", action="store_true")
+    q.set_defaults(handler=_timeline)
+    q = sub.add_parser(
+        "diff",
+        help="compare two runs message by message; exit 0 identical (within tolerance), "
+        "1 different, 2 error",
+        description="Compare two recordings message by message: per message name the first "
+        "tick where they differ, the fields and their values (telemetry by decoded parameter), "
+        "within per-field tolerances (docs/regression.md).",
+    )
+    diff_args(q)
+    q.set_defaults(handler=_lazy("blacklion.diff.cli", "run"))
+    q = sub.add_parser("inspect", help="summarize a run directory")
+    q.add_argument("run_dir")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(handler=_inspect)
+
+
+def _add_ctl(sub) -> None:
+    from blacklion.controller.ctl import add_arguments as ctl_args
+
     q = sub.add_parser(
         "ctl", help="live control of a running controller: halt, step, resume, peek, poke, fault"
     )
-    from blacklion.controller.ctl import add_arguments as ctl_args
-
     ctl_args(q)
+    q.set_defaults(handler=_lazy("blacklion.controller.ctl", "main"))
+
+
+def _add_batch(sub) -> None:
     q = sub.add_parser(
         "batch",
         help="Monte Carlo: N runs of a scenario on Dask (or locally); `batch report DIR`",
@@ -464,20 +498,15 @@ def main(argv=None) -> int:
     q.add_argument("--duration", type=float, help="sim seconds of every run")
     q.add_argument("--out", help="batch directory (default runs/<name>-batch-<time>)")
     q.add_argument("--quiet", action="store_true", help="no line per finished run")
-    q = sub.add_parser(
-        "diff",
-        help="compare two runs message by message; exit 0 identical (within tolerance), "
-        "1 different, 2 error",
-        description="Compare two recordings message by message: per message name the first "
-        "tick where they differ, the fields and their values (telemetry by decoded parameter), "
-        "within per-field tolerances (docs/regression.md).",
-    )
-    from blacklion.diff.cli import add_arguments as diff_args
+    q.set_defaults(handler=_lazy("blacklion.batch", "main"))
 
-    diff_args(q)
+
+def _add_tools(sub) -> None:
+    """ground open, doctor, scenario schema."""
     q = sub.add_parser("ground", help="ground tools: `ground open RUN_DIR` reopens Yamcs on a run")
     q.add_argument("action", choices=["open"])
     q.add_argument("rest", nargs=argparse.REMAINDER, help="RUN_DIR [--node NAME] [--http-port N]")
+    q.set_defaults(handler=_ground_open)
     q = sub.add_parser(
         "doctor",
         help="check what this installation can run (compiled modules, qemu, Java, Yamcs, ...); "
@@ -486,6 +515,7 @@ def main(argv=None) -> int:
     q.add_argument(
         "--root", help="the checkout with the FSW and Yamcs builds (default: found from here)"
     )
+    q.set_defaults(handler=_doctor)
     q = sub.add_parser(
         "scenario", help="scenario files: `scenario schema` prints their JSON Schema"
     )
@@ -496,59 +526,70 @@ def main(argv=None) -> int:
     )
     q.add_argument("--node", metavar="TYPE", help="only the config of this node type")
     q.add_argument("--out", help="write it to this file (default: stdout)")
-    q = sub.add_parser("inspect", help="summarize a run directory")
-    q.add_argument("run_dir")
-    q.add_argument("--json", action="store_true")
+    q.set_defaults(handler=_scenario_schema)
+
+
+def _lazy(module: str, function: str):
+    """A handler imported when its command runs (``blacklion run`` loads no report code)."""
+    return lambda args: getattr(importlib.import_module(module), function)(args)
+
+
+def _timeline(args) -> int:
+    from blacklion import timeline
+
+    return timeline.main([args.run_dir] + (["--json"] if args.json else []))
+
+
+def _ground_open(args) -> int:
+    from blacklion.nodes.yamcs.reopen import main as _open
+
+    return _open(args.rest)
+
+
+def _doctor(args) -> int:
+    from blacklion import doctor
+
+    return doctor.main(args.root)
+
+
+#: the subcommands, in the order ``blacklion --help`` lists them: each adds its parsers
+COMMANDS = (
+    _add_run,
+    _add_node,
+    _add_credentials,
+    _add_datasheet,
+    _add_after_the_run,
+    _add_ctl,
+    _add_batch,
+    _add_tools,
+)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="blacklion", description="Black Lion distributed spacecraft simulation"
+    )
+    p.add_argument(
+        "--version",
+        action=_VersionAction,
+        help="the package's, the compiled C++ library's and the protocol's version",
+    )
+    sub = p.add_subparsers(dest="cmd", required=True)
+    for add in COMMANDS:
+        add(sub)
+    return p
+
+
+def main(argv=None) -> int:
     raw = sys.argv[1:] if argv is None else list(argv)
     if raw[:2] == ["batch", "report"] and len(raw) == 3:  # `blacklion batch report DIR`
         from blacklion import batch_report
 
         return batch_report.report(raw[2])
-    args = p.parse_args(argv)
-    if args.cmd == "run":
-        return _run(args, launch=True)
-    if args.cmd == "controller":
-        return _run(args, launch=False)
-    if args.cmd == "node":
-        return _node(args)
+    args = parser().parse_args(argv)
     if args.cmd == "batch":
-        from blacklion import batch
-
-        args.argv = list(sys.argv[2:] if argv is None else argv[1:])
-        return batch.main(args)
-    if args.cmd == "keys":
-        return _keys(args)
-    if args.cmd == "token":
-        return _token(args)
-    if args.cmd == "datasheet":
-        return _datasheet(args)
-    if args.cmd == "ctl":
-        from blacklion.controller.ctl import main as _ctl
-
-        return _ctl(args)
-    if args.cmd == "report":
-        from blacklion.report.cli import run as _report
-
-        return _report(args)
-    if args.cmd == "diff":
-        from blacklion.diff.cli import run as _diff
-
-        return _diff(args)
-    if args.cmd == "ground":
-        from blacklion.nodes.yamcs.reopen import main as _open
-
-        return _open(args.rest)
-    if args.cmd == "doctor":
-        from blacklion import doctor
-
-        return doctor.main(args.root)
-    if args.cmd == "scenario":
-        return _scenario_schema(args)
-    if args.cmd == "timeline":
-        from blacklion import timeline
-
-        return timeline.main([args.run_dir] + (["--json"] if args.json else []))
-    return _inspect(args)
+        args.argv = raw[1:]
+    return args.handler(args)
 
 
 if __name__ == "__main__":
