@@ -105,155 +105,179 @@ def _pool(run_dir: Path):
 
 def entries(run_dir) -> list[dict]:
     """The timeline as dicts, in time order: ``kind`` tc | tm | fault, ``t_s``, ``tick``."""
-    from google.protobuf import message_factory
-
     from blacklion.recording import iter_envelopes
 
     run_dir = Path(run_dir)
-    pool = _pool(run_dir)
-    ds = _datasheet()
     start_ns = 0
     sp = run_dir / "scenario.json"
     if sp.exists():
         start_ns = json.loads(sp.read_text()).get("start_time_ns", 0)
-    classes: dict = {}
-
-    def cls(typ):
-        if typ not in classes:
-            try:
-                classes[typ] = message_factory.GetMessageClass(pool.FindMessageTypeByName(typ))
-            except KeyError:
-                classes[typ] = None
-        return classes[typ]
-
-    out: list[dict] = []
-    pending: list[dict] = []
-    events: list[tuple[int, float, dict]] = []  # the FSW's EVENT packets: (tick, t_s, packet)
-    last_hk: dict | None = None
-    spans: dict[int, dict] = {}  # fault id -> its open span entry
-    tc_faults: dict[tuple[int, str], list] = {}
+    tl = _Timeline(_Classes(_pool(run_dir)), _datasheet())
     for env in iter_envelopes(run_dir / "recording.blr"):
         t_s = (env.sim_time_ns - start_ns) / 1e9
         if env.name == RECORD_NAME:
-            c = cls(env.type)
-            if c is None:
-                continue
-            for ev in c.FromString(env.payload).events:
-                if ev.packet >= 0 or ev.kind == "delay":
-                    was = decode_telecommand(ev.original_bytes or ev.new_bytes)
-                    what = f" ({was['command'] or '?'} seq {was['seq']})" if was else ""
-                    e = {
-                        "kind": "fault",
-                        "t_s": t_s,
-                        "tick": env.tick,
-                        "fault": ev.fault,
-                        "fault_kind": ev.kind,
-                        "target": ev.target,
-                        "detail": ev.detail + what,
-                        "count": 1,
-                        "original": ev.original_bytes.hex(),
-                        "new": ev.new_bytes.hex(),
-                    }
-                    out.append(e)
-                    tc_faults.setdefault((env.tick, ev.target), []).append(e)
-                    continue
-                sp_ = spans.get(ev.fault)
-                if sp_ is not None and sp_["last_tick"] >= env.tick - 1:
-                    sp_["count"] += 1
-                    sp_["last_tick"] = env.tick
-                    sp_["t_end_s"] = t_s
-                    continue
-                e = {
-                    "kind": "fault",
-                    "t_s": t_s,
-                    "tick": env.tick,
-                    "t_end_s": t_s,
-                    "last_tick": env.tick,
-                    "fault": ev.fault,
-                    "fault_kind": ev.kind,
-                    "target": ev.target,
-                    "field": ev.field,
-                    "detail": ev.detail
-                    or (f"first {_nums(ev.original)} -> {_nums(ev.value)}" if ev.field else ""),
-                    "count": 1,
-                }
-                spans[ev.fault] = e
-                out.append(e)
-            continue
-        if env.type != CCSDS_TYPE:
-            continue
-        c = cls(CCSDS_TYPE)
+            tl.faults(env, t_s)
+        elif env.type == CCSDS_TYPE:
+            tl.packets(env, t_s)
+    return tl.finish()
+
+
+class _Classes:
+    """Message classes by full type name from the run's schema (None: not in it)."""
+
+    def __init__(self, pool):
+        self.pool = pool
+        self.classes: dict = {}
+
+    def __call__(self, typ: str):
+        from google.protobuf import message_factory
+
+        if typ not in self.classes:
+            try:
+                self.classes[typ] = message_factory.GetMessageClass(
+                    self.pool.FindMessageTypeByName(typ)
+                )
+            except KeyError:
+                self.classes[typ] = None
+        return self.classes[typ]
+
+
+class _Timeline:
+    """The entries as the recording is read in order: faults (a span per fault that changes
+    messages tick after tick, an entry per changed packet), telecommands, and the changes of
+    the discrete telemetry in ADCS_HK, which also answer the telecommands waiting."""
+
+    def __init__(self, cls: _Classes, ds):
+        self.cls, self.ds = cls, ds
+        self.out: list[dict] = []
+        self.pending: list[dict] = []  # telecommands not yet answered
+        self.events: list[tuple[int, float, dict]] = []  # the FSW's EVENT packets
+        self.last_hk: dict | None = None
+        self.spans: dict[int, dict] = {}  # fault id -> its open span entry
+        self.tc_faults: dict[tuple[int, str], list] = {}  # (tick, message) -> packet faults
+
+    def faults(self, env, t_s: float) -> None:
+        c = self.cls(env.type)
         if c is None:
-            continue
-        msg = c.FromString(env.payload)
-        for p in msg.packet:
+            return
+        for ev in c.FromString(env.payload).events:
+            if ev.packet >= 0 or ev.kind == "delay":
+                self._packet_fault(env, t_s, ev)
+            else:
+                self._message_fault(env, t_s, ev)
+
+    def _packet_fault(self, env, t_s: float, ev) -> None:
+        was = decode_telecommand(ev.original_bytes or ev.new_bytes)
+        what = f" ({was['command'] or '?'} seq {was['seq']})" if was else ""
+        e = {
+            "kind": "fault",
+            "t_s": t_s,
+            "tick": env.tick,
+            "fault": ev.fault,
+            "fault_kind": ev.kind,
+            "target": ev.target,
+            "detail": ev.detail + what,
+            "count": 1,
+            "original": ev.original_bytes.hex(),
+            "new": ev.new_bytes.hex(),
+        }
+        self.out.append(e)
+        self.tc_faults.setdefault((env.tick, ev.target), []).append(e)
+
+    def _message_fault(self, env, t_s: float, ev) -> None:
+        span = self.spans.get(ev.fault)
+        if span is not None and span["last_tick"] >= env.tick - 1:  # the same span goes on
+            span["count"] += 1
+            span["last_tick"] = env.tick
+            span["t_end_s"] = t_s
+            return
+        e = {
+            "kind": "fault",
+            "t_s": t_s,
+            "tick": env.tick,
+            "t_end_s": t_s,
+            "last_tick": env.tick,
+            "fault": ev.fault,
+            "fault_kind": ev.kind,
+            "target": ev.target,
+            "field": ev.field,
+            "detail": ev.detail
+            or (f"first {_nums(ev.original)} -> {_nums(ev.value)}" if ev.field else ""),
+            "count": 1,
+        }
+        self.spans[ev.fault] = e
+        self.out.append(e)
+
+    def packets(self, env, t_s: float) -> None:
+        c = self.cls(CCSDS_TYPE)
+        if c is None:
+            return
+        for p in c.FromString(env.payload).packet:
             p = bytes(p)
             tc = decode_telecommand(p)
             if tc is not None:
-                tc.update(
-                    kind="tc",
-                    t_s=t_s,
-                    tick=env.tick,
-                    message=env.name,
-                    verdict="no response",
-                    answered_t_s=None,
-                    counter=None,
-                    faults=[
-                        f for f in tc_faults.get((env.tick, env.name), []) if f["new"] == p.hex()
-                    ],
-                    _waited=0,
-                )
-                out.append(tc)
-                pending.append(tc)
+                self._telecommand(env, t_s, tc, p)
                 continue
             try:
-                pkts = ds.decode_packets(p)
+                pkts = self.ds.decode_packets(p)
             except DatasheetError:
                 continue
             for hk in pkts:
                 if hk.get("name") == "EVENT":
-                    events.append((env.tick, t_s, hk))
-                if hk.get("name") != "ADCS_HK":
-                    continue
-                if last_hk is None:
-                    out.append(
-                        {
-                            "kind": "tm",
-                            "t_s": t_s,
-                            "tick": env.tick,
-                            "message": env.name,
-                            "text": "first ADCS_HK: "
-                            + ", ".join(f"{k}={_show(k, hk[k])}" for k in DISCRETE)
-                            + f", cmd_accept={hk['cmd_accept']}, cmd_reject={hk['cmd_reject']}",
-                        }
-                    )
-                else:
-                    _answer(pending, last_hk, hk, env.tick, t_s, out, env.name)
-                    changes = [
-                        f"{k} {_show(k, last_hk[k])} -> {_show(k, hk[k])}"
-                        for k in DISCRETE
-                        if hk[k] != last_hk[k]
-                    ]
-                    if changes:
-                        out.append(
-                            {
-                                "kind": "tm",
-                                "t_s": t_s,
-                                "tick": env.tick,
-                                "message": env.name,
-                                "text": ", ".join(changes),
-                            }
-                        )
-                last_hk = hk
-    for e in out:
-        e.pop("_waited", None)
-        e.pop("last_tick", None)
-        if e["kind"] == "tc":
-            e["judged_by"] = "counters"
-    if events:
-        _judge_by_events([e for e in out if e["kind"] == "tc"], events)
-    out.sort(key=lambda e: (e["tick"], {"fault": 0, "tc": 1, "tm": 2}[e["kind"]]))
-    return out
+                    self.events.append((env.tick, t_s, hk))
+                if hk.get("name") == "ADCS_HK":
+                    self._housekeeping(env, t_s, hk)
+
+    def _telecommand(self, env, t_s: float, tc: dict, p: bytes) -> None:
+        faults = self.tc_faults.get((env.tick, env.name), [])
+        tc.update(
+            kind="tc",
+            t_s=t_s,
+            tick=env.tick,
+            message=env.name,
+            verdict="no response",
+            answered_t_s=None,
+            counter=None,
+            faults=[f for f in faults if f["new"] == p.hex()],
+            _waited=0,
+        )
+        self.out.append(tc)
+        self.pending.append(tc)
+
+    def _housekeeping(self, env, t_s: float, hk: dict) -> None:
+        last = self.last_hk
+        self.last_hk = hk
+        if last is None:
+            text = (
+                "first ADCS_HK: "
+                + ", ".join(f"{k}={_show(k, hk[k])}" for k in DISCRETE)
+                + f", cmd_accept={hk['cmd_accept']}, cmd_reject={hk['cmd_reject']}"
+            )
+        else:
+            _answer(self.pending, last, hk, env.tick, t_s, self.out, env.name)
+            changes = [
+                f"{k} {_show(k, last[k])} -> {_show(k, hk[k])}"
+                for k in DISCRETE
+                if hk[k] != last[k]
+            ]
+            if not changes:
+                return
+            text = ", ".join(changes)
+        self.out.append(
+            {"kind": "tm", "t_s": t_s, "tick": env.tick, "message": env.name, "text": text}
+        )
+
+    def finish(self) -> list[dict]:
+        out = self.out
+        for e in out:
+            e.pop("_waited", None)
+            e.pop("last_tick", None)
+            if e["kind"] == "tc":
+                e["judged_by"] = "counters"
+        if self.events:
+            _judge_by_events([e for e in out if e["kind"] == "tc"], self.events)
+        out.sort(key=lambda e: (e["tick"], {"fault": 0, "tc": 1, "tm": 2}[e["kind"]]))
+        return out
 
 
 def _judge_by_events(tcs: list[dict], events: list[tuple[int, float, dict]]) -> None:
