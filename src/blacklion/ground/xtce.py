@@ -147,57 +147,121 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
         {"name": SPACE_SYSTEM, "shortDescription": f"{ds.board['name']} mission database"},
     )
     _el(root, "Header", version=ds.board["version"], validationStatus="Working")
+    _Telemetry(ds, root).build()
+    _Telecommands(ds, root).build()
+    return ET.ElementTree(root)
 
-    # ---- telemetry -----------------------------------------------------------------------
-    tm = _el(root, "TelemetryMetaData")
-    ptypes = _el(tm, "ParameterTypeSet")
-    params = _el(tm, "ParameterSet")
-    containers = _el(tm, "ContainerSet")
-    made: set[str] = set()
 
-    def bits_type(bits: int) -> str:
+def _enumeration(t, ds: dsm.Datasheet, enum: str) -> None:
+    lst = _el(t, "EnumerationList")
+    for label, value in ds.enums[enum].items():
+        _el(lst, "Enumeration", value=value, label=label)
+
+
+def _int_type(parent, tag: str, name: str, bits: int, signed: bool):
+    return _el(parent, tag, name=name, signed=str(signed).lower(), sizeInBits=bits)
+
+
+def _raw_int(parent, bits: int, signed: bool):
+    return _el(
+        parent,
+        "IntegerDataEncoding",
+        sizeInBits=bits,
+        encoding="twosComplement" if signed else "unsigned",
+    )
+
+
+class _Telemetry:
+    """TelemetryMetaData: the parameter types (shared by type where they can be), the
+    parameters and the containers of the primary header, the secondary header and each
+    telemetry packet."""
+
+    def __init__(self, ds: dsm.Datasheet, root):
+        self.ds = ds
+        tm = _el(root, "TelemetryMetaData")
+        self.ptypes = _el(tm, "ParameterTypeSet")
+        self.params = _el(tm, "ParameterSet")
+        self.containers = _el(tm, "ContainerSet")
+        self.made: set[str] = set()
+
+    def build(self) -> None:
+        for name, bits in TM_PRIMARY:
+            self.parameter(name, self.bits_type(bits), "CCSDS primary header")
+        self.container(
+            ROOT_CONTAINER,
+            [n for n, _ in TM_PRIMARY],
+            abstract=True,
+            description="CCSDS space packet primary header",
+        )
+        self._secondary_header()
+        for p in self.ds.telemetry.values():
+            entries = []
+            for f in p.fields:
+                ref = self.typed_field(p.name, f)
+                for i in [None] if f.count == 1 else range(f.count):
+                    name = parameter_name(p.name, f.name, i)
+                    self.parameter(name, ref, f.description, api_name(p.name, f.name, i))
+                    entries.append(name)
+            self.container(
+                p.name,
+                entries,
+                base=TM_CONTAINER,
+                criteria=[("PKT_APID", p.apid)],
+                description=p.description,
+            )
+
+    def _secondary_header(self) -> None:
+        sec = []
+        for f in self.ds.raw["telemetry"]["secondary_header"]:
+            name = TM_SECONDARY_PREFIX + f["name"].upper()
+            ref = self.field_type(f["type"], None)
+            if f.get("unit"):
+                field = dsm.Field(f["name"].upper(), f["type"], 1, 0, unit=f["unit"])
+                ref = self.typed_field("TM", field)
+            self.parameter(name, ref, "cFS telemetry secondary header (MET)")
+            sec.append(name)
+        self.container(
+            TM_CONTAINER,
+            sec,
+            abstract=True,
+            base=ROOT_CONTAINER,
+            criteria=[("TYPE", 0), ("SEC_HDR_FLG", 1)],
+            description="cFS telemetry packet: time secondary header",
+        )
+
+    def bits_type(self, bits: int) -> str:
         name = f"uint{bits}_t"
-        if name not in made:
-            made.add(name)
-            t = _el(ptypes, "IntegerParameterType", name=name, signed="false", sizeInBits=bits)
+        if name not in self.made:
+            self.made.add(name)
+            t = _el(self.ptypes, "IntegerParameterType", name=name, signed="false", sizeInBits=bits)
             _int_encoding(t, bits, False)
         return name
 
-    def field_type(f_type: str, enum: str | None) -> str:
+    def field_type(self, f_type: str, enum: str | None) -> str:
+        """The shared parameter type of a field type (or of an enumeration over it)."""
         bits = dsm.TYPES[f_type][1] * 8
-        if enum is not None:
-            name = f"{enum}_{f_type}_t"
-            if name not in made:
-                made.add(name)
-                t = _el(ptypes, "EnumeratedParameterType", name=name)
-                _int_encoding(t, bits, f_type.startswith("i"))
-                lst = _el(t, "EnumerationList")
-                for label, value in ds.enums[enum].items():
-                    _el(lst, "Enumeration", value=value, label=label)
+        name = _type_name(f_type) if enum is None else f"{enum}_{f_type}_t"
+        if name in self.made:
             return name
-        name = _type_name(f_type)
-        if name not in made:
-            made.add(name)
-            if f_type.startswith("f"):
-                t = _el(ptypes, "FloatParameterType", name=name, sizeInBits=bits)
-                _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
-            else:
-                signed = f_type.startswith("i")
-                t = _el(
-                    ptypes,
-                    "IntegerParameterType",
-                    name=name,
-                    signed=str(signed).lower(),
-                    sizeInBits=bits,
-                )
-                _int_encoding(t, bits, signed)
+        self.made.add(name)
+        if enum is not None:
+            t = _el(self.ptypes, "EnumeratedParameterType", name=name)
+            _int_encoding(t, bits, f_type.startswith("i"))
+            _enumeration(t, self.ds, enum)
+        elif f_type.startswith("f"):
+            t = _el(self.ptypes, "FloatParameterType", name=name, sizeInBits=bits)
+            _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
+        else:
+            signed = f_type.startswith("i")
+            t = _int_type(self.ptypes, "IntegerParameterType", name, bits, signed)
+            _int_encoding(t, bits, signed)
         return name
 
-    def typed_field(packet: str, f: dsm.Field) -> str:
+    def typed_field(self, packet: str, f: dsm.Field) -> str:
         """The parameter type of one field: shared by type (and enumeration) when it has no
         unit, calibration or limits; else its own ``<PACKET>_<field>_t`` with them."""
         if not (f.unit or f.calibration or f.limits):
-            return field_type(f.type, f.enum)
+            return self.field_type(f.type, f.enum)
         name = f"{packet}_{f.name}_t"
         bits = dsm.TYPES[f.type][1] * 8
         signed = f.type.startswith("i")
@@ -206,257 +270,198 @@ def build(ds: dsm.Datasheet) -> ET.ElementTree:
                 raise dsm.DatasheetError(
                     f"packet {packet}.{f.name}: no calibration or limits on an enumeration"
                 )
-            t = _el(ptypes, "EnumeratedParameterType", name=name)
+            t = _el(self.ptypes, "EnumeratedParameterType", name=name)
             _units(t, f.unit)
             _int_encoding(t, bits, signed)
-            lst = _el(t, "EnumerationList")
-            for label, value in ds.enums[f.enum].items():
-                _el(lst, "Enumeration", value=value, label=label)
+            _enumeration(t, self.ds, f.enum)
             return name
         if f.type.startswith("f"):
-            t = _el(ptypes, "FloatParameterType", name=name, sizeInBits=bits)
+            t = _el(self.ptypes, "FloatParameterType", name=name, sizeInBits=bits)
             _units(t, f.unit)
             enc = _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
         elif f.calibration:  # counts in, a float out
-            t = _el(ptypes, "FloatParameterType", name=name, sizeInBits=64)
+            t = _el(self.ptypes, "FloatParameterType", name=name, sizeInBits=64)
             _units(t, f.unit)
-            enc = _el(
-                t,
-                "IntegerDataEncoding",
-                sizeInBits=bits,
-                encoding="twosComplement" if signed else "unsigned",
-            )
+            enc = _raw_int(t, bits, signed)
         else:
-            t = _el(
-                ptypes,
-                "IntegerParameterType",
-                name=name,
-                signed=str(signed).lower(),
-                sizeInBits=bits,
-            )
+            t = _int_type(self.ptypes, "IntegerParameterType", name, bits, signed)
             _units(t, f.unit)
-            enc = _el(
-                t,
-                "IntegerDataEncoding",
-                sizeInBits=bits,
-                encoding="twosComplement" if signed else "unsigned",
-            )
+            enc = _raw_int(t, bits, signed)
         if f.calibration:
             poly = _el(_el(enc, "DefaultCalibrator"), "PolynomialCalibrator")
             for k, c in enumerate(f.calibration):
                 _el(poly, "Term", coefficient=_g(c), exponent=k)
         if f.limits is not None:
-            lim = f.limits
-            if lim.when is None:
-                ranges = _el(_el(t, "DefaultAlarm"), "StaticAlarmRanges")
-            else:
-                ca = _el(_el(t, "ContextAlarmList"), "ContextAlarm")
-                ranges = _el(ca, "StaticAlarmRanges")
-            for key, tag in (("soft", "WarningRange"), ("hard", "CriticalRange")):
-                r = getattr(lim, key)
-                if r is not None:
-                    _el(ranges, tag, minInclusive=_g(r[0]), maxInclusive=_g(r[1]))
-            if lim.when is not None:
-                other, value = lim.when
-                _el(
-                    _el(ca, "ContextMatch"),
-                    "Comparison",
-                    parameterRef=parameter_name(packet, other),
-                    value=value,
-                    comparisonOperator="==",
-                    useCalibratedValue="true",
-                )
+            _alarms(t, packet, f.limits)
         return name
 
-    def parameter(name: str, type_ref: str, description: str = "", alias: str = "") -> None:
+    def parameter(self, name: str, type_ref: str, description: str = "", alias: str = "") -> None:
         p = _el(
-            params,
+            self.params,
             "Parameter",
             **_describe({"name": name, "parameterTypeRef": type_ref}, description),
         )
         if alias:
             _el(_el(p, "AliasSet"), "Alias", nameSpace=ALIAS_NS, alias=alias)
 
-    def container(name, entries, *, abstract=False, base=None, criteria=(), description=""):
+    def container(self, name, entries, *, abstract=False, base=None, criteria=(), description=""):
         c = _el(
-            containers,
+            self.containers,
             "SequenceContainer",
             **_describe({"name": name, "abstract": str(abstract).lower()}, description),
         )
         el = _el(c, "EntryList")
         for e in entries:
             _el(el, "ParameterRefEntry", parameterRef=e)
-        if base is not None:
-            b = _el(_el(c, "BaseContainer", containerRef=base), "RestrictionCriteria")
-            if len(criteria) > 1:
-                b = _el(b, "ComparisonList")
-            for ref, value in criteria:
-                _el(
-                    b,
-                    "Comparison",
-                    parameterRef=ref,
-                    value=value,
-                    comparisonOperator="==",
-                    useCalibratedValue="false",
-                )
+        if base is None:
+            return
+        b = _el(_el(c, "BaseContainer", containerRef=base), "RestrictionCriteria")
+        if len(criteria) > 1:
+            b = _el(b, "ComparisonList")
+        for ref, value in criteria:
+            _el(
+                b,
+                "Comparison",
+                parameterRef=ref,
+                value=value,
+                comparisonOperator="==",
+                useCalibratedValue="false",
+            )
 
-    for name, bits in TM_PRIMARY:
-        parameter(name, bits_type(bits), "CCSDS primary header")
-    container(
-        ROOT_CONTAINER,
-        [n for n, _ in TM_PRIMARY],
-        abstract=True,
-        description="CCSDS space packet primary header",
-    )
-    sec = []
-    for f in ds.raw["telemetry"]["secondary_header"]:
-        name = TM_SECONDARY_PREFIX + f["name"].upper()
-        ref = field_type(f["type"], None)
-        if f.get("unit"):
-            ref = typed_field("TM", dsm.Field(f["name"].upper(), f["type"], 1, 0, unit=f["unit"]))
-        parameter(name, ref, "cFS telemetry secondary header (MET)")
-        sec.append(name)
-    container(
-        TM_CONTAINER,
-        sec,
-        abstract=True,
-        base=ROOT_CONTAINER,
-        criteria=[("TYPE", 0), ("SEC_HDR_FLG", 1)],
-        description="cFS telemetry packet: time secondary header",
-    )
-    for p in ds.telemetry.values():
-        entries = []
-        for f in p.fields:
-            ref = typed_field(p.name, f)
-            for i in [None] if f.count == 1 else range(f.count):
-                name = parameter_name(p.name, f.name, i)
-                parameter(name, ref, f.description, api_name(p.name, f.name, i))
-                entries.append(name)
-        container(
-            p.name,
-            entries,
-            base=TM_CONTAINER,
-            criteria=[("PKT_APID", p.apid)],
-            description=p.description,
+
+def _alarms(t, packet: str, lim) -> None:
+    """A field's soft and hard limits: always, or in the context of another parameter."""
+    if lim.when is None:
+        ranges = _el(_el(t, "DefaultAlarm"), "StaticAlarmRanges")
+    else:
+        ca = _el(_el(t, "ContextAlarmList"), "ContextAlarm")
+        ranges = _el(ca, "StaticAlarmRanges")
+    for key, tag in (("soft", "WarningRange"), ("hard", "CriticalRange")):
+        r = getattr(lim, key)
+        if r is not None:
+            _el(ranges, tag, minInclusive=_g(r[0]), maxInclusive=_g(r[1]))
+    if lim.when is not None:
+        other, value = lim.when
+        _el(
+            _el(ca, "ContextMatch"),
+            "Comparison",
+            parameterRef=parameter_name(packet, other),
+            value=value,
+            comparisonOperator="==",
+            useCalibratedValue="true",
         )
 
-    # ---- telecommands --------------------------------------------------------------------
-    cm = _el(root, "CommandMetaData")
-    atypes = _el(cm, "ArgumentTypeSet")
-    commands = _el(cm, "MetaCommandSet")
-    amade: set[str] = set()
 
-    def int_arg_type(name: str, bits: int, signed: bool, lo: int, hi: int) -> str:
-        if name not in amade:
-            amade.add(name)
-            t = _el(
-                atypes,
-                "IntegerArgumentType",
-                name=name,
-                signed=str(signed).lower(),
-                sizeInBits=bits,
+class _Telecommands:
+    """CommandMetaData: the abstract base command (the CCSDS primary header and the cFS
+    command secondary header) and one MetaCommand per telecommand, with its arguments' types
+    and its verifiers."""
+
+    def __init__(self, ds: dsm.Datasheet, root):
+        self.ds = ds
+        cm = _el(root, "CommandMetaData")
+        self.atypes = _el(cm, "ArgumentTypeSet")
+        self.commands = _el(cm, "MetaCommandSet")
+        self.made: set[str] = set()
+
+    def build(self) -> None:
+        self._base()
+        specs = {c["name"]: c for c in self.ds.raw["telecommand"]["commands"]}
+        for cmd in self.ds.commands.values():
+            self._command(cmd, {a["name"]: a for a in specs[cmd.name]["args"]})
+
+    def _base(self) -> None:
+        sec_tc = self.ds.raw["telecommand"]["secondary_header"]
+        if [(f["name"], f["type"]) for f in sec_tc] != [
+            ("function_code", "u8"),
+            ("checksum", "u8"),
+        ]:
+            raise dsm.DatasheetError(
+                "telecommand.secondary_header: expected function_code, checksum"
             )
-            _int_encoding(t, bits, signed)
-            _el(_el(t, "ValidRangeSet"), "ValidRange", minInclusive=lo, maxInclusive=hi)
-        return name
-
-    def arg_type(cmd: str, a: dsm.Field, spec: dict) -> str:
-        bits = dsm.TYPES[a.type][1] * 8
-        if a.count != 1:
-            raise dsm.DatasheetError(f"command {cmd}.{a.name}: array arguments not supported")
-        if a.enum is not None:
-            name = f"{a.enum}_{a.type}_arg_t"
-            if name not in amade:
-                amade.add(name)
-                t = _el(atypes, "EnumeratedArgumentType", name=name)
-                _int_encoding(t, bits, a.type.startswith("i"))
-                lst = _el(t, "EnumerationList")
-                for label, value in ds.enums[a.enum].items():
-                    _el(lst, "Enumeration", value=value, label=label)
-            return name
-        if a.type.startswith("f"):
-            name = f"{cmd}_{a.name}_arg_t"
-            t = _el(atypes, "FloatArgumentType", name=name, sizeInBits=bits)
-            _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
-            if "min" in spec or "max" in spec:
+        base = _el(
+            self.commands,
+            "MetaCommand",
+            name=TC_BASE,
+            abstract="true",
+            shortDescription="CCSDS telecommand with the cFS command secondary header",
+        )
+        al = _el(base, "ArgumentList")
+        apid_t = self.int_arg_type("apid_arg_t", 11, False, 0, 0x7FF)
+        _el(al, "Argument", name="ccsds_apid", argumentTypeRef=apid_t)
+        code_t = self.int_arg_type("function_code_arg_t", 8, False, 0, 127)
+        _el(al, "Argument", name="function_code", argumentTypeRef=code_t)
+        cc = _el(base, "CommandContainer", name=TC_BASE)
+        el = _el(cc, "EntryList")
+        for name, bits, value in TC_PRIMARY:
+            if value is None:
+                _el(el, "ArgumentRefEntry", argumentRef=name)
+            else:
                 _el(
-                    _el(t, "ValidRangeSet"),
-                    "ValidRange",
-                    **{
-                        k: spec[s]
-                        for k, s in (("minInclusive", "min"), ("maxInclusive", "max"))
-                        if s in spec
-                    },
+                    el, "FixedValueEntry", name=name, binaryValue=_hex(value, bits), sizeInBits=bits
                 )
-            return name
-        lo, hi = _INT_RANGE[a.type]
-        lo, hi = spec.get("min", lo), spec.get("max", hi)
-        plain = (lo, hi) == _INT_RANGE[a.type]
-        name = _type_name(a.type, "arg_t") if plain else f"{cmd}_{a.name}_arg_t"
-        return int_arg_type(name, bits, a.type.startswith("i"), lo, hi)
+        _el(el, "ArgumentRefEntry", argumentRef="function_code")
+        _el(el, "FixedValueEntry", name="checksum", binaryValue="00", sizeInBits=8)
 
-    sec_tc = ds.raw["telecommand"]["secondary_header"]
-    if [(f["name"], f["type"]) for f in sec_tc] != [("function_code", "u8"), ("checksum", "u8")]:
-        raise dsm.DatasheetError("telecommand.secondary_header: expected function_code, checksum")
-    base = _el(
-        commands,
-        "MetaCommand",
-        name=TC_BASE,
-        abstract="true",
-        shortDescription="CCSDS telecommand with the cFS command secondary header",
-    )
-    al = _el(base, "ArgumentList")
-    _el(
-        al,
-        "Argument",
-        name="ccsds_apid",
-        argumentTypeRef=int_arg_type("apid_arg_t", 11, False, 0, 0x7FF),
-    )
-    _el(
-        al,
-        "Argument",
-        name="function_code",
-        argumentTypeRef=int_arg_type("function_code_arg_t", 8, False, 0, 127),
-    )
-    cc = _el(base, "CommandContainer", name=TC_BASE)
-    el = _el(cc, "EntryList")
-    for name, bits, value in TC_PRIMARY:
-        if value is None:
-            _el(el, "ArgumentRefEntry", argumentRef=name)
-        else:
-            _el(el, "FixedValueEntry", name=name, binaryValue=_hex(value, bits), sizeInBits=bits)
-    _el(el, "ArgumentRefEntry", argumentRef="function_code")
-    _el(el, "FixedValueEntry", name="checksum", binaryValue="00", sizeInBits=8)
-
-    specs = {c["name"]: c for c in ds.raw["telecommand"]["commands"]}
-    for cmd in ds.commands.values():
-        m = _el(commands, "MetaCommand", **_describe({"name": cmd.name}, cmd.description))
+    def _command(self, cmd, arg_specs: dict) -> None:
+        m = _el(self.commands, "MetaCommand", **_describe({"name": cmd.name}, cmd.description))
         asl = _el(_el(m, "BaseMetaCommand", metaCommandRef=TC_BASE), "ArgumentAssignmentList")
-        _el(asl, "ArgumentAssignment", argumentName="ccsds_apid", argumentValue=ds.tc_apid)
+        _el(asl, "ArgumentAssignment", argumentName="ccsds_apid", argumentValue=self.ds.tc_apid)
         _el(asl, "ArgumentAssignment", argumentName="function_code", argumentValue=cmd.code)
-        arg_specs = {a["name"]: a for a in specs[cmd.name]["args"]}
         if cmd.args:
             al = _el(m, "ArgumentList")
             for a in cmd.args:
+                ref = self.arg_type(cmd.name, a, arg_specs[a.name])
                 _el(
                     al,
                     "Argument",
-                    **_describe(
-                        {
-                            "name": a.name,
-                            "argumentTypeRef": arg_type(cmd.name, a, arg_specs[a.name]),
-                        },
-                        a.description,
-                    ),
+                    **_describe({"name": a.name, "argumentTypeRef": ref}, a.description),
                 )
         cc = _el(m, "CommandContainer", name=cmd.name)
         el = _el(cc, "EntryList")
         for a in cmd.args:
             _el(el, "ArgumentRefEntry", argumentRef=a.name)
         _el(cc, "BaseContainer", containerRef=TC_BASE)
-        if VERIFIER_PACKET in ds.telemetry:
+        if VERIFIER_PACKET in self.ds.telemetry:
             _verifiers(m, cmd.code)
-    return ET.ElementTree(root)
+
+    def int_arg_type(self, name: str, bits: int, signed: bool, lo: int, hi: int) -> str:
+        if name not in self.made:
+            self.made.add(name)
+            t = _int_type(self.atypes, "IntegerArgumentType", name, bits, signed)
+            _int_encoding(t, bits, signed)
+            _el(_el(t, "ValidRangeSet"), "ValidRange", minInclusive=lo, maxInclusive=hi)
+        return name
+
+    def arg_type(self, cmd: str, a: dsm.Field, spec: dict) -> str:
+        bits = dsm.TYPES[a.type][1] * 8
+        if a.count != 1:
+            raise dsm.DatasheetError(f"command {cmd}.{a.name}: array arguments not supported")
+        if a.enum is not None:
+            name = f"{a.enum}_{a.type}_arg_t"
+            if name not in self.made:
+                self.made.add(name)
+                t = _el(self.atypes, "EnumeratedArgumentType", name=name)
+                _int_encoding(t, bits, a.type.startswith("i"))
+                _enumeration(t, self.ds, a.enum)
+            return name
+        if a.type.startswith("f"):
+            name = f"{cmd}_{a.name}_arg_t"
+            t = _el(self.atypes, "FloatArgumentType", name=name, sizeInBits=bits)
+            _el(t, "FloatDataEncoding", sizeInBits=bits, encoding="IEEE754_1985")
+            bounds = {
+                k: spec[s]
+                for k, s in (("minInclusive", "min"), ("maxInclusive", "max"))
+                if s in spec
+            }
+            if bounds:
+                _el(_el(t, "ValidRangeSet"), "ValidRange", **bounds)
+            return name
+        lo, hi = _INT_RANGE[a.type]
+        lo, hi = spec.get("min", lo), spec.get("max", hi)
+        plain = (lo, hi) == _INT_RANGE[a.type]
+        name = _type_name(a.type, "arg_t") if plain else f"{cmd}_{a.name}_arg_t"
+        return self.int_arg_type(name, bits, a.type.startswith("i"), lo, hi)
 
 
 #: the acknowledgment the command verifiers wait for: the FSW's EVENT packet (CMD_ACCEPTED or
