@@ -197,9 +197,9 @@ $(BINDINGS)/rust/.tested: $(RUST_SOURCES)
 # The Java module (bindings/java): `mvn install` makes the protobuf classes (protoc from Maven
 # Central), runs the JUnit tests (the shared vectors) and installs the jars in the local Maven
 # repository (~/.m2); offline (-o) once everything it needs is cached there, online only when
-# Maven says an artifact is missing. The example nodes (the oscillator, a listener, and the null
-# node and JeroMQ's raw round trip of bench/delegates.py: launcher.sh, one jar and the jars they
-# run on in lib/) go to build/java.
+# Maven says an artifact is missing. The example nodes (the oscillator, a listener, an async
+# ground, and the null node and JeroMQ's raw round trip of bench/delegates.py: launcher.sh, one
+# jar and the jars they run on in lib/) go to build/java.
 JAVA_SOURCES = $(shell find bindings/java -type f -not -path '*/target/*') $(PROTOS)
 MVN_JAVA := mvn -q -B -Dstyle.color=never -f bindings/java/pom.xml
 $(BINDINGS)/java/.tested: $(JAVA_SOURCES)
@@ -211,7 +211,7 @@ $(BINDINGS)/java/.tested: $(JAVA_SOURCES)
 	rm -rf $(BINDINGS)/java/lib
 	cp -r bindings/java/examples/target/lib $(BINDINGS)/java/lib
 	cp bindings/java/examples/target/blacklion-examples.jar $(BINDINGS)/java/
-	for n in oscillator listener null-node raw-rtt; do cp bindings/java/launcher.sh $(BINDINGS)/java/blacklion-java-$$n; done
+	for n in oscillator listener ground null-node raw-rtt; do cp bindings/java/launcher.sh $(BINDINGS)/java/blacklion-java-$$n; done
 	touch $@
 
 test: setup cpp fsw yamcs bindings

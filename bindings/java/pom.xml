@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- The Black Lion Delegate and Router for Java (docs/languages.md#java): the library
-     (blacklion/) and the example nodes (examples/: the oscillator, a listener, the null node and
-     JeroMQ's raw round trip of bench/delegates.py). `mvn -q install` builds, tests and installs
+     (blacklion/) and the example nodes (examples/: the oscillator, a listener, an async ground, the
+     null node and JeroMQ's raw round trip of bench/delegates.py). `mvn -q install` builds, tests and installs
      both; the generated protobuf classes come from ../../proto at build time. -->
 <project xmlns="http://maven.apache.org/POM/4.0.0"
          xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"

@@ -78,7 +78,11 @@ public final class Delegate {
 
   /** Options of a Delegate. */
   public static final class Options {
-    public Kind kind = Kind.SYNC;
+    /**
+     * Sync, async or listener; null (the default): async for an {@link AsyncRouter}, else sync. An
+     * async node needs an AsyncRouter, and an AsyncRouter runs only as an async node.
+     */
+    public Kind kind;
 
     /** Wait this long for Welcome (ms). */
     public long connectTimeoutMs = 30_000;
@@ -128,7 +132,15 @@ public final class Delegate {
   private final String name;
   private final String addr;
   private final Options opt;
+  private final Kind kind;
   private final Core core;
+
+  // an async node's run on a thread of its own (start, waitInitialized, join)
+  private final Object life = new Object();
+  private Thread thread;
+  private boolean initialized;
+  private boolean ended;
+  private int exitCode = EXIT_NODE_FAILURE;
 
   private ZMQ.Context ctx;
   private ZMQ.Socket dealer;
@@ -156,9 +168,22 @@ public final class Delegate {
 
   /** A Delegate for {@code router} named {@code name} at the control endpoint {@code addr}. */
   public Delegate(Router router, String name, String addr, Options opt) {
-    if (opt.kind == Kind.ASYNC) {
-      throw new IllegalArgumentException("async nodes are not supported by the Java Delegate yet");
+    boolean async = router instanceof AsyncRouter;
+    Kind kind = opt.kind != null ? opt.kind : async ? Kind.ASYNC : Kind.SYNC;
+    if (kind == Kind.ASYNC && !async) {
+      throw new IllegalArgumentException(
+          "an async node needs an AsyncRouter: "
+              + router.getClass().getName()
+              + " is a Router (subclass dev.blacklion.AsyncRouter and put the application in"
+              + " main())");
     }
+    if (async && kind != Kind.ASYNC) {
+      throw new IllegalArgumentException(
+          router.getClass().getName()
+              + " is an AsyncRouter: it runs as an async node, not "
+              + kind.name().toLowerCase(java.util.Locale.ROOT));
+    }
+    this.kind = kind;
     if (!addr.startsWith("tcp://")) {
       throw new IllegalArgumentException(
           "controller '"
@@ -170,7 +195,7 @@ public final class Delegate {
     this.name = name;
     this.addr = addr;
     this.opt = opt;
-    this.core = new Core(name, opt.kind, opt.batched);
+    this.core = new Core(name, kind, opt.batched);
     core.language = "java (" + System.getProperty("java.version") + ")";
     core.host = hostname();
     core.pid = (int) ProcessHandle.current().pid();
@@ -280,7 +305,7 @@ public final class Delegate {
     pub.setHandshakeIvl(HANDSHAKE_IVL_MS);
     secure(pub, true);
     sub = ctx.socket(SocketType.SUB);
-    sub.setRcvHWM(opt.kind == Kind.LISTENER ? 10000 : 0);
+    sub.setRcvHWM(kind == Kind.LISTENER ? 10000 : 0);
     sub.setHandshakeIvl(HANDSHAKE_IVL_MS);
     secure(sub, true);
     try {
@@ -519,8 +544,91 @@ public final class Delegate {
 
   // --- the run --------------------------------------------------------------------------------
 
-  /** Takes part in one run from registration to Finish; returns the exit code. */
+  /**
+   * Takes part in one run from registration to Finish; returns the exit code. For an async node
+   * that is {@link AsyncRouter#runWith}: the application's main() on this thread, the Delegate on
+   * a thread of its own.
+   */
   public int run() {
+    if (kind == Kind.ASYNC) {
+      return ((AsyncRouter) router).runWith(this);
+    }
+    return runHere();
+  }
+
+  /** Starts the run on a thread of its own (an async node's; see {@link #join}). */
+  void start() {
+    Thread t = new Thread(this::runAndEnd, "blacklion-delegate-" + name);
+    synchronized (life) {
+      if (thread != null) {
+        throw new IllegalStateException("the Delegate has been started already");
+      }
+      thread = t;
+    }
+    t.start();
+  }
+
+  private void runAndEnd() {
+    int code = EXIT_NODE_FAILURE;
+    try {
+      code = runHere();
+    } finally {
+      synchronized (life) {
+        exitCode = code;
+        ended = true;
+        life.notifyAll();
+      }
+    }
+  }
+
+  /** Blocks until the router's initialize has returned (true) or the run ended first (false). */
+  boolean waitInitialized() {
+    synchronized (life) {
+      boolean interrupted = false;
+      while (!initialized && !ended) {
+        try {
+          life.wait();
+        } catch (InterruptedException e) {
+          interrupted = true;
+        }
+      }
+      if (interrupted) {
+        Thread.currentThread().interrupt();
+      }
+      return initialized;
+    }
+  }
+
+  private void setInitialized() {
+    synchronized (life) {
+      initialized = true;
+      life.notifyAll();
+    }
+  }
+
+  /** Waits for the thread {@link #start} started to end; returns the run's exit code. */
+  int join() {
+    Thread t;
+    synchronized (life) {
+      t = thread;
+    }
+    boolean interrupted = false;
+    while (t != null && t.isAlive()) {
+      try {
+        t.join();
+      } catch (InterruptedException e) {
+        interrupted = true;
+      }
+    }
+    if (interrupted) {
+      Thread.currentThread().interrupt();
+    }
+    synchronized (life) {
+      return exitCode;
+    }
+  }
+
+  private int runHere() {
     Object signal = Signals.install(this);
     int code;
     boolean flush = true;
@@ -643,8 +751,10 @@ public final class Delegate {
               "initialize",
               () -> {
                 router.initialize(context);
+                router.afterInitialize(context);
                 return null;
               });
+          setInitialized();
           send(core.initializeDone());
           break;
         case DESIRED_NAMES_REQUEST:
@@ -656,7 +766,7 @@ public final class Delegate {
         case READY_CHECK:
           readyCheck();
           send(core.readyDone());
-          if (opt.kind == Kind.LISTENER) {
+          if (kind == Kind.LISTENER) {
             return listen();
           }
           break;

@@ -30,6 +30,21 @@ public final class Json {
     return v;
   }
 
+  /** {@code s} as a JSON string literal (quotes, backslashes and control characters escaped). */
+  public static String quote(String s) {
+    StringBuilder b = new StringBuilder("\"");
+    for (char c : s.toCharArray()) {
+      if (c == '"' || c == '\\') {
+        b.append('\\').append(c);
+      } else if (c < 0x20) {
+        b.append(String.format("\\u%04x", (int) c));
+      } else {
+        b.append(c);
+      }
+    }
+    return b.append('"').toString();
+  }
+
   /** A number of a parsed JSON value as a double (Long or Double). */
   public static double toDouble(Object v, String what) {
     if (v instanceof Number) {

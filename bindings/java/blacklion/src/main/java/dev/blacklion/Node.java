@@ -15,7 +15,7 @@ import org.zeromq.ZMQ;
 public final class Node {
   private Node() {}
 
-  /** The parsed command line. */
+  /** The parsed command line ({@code kind} null if not given: the router's). */
   public record Args(String name, String controller, String tokenFile, Kind kind, long timeoutMs) {}
 
   /** Reads the command line; other arguments are refused (IllegalArgumentException). */
@@ -23,7 +23,7 @@ public final class Node {
     String name = null;
     String controller = null;
     String tokenFile = null;
-    Kind kind = Kind.SYNC;
+    Kind kind = null;
     long timeoutMs = 30_000;
     for (int i = 0; i < argv.length; i++) {
       String key = argv[i];
@@ -172,7 +172,9 @@ public final class Node {
 
   /**
    * Runs {@code router} as a node to the end of the run; returns the exit code for System.exit (see
-   * {@link Delegate#EXIT_OK} and the others).
+   * {@link Delegate#EXIT_OK} and the others). An {@link AsyncRouter} is an async node (its main()
+   * on this thread, the Delegate on its own); any other Router is sync unless {@code --kind} says
+   * listener.
    */
   public static int runNode(Router router, String[] argv) {
     Delegate d;

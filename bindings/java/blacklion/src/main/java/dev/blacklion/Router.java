@@ -27,6 +27,9 @@ import java.util.TreeMap;
  * <p>Declare what the node publishes and wants with {@link #provide} and {@link #want} (in the
  * constructor or in initialize), and the variables {@code blacklion ctl} may peek and poke while
  * the run is halted with {@link #expose}.
+ *
+ * <p>For an event-driven program with a thread of its own (a node of kind async) subclass {@link
+ * AsyncRouter} instead.
  */
 public abstract class Router {
   private final TreeMap<String, Descriptor> provides = new TreeMap<>();
@@ -65,6 +68,9 @@ public abstract class Router {
 
   /** Once, after Initialize: the config, seed and times of the run. */
   public void initialize(Context ctx) throws Exception {}
+
+  /** Called by the Delegate right after {@link #initialize} returned (AsyncRouter uses it). */
+  void afterInitialize(Context ctx) {}
 
   /** This node's messages of the tick starting at {@code tNs}. */
   public List<Publication> routeOut(long tNs) throws Exception {

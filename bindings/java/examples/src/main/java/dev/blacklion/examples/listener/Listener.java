@@ -2,6 +2,7 @@ package dev.blacklion.examples.listener;
 
 import blacklion.examples.v1.Oscillator.MassState;
 import dev.blacklion.Context;
+import dev.blacklion.Json;
 import dev.blacklion.Message;
 import dev.blacklion.Node;
 import dev.blacklion.Router;
@@ -48,28 +49,14 @@ public final class Listener extends Router {
   @Override
   public void finish(String reason) {
     StringBuilder b =
-        new StringBuilder("{\"reason\": ").append(quote(reason)).append(", \"got\": {");
+        new StringBuilder("{\"reason\": ").append(Json.quote(reason)).append(", \"got\": {");
     String sep = "";
     for (Map.Entry<String, Long> e : got.entrySet()) {
-      b.append(sep).append(quote(e.getKey())).append(": ").append(e.getValue());
+      b.append(sep).append(Json.quote(e.getKey())).append(": ").append(e.getValue());
       sep = ", ";
     }
     b.append("}, \"newest_tick\": ").append(newestTick).append(", \"steps\": ").append(steps);
     System.out.println(b.append('}'));
-  }
-
-  private static String quote(String s) {
-    StringBuilder b = new StringBuilder("\"");
-    for (char c : s.toCharArray()) {
-      if (c == '"' || c == '\\') {
-        b.append('\\').append(c);
-      } else if (c < 0x20) {
-        b.append(String.format("\\u%04x", (int) c));
-      } else {
-        b.append(c);
-      }
-    }
-    return b.append('"').toString();
   }
 
   public static void main(String[] args) {
