@@ -195,7 +195,7 @@ def test_the_c_node_leaks_nothing_under_leak_sanitizer(how, tmp_path):
 
 
 CURVE = ["c", "cpp", "java", "rust"]  # Go's zmq4 has no CURVE: its refusal is in go's own tests
-ASYNC_REFUSED = ["go", "java", "rust"]  # C and C++ run async nodes (the C API's main callback)
+ASYNC_REFUSED = ["go", "rust"]  # C and C++ run async nodes (the C API's main callback)
 LISTENERS = {
     "java": BUILD / "java" / "blacklion-java-listener",
     "rust": BUILD / "rust" / "blacklion-rust-listener",
@@ -238,6 +238,81 @@ def test_an_async_node_is_refused_at_once_naming_the_delegate(lang):
     r = subprocess.run([*argv, "--kind", "async"], capture_output=True, text=True, timeout=30)
     assert r.returncode == 1
     assert re.search(r"async nodes are not supported by the \w+ Delegate", r.stderr), r.stderr
+
+
+ASYNC_GROUNDS = {  # each language's twin of the C++ test node's ground role (one entry a line)
+    "java": BUILD / "java" / "blacklion-java-ground",
+}
+CPP_GROUND = BUILD / "cpp" / "tests" / "blacklion-test-node"  # --role ground
+AT_S = [0.3, 0.7]
+
+
+def ground(cmd, report, broken=False):
+    """An async ground node: sends ground.cmd at each of AT_S, hears m1.state, reports."""
+    cfg = f'{{ subscribe = ["m1.state"], at_s = {AT_S}, report = "{report}"'
+    cfg += ", broken = true }" if broken else " }"
+    return (
+        f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(cmd)}\nconfig = {cfg}\n'
+    )
+
+
+def ground_ring(tmp_path, name, cmd, broken=False):
+    """The Python oscillator pair m1/m2 and the async ground: (summary, run dir, report path)."""
+    report = tmp_path / f"{name}-ground.json"
+    nodes = [node("m1"), node("m2"), ground(cmd, report, broken)]
+    top = 'ticks = 200\n[recording]\nnames = ["ground.cmd"]\n'  # no node wants it: record it
+    summary, d = run(tmp_path, name, nodes, top=top)
+    return summary, d, report
+
+
+@pytest.fixture(scope="module")
+def cpp_ground_run(tmp_path_factory):
+    """The reference: the same ring with the C++ ground (recording bytes, ground report)."""
+    if not CPP_GROUND.is_file():
+        pytest.skip(f"{CPP_GROUND} is not built: run `make cpp`")
+    tmp = tmp_path_factory.mktemp("cpp-ground")
+    summary, d, report = ground_ring(tmp, "cpp", [str(CPP_GROUND), "--role", "ground"])
+    assert summary["status"] == "completed", summary["error"]
+    return (d / "recording.blr").read_bytes(), json.loads(report.read_text())
+
+
+@pytest.fixture(params=sorted(ASYNC_GROUNDS))
+def ground_lang(request):
+    if not ASYNC_GROUNDS[request.param].is_file():
+        pytest.skip(f"{ASYNC_GROUNDS[request.param]} is not built: run `make bindings`")
+    return request.param
+
+
+def test_an_async_ground_sends_at_its_sim_times_and_records_the_cpp_grounds_bytes(
+    ground_lang, cpp_ground_run, tmp_path
+):
+    from blacklion import recording
+
+    summary, d, report = ground_ring(tmp_path, "g", [str(ASYNC_GROUNDS[ground_lang])])
+    assert summary["status"] == "completed", summary["error"]
+    assert summary["nodes"]["ground"]["language"].startswith(LANGUAGE[ground_lang])
+    assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
+    cpp_bytes, cpp_report = cpp_ground_run
+    assert cpp_report["seen"] == 200  # m1.state of every tick
+    assert json.loads(report.read_text()) == {
+        "reason": "completed",
+        "seen": cpp_report["seen"],
+        "sent_at_ns": [300_000_000, 700_000_000],
+    }
+    data = recording.load(d)
+    assert list(data["ground.cmd"]["tick"]) == [round(t / 0.01) for t in AT_S]  # 30, 70
+    assert list(data["ground.cmd"]["position_m"]) == [0.0, 1.0]
+    assert (d / "recording.blr").read_bytes() == cpp_bytes
+
+
+def test_a_failing_async_application_is_a_node_failure_naming_it(ground_lang, tmp_path):
+    cmd = [str(ASYNC_GROUNDS[ground_lang])]
+    summary, _, _ = ground_ring(tmp_path, "broken", cmd, broken=True)
+    assert summary["status"] == "failed"
+    assert "node 'ground' failed" in summary["error"], summary["error"]
+    assert "the application failed" in summary["error"], summary["error"]
+    assert "ground script bug" in summary["error"], summary["error"]
+    assert summary["nodes"]["ground"]["exit_code"] == 1
 
 
 def test_sigterm_exits_143(lang, tmp_path, procs):

@@ -1,8 +1,8 @@
 """The Java Delegate (bindings/java) beyond the conformance suite (tests/test_conformance.py):
 the tcp link to both control servers, the plain protocol, what it refuses (ipc and unix:
 JeroMQ has no Unix-domain transport), and the null node of bench/delegates.py (CURVE, a
-listener, SIGTERM and async's refusal are in the conformance suite). The nodes are built by `make bindings` (build/java); skipped, naming the
-command, when they are not.
+listener, SIGTERM and the async ground are in the conformance suite). The nodes are built by
+`make bindings` (build/java); skipped, naming the command, when they are not.
 """
 
 from __future__ import annotations

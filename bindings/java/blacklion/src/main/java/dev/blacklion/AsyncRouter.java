@@ -50,6 +50,7 @@ public abstract class AsyncRouter extends Router {
   private boolean appRunning;
   private String appError;
   private Long waitingFor;
+  private volatile String nodeName = "async"; // the node's, once initialized (for the log)
 
   /** The application; started once initialize has returned. Default: nothing. */
   public void main() throws Exception {}
@@ -104,7 +105,7 @@ public abstract class AsyncRouter extends Router {
       }
     } catch (Throwable t) { // an Error too: the application's failure, not the JVM's exit
       String text = t.toString();
-      System.err.println("ERROR: application main() failed: " + text);
+      System.err.println("[" + nodeName + "] ERROR: application main() failed: " + text);
       t.printStackTrace();
       System.err.flush();
       mu.lock();
@@ -220,6 +221,7 @@ public abstract class AsyncRouter extends Router {
     mu.lock();
     try {
       simTimeNs = ctx.startTimeNs();
+      nodeName = ctx.name();
     } finally {
       mu.unlock();
     }
@@ -271,7 +273,9 @@ public abstract class AsyncRouter extends Router {
         }
         if (!idle()) {
           System.err.println(
-              "WARNING: application not idle "
+              "["
+                  + nodeName
+                  + "] WARNING: application not idle "
                   + idleWait.toMillis()
                   + " ms after t="
                   + simTimeNs

@@ -149,6 +149,28 @@ class DelegateTest {
     assertEquals(Delegate.EXIT_CONTROLLER_LOST, run.get(30, TimeUnit.SECONDS));
   }
 
+  static final class Ground extends AsyncRouter {
+    volatile boolean ran;
+
+    @Override
+    public void main() {
+      ran = true;
+    }
+  }
+
+  @Test
+  void anAsyncRouterRegistersAsyncAndARefusalEndsItBeforeMain() throws Exception {
+    Ground g = new Ground();
+    CompletableFuture<Integer> run = start(g); // Delegate.run: runWith, the Delegate on a thread
+    byte[][] id = new byte[1][];
+    Control reg = recvControl(id);
+    assertEquals(Kind.ASYNC.wire, reg.getRegister().getKind());
+    send(id[0], error(ErrorCode.ERROR_CODE_KIND_MISMATCH, "'n1' is a sync node"));
+    assertEquals(Delegate.EXIT_PROTOCOL, run.get(30, TimeUnit.SECONDS));
+    assertTrue(!g.ran, "main() ran without initialize");
+    assertTrue(g.finished().orElse("").startsWith("aborted: "), g.finished().toString());
+  }
+
   static final class Failing extends Router {
     String finished;
 

@@ -28,6 +28,13 @@ class JsonTest {
   }
 
   @Test
+  void quoteWritesAStringItReadsBack() {
+    String s = "a\"b\\c\n\u0001 é";
+    assertEquals("\"a\\\"b\\\\c\\u000a\\u0001 é\"", Json.quote(s));
+    assertEquals(s, Json.parse(Json.quote(s)));
+  }
+
+  @Test
   void refusesWhatIsNotJson() {
     for (String bad : new String[] {"", "{", "{\"a\" 1}", "[1,]x", "\"open", "{1: 2}", "-"}) {
       assertThrows(IllegalArgumentException.class, () -> Json.parse(bad), bad);
