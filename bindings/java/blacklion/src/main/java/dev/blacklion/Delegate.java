@@ -446,7 +446,13 @@ public final class Delegate {
         }
       }
       checkMonitor();
-      if (linkLost) { // what arrived before the link ended (an Error) came first
+      if (linkLost) {
+        // what arrived before the link ended (an Error) comes first: JeroMQ's I/O thread queued
+        // it before it told the monitor, but it may have reached the DEALER after the look above
+        c = recvControl();
+        if (c != null) {
+          return new Event(c, null);
+        }
         throw new ControllerLost("controller at " + addr + " closed the link (controller lost)");
       }
       long left = deadline - now();
