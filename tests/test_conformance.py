@@ -322,6 +322,17 @@ def test_sigterm_exits_143(lang, tmp_path, procs):
     assert "terminated by SIGTERM" in a.stderr.read()
 
 
+def test_sigterm_ends_an_async_ground_143(ground_lang, tmp_path, procs):
+    """SIGTERM while the ground's application idles in wait_until: the Delegate ends, the
+    application's wait returns false, the process exits 143."""
+    at_s = [round(0.1 * k, 1) for k in range(60)]  # a command every tick: the recording grows
+    cfg = f'kind = "async"\nconfig = {{ subscribe = ["ground.cmd"], at_s = {at_s} }}\n'
+    _, a = _ticking_by_hand(None, tmp_path, procs, exe=ASYNC_GROUNDS[ground_lang], node_toml=cfg)
+    a.send_signal(signal.SIGTERM)
+    assert a.wait(20) == 143
+    assert "terminated by SIGTERM" in a.stderr.read()
+
+
 NULL_NODES = {  # bench/delegates.py's node in each language that has one
     "go": BUILD / "go" / "blacklion-go-null-node",
     "java": BUILD / "java" / "blacklion-java-null-node",
@@ -383,13 +394,15 @@ def _controller(tmp_path, nodes_toml, top):
     return ctl, f"tcp://127.0.0.1:{port}"
 
 
-def _ticking_by_hand(lang, tmp_path, procs):
-    """``blacklion controller`` and the language's node started by hand, once the run's first
-    tick is recorded: (controller, node)."""
-    ext = '[[nodes]]\nname = "m1"\n' + EXTERNAL + 'config = { me = "m1", other = "m1" }\n'
+def _ticking_by_hand(lang, tmp_path, procs, exe=None, node_toml=None):
+    """``blacklion controller`` and the language's node (``exe``, else its oscillator; its
+    scenario lines ``node_toml``) started by hand, once the run's first tick is recorded:
+    (controller, node)."""
+    node_toml = node_toml or 'config = { me = "m1", other = "m1" }\n'
+    ext = '[[nodes]]\nname = "m1"\n' + EXTERNAL + node_toml
     ctl, addr = _controller(tmp_path, ext, "dt = 0.1\nduration = 10\npace = 0.01\n")
     procs.append(ctl)
-    a = _proc(lang, "--controller", addr, "--name", "m1")
+    a = _proc(lang, "--controller", addr, "--name", "m1", exe=exe)
     procs.append(a)
     rec = tmp_path / "run" / "recording.blr"
     deadline = time.monotonic() + 30
@@ -399,9 +412,9 @@ def _ticking_by_hand(lang, tmp_path, procs):
     return ctl, a
 
 
-def _proc(lang, *args, env=None):
+def _proc(lang, *args, env=None, exe=None):
     return subprocess.Popen(
-        [str(NODES[lang]), *args],
+        [str(exe or NODES[lang]), *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
