@@ -1,9 +1,9 @@
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- The example nodes: the oscillator (examples/oscillators as a Java node, the jar's main
-     class), a listener, and for bench/delegates.py the null node and JeroMQ's raw round trip.
-     One jar, target/blacklion-examples.jar, and in target/lib the jars they run on (its
-     manifest's class path); the Makefile copies them to build/java beside the launchers
-     blacklion-java-oscillator, -listener, -null-node and -raw-rtt (launcher.sh). -->
+     class), a listener, an async ground, and for bench/delegates.py the null node and JeroMQ's
+     raw round trip. One jar, target/blacklion-examples.jar, and in target/lib the jars they run
+     on (its manifest's class path); the Makefile copies them to build/java beside the launchers
+     blacklion-java-oscillator, -listener, -ground, -null-node and -raw-rtt (launcher.sh). -->
 <project xmlns="http://maven.apache.org/POM/4.0.0"
          xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance"
          xsi:schemaLocation="http://maven.apache.org/POM/4.0.0 https://maven.apache.org/xsd/maven-4.0.0.xsd">
