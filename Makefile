@@ -137,7 +137,7 @@ $(YAMCS_LIB)/.stamp: ground/yamcs/pom.xml $(shell find ground/yamcs/src -name '*
 # change (stamp files): the C API's libblacklion.so installed into build/prefix with its
 # pkg-config file, the C oscillator built against it, the C++ one against its CMake package,
 # the Go module's generated code (protoc-gen-go from the Go module proxy), its tests and the Go
-# oscillator.
+# commands (the oscillator, the null node, zmq4's raw round trip, the async ground, a listener).
 BINDINGS := build
 PROTOC_GEN_GO_VERSION := v1.36.12
 GO_SOURCES = $(shell find bindings/go -name '*.go' -not -path '*/pb/*') bindings/go/go.mod
@@ -177,13 +177,14 @@ bindings/go/pb/.stamp: $(PROTOS) bindings/go/gen.sh $(BINDINGS)/go/protoc-gen-go
 
 $(BINDINGS)/go/.tested: bindings/go/pb/.stamp $(GO_SOURCES)
 	cd bindings/go && test -z "$$(gofmt -l $$(find . -name '*.go' -not -path './pb/*'))" && go vet ./... && go test ./...
-	cd bindings/go && for c in oscillator null-node raw-rtt; do \
+	cd bindings/go && for c in oscillator null-node raw-rtt ground listener; do \
 	  go build -o $(abspath $(BINDINGS)/go)/blacklion-go-$$c ./cmd/blacklion-go-$$c || exit 1; done
 	touch $@
 
 # The Rust crate (bindings/rust): fmt, clippy (if installed), its tests (the shared vectors) and
-# its example nodes (the oscillator, a listener, the null node of bench/delegates.py), all in
-# the release profile so that they share one build; cargo's own cache in build/rust/target;
+# its example nodes (the oscillator, a listener, the null node of bench/delegates.py, the async
+# ground of tests/test_conformance.py), all in the release profile so that they share one
+# build; cargo's own cache in build/rust/target;
 # links the system libzmq (bindings/rust/.cargo/config.toml).
 RUST_SOURCES = $(shell find bindings/rust -type f -not -path '*/target/*') $(PROTOS)
 $(BINDINGS)/rust/.tested: $(RUST_SOURCES)
@@ -191,7 +192,7 @@ $(BINDINGS)/rust/.tested: $(RUST_SOURCES)
 	  cargo fmt --check && \
 	  { ! cargo clippy --version > /dev/null 2>&1 || cargo clippy -q --release --all-targets -- -D warnings; } && \
 	  cargo test -q --release && cargo build -q --release --examples
-	cp $(addprefix $(BINDINGS)/rust/target/release/examples/blacklion-rust-,oscillator listener null-node) $(BINDINGS)/rust/
+	cp $(addprefix $(BINDINGS)/rust/target/release/examples/blacklion-rust-,oscillator listener null-node ground) $(BINDINGS)/rust/
 	touch $@
 
 # The Java module (bindings/java): `mvn install` makes the protobuf classes (protoc from Maven

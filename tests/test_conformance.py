@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -195,8 +194,18 @@ def test_the_c_node_leaks_nothing_under_leak_sanitizer(how, tmp_path):
 
 
 CURVE = ["c", "cpp", "java", "rust"]  # Go's zmq4 has no CURVE: its refusal is in go's own tests
-ASYNC_REFUSED = ["go", "rust"]  # C and C++ run async nodes (the C API's main callback)
+ASYNC_GROUNDS = {  # twins of the C++ test node's ground role; config broken = true: broken-ground
+    "go": BUILD / "go" / "blacklion-go-ground",
+    "java": BUILD / "java" / "blacklion-java-ground",
+    "rust": BUILD / "rust" / "blacklion-rust-ground",
+}
+CPP_TEST_NODE = (  # tests/test_cpp_interop.py's TEST_NODE: the reference ground (--role ground)
+    Path(os.environ.get("BLACKLION_CPP_BUILD", ROOT / "build" / "cpp"))
+    / "tests"
+    / "blacklion-test-node"
+)
 LISTENERS = {
+    "go": BUILD / "go" / "blacklion-go-listener",
     "java": BUILD / "java" / "blacklion-java-listener",
     "rust": BUILD / "rust" / "blacklion-rust-listener",
 }
@@ -232,102 +241,106 @@ def test_a_listener_hears_the_run_and_is_never_waited_for(lang, tmp_path):
     assert 0 < out["steps"] <= 400
 
 
-@pytest.mark.parametrize("lang", ASYNC_REFUSED, indirect=True)
-def test_an_async_node_is_refused_at_once_naming_the_delegate(lang):
-    argv = [str(NODES[lang]), "--name", "m1", "--controller", "tcp://127.0.0.1:1"]
-    r = subprocess.run([*argv, "--kind", "async"], capture_output=True, text=True, timeout=30)
-    assert r.returncode == 1
-    assert re.search(r"async nodes are not supported by the \w+ Delegate", r.stderr), r.stderr
-
-
-ASYNC_GROUNDS = {  # each language's twin of the C++ test node's ground role (one entry a line)
-    "java": BUILD / "java" / "blacklion-java-ground",
-}
-CPP_GROUND = BUILD / "cpp" / "tests" / "blacklion-test-node"  # --role ground
-AT_S = [0.3, 0.7]
-
-
-def ground(cmd, report, broken=False):
-    """An async ground node: sends ground.cmd at each of AT_S, hears m1.state, reports."""
-    cfg = f'{{ subscribe = ["m1.state"], at_s = {AT_S}, report = "{report}"'
-    cfg += ", broken = true }" if broken else " }"
-    return (
-        f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(cmd)}\nconfig = {cfg}\n'
-    )
-
-
-def ground_ring(tmp_path, name, cmd, broken=False):
-    """The Python oscillator pair m1/m2 and the async ground: (summary, run dir, report path)."""
+def ground_ring(tmp_path, name, command, top="ticks = 200\n", **config):
+    """The Python oscillator pair and an async ground node run by ``command``, which sends
+    ground.cmd at 0.3 s and 0.7 s (recorded: no node wants it) and receives m1.state;
+    (summary, run dir, the ground's report)."""
     report = tmp_path / f"{name}-ground.json"
-    nodes = [node("m1"), node("m2"), ground(cmd, report, broken)]
-    top = 'ticks = 200\n[recording]\nnames = ["ground.cmd"]\n'  # no node wants it: record it
-    summary, d = run(tmp_path, name, nodes, top=top)
-    return summary, d, report
+    cfg = {"subscribe": ["m1.state"], "at_s": [0.3, 0.7], "report": str(report), **config}
+    ground = (
+        f'[[nodes]]\nname = "ground"\nkind = "async"\ncommand = {json.dumps(command)}\n'
+        "config = { " + ", ".join(f"{k} = {json.dumps(v)}" for k, v in cfg.items()) + " }\n"
+    )
+    top = f'{top}[recording]\nnames = ["m1.state", "m2.state", "ground.cmd"]\n'
+    summary, d = run(tmp_path, name, [node("m1"), node("m2"), ground], top=top)
+    return summary, d, json.loads(report.read_text()) if report.exists() else None
 
 
 @pytest.fixture(scope="module")
 def cpp_ground_run(tmp_path_factory):
-    """The reference: the same ring with the C++ ground (recording bytes, ground report)."""
-    if not CPP_GROUND.is_file():
-        pytest.skip(f"{CPP_GROUND} is not built: run `make cpp`")
+    """The ring with the C++ test node's ground role: the bytes every language's ground records."""
+    if not CPP_TEST_NODE.is_file():
+        pytest.skip(f"{CPP_TEST_NODE} is not built: run `make cpp`")
     tmp = tmp_path_factory.mktemp("cpp-ground")
-    summary, d, report = ground_ring(tmp, "cpp", [str(CPP_GROUND), "--role", "ground"])
+    summary, d, report = ground_ring(tmp, "cpp", [str(CPP_TEST_NODE), "--role", "ground"])
     assert summary["status"] == "completed", summary["error"]
-    return (d / "recording.blr").read_bytes(), json.loads(report.read_text())
+    return (d / "recording.blr").read_bytes(), report
 
 
-@pytest.fixture(params=sorted(ASYNC_GROUNDS))
-def ground_lang(request):
-    if not ASYNC_GROUNDS[request.param].is_file():
-        pytest.skip(f"{ASYNC_GROUNDS[request.param]} is not built: run `make bindings`")
-    return request.param
+@pytest.fixture
+def ground(lang):
+    """The language's async ground node (ASYNC_GROUNDS), skipped if it is not built."""
+    if not ASYNC_GROUNDS[lang].is_file():
+        pytest.skip(f"{ASYNC_GROUNDS[lang]} is not built: run `make bindings`")
+    return ASYNC_GROUNDS[lang]
 
 
-def test_an_async_ground_sends_at_its_sim_times_and_records_the_cpp_grounds_bytes(
-    ground_lang, cpp_ground_run, tmp_path
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_an_async_ground_sends_in_lock_step_and_records_the_cpp_grounds_bytes(
+    lang, ground, cpp_ground_run, tmp_path
 ):
     from blacklion import recording
 
-    summary, d, report = ground_ring(tmp_path, "g", [str(ASYNC_GROUNDS[ground_lang])])
+    summary, d, report = ground_ring(tmp_path, lang, [str(ground)])
     assert summary["status"] == "completed", summary["error"]
-    assert summary["nodes"]["ground"]["language"].startswith(LANGUAGE[ground_lang])
+    assert summary["nodes"]["ground"]["language"].startswith(LANGUAGE[lang])
     assert all(n["exit_code"] == 0 for n in summary["nodes"].values()), summary["nodes"]
-    cpp_bytes, cpp_report = cpp_ground_run
-    assert cpp_report["seen"] == 200  # m1.state of every tick
-    assert json.loads(report.read_text()) == {
-        "reason": "completed",
-        "seen": cpp_report["seen"],
-        "sent_at_ns": [300_000_000, 700_000_000],
-    }
-    data = recording.load(d)
-    assert list(data["ground.cmd"]["tick"]) == [round(t / 0.01) for t in AT_S]  # 30, 70
-    assert list(data["ground.cmd"]["position_m"]) == [0.0, 1.0]
-    assert (d / "recording.blr").read_bytes() == cpp_bytes
+    seen = summary["ticks"]  # m1.state, every tick
+    assert report == {"reason": "completed", "seen": seen, "sent_at_ns": [300_000_000, 700_000_000]}
+    assert report == cpp_ground_run[1]
+    cmd = recording.load(d)["ground.cmd"]
+    assert list(cmd["tick"]) == [30, 70] and list(cmd["sim_time_ns"]) == [300_000_000, 700_000_000]
+    assert list(cmd["position_m"]) == [0.0, 1.0] and list(cmd["velocity_m_s"]) == [0.3, 0.7]
+    assert (d / "recording.blr").read_bytes() == cpp_ground_run[0]
 
 
-def test_a_failing_async_application_is_a_node_failure_naming_it(ground_lang, tmp_path):
-    cmd = [str(ASYNC_GROUNDS[ground_lang])]
-    summary, _, _ = ground_ring(tmp_path, "broken", cmd, broken=True)
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_a_failing_async_application_is_a_node_failure_naming_it(lang, ground, tmp_path):
+    summary, _, report = ground_ring(tmp_path, lang, [str(ground)], broken=True)
     assert summary["status"] == "failed"
     assert "node 'ground' failed" in summary["error"], summary["error"]
-    assert "the application failed" in summary["error"], summary["error"]
-    assert "ground script bug" in summary["error"], summary["error"]
+    assert "the application failed" in summary["error"] and "ground script bug" in summary["error"]
     assert summary["nodes"]["ground"]["exit_code"] == 1
+    assert report is None
+
+
+@pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
+def test_sigterm_ends_an_async_node_and_its_application_exit_143(lang, ground, tmp_path):
+    """SIGTERM to the async node mid-run (paced): the Delegate ends, the application's
+    wait_until returns false with the reason, and the node exits 143."""
+    import threading
+
+    out, done = tmp_path / lang, {}
+
+    def terminate_mid_run():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "summary" not in done:
+            try:
+                ticks = json.loads((out / "summary.json").read_text()).get("ticks", 0)
+                pid = json.loads((out / "pids.json").read_text())["nodes"]["ground"]
+            except (OSError, ValueError, KeyError):
+                ticks = 0
+            if ticks >= 40:
+                os.kill(pid, signal.SIGTERM)
+                done["terminated"] = ticks
+                return
+            time.sleep(0.02)
+
+    t = threading.Thread(target=terminate_mid_run, daemon=True)
+    t.start()
+    summary, d, report = ground_ring(tmp_path, lang, [str(ground)], top="ticks = 600\npace = 1\n")
+    done["summary"] = summary
+    t.join()
+    assert "terminated" in done, "the ground was not terminated"
+    assert summary["status"] == "failed" and summary["ticks"] < 600
+    assert summary["nodes"]["ground"]["exit_code"] == 143
+    assert "terminated by SIGTERM" in (d / "logs" / "ground.log").read_text()
+    assert report["reason"] == "aborted: terminated"
+    assert report["sent_at_ns"] == [300_000_000, 700_000_000][: len(report["sent_at_ns"])]
 
 
 def test_sigterm_exits_143(lang, tmp_path, procs):
     _, a = _ticking_by_hand(lang, tmp_path, procs)
-    a.send_signal(signal.SIGTERM)
-    assert a.wait(20) == 143
-    assert "terminated by SIGTERM" in a.stderr.read()
-
-
-def test_sigterm_ends_an_async_ground_143(ground_lang, tmp_path, procs):
-    """SIGTERM while the ground's application idles in wait_until: the Delegate ends, the
-    application's wait returns false, the process exits 143."""
-    at_s = [round(0.1 * k, 1) for k in range(60)]  # a command every tick: the recording grows
-    cfg = f'kind = "async"\nconfig = {{ subscribe = ["ground.cmd"], at_s = {at_s} }}\n'
-    _, a = _ticking_by_hand(None, tmp_path, procs, exe=ASYNC_GROUNDS[ground_lang], node_toml=cfg)
     a.send_signal(signal.SIGTERM)
     assert a.wait(20) == 143
     assert "terminated by SIGTERM" in a.stderr.read()
@@ -394,15 +407,13 @@ def _controller(tmp_path, nodes_toml, top):
     return ctl, f"tcp://127.0.0.1:{port}"
 
 
-def _ticking_by_hand(lang, tmp_path, procs, exe=None, node_toml=None):
-    """``blacklion controller`` and the language's node (``exe``, else its oscillator; its
-    scenario lines ``node_toml``) started by hand, once the run's first tick is recorded:
-    (controller, node)."""
-    node_toml = node_toml or 'config = { me = "m1", other = "m1" }\n'
-    ext = '[[nodes]]\nname = "m1"\n' + EXTERNAL + node_toml
+def _ticking_by_hand(lang, tmp_path, procs):
+    """``blacklion controller`` and the language's node started by hand, once the run's first
+    tick is recorded: (controller, node)."""
+    ext = '[[nodes]]\nname = "m1"\n' + EXTERNAL + 'config = { me = "m1", other = "m1" }\n'
     ctl, addr = _controller(tmp_path, ext, "dt = 0.1\nduration = 10\npace = 0.01\n")
     procs.append(ctl)
-    a = _proc(lang, "--controller", addr, "--name", "m1", exe=exe)
+    a = _proc(lang, "--controller", addr, "--name", "m1")
     procs.append(a)
     rec = tmp_path / "run" / "recording.blr"
     deadline = time.monotonic() + 30
@@ -412,9 +423,9 @@ def _ticking_by_hand(lang, tmp_path, procs, exe=None, node_toml=None):
     return ctl, a
 
 
-def _proc(lang, *args, env=None, exe=None):
+def _proc(lang, *args, env=None):
     return subprocess.Popen(
-        [str(exe or NODES[lang]), *args],
+        [str(NODES[lang]), *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
