@@ -919,7 +919,8 @@ public final class Delegate {
           return null;
         });
     List<List<byte[]>> early = List.of();
-    if (!t.getHold() && !core.publishNames().isEmpty() && k + 1 < ticks) {
+    // not async (as the C++ Delegate): the application's sends go out at the next Tick
+    if (kind == Kind.SYNC && !t.getHold() && !core.publishNames().isEmpty() && k + 1 < ticks) {
       // the state after this step is what the next Tick would publish: send it now
       early = publish(t.getSimTimeNs() + t.getDtNs(), k + 1, !core.batched());
     }
