@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -195,9 +194,9 @@ def test_the_c_node_leaks_nothing_under_leak_sanitizer(how, tmp_path):
 
 
 CURVE = ["c", "cpp", "java", "rust"]  # Go's zmq4 has no CURVE: its refusal is in go's own tests
-ASYNC_REFUSED = ["java"]  # C and C++ run async nodes (the C API's main callback)
 ASYNC_GROUNDS = {  # twins of the C++ test node's ground role; config broken = true: broken-ground
     "go": BUILD / "go" / "blacklion-go-ground",
+    "java": BUILD / "java" / "blacklion-java-ground",
     "rust": BUILD / "rust" / "blacklion-rust-ground",
 }
 CPP_TEST_NODE = (  # tests/test_cpp_interop.py's TEST_NODE: the reference ground (--role ground)
@@ -240,14 +239,6 @@ def test_a_listener_hears_the_run_and_is_never_waited_for(lang, tmp_path):
     assert set(out["got"]) == {"m1.state", "m2.state"}
     assert 0 < out["got"]["m1.state"] <= 400 and out["newest_tick"] <= 399
     assert 0 < out["steps"] <= 400
-
-
-@pytest.mark.parametrize("lang", ASYNC_REFUSED, indirect=True)
-def test_an_async_node_is_refused_at_once_naming_the_delegate(lang):
-    argv = [str(NODES[lang]), "--name", "m1", "--controller", "tcp://127.0.0.1:1"]
-    r = subprocess.run([*argv, "--kind", "async"], capture_output=True, text=True, timeout=30)
-    assert r.returncode == 1
-    assert re.search(r"async nodes are not supported by the \w+ Delegate", r.stderr), r.stderr
 
 
 def ground_ring(tmp_path, name, command, top="ticks = 200\n", **config):
