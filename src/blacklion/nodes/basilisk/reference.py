@@ -178,82 +178,23 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     Returns per tick k the state at t_k (``_row``), ``procedure``: the ground procedure's log
     lines. ``timing``, if given, gets ``ticking_s`` (the tick loop alone) and ``parts_s``
     (spacecraft, fsw, ground)."""
-    from blacklion.fsw.inprocess import InProcessFsw
-    from blacklion.nodes.basilisk.config import check_task_period
-    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
     from blacklion.nodes.ground_station.router import GroundStationRouter
     from blacklion.router import NodeContext
     from blacklion.sim.v1.ground_pb2 import ProcedureLog
-    from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
 
-    def node(what, test):
-        found = [(i, n) for i, n in enumerate(scen.nodes) if test(n)]
-        if len(found) != 1:
-            raise ValueError(
-                f"{scen.source}: the flat-sat reference needs one {what} node, "
-                f"the scenario has {len(found)}"
-            )
-        return found[0]
-
-    i_sc, sc_spec = node("basilisk", lambda n: n.type == "basilisk")
-    _, sbc_spec = node(
+    i_sc, sc_spec = _one_node(scen, "basilisk", lambda n: n.type == "basilisk")
+    _, sbc_spec = _one_node(
+        scen,
         "SBC (blacklion-sbc-node, or a board node on fsw/datasheet.toml)",
         lambda n: _is_sbc({"command": n.command, "type": n.type, "config": n.config}),
     )
-    i_gs, gs_spec = node("ground_station", lambda n: n.type == "ground_station")
+    i_gs, gs_spec = _one_node(scen, "ground_station", lambda n: n.type == "ground_station")
     dt, t0, ticks = scen.dt_ns, scen.start_time_ns, scen.ticks
-
-    cfg = parse_sc(dict(sc_spec.config))
-    seeds = derive_seeds(node_seed(scen.seed, i_sc), SpacecraftModel.seeds_needed(cfg))
-    sim = SpacecraftSim(cfg, check_task_period(cfg.task_period_ns, dt), seeds, dt)
-    sim.initialize()
+    sim, cfg = _spacecraft(scen, i_sc, sc_spec)
     m = sim.model
-    m.hold_views()  # each output read through a view held for the run: ~8x cheaper reads
-    n_wheels = cfg.wheels.count
-
-    sbc = _sbc_config(sbc_spec.type, dict(sbc_spec.config))
-    prefix = f"{sc_spec.name}."
-    st_names = [prefix + st.name for st in cfg.star_trackers]
-    heads = [st_names.index(name) for name in sbc.get("star_trackers", ["sc.st1", "sc.st2"])]
-    if len(heads) != 2:
-        raise ValueError(f"{scen.source}: the SBC takes two star tracker heads, not {len(heads)}")
-    if sbc.get("rate", "sc.imu") != prefix + "imu":
-        raise ValueError(f"{scen.source}: the SBC's rate sensor is not {prefix}imu")
-    hz = int(sbc.get("cycle_hz", 10))
-    fsw = InProcessFsw(fsw_library)
-    regs = fsw.regs
-    f = fsw.field
-    st_fields = [
-        (f("IOB3", f"st{h}_valid"), f("IOB3", f"st{h}_time_tag_ns"), f("IOB3", f"st{h}_sigma_bn"))
-        for h in (1, 2)
-    ]
-    rate_fields = (
-        f("IOB3", "rate_valid"),
-        f("IOB3", "rate_time_tag_ns"),
-        f("IOB3", "rate_omega_b_rad_s"),
-    )
-    cycle_f, met_s_f, met_sub_f = (
-        f("SBC", "cycle"),
-        f("SBC", "met_seconds"),
-        f("SBC", "met_subseconds"),
-    )
-    up_bytes_f, dn_bytes_f = f("SBC", "up_bytes"), f("SBC", "dn_bytes")
-    up_queue, dn_queue = fsw.ds.register("SBC", "up_queue"), fsw.ds.register("SBC", "dn_queue")
-    split = fsw.ds.split_packets  # whole packets (DatasheetError on a malformed downlink)
-    volt_fields = [
-        f("IOB1", "wheel1_voltage"),
-        f("IOB2", "wheel2_voltage"),
-        f("IOB1", "wheel3_voltage"),
-        f("IOB2", "wheel4_voltage"),
-    ]
-
-    def put(field, *v):
-        field[0].pack_into(regs, field[1], *v)
-
-    def get(field):
-        return field[0].unpack_from(regs, field[1])[0]
-
-    uplinks = set(sbc.get("uplink", ["tc.uplink"]))
+    sbc_cfg = _sbc_config(sbc_spec.type, dict(sbc_spec.config))
+    sbc = _InProcessSbc(scen, fsw_library, sc_spec.name, cfg, sbc_cfg)
+    uplinks = set(sbc_cfg.get("uplink", ["tc.uplink"]))
     tm_name = f"{sbc_spec.name}.tm"
     gs = GroundStationRouter()
     # the ground decodes for its procedure, and builds no GroundTelemetry (the distributed run
@@ -267,10 +208,10 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
 
     rows: list[dict] = []
     lines: list[str] = []
-    voltage = [0.0] * n_wheels  # what the spacecraft applies (0 V until the FSW's first)
+    voltage = [0.0] * cfg.wheels.count  # what the spacecraft applies (0 V until the FSW's first)
     volts_out = tm_out = None  # the SBC's outputs, published the tick after they are made
     up: list[bytes] = []
-    cycles = 0
+    heads, sbc_step = sbc.heads, sbc.step
     part = {"spacecraft": 0.0, "fsw": 0.0, "ground": 0.0}
     clock = time.perf_counter
     start = clock()
@@ -297,39 +238,7 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
             m.set_voltage(voltage, bsk_t)
             sim.step_to(bsk_t + dt)
             c3 = clock()
-            # the SBC's step: sensors into IOB3, the FSW cycles of [t, t + dt), the outputs
-            for (valid, tag, sigma), s in zip(st_fields, st, strict=True):
-                put(valid, 1 if s["valid"] else 0)
-                put(tag, s["time_tag_ns"] + t0)
-                put(sigma, *s["sigma_bn"])
-            valid, tag, omega = rate_fields
-            put(valid, 1 if rate["valid"] else 0)
-            put(tag, rate["time_tag_ns"] + t0 if rate["valid"] else 0)
-            put(omega, *rate["omega_pn_p_rad_s"])
-            packets = []
-            due = (bsk_t + dt) * hz // 1_000_000_000
-            while cycles < due:
-                put(cycle_f, cycles & 0xFFFFFFFF)
-                put(met_s_f, cycles // hz)
-                put(met_sub_f, (cycles % hz) * 65536 // hz)
-                if up and get(up_bytes_f) == 0:  # whole packets that fit; one too big is dropped
-                    q, used = b"", 0
-                    while used < len(up) and len(q) + len(up[used]) <= up_queue.count:
-                        q += up[used]
-                        used += 1
-                    del up[: max(used, 1)]
-                    if q:
-                        regs[up_queue.address : up_queue.address + len(q)] = q
-                        put(up_bytes_f, len(q))
-                fsw.cycle()
-                cycles += 1
-                n = get(dn_bytes_f)
-                dn = bytes(regs[dn_queue.address : dn_queue.address + n])
-                put(dn_bytes_f, 0)
-                cuts = [i for i, _ in split(dn)] + [len(dn)]
-                packets += [dn[a:b] for a, b in zip(cuts, cuts[1:], strict=False)]
-            volts_out = [get(v) for v in volt_fields]
-            tm_out = CcsdsPackets(time_tag_ns=t, packet=packets)
+            volts_out, tm_out = sbc_step(st, rate, t, bsk_t, dt, up)
             c4 = clock()
             gs.step(t, dt)
             c5 = clock()
@@ -345,6 +254,130 @@ def flatsat(scen, fsw_library, timing: dict | None = None) -> dict:
     out: dict[str, Any] = _stack(rows)
     out["procedure"] = lines
     return out
+
+
+def _one_node(scen, what: str, test) -> tuple[int, Any]:
+    """The scenario's one node that passes ``test``: (index, node)."""
+    found = [(i, n) for i, n in enumerate(scen.nodes) if test(n)]
+    if len(found) != 1:
+        raise ValueError(
+            f"{scen.source}: the flat-sat reference needs one {what} node, "
+            f"the scenario has {len(found)}"
+        )
+    return found[0]
+
+
+def _spacecraft(scen, index: int, spec):
+    """The basilisk node's simulation, initialized, with its config; seeded as the node is."""
+    from blacklion.nodes.basilisk.config import check_task_period
+    from blacklion.nodes.basilisk.sim import SpacecraftModel, SpacecraftSim, derive_seeds
+
+    cfg = parse_sc(dict(spec.config))
+    seeds = derive_seeds(node_seed(scen.seed, index), SpacecraftModel.seeds_needed(cfg))
+    sim = SpacecraftSim(cfg, check_task_period(cfg.task_period_ns, scen.dt_ns), seeds, scen.dt_ns)
+    sim.initialize()
+    sim.model.hold_views()  # each output read through a view held for the run: ~8x cheaper
+    return sim, cfg
+
+
+class _InProcessSbc:
+    """The SBC node's tick with the FSW's native build called in-process: the sensors into
+    IOB3, the FSW cycles of [t, t + dt) with the uplink queued between them, the voltages and
+    the downlink's packets out (as cpp/nodes/sbc_node.cpp does with the registers)."""
+
+    def __init__(self, scen, fsw_library, sc_name: str, cfg, sbc: dict):
+        from blacklion.fsw.inprocess import InProcessFsw
+
+        prefix = f"{sc_name}."
+        st_names = [prefix + st.name for st in cfg.star_trackers]
+        self.heads = [st_names.index(n) for n in sbc.get("star_trackers", ["sc.st1", "sc.st2"])]
+        if len(self.heads) != 2:
+            raise ValueError(
+                f"{scen.source}: the SBC takes two star tracker heads, not {len(self.heads)}"
+            )
+        if sbc.get("rate", "sc.imu") != prefix + "imu":
+            raise ValueError(f"{scen.source}: the SBC's rate sensor is not {prefix}imu")
+        self.hz = int(sbc.get("cycle_hz", 10))
+        self.fsw = fsw = InProcessFsw(fsw_library)
+        f = fsw.field
+        self.st_fields = [
+            (
+                f("IOB3", f"st{h}_valid"),
+                f("IOB3", f"st{h}_time_tag_ns"),
+                f("IOB3", f"st{h}_sigma_bn"),
+            )
+            for h in (1, 2)
+        ]
+        self.rate_fields = (
+            f("IOB3", "rate_valid"),
+            f("IOB3", "rate_time_tag_ns"),
+            f("IOB3", "rate_omega_b_rad_s"),
+        )
+        self.clock_fields = (f("SBC", "cycle"), f("SBC", "met_seconds"), f("SBC", "met_subseconds"))
+        self.bytes_fields = f("SBC", "up_bytes"), f("SBC", "dn_bytes")
+        self.queues = fsw.ds.register("SBC", "up_queue"), fsw.ds.register("SBC", "dn_queue")
+        self.volt_fields = [
+            f("IOB1", "wheel1_voltage"),
+            f("IOB2", "wheel2_voltage"),
+            f("IOB1", "wheel3_voltage"),
+            f("IOB2", "wheel4_voltage"),
+        ]
+        self.cycles = 0
+        regs = fsw.regs
+
+        def put(field, *v):
+            field[0].pack_into(regs, field[1], *v)
+
+        def get(field):
+            return field[0].unpack_from(regs, field[1])[0]
+
+        self.put, self.get = put, get
+        from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
+
+        self.packets = CcsdsPackets
+
+    def step(self, st, rate, t: int, bsk_t: int, dt: int, up: list[bytes]):
+        """(the voltages, the downlink as CcsdsPackets) of the SBC's step in [t, t + dt)."""
+        fsw, hz, put, get = self.fsw, self.hz, self.put, self.get
+        regs = fsw.regs
+        t0 = t - bsk_t
+        for (valid, tag, sigma), s in zip(self.st_fields, st, strict=True):
+            put(valid, 1 if s["valid"] else 0)
+            put(tag, s["time_tag_ns"] + t0)
+            put(sigma, *s["sigma_bn"])
+        valid, tag, omega = self.rate_fields
+        put(valid, 1 if rate["valid"] else 0)
+        put(tag, rate["time_tag_ns"] + t0 if rate["valid"] else 0)
+        put(omega, *rate["omega_pn_p_rad_s"])
+        cycle_f, met_s_f, met_sub_f = self.clock_fields
+        up_bytes_f, dn_bytes_f = self.bytes_fields
+        up_queue, dn_queue = self.queues
+        split = fsw.ds.split_packets  # whole packets (DatasheetError on a malformed downlink)
+        packets = []
+        cycles = self.cycles
+        due = (bsk_t + dt) * hz // 1_000_000_000
+        while cycles < due:
+            put(cycle_f, cycles & 0xFFFFFFFF)
+            put(met_s_f, cycles // hz)
+            put(met_sub_f, (cycles % hz) * 65536 // hz)
+            if up and get(up_bytes_f) == 0:  # whole packets that fit; one too big is dropped
+                q, used = b"", 0
+                while used < len(up) and len(q) + len(up[used]) <= up_queue.count:
+                    q += up[used]
+                    used += 1
+                del up[: max(used, 1)]
+                if q:
+                    regs[up_queue.address : up_queue.address + len(q)] = q
+                    put(up_bytes_f, len(q))
+            fsw.cycle()
+            cycles += 1
+            n = get(dn_bytes_f)
+            dn = bytes(regs[dn_queue.address : dn_queue.address + n])
+            put(dn_bytes_f, 0)
+            cuts = [i for i, _ in split(dn)] + [len(dn)]
+            packets += [dn[a:b] for a, b in zip(cuts, cuts[1:], strict=False)]
+        self.cycles = cycles
+        return [get(v) for v in self.volt_fields], self.packets(time_tag_ns=t, packet=packets)
 
 
 # -- the exchange-delay bound -------------------------------------------------------------------
