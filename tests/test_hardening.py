@@ -432,25 +432,11 @@ def test_what_follows_a_register_in_the_same_write_is_taken_once_it_is_welcome(t
 def test_an_oversized_frame_from_a_node_fails_it_at_once(tmp_path):
     """Before: libzmq dropped the link and its DEALER silently reconnected; the node's next
     messages were "heartbeat before register" until a timeout 5 s later."""
-    token = tmp_path / "x.token"
-    subprocess.run([PY, "-m", "blacklion", "token", str(token)], check=True)
-    sc = tmp_path / "s.toml"
-    sc.write_text(
-        "dt = 0.1\nticks = 10\n[controller]\ntransport = 'tcp'\nport = 0\n"
-        "max_frame_bytes = 100000\n[[nodes]]\nname = 'x'\nexternal = true\n"
-        f"token_file = '{token}'\n"
-    )
-    p, out, ep = start(tmp_path, sc)
+    p, out, ep, reg = _external_x(tmp_path)
     ctx = zmq.Context()
     d = ctx.socket(zmq.DEALER)
     d.connect(ep["control"])
-    reg = control_pb2.Register(
-        protocol_version=wire.PROTOCOL_VERSION,
-        name="x",
-        kind=control_pb2.NODE_KIND_SYNC,
-        token=security.read_token(token),
-    )
-    d.send(control_pb2.Control(register=reg).SerializeToString())
+    d.send(reg)
     assert d.poll(10000)
     assert control_pb2.Control.FromString(d.recv()).WhichOneof("body") == "welcome"
     t0 = time.monotonic()
