@@ -70,6 +70,31 @@ def run(tmp_path, name, nodes, top="ticks = 200\n", transport="tcp"):
     return summary, tmp_path / name
 
 
+def signal_at_tick(out, name, tick, sig, done, key):
+    """A thread that sends node ``name`` of the run in ``out`` signal ``sig`` once the run's
+    summary says ``tick`` ticks are done (``done[key]`` = the ticks then); it gives up at 60 s
+    or when ``done`` holds the run's "summary"."""
+    import threading
+
+    def watch():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and "summary" not in done:
+            try:
+                ticks = json.loads((out / "summary.json").read_text()).get("ticks", 0)
+                pid = json.loads((out / "pids.json").read_text())["nodes"][name]
+            except (OSError, ValueError, KeyError):
+                ticks = 0
+            if ticks >= tick:
+                os.kill(pid, sig)
+                done[key] = ticks
+                return
+            time.sleep(0.02)  # polling the run's files for the tick (no message to wait on)
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    return t
+
+
 POKES = '[[pokes]]\ntick = 50\nnode = "m1"\nvariable = "x"\nvalue = "0.25"\n'
 
 
@@ -122,7 +147,6 @@ def test_a_killed_node_is_restarted_and_joins_at_a_tick_boundary(lang, tmp_path)
     joins the run in progress at a tick boundary (Initialize.first_tick, the rematch) and
     publishes every tick from there to the end; the Python mass held its last value meanwhile."""
     import signal
-    import threading
 
     from blacklion import recording
 
@@ -130,22 +154,7 @@ def test_a_killed_node_is_restarted_and_joins_at_a_tick_boundary(lang, tmp_path)
     done = {}
     out = tmp_path / "join"
 
-    def kill_m1_after_tick_50():
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and "summary" not in done:
-            try:
-                ticks = json.loads((out / "summary.json").read_text()).get("ticks", 0)
-                pid = json.loads((out / "pids.json").read_text())["nodes"]["m1"]
-            except (OSError, ValueError, KeyError):
-                ticks = 0
-            if ticks >= 50:
-                os.kill(pid, signal.SIGKILL)
-                done["killed"] = ticks
-                return
-            time.sleep(0.02)
-
-    killer = threading.Thread(target=kill_m1_after_tick_50, daemon=True)
-    killer.start()
+    killer = signal_at_tick(out, "m1", 50, signal.SIGKILL, done, "killed")
     summary, d = run(
         tmp_path, "join", [node("m1", lang, extra=again), node("m2")], top="ticks = 300\npace = 1\n"
     )
@@ -308,26 +317,10 @@ def test_a_failing_async_application_is_a_node_failure_naming_it(lang, ground, t
 def test_sigterm_ends_an_async_node_and_its_application_exit_143(lang, ground, tmp_path):
     """SIGTERM to the async node mid-run (paced): the Delegate ends, the application's
     wait_until returns false with the reason, and the node exits 143."""
-    import threading
 
     out, done = tmp_path / lang, {}
 
-    def terminate_mid_run():
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and "summary" not in done:
-            try:
-                ticks = json.loads((out / "summary.json").read_text()).get("ticks", 0)
-                pid = json.loads((out / "pids.json").read_text())["nodes"]["ground"]
-            except (OSError, ValueError, KeyError):
-                ticks = 0
-            if ticks >= 40:
-                os.kill(pid, signal.SIGTERM)
-                done["terminated"] = ticks
-                return
-            time.sleep(0.02)
-
-    t = threading.Thread(target=terminate_mid_run, daemon=True)
-    t.start()
+    t = signal_at_tick(out, "ground", 40, signal.SIGTERM, done, "terminated")
     summary, d, report = ground_ring(tmp_path, lang, [str(ground)], top="ticks = 600\npace = 1\n")
     done["summary"] = summary
     t.join()
