@@ -453,6 +453,21 @@ def test_a_dead_controller_is_noticed_exit_4(lang, tmp_path, procs):
     assert time.monotonic() - t0 < 10
 
 
+def test_a_stopped_node_is_named_by_the_heartbeat_timeout(lang, tmp_path, procs):
+    """SIGSTOP the node between paced ticks (its link stays open): the controller's heartbeat
+    timeout names it (the node declared heartbeats when it registered)."""
+    ctl, a = _ticking_by_hand(lang, tmp_path, procs)
+    a.send_signal(signal.SIGSTOP)
+    t0 = time.monotonic()
+    try:
+        assert ctl.wait(30) == 1
+    finally:
+        a.send_signal(signal.SIGCONT)
+    assert time.monotonic() - t0 < 15
+    error = json.loads((tmp_path / "run" / "summary.json").read_text())["error"]
+    assert "node 'm1' went silent" in error and "heartbeat" in error, error
+
+
 def test_go_module_tests_pass():
     """go test ./... (the shared vectors) — run here too when Go is installed."""
     if shutil.which("go") is None or not (ROOT / "bindings/go/pb").is_dir():
