@@ -325,3 +325,41 @@ def test_keys_bound_to_names_cannot_stand_in_for_another_node(tmp_path, keys):
             ctl.kill()
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["stats"]["refused_registrations"] == 1
+
+
+def test_runs_in_a_loop_each_admit_their_own_tokens_only():
+    """One ZAP handler per context serves every run of the process (a sweep from the Python
+    API): before, stopping one run's handler and starting the next one's failed now and then
+    to bind inproc://zeromq.zap.01 (EADDRINUSE, within 300 runs of a loop every time)."""
+    ctx = zmq.Context.instance()
+    for i in range(300):
+        security.Gatekeeper(ctx, security.ServerAuth(tokens={"n": f"t{i}"}, ctl_token="c")).stop()
+    before = None
+    for i in range(3):
+        g = security.Gatekeeper(ctx, security.ServerAuth(tokens={"n": f"run{i}"}, ctl_token="c"))
+        s = ctx.socket(zmq.ROUTER)
+        s.linger = 0
+        security.ServerAuth().apply(s)  # PLAIN, the nodes' ZAP domain
+        port = s.bind_to_random_port("tcp://127.0.0.1")
+        address = f"tcp://127.0.0.1:{port}"
+        assert _plain_echo_router(ctx, s, address, f"run{i}")
+        if before is not None:
+            assert not _plain_echo_router(ctx, s, address, before)
+            assert g.denied_users() == {"n": 1}
+        before = f"run{i}"
+        s.close()
+        g.stop()
+
+
+def _plain_echo_router(ctx, server, address: str, token: str) -> bool:
+    """A REQ with ``token`` as node n's PLAIN password reaches the ROUTER ``server``."""
+    c = ctx.socket(zmq.REQ)
+    c.linger = 0
+    c.plain_username, c.plain_password = b"n", token.encode()
+    c.connect(address)
+    c.send(b"ping")
+    got = server.poll(2000) != 0
+    if got:
+        server.recv_multipart()
+    c.close()
+    return got

@@ -229,18 +229,37 @@ class _Authenticator(ThreadAuthenticator):
         return False, b"Invalid credentials"
 
 
+#: the ZAP handler of each zmq context of this process (Gatekeeper says why there is one)
+_ZAP: dict[int, _Authenticator] = {}
+
+
+def _zap_handler(ctx: zmq.Context) -> _Authenticator:
+    """The context's running ZAP handler, started on first use."""
+    a = _ZAP.get(id(ctx))
+    if a is None or a.context is not ctx or not a.is_alive():
+        a = _ZAP[id(ctx)] = _Authenticator(ctx, log=logging.getLogger("blacklion.zap"))
+        a.start()
+    return a
+
+
 class Gatekeeper:
-    """The ZAP handler of one controller (a thread of the controller's process)."""
+    """The ZAP handler of one controller (a thread of the controller's process).
+
+    One handler thread per zmq context serves every run of the process, each run configuring
+    it anew and clearing it at its end: a ZAP socket closed at one run's end leaves
+    ``inproc://zeromq.zap.01`` bound until libzmq's reaper gets to it, so a new handler for
+    the next run in the same context (runs in a loop: a sweep from the Python API) failed now
+    and then to bind it (EADDRINUSE)."""
 
     def __init__(self, ctx: zmq.Context, auth: ServerAuth):
         curve = auth.curve
         self.nodes = _AllowList(curve.allowed if curve else set())
         self.ops = _AllowList(set(auth.operators))
-        self.auth = _Authenticator(ctx, log=logging.getLogger("blacklion.zap"))
+        self.auth = _zap_handler(ctx)
+        self._clear()
         self.auth.names = dict(curve.names) if curve else {}
         self.auth.operators = dict(auth.operators)
         self.auth.plain_denied, self.auth.plain_lock = {}, threading.Lock()
-        self.auth.start()
         if curve is not None:
             self.auth.configure_curve_callback(
                 domain=ZAP_DOMAIN.decode(), credentials_provider=self.nodes
@@ -251,6 +270,12 @@ class Gatekeeper:
         else:
             self.auth.configure_plain(ZAP_DOMAIN.decode(), dict(auth.tokens))
             self.auth.configure_plain(CTL_DOMAIN.decode(), {OPERATOR: auth.ctl_token})
+
+    def _clear(self) -> None:
+        """Admit nobody: no keys, no tokens (between runs)."""
+        self.auth.passwords.clear()
+        self.auth.credentials_providers.clear()
+        self.auth.certs.clear()
 
     def admit(self, key: bytes) -> None:
         """Allow one more client key on the nodes' sockets."""
@@ -274,7 +299,8 @@ class Gatekeeper:
             return dict(self.auth.plain_denied)
 
     def stop(self) -> None:
-        self.auth.stop()
+        """The run's end: its keys and tokens are forgotten (the thread serves the next run)."""
+        self._clear()
 
 
 SERVER_KEY_ENV = "BLACKLION_CURVE_SERVER_KEY"  # the controller's public key (Z85 or file)
