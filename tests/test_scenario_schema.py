@@ -140,29 +140,41 @@ def test_other_mistakes_are_refused_by_both(validator, data, path):
     _from_dict_error(data)
 
 
-def test_every_declared_table_key_is_read_by_from_dict(monkeypatch):
-    """The other half of one source of truth (_Table asserts it reads only declared keys):
-    every key scenario_schema declares for a table is one from_dict reads."""
-    read: dict[str, set] = {}
-    done = sc._Table.done
+def _wrong(key: ss.Key):
+    """A value of a type ``key`` does not take."""
+    types = key.types if isinstance(key.types, tuple) else (key.types,)
+    return next(v for v in ({"t": 1}, 3.5, "x", True) if not isinstance(v, types) or (
+        isinstance(v, bool) and bool not in types))  # fmt: skip
 
-    def record(self):
-        read.setdefault(self.path.split("[")[0], set()).update(self.used)
-        done(self)
 
-    monkeypatch.setattr(sc._Table, "done", record)
-    data = {
-        **GOOD,
-        "controller": {},
-        "security": {},
-        "recording": {},
-        "breakpoints": [{"at": 0.5}],
-        "pokes": [{"tick": 1, "node": "a", "variable": "v", "value": 1}],
-    }
-    sc.from_dict(data, "x.toml")
-    sc.from_dict({**{k: v for k, v in data.items() if k != "duration"}, "ticks": 3}, "x.toml")
-    sc.from_dict({**{k: v for k, v in data.items() if k != "dt"}, "dt_ns": 10**8}, "x.toml")
-    assert {t: read[t] for t in ss.TABLES} == {t: set(keys) for t, keys in ss.TABLES.items()}
+def _table_paths():
+    """(table, where its keys go in GOOD's copy, the field path from_dict names)."""
+    yield "", lambda d: d, ""
+    for t in ("controller", "security", "recording"):
+        yield t, lambda d, t=t: d.setdefault(t, {}), f"{t}."
+    yield "nodes", lambda d: d["nodes"][0], "nodes[0]."
+    yield "breakpoints", lambda d: d.setdefault("breakpoints", [{"at": 0.5}])[0], "breakpoints[0]."
+    poke = {"tick": 1, "node": "a", "variable": "v", "value": 1}
+    yield "pokes", lambda d: d.setdefault("pokes", [dict(poke)])[0], "pokes[0]."
+
+
+def test_the_schema_declares_the_models_keys_and_both_refuse_a_wrong_type(validator):
+    """One source of truth: scenario_schema's tables are scenario_models' fields, and for every
+    key of every table a value of the wrong type is refused by the schema and by from_dict,
+    which names that key."""
+    from blacklion import scenario_models as sm
+
+    assert set(ss.TABLES) == set(sm.TABLES)
+    for table, place, prefix in _table_paths():
+        assert set(ss.TABLES[table]) == set(sm.TABLES[table].model_fields), table
+        for k, key in ss.TABLES[table].items():
+            data = json.loads(json.dumps(GOOD))
+            place(data)[k] = _wrong(key)
+            if table == "" and k in ("dt_ns", "ticks"):  # (given instead of dt / duration)
+                data.pop({"dt_ns": "dt", "ticks": "duration"}[k])
+            exc = _from_dict_error(data)
+            assert exc.field == prefix + k and "must be" in str(exc), (table, k, str(exc))
+            assert _errors(validator, data), (table, k)
 
 
 def test_the_declared_key_types_cover_the_modules_keys():

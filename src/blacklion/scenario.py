@@ -8,19 +8,20 @@ The full reference is docs/scenario.md.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
 import math
 import tomllib
 from decimal import Decimal
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from blacklion.fields import ScenarioError, is_loopback, seconds_to_ns
 from blacklion.protocol.feed import FEEDS
 from blacklion.protocol.wire import check_name
-from blacklion.scenario_schema import TABLES
 from blacklion.transports import TRANSPORTS
+
+if TYPE_CHECKING:  # (imported when a scenario is validated: pydantic takes ~0.2 s to load)
+    from blacklion import scenario_models as models
 
 KINDS = ("sync", "async", "listener")
 #: sim time is a signed 64-bit count of ns (Tick.sim_time_ns): every time of a run must fit
@@ -205,52 +206,6 @@ def parse_pace(value: Any, source: str = "--pace", field: str = "pace") -> float
     return v
 
 
-class _Table:
-    """Reads one TOML table, remembering which keys were used, to reject the rest."""
-
-    def __init__(self, data: Any, source: str, path: str):
-        if not isinstance(data, dict):
-            raise ScenarioError(
-                source, path or "(top level)", f"must be a table (got {type(data).__name__})"
-            )
-        self.data, self.source, self.path = data, source, path
-        self.used: set[str] = set()
-        # the keys scenario_schema declares for this table (the editor's JSON Schema)
-        self.known = TABLES.get(path.split("[")[0])
-
-    def f(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
-
-    def get(self, key: str, types, default=None, required: bool = False):
-        self.used.add(key)
-        if key not in self.data:
-            if required:
-                raise ScenarioError(self.source, self.f(key), "is required")
-            return default
-        v = self.data[key]
-        ok = isinstance(v, types) and not (isinstance(v, bool) and bool not in _tuple(types))
-        if not ok:
-            names = " or ".join(t.__name__ for t in _tuple(types))
-            raise ScenarioError(self.source, self.f(key), f"must be {names} (got {v!r})")
-        return v
-
-    def done(self) -> None:
-        if self.known is not None:  # read only what the schema declares: one source of truth
-            undeclared = self.used - set(self.known)
-            assert not undeclared, (
-                f"{self.path or 'top level'}: declare {undeclared} in scenario_schema.TABLES"
-            )
-        for k in self.data:
-            if k not in self.used:
-                close = difflib.get_close_matches(k, sorted(self.used), n=1)
-                hint = (
-                    f" (did you mean {close[0]!r}?)"
-                    if close
-                    else f" (known: {', '.join(sorted(self.used))})"
-                )
-                raise ScenarioError(self.source, self.f(k), "unknown key" + hint)
-
-
 def _cpus(source: str, field: str, v: Any) -> list[int] | str | None:
     """``cpus``: a list of CPU numbers (as ``taskset -c``) or a CPU group's name."""
     if v is None:
@@ -270,10 +225,6 @@ def _cpus(source: str, field: str, v: Any) -> list[int] | str | None:
             f"must be CPU numbers like [0, 1] (distinct, >= 0) or a CPU group's name (got {v!r})",
         )
     return sorted(v)
-
-
-def _tuple(t):
-    return t if isinstance(t, tuple) else (t,)
 
 
 def _resolve(base_dir: Path | None, path: str) -> Path:
@@ -315,151 +266,159 @@ def _num(x) -> str:
 
 
 def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = None) -> Scenario:
-    from blacklion.nodes import REGISTRY
+    """A scenario file's tables (``data``, parsed TOML without [batch] and [variants]) checked:
+    keys and types by the models (scenario_models.py), then the values table by table."""
+    from blacklion import scenario_models
 
-    top = _Table(data, source, "")
-    name = top.get("name", str, default=Path(source).stem or "scenario")
-    if "dt" in data and "dt_ns" in data:
-        raise ScenarioError(source, "dt", "give dt or dt_ns, not both")
-    if "dt_ns" in data:
-        dt_ns = top.get("dt_ns", int)
-    else:
-        dt_ns = seconds_to_ns(top.get("dt", (int, float, str), required=True), source, "dt")
-    top.used.add("dt")
+    for a, b in (("dt", "dt_ns"), ("duration", "ticks")):  # (before their types, as ever)
+        if isinstance(data, dict) and a in data and b in data:
+            raise ScenarioError(source, a, f"give {a} or {b}, not both")
+    m = scenario_models.validate(data, source)
+    dt_ns, ticks = _timing(m, source)
+    pace = parse_pace(m.pace, source)
+    wall_per_tick(source, "pace", dt_ns, pace)
+    if m.seed < 0:
+        raise ScenarioError(source, "seed", "must be >= 0")
+    start_ns = sim_time(
+        source, "start_time", seconds_to_ns(m.start_time, source, "start_time"), f"{m.start_time} s"
+    )
+    # too long a run names its length; a start too late for it, the start
+    length = "ticks" if m.ticks is not None else "duration"
+    _end(source, length if ticks * dt_ns > MAX_SIM_NS else "start_time", start_ns, ticks * dt_ns)
+    ctl = _controller(m.controller, source)
+    sec = _security(m.security, source, base_dir or Path.cwd())
+    _exposure(ctl, sec, source)
+    record_names = _recording(m.recording, source)
+    report = compare = None
+    if m.report is not None:
+        from blacklion.report.config import validate as validate_report
+
+        report = validate_report(m.report, source, "report")
+    if m.compare is not None:
+        from blacklion.diff.golden import parse as parse_compare
+
+        compare = parse_compare(m.compare, source, base_dir)
+    faults = _faults(m.faults, source)
+    checks = _checks(m.checks, source, base_dir)
+    breakpoints = _breakpoints(m.breakpoints, source)
+    if not m.nodes:
+        raise ScenarioError(source, "nodes", "needs at least one node")
+    seen: dict[str, int] = {}
+    nodes = [_node(n, i, seen, ctl, source, base_dir) for i, n in enumerate(m.nodes)]
+    ctl_keys = m.controller.model_fields_set  # an unset transport is chosen here
+    if "transport" not in ctl_keys and _all_local(ctl_keys, sec, nodes):
+        ctl.transport, ctl.transport_auto = "unix", True
+    return Scenario(
+        name=m.name if m.name is not None else (Path(source).stem or "scenario"),
+        dt_ns=dt_ns,
+        ticks=ticks,
+        nodes=nodes,
+        pace=pace,
+        seed=m.seed,
+        start_time_ns=start_ns,
+        controller=ctl,
+        record_names=record_names,
+        security=sec,
+        report=report,
+        breakpoints=breakpoints,
+        pokes=_pokes(m.pokes, source, dt_ns, [n.name for n in nodes]),
+        faults=faults,
+        checks=checks,
+        source=source,
+        base_dir=base_dir or Path.cwd(),
+        compare=compare,
+    )
+
+
+def _timing(m: models.Top, source: str) -> tuple[int, int]:
+    """``dt`` or ``dt_ns``, and ``duration`` or ``ticks``: the tick in ns and the tick count."""
+    if m.dt_ns is None and m.dt is None:
+        raise ScenarioError(source, "dt", "is required")
+    dt_ns = m.dt_ns if m.dt_ns is not None else seconds_to_ns(m.dt, source, "dt")
     if dt_ns <= 0:
         raise ScenarioError(source, "dt", f"must be > 0 (got {dt_ns} ns)")
-    sim_time(source, "dt", dt_ns, f"{data['dt_ns']} ns" if "dt_ns" in data else f"{data['dt']} s")
-    if "ticks" in data and "duration" in data:
-        raise ScenarioError(source, "duration", "give duration or ticks, not both")
-    if "ticks" in data:
-        ticks = top.get("ticks", int)
+    sim_time(source, "dt", dt_ns, f"{m.dt_ns} ns" if m.dt_ns is not None else f"{m.dt} s")
+    if m.ticks is not None:
+        ticks = m.ticks
     else:
-        dur_ns = seconds_to_ns(
-            top.get("duration", (int, float, str), required=True), source, "duration"
-        )
+        if m.duration is None:
+            raise ScenarioError(source, "duration", "is required")
+        dur_ns = seconds_to_ns(m.duration, source, "duration")
         if dur_ns % dt_ns:
             raise ScenarioError(
                 source, "duration", f"{dur_ns} ns is not a whole number of dt ({dt_ns} ns)"
             )
         ticks = dur_ns // dt_ns
-    top.used.add("ticks")
-    length = "ticks" if "ticks" in data else "duration"  # the field that says the run's length
     if ticks <= 0:
-        raise ScenarioError(source, length, "must be at least one tick")
-    pace = parse_pace(top.get("pace", (str, int, float), default="max"), source)
-    wall_per_tick(source, "pace", dt_ns, pace)
-    seed = top.get("seed", int, default=0)
-    if seed < 0:
-        raise ScenarioError(source, "seed", "must be >= 0")
-    start = top.get("start_time", (int, float, str), default=0)
-    start_ns = sim_time(
-        source, "start_time", seconds_to_ns(start, source, "start_time"), f"{start} s"
-    )
-    # too long a run names its length; a start too late for it, the start
-    _end(source, length if ticks * dt_ns > MAX_SIM_NS else "start_time", start_ns, ticks * dt_ns)
-
-    ctl = ControllerSpec()
-    ctl_keys = set()  # controller keys the scenario sets (an unset transport is chosen below)
-    if "controller" in data:
-        raw_ctl = top.get("controller", dict)
-        t = _Table(raw_ctl, source, "controller")
-        ctl_keys = set(raw_ctl)
-        ctl.transport = t.get("transport", str, default="tcp")
-        if ctl.transport not in TRANSPORTS:
-            raise ScenarioError(
-                source,
-                "controller.transport",
-                f"must be one of {', '.join(TRANSPORTS)} (got {ctl.transport!r})",
-            )
-        ctl.host = t.get("host", str, default=ctl.host)
-        ctl.port = port(source, "controller.port", t.get("port", int, default=ctl.port))
-        for key, attr in (
-            ("tock_timeout", "tock_timeout_s"),
-            ("register_timeout", "register_timeout_s"),
-            ("phase_timeout", "phase_timeout_s"),
-            ("finish_timeout", "finish_timeout_s"),
-            ("handshake_timeout", "handshake_timeout_s"),
-        ):
-            v = t.get(key, (int, float), default=getattr(ctl, attr))
-            v = _positive(source, f"controller.{key}", v, MAX_TIMEOUT_S, " s")
-            setattr(ctl, attr, float(v))
-        ctl.max_frame_bytes = _positive(  # ZMQ_MAXMSGSIZE is an int64
-            source,
-            "controller.max_frame_bytes",
-            t.get("max_frame_bytes", int, default=ctl.max_frame_bytes),
-            2**63 - 1,
-        )
-        ctl.max_control_rate = float(
-            _positive(
-                source,
-                "controller.max_control_rate",
-                t.get("max_control_rate", (int, float), default=ctl.max_control_rate),
-            )
-        )
-        ctl.max_data_rate = float(
-            _positive(
-                source,
-                "controller.max_data_rate",
-                t.get("max_data_rate", (int, float), default=ctl.max_data_rate),
-            )
-        )
-        ctl.advertise = t.get("advertise", str)
-        ctl.allow_insecure = t.get("allow_insecure", bool, default=False)
-        spin = t.get("spin_us", (int, float), default=ctl.spin_us)
-        ctl.spin_us = float(_within(source, "controller.spin_us", spin, 0, 1e6, unit=" µs"))
-        ctl.cpus = _cpus(source, t.f("cpus"), t.get("cpus", (list, str)))
-        sl = t.get("engine_slice", (int, float), default=ctl.engine_slice_s)
-        ctl.engine_slice_s = float(
-            _within(source, "controller.engine_slice", sl, 0, 1, above=True, unit=" s")
-        )
-        ctl.listener_feed = t.get("listener_feed", str, default=ctl.listener_feed)
-        if ctl.listener_feed not in FEEDS:
-            raise ScenarioError(
-                source,
-                "controller.listener_feed",
-                f"must be one of {', '.join(map(repr, FEEDS))} (got {ctl.listener_feed!r})",
-            )
-        t.done()
-    else:
-        top.used.add("controller")
-
-    sec = SecuritySpec()
-    if "security" in data:
-        t = _Table(top.get("security", dict), source, "security")
-        sec.curve = t.get("curve", bool, default=False)
-        sec.server_key = t.get("server_key", str)
-        base = base_dir or Path.cwd()
-        allowed = _key_list(t, "allowed", source, base)
-        if isinstance(allowed, dict):  # node name -> key: that key may only be that node
-            sec.bound = allowed
-        else:
-            sec.allowed = allowed
-        ops = _key_list(t, "operators", source, base)
-        if not isinstance(ops, dict):  # a list: each operator by its key file's name
-            ops = {Path(k).stem if len(k) != 40 else f"key{i}": k for i, k in enumerate(ops)}
-        sec.operators = ops
-        from blacklion import security
-
-        if sec.server_key:
-            try:
-                security.key_pair(sec.server_key, base)
-            except security.KeyError_ as exc:
-                raise ScenarioError(source, "security.server_key", str(exc)) from None
-        t.done()
-    else:
-        top.used.add("security")
-    if (
-        ctl.transport == "tcp"
-        and not is_loopback(ctl.host)
-        and not sec.curve
-        and not ctl.allow_insecure
-    ):
         raise ScenarioError(
-            source,
-            "controller.host",
-            f"{ctl.host!r} is reachable from other machines: enable [security] curve = true, "
-            "or set controller.allow_insecure = true (anyone on the network can then join the run)",
+            source, "ticks" if m.ticks is not None else "duration", "must be at least one tick"
         )
+    return dt_ns, ticks
+
+
+def _one_of(source: str, field: str, value: Any, allowed, how: str = "") -> None:
+    if value not in allowed:
+        shown = how or ", ".join(map(repr, allowed))
+        raise ScenarioError(source, field, f"must be one of {shown} (got {value!r})")
+
+
+def _controller(c: models.Controller, source: str) -> ControllerSpec:
+    """``[controller]``: the values of its keys (the models checked their types)."""
+    f = "controller."
+    _one_of(source, f + "transport", c.transport, TRANSPORTS, ", ".join(TRANSPORTS))
+    ctl = ControllerSpec(transport=c.transport, host=c.host, port=port(source, f + "port", c.port))
+    for key in ("tock", "register", "phase", "finish", "handshake"):
+        v = _positive(
+            source, f"{f}{key}_timeout", getattr(c, f"{key}_timeout"), MAX_TIMEOUT_S, " s"
+        )
+        setattr(ctl, f"{key}_timeout_s", float(v))
+    # ZMQ_MAXMSGSIZE is an int64
+    ctl.max_frame_bytes = _positive(source, f + "max_frame_bytes", c.max_frame_bytes, 2**63 - 1)
+    ctl.max_control_rate = float(_positive(source, f + "max_control_rate", c.max_control_rate))
+    ctl.max_data_rate = float(_positive(source, f + "max_data_rate", c.max_data_rate))
+    ctl.advertise, ctl.allow_insecure = c.advertise, c.allow_insecure
+    ctl.spin_us = float(_within(source, f + "spin_us", c.spin_us, 0, 1e6, unit=" µs"))
+    ctl.cpus = _cpus(source, f + "cpus", c.cpus)
+    sl = _within(source, f + "engine_slice", c.engine_slice, 0, 1, above=True, unit=" s")
+    ctl.engine_slice_s = float(sl)
+    _one_of(source, f + "listener_feed", c.listener_feed, FEEDS)
+    ctl.listener_feed = c.listener_feed
+    return ctl
+
+
+def _security(s: models.Security, source: str, base: Path) -> SecuritySpec:
+    """``[security]``: every key named must be readable now."""
+    from blacklion import security
+
+    sec = SecuritySpec(curve=s.curve, server_key=s.server_key)
+    allowed = _key_list(s.allowed, "allowed", source, base)
+    if isinstance(allowed, dict):  # node name -> key: that key may only be that node
+        sec.bound = allowed
+    else:
+        sec.allowed = allowed
+    ops = _key_list(s.operators, "operators", source, base)
+    if not isinstance(ops, dict):  # a list: each operator by its key file's name
+        ops = {Path(k).stem if len(k) != 40 else f"key{i}": k for i, k in enumerate(ops)}
+    sec.operators = ops
+    if sec.server_key:
+        try:
+            security.key_pair(sec.server_key, base)
+        except security.KeyError_ as exc:
+            raise ScenarioError(source, "security.server_key", str(exc)) from None
+    return sec
+
+
+def _exposure(ctl: ControllerSpec, sec: SecuritySpec, source: str) -> None:
+    """The controller's address against [security]: no open port without CURVE."""
+    if ctl.transport == "tcp" and not is_loopback(ctl.host) and not sec.curve:
+        if not ctl.allow_insecure:
+            raise ScenarioError(
+                source,
+                "controller.host",
+                f"{ctl.host!r} is reachable from other machines: enable [security] curve = "
+                "true, or set controller.allow_insecure = true (anyone on the network can then "
+                "join the run)",
+            )
     if ctl.transport == "unix" and sec.curve:
         raise ScenarioError(
             source,
@@ -473,203 +432,120 @@ def from_dict(data: dict, source: str = "<scenario>", base_dir: Path | None = No
             f"binding {ctl.host!r}: say which address nodes should use",
         )
 
-    record_names: list[str] = []
-    if "recording" in data:
-        t = _Table(top.get("recording", dict), source, "recording")
-        record_names = t.get("names", list, default=[])
-        for i, record_name in enumerate(record_names):
-            try:
-                check_name(record_name, "message name")
-            except ValueError as exc:
-                raise ScenarioError(source, f"recording.names[{i}]", str(exc)) from None
-        t.done()
-    else:
-        top.used.add("recording")
 
-    report = None
-    if "report" in data:
-        from blacklion.report.config import validate as validate_report
-
-        report = validate_report(top.get("report", dict), source, "report")
-    top.used.add("report")
-
-    compare = None
-    if "compare" in data:
-        from blacklion.diff.golden import parse as parse_compare
-
-        compare = parse_compare(top.get("compare", dict), source, base_dir)
-    top.used.add("compare")
-
-    faults = _faults(top.get("faults", list, default=[]), source)
-    checks = _checks(top.get("checks", list, default=[]), source, base_dir)
-    breakpoints = _breakpoints(top.get("breakpoints", list, default=[]), source)
-    raw_pokes = top.get("pokes", list, default=[])
-    raw_nodes = top.get("nodes", list, required=True)
-    top.done()
-    if not raw_nodes:
-        raise ScenarioError(source, "nodes", "needs at least one node")
-    nodes: list[NodeSpec] = []
-    seen: dict[str, int] = {}
-    for i, raw in enumerate(raw_nodes):
-        t = _Table(raw, source, f"nodes[{i}]")
-        n = NodeSpec(name=t.get("name", str, required=True))
+def _recording(r: models.Recording, source: str) -> list[str]:
+    for i, name in enumerate(r.names):
         try:
-            check_name(n.name, "node name")
+            check_name(name, "message name")
         except ValueError as exc:
-            raise ScenarioError(source, t.f("name"), str(exc)) from None
-        if n.name in seen:
-            raise ScenarioError(
-                source, t.f("name"), f"duplicate node name {n.name!r} (also nodes[{seen[n.name]}])"
-            )
-        seen[n.name] = i
-        n.router = t.get("router", str)
-        n.type = t.get("type", str)
-        n.command = t.get("command", (list, str))
-        if isinstance(n.command, str):
-            n.command = n.command.split()
-        n.external = t.get("external", bool, default=False)
-        given = [k for k in ("router", "type", "command") if getattr(n, k)] + (
-            ["external"] if n.external else []
-        )
-        if len(given) != 1:
-            raise ScenarioError(
-                source,
-                f"nodes[{i}]",
-                f"give exactly one of router, type, command or external = true (got {given or 'none'})",
-            )
-        if n.router and ":" not in n.router:
-            raise ScenarioError(source, t.f("router"), f"must be 'module:Class' (got {n.router!r})")
-        default_kind: str | None = "sync"
-        if n.type:
-            if n.type not in REGISTRY:
-                raise ScenarioError(
-                    source,
-                    t.f("type"),
-                    f"unknown node type {n.type!r} (known: {', '.join(sorted(REGISTRY))})",
-                )
-            default_kind = REGISTRY[n.type].kind
-        elif n.router:
-            default_kind = None  # the Router class says (Router.kind)
-        n.kind = t.get("kind", str, default=default_kind)
-        if n.kind is not None and n.kind not in KINDS:
-            raise ScenarioError(
-                source, t.f("kind"), f"must be one of {', '.join(KINDS)} (got {n.kind!r})"
-            )
-        n.required = t.get("required", bool, default=True)
-        n.on_failure = t.get("on_failure", str, default="abort")
-        if n.on_failure not in ("abort", "continue"):
-            raise ScenarioError(
-                source, t.f("on_failure"), f"must be 'abort' or 'continue' (got {n.on_failure!r})"
-            )
-        tt = t.get("tock_timeout", (int, float))
-        n.tock_timeout_s = (
-            float(_positive(source, t.f("tock_timeout"), tt, MAX_TIMEOUT_S, " s"))
-            if tt is not None
-            else None
-        )
-        n.host = t.get("host", str)
-        n.ssh_options = t.get("ssh_options", list, default=[])
-        n.remote_python = t.get("remote_python", str)
-        if (n.ssh_options or n.remote_python) and not n.host:
-            raise ScenarioError(source, t.f("host"), "ssh_options/remote_python need a host")
-        if n.host and ctl.transport in ("ipc", "unix"):
-            raise ScenarioError(
-                source,
-                t.f("host"),
-                f"transport {ctl.transport} reaches nodes on this machine only: use tcp",
-            )
-        if n.host and n.external:
-            raise ScenarioError(
-                source, t.f("host"), "an external node is started by hand, not over SSH"
-            )
-        n.token_file = t.get("token_file", str)
-        if n.token_file:
-            from blacklion import security
+            raise ScenarioError(source, f"recording.names[{i}]", str(exc)) from None
+    return r.names
 
-            try:
-                security.read_token(_resolve(base_dir, n.token_file))
-            except security.KeyError_ as exc:
-                raise ScenarioError(source, t.f("token_file"), str(exc)) from None
-        n.restart = t.get("restart", int, default=0)
-        if n.restart < 0 or (n.restart and n.on_failure != "continue"):
-            raise ScenarioError(
-                source, t.f("restart"), 'needs on_failure = "continue" and a count >= 0'
-            )
-        if n.restart and n.external:
-            raise ScenarioError(
-                source, t.f("restart"), "the runner cannot restart an external node"
-            )
-        n.config = t.get("config", dict, default={})
-        if n.type:
-            n.config = REGISTRY[n.type].validate(n.config, source, t.f("config"))
+
+def _node(
+    m: models.Node, i: int, seen: dict, ctl: ControllerSpec, source: str, base_dir: Path | None
+) -> NodeSpec:
+    """One ``[[nodes]]`` table (``seen``: the names so far, for duplicates)."""
+    from blacklion.nodes import REGISTRY
+
+    def f(key: str) -> str:
+        return f"nodes[{i}].{key}"
+
+    def bad(key: str, message: str) -> ScenarioError:
+        return ScenarioError(source, f(key) if key else f"nodes[{i}]", message)
+
+    try:
+        check_name(m.name, "node name")
+    except ValueError as exc:
+        raise bad("name", str(exc)) from None
+    if m.name in seen:
+        raise bad("name", f"duplicate node name {m.name!r} (also nodes[{seen[m.name]}])")
+    seen[m.name] = i
+    command = m.command.split() if isinstance(m.command, str) else m.command
+    given = [k for k, v in (("router", m.router), ("type", m.type), ("command", command)) if v]
+    given += ["external"] if m.external else []
+    if len(given) != 1:
+        raise bad(
+            "",
+            f"give exactly one of router, type, command or external = true (got {given or 'none'})",
+        )
+    if m.router and ":" not in m.router:
+        raise bad("router", f"must be 'module:Class' (got {m.router!r})")
+    kind = m.kind
+    if m.type:
+        if m.type not in REGISTRY:
+            known = ", ".join(sorted(REGISTRY))
+            raise bad("type", f"unknown node type {m.type!r} (known: {known})")
+        kind = kind if "kind" in m.model_fields_set else REGISTRY[m.type].kind
+    elif not m.router and "kind" not in m.model_fields_set:
+        kind = "sync"  # a router node that did not say: the Router class says (Router.kind)
+    if kind is not None:
+        _one_of(source, f("kind"), kind, KINDS, ", ".join(KINDS))
+    if m.on_failure not in ("abort", "continue"):
+        raise bad("on_failure", f"must be 'abort' or 'continue' (got {m.on_failure!r})")
+    tt = m.tock_timeout
+    n = NodeSpec(name=m.name, kind=kind, router=m.router, type=m.type, command=command)
+    n.external, n.required, n.on_failure = m.external, m.required, m.on_failure
+    if tt is not None:
+        n.tock_timeout_s = float(_positive(source, f("tock_timeout"), tt, MAX_TIMEOUT_S, " s"))
+    n.host, n.ssh_options, n.remote_python = m.host, m.ssh_options, m.remote_python
+    _where(n, ctl, bad)
+    n.token_file = m.token_file
+    if n.token_file:
+        from blacklion import security
+
         try:
-            json.dumps(n.config)
-        except (TypeError, ValueError) as exc:
-            raise ScenarioError(
-                source, t.f("config"), f"must hold only JSON values ({exc})"
-            ) from None
-        env = t.get("env", dict, default={})
-        for k, v in env.items():
-            if not isinstance(v, str):
-                raise ScenarioError(source, t.f(f"env.{k}"), f"must be a string (got {v!r})")
-        n.env = env
-        n.cwd = t.get("cwd", str)
-        n.engine = t.get("engine", str)
-        if n.engine is not None and n.engine not in ENGINES:
-            raise ScenarioError(
-                source,
-                t.f("engine"),
-                f"must be one of {', '.join(repr(e) for e in ENGINES)} (got {n.engine!r})",
-            )
-        if n.engine is not None and n.external:
-            raise ScenarioError(
-                source,
-                t.f("engine"),
+            security.read_token(_resolve(base_dir, n.token_file))
+        except security.KeyError_ as exc:
+            raise bad("token_file", str(exc)) from None
+    n.restart = m.restart
+    if n.restart < 0 or (n.restart and n.on_failure != "continue"):
+        raise bad("restart", 'needs on_failure = "continue" and a count >= 0')
+    if n.restart and n.external:
+        raise bad("restart", "the runner cannot restart an external node")
+    n.config = REGISTRY[n.type].validate(m.config, source, f("config")) if n.type else m.config
+    try:
+        json.dumps(n.config)
+    except (TypeError, ValueError) as exc:
+        raise bad("config", f"must hold only JSON values ({exc})") from None
+    for k, v in m.env.items():
+        if not isinstance(v, str):
+            raise bad(f"env.{k}", f"must be a string (got {v!r})")
+    n.env, n.cwd, n.engine = m.env, m.cwd, m.engine
+    if n.engine is not None:
+        _one_of(source, f("engine"), n.engine, ENGINES)
+        if n.external:
+            raise bad(
+                "engine",
                 "an external node is started by hand: give it `blacklion node --engine cpp`",
             )
-        n.cpus = _cpus(source, t.f("cpus"), t.get("cpus", (list, str)))
-        if n.cpus is not None and (n.external or n.host):
-            raise ScenarioError(
-                source,
-                t.f("cpus"),
-                "is for nodes the runner starts on this machine: pin an external or remote "
-                "node where it starts (taskset -c)",
-            )
-        for key in ("inject_delay_ms", "inject_subscribe_delay_ms"):
-            v = _within(source, t.f(key), t.get(key, (int, float), default=0), 0)
-            setattr(n, key, float(v))
-        t.done()
-        nodes.append(n)
-    if "transport" not in ctl_keys and _all_local(ctl_keys, sec, nodes):
-        ctl.transport, ctl.transport_auto = "unix", True
-    return Scenario(
-        name=name,
-        dt_ns=dt_ns,
-        ticks=ticks,
-        nodes=nodes,
-        pace=pace,
-        seed=seed,
-        start_time_ns=start_ns,
-        controller=ctl,
-        record_names=record_names,
-        security=sec,
-        report=report,
-        breakpoints=breakpoints,
-        pokes=_pokes(raw_pokes, source, dt_ns, [n.name for n in nodes]),
-        faults=faults,
-        checks=checks,
-        source=source,
-        base_dir=base_dir or Path.cwd(),
-        compare=compare,
-    )
+    n.cpus = _cpus(source, f("cpus"), m.cpus)
+    if n.cpus is not None and (n.external or n.host):
+        raise bad(
+            "cpus",
+            "is for nodes the runner starts on this machine: pin an external or remote "
+            "node where it starts (taskset -c)",
+        )
+    for key in ("inject_delay_ms", "inject_subscribe_delay_ms"):
+        setattr(n, key, float(_within(source, f(key), getattr(m, key), 0)))
+    return n
 
 
-def _key_list(t: _Table, key: str, source: str, base: Path) -> list[str] | dict[str, str]:
+def _where(n: NodeSpec, ctl: ControllerSpec, bad) -> None:
+    """A node's ``host`` (over SSH) against the transport and how it is started."""
+    if (n.ssh_options or n.remote_python) and not n.host:
+        raise bad("host", "ssh_options/remote_python need a host")
+    if n.host and ctl.transport in ("ipc", "unix"):
+        raise bad("host", f"transport {ctl.transport} reaches nodes on this machine only: use tcp")
+    if n.host and n.external:
+        raise bad("host", "an external node is started by hand, not over SSH")
+
+
+def _key_list(raw: list | dict, key: str, source: str, base: Path) -> list[str] | dict[str, str]:
     """``[security] allowed`` / ``operators``: a list of public keys (files or Z85), or a table
     name -> key; every key must be readable now."""
     from blacklion import security
 
-    raw = t.get(key, (list, dict), default=[])
     if isinstance(raw, dict):
         items = [(f"security.{key}.{n}", k) for n, k in raw.items()]
     else:
@@ -817,84 +693,73 @@ def apply_variant(data: dict, name: str, patch: dict, source: str) -> dict:
     return out
 
 
-def _breakpoints(raw: list, source: str) -> list:
+def _breakpoints(items: list[models.Breakpoint], source: str) -> list:
     """``[[breakpoints]]``: ``at`` (sim seconds), or ``message`` + ``field`` + ``op`` + ``value``
     (docs/debugging.md)."""
     from blacklion.protocol.breakpoints import FIELD_RE, OPS, Breakpoint
 
     out = []
-    for i, item in enumerate(raw):
-        t = _Table(item, source, f"breakpoints[{i}]")
-        at = t.get("at", (int, float, str))
-        message = t.get("message", str)
-        field = t.get("field", str)
-        op = t.get("op", str)
-        value = t.get("value", (int, float, bool, str))
-        t.done()
-        if (at is None) == (message is None):
+    for i, b in enumerate(items):
+        f = f"breakpoints[{i}]"
+        if (b.at is None) == (b.message is None):
             raise ScenarioError(
-                source,
-                f"breakpoints[{i}]",
-                "give either at (a sim time) or message + field + op + value",
+                source, f, "give either at (a sim time) or message + field + op + value"
             )
-        if at is not None:
-            ns = seconds_to_ns(at, source, t.f("at"))
+        if b.at is not None:
+            ns = seconds_to_ns(b.at, source, f + ".at")
             if ns < 0:
-                raise ScenarioError(source, t.f("at"), f"must be >= 0 (got {at!r})")
-            sim_time(source, t.f("at"), ns, f"{at} s")
+                raise ScenarioError(source, f + ".at", f"must be >= 0 (got {b.at!r})")
+            sim_time(source, f + ".at", ns, f"{b.at} s")
             out.append(Breakpoint(at_ns=ns))
             continue
+        assert b.message is not None  # (at is None)
         try:
-            check_name(message, "message name")
+            check_name(b.message, "message name")
         except ValueError as exc:
-            raise ScenarioError(source, t.f("message"), str(exc)) from None
-        for key, v in (("field", field), ("op", op), ("value", value)):
-            if v is None:
-                raise ScenarioError(source, t.f(key), "is required with message")
-        if not FIELD_RE.fullmatch(field):
+            raise ScenarioError(source, f + ".message", str(exc)) from None
+        for key in ("field", "op", "value"):
+            if getattr(b, key) is None:
+                raise ScenarioError(source, f"{f}.{key}", "is required with message")
+        assert b.field is not None and b.op is not None
+        if not FIELD_RE.fullmatch(b.field):
             raise ScenarioError(
-                source, t.f("field"), f"must be a field path like a.b or v[2] (got {field!r})"
+                source, f + ".field", f"must be a field path like a.b or v[2] (got {b.field!r})"
             )
-        if op not in OPS:
-            raise ScenarioError(source, t.f("op"), f"must be one of {' '.join(OPS)} (got {op!r})")
-        if isinstance(value, str) and op not in ("==", "!="):
+        if b.op not in OPS:
+            raise ScenarioError(source, f + ".op", f"must be one of {' '.join(OPS)} (got {b.op!r})")
+        if isinstance(b.value, str) and b.op not in ("==", "!="):
             raise ScenarioError(
-                source, t.f("value"), f"a string compares only with == or != (op {op!r})"
+                source, f + ".value", f"a string compares only with == or != (op {b.op!r})"
             )
-        out.append(Breakpoint(message=message, field=field, op=op, value=value))
+        out.append(Breakpoint(message=b.message, field=b.field, op=b.op, value=b.value))
     return out
 
 
-def _pokes(raw: list, source: str, dt_ns: int, node_names: list[str]) -> list:
+def _pokes(items: list[models.Poke], source: str, dt_ns: int, node_names: list[str]) -> list:
     """``[[pokes]]``: ``at`` (sim seconds) or ``tick``, ``node``, ``variable``, ``value``; the
     controller pokes at that tick boundary before the Tick (docs/debugging.md)."""
     out = []
-    for i, item in enumerate(raw):
-        t = _Table(item, source, f"pokes[{i}]")
-        at = t.get("at", (int, float, str))
-        tick = t.get("tick", int)
-        node = t.get("node", str, required=True)
-        variable = t.get("variable", str, required=True)
-        value = t.get("value", (int, float, bool, str), required=True)
-        t.done()
-        if (at is None) == (tick is None):
-            raise ScenarioError(source, f"pokes[{i}]", "give at (sim seconds) or tick")
-        if at is not None:
-            ns = seconds_to_ns(at, source, t.f("at"))  # from the run's start (tick 0)
+    for i, p in enumerate(items):
+        f = f"pokes[{i}]"
+        if (p.at is None) == (p.tick is None):
+            raise ScenarioError(source, f, "give at (sim seconds) or tick")
+        tick = p.tick if p.tick is not None else 0
+        if p.at is not None:
+            ns = seconds_to_ns(p.at, source, f + ".at")  # from the run's start (tick 0)
             if ns < 0:
-                raise ScenarioError(source, t.f("at"), f"must be >= 0 (got {at!r})")
-            tick = -(-sim_time(source, t.f("at"), ns, f"{at} s") // dt_ns)
+                raise ScenarioError(source, f + ".at", f"must be >= 0 (got {p.at!r})")
+            tick = -(-sim_time(source, f + ".at", ns, f"{p.at} s") // dt_ns)
         if not 0 <= tick <= MAX_SIM_NS:  # (a tick number is a uint64 on the wire)
-            raise ScenarioError(source, t.f("tick"), f"must be 0..2**63 - 1 (got {tick})")
-        if node not in node_names:
+            raise ScenarioError(source, f + ".tick", f"must be 0..2**63 - 1 (got {tick})")
+        if p.node not in node_names:
             raise ScenarioError(
-                source, t.f("node"), f"no node {node!r} (nodes: {', '.join(node_names)})"
+                source, f + ".node", f"no node {p.node!r} (nodes: {', '.join(node_names)})"
             )
-        if isinstance(value, bool):
-            text = "true" if value else "false"
-        elif isinstance(value, float):
-            text = repr(value)
+        if isinstance(p.value, bool):
+            text = "true" if p.value else "false"
+        elif isinstance(p.value, float):
+            text = repr(p.value)
         else:
-            text = str(value)
-        out.append((tick, node, variable, text))
+            text = str(p.value)
+        out.append((tick, p.node, p.variable, text))
     return sorted(out, key=lambda p: p[0])  # stable: file order within a tick

@@ -1,8 +1,8 @@
 """A JSON Schema (draft 2020-12) of scenario files, for editors (``blacklion scenario schema``).
 
-One source of truth: the tables ``scenario.from_dict`` reads by hand are declared here
-(``TABLES``: key -> ``Key``), and ``scenario._Table`` refuses to read a key its table does not
-declare (tests/test_scenario_schema.py checks that every declared key is read); a node's
+One source of truth: the tables ``scenario.from_dict`` reads are the typed models of
+blacklion.scenario_models, which validate them; ``TABLES`` (key -> ``Key``) is read from
+those models' fields (their types, documentation, enumerations and element types); a node's
 ``config`` comes from its type's ``CONFIG`` (blacklion.nodes), ``[report]`` from
 blacklion.report.config's, and the keys of ``[compare]``, ``[[checks]]`` and ``[[faults]]``
 from those modules' ``KEYS``.
@@ -11,8 +11,8 @@ The schema checks keys, types, required keys and the values of enumerations. Ran
 that must exist, message names, and rules between keys (``restart`` needs ``on_failure =
 "continue"``, ...) are checked when the scenario loads, not here.
 
-This module imports nothing of blacklion at import time (scenario.py imports it); the other
-modules are read when the schema is built.
+This module imports nothing of blacklion at import time; the models and the other modules
+are read when the schema is built.
 """
 
 from __future__ import annotations
@@ -37,97 +37,32 @@ class Key:
     required: bool = False
 
 
-# The tables from_dict reads with scenario._Table: "" is the top level, "nodes" every
-# [[nodes]] table, "breakpoints" / "pokes" every element of theirs.
-TABLES: dict[str, dict[str, Key]] = {
-    "": {
-        "name": Key(str, "the scenario's name (default: the file's stem)"),
-        "dt": Key(SECONDS, "tick length in seconds (or dt_ns)"),
-        "dt_ns": Key(int, "tick length in ns (or dt)"),
-        "duration": Key(SECONDS, "run length in sim seconds, a whole number of dt (or ticks)"),
-        "ticks": Key(int, "run length in ticks (or duration)"),
-        "pace": Key((str, int, float), '"max" (default) or a real-time factor (1 = real time)'),
-        "seed": Key(int, "the run's seed (>= 0); each node's is derived from it"),
-        "start_time": Key(SECONDS, "sim time of tick 0 in seconds"),
-        "controller": Key(dict, "the controller: transport, address, timeouts, limits"),
-        "security": Key(dict, "CURVE encryption and the keys allowed (docs/security.md)"),
-        "recording": Key(dict, "what the run records"),
-        "report": Key(dict, "write the run's report at the end (blacklion report)"),
-        "compare": Key(dict, "compare the recording with a golden run (docs/regression.md)"),
-        "faults": Key(list, "faults injected by the controller (docs/faults.md)"),
-        "checks": Key(list, "pass/fail checks on the recording"),
-        "breakpoints": Key(list, "halt the run at a sim time or a message value"),
-        "pokes": Key(list, "set a node's variable at a tick (docs/debugging.md)"),
-        "nodes": Key(list, "the nodes of the run", required=True),
-    },
-    "controller": {
-        "transport": Key(
-            str, "default unix when the run is local, else tcp", "blacklion.transports:TRANSPORTS"
-        ),
-        "host": Key(str, "address the controller binds (default 127.0.0.1)"),
-        "port": Key(int, "control port for tcp, 0..65535 (0: any free one)"),
-        "tock_timeout": Key(NUM, "s a node may take to answer a tick"),
-        "register_timeout": Key(NUM, "s for every node to register"),
-        "phase_timeout": Key(NUM, "s for each start-up phase"),
-        "finish_timeout": Key(NUM, "s for the nodes to finish"),
-        "handshake_timeout": Key(NUM, "s for a connection's handshake and registration"),
-        "max_frame_bytes": Key(int, "largest frame accepted"),
-        "max_control_rate": Key(NUM, "control messages per second per connection"),
-        "max_data_rate": Key(NUM, "data frames per second per CURVE key"),
-        "advertise": Key(str, "address nodes use for the data endpoints (default: host)"),
-        "allow_insecure": Key(bool, "bind a non-loopback address without CURVE"),
-        "spin_us": Key(NUM, "µs waiters poll before sleeping, 0..1e6"),
-        "cpus": Key((list, str), "the controller's CPUs [0, 1] or a CPU group's name", items=int),
-        "engine_slice": Key(NUM, "wall s per tick-engine slice at maximum pace, (0, 1]"),
-        "listener_feed": Key(str, "what listeners get", "blacklion.protocol.feed:FEEDS"),
-    },
-    "security": {
-        "curve": Key(bool, "encrypt and authenticate every link with CURVE"),
-        "server_key": Key(str, "the controller's .key_secret (default: made for the run)"),
-        "allowed": Key((list, dict), "public keys (files or Z85), or a table node -> key"),
-        "operators": Key((list, dict), "keys that may use blacklion ctl, or a table name -> key"),
-    },
-    "recording": {
-        "names": Key(list, "message names to record (default: all)", items=str),
-    },
-    "nodes": {
-        "name": Key(str, "the node's name", required=True),
-        "type": Key(str, "a node type that ships with Black Lion", "blacklion.nodes:REGISTRY"),
-        "router": Key(str, '"module:Class" of a Python Router'),
-        "command": Key((list, str), "any program (a list of arguments, or one string)", items=str),
-        "external": Key(bool, "started by hand or on another machine"),
-        "kind": Key(str, "default: the type's or the Router's", "blacklion.scenario:KINDS"),
-        "required": Key(bool, "the run needs it (default true)"),
-        "on_failure": Key(str, '"abort" (default) or "continue" without it', ("abort", "continue")),
-        "tock_timeout": Key(NUM, "this node's Tock timeout in s (default controller's)"),
-        "host": Key(str, 'run it on this SSH destination ("user@machine")'),
-        "ssh_options": Key(list, 'e.g. ["-i", "key", "-p", "2222"]', items=str),
-        "remote_python": Key(str, "the interpreter on the host"),
-        "token_file": Key(str, "a fixed token for this node (blacklion token FILE)"),
-        "restart": Key(int, 'relaunch up to this many times (with on_failure = "continue")'),
-        "config": Key(dict, "the node type's or Router's configuration"),
-        "env": Key(dict, "environment variables for its process", items=str),
-        "cwd": Key(str, "its working directory"),
-        "engine": Key(str, "the Delegate under a Python Router", "blacklion.scenario:ENGINES"),
-        "cpus": Key((list, str), "CPUs [0, 1] or a CPU group's name", items=int),
-        "inject_delay_ms": Key(NUM, "testing: delay every Tock by this many ms"),
-        "inject_subscribe_delay_ms": Key(NUM, "testing: delay subscribing by this many ms"),
-    },
-    "breakpoints": {
-        "at": Key(SECONDS, "halt at this sim time (s), or give message + field + op + value"),
-        "message": Key(str, "halt when this message's field compares true"),
-        "field": Key(str, "a field path like a.b or v[2]"),
-        "op": Key(str, "the comparison", "blacklion.protocol.breakpoints:OPS"),
-        "value": Key((int, float, bool, str), "the value compared with"),
-    },
-    "pokes": {
-        "at": Key(SECONDS, "sim seconds from the run's start (or tick)"),
-        "tick": Key(int, "the tick (or at)"),
-        "node": Key(str, "the node poked", required=True),
-        "variable": Key(str, "its variable", required=True),
-        "value": Key((int, float, bool, str), "the value set", required=True),
-    },
-}
+def tables() -> dict[str, dict[str, Key]]:
+    """The tables of scenario_models (``""`` the top level, ``"nodes"`` every [[nodes]] table,
+    ``"breakpoints"`` / ``"pokes"`` every element of theirs) as ``Key`` declarations."""
+    from blacklion import scenario_models as sm
+
+    out: dict[str, dict[str, Key]] = {}
+    for table, model in sm.TABLES.items():
+        out[table] = {}
+        for name, f in model.model_fields.items():
+            extra = sm.extra(model, name)
+            out[table][name] = Key(
+                sm.python_types(f.annotation),
+                f.description or "",
+                extra.get("enum"),
+                extra.get("items"),
+                f.is_required(),
+            )
+    return out
+
+
+def __getattr__(name: str) -> Any:
+    if name == "TABLES":  # built from the models when first asked for
+        return tables()
+    raise AttributeError(name)
+
+
 #: tables that scenario.load takes out before from_dict reads the rest
 FILE_KEYS = ("batch", "variants")
 
@@ -265,7 +200,7 @@ def node_config_schema(node_type: str) -> dict:
 def _node(partial: bool = False) -> dict:
     from blacklion.nodes import REGISTRY
 
-    s = table_schema(TABLES["nodes"], partial=partial)
+    s = table_schema(tables()["nodes"], partial=partial)
     if partial:  # a variant's node: its type may be the scenario's, so its config is free
         return s
     s["allOf"] = [
@@ -322,6 +257,7 @@ def schema() -> dict:
     from blacklion.nodes import REGISTRY
     from blacklion.report.config import CONFIG as REPORT
 
+    TABLES = tables()
     defs: dict[str, Any] = {
         f"config.{t}": config_schema(REGISTRY[t].schema(), f"config of a {t} node")
         for t in sorted(REGISTRY)
