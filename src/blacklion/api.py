@@ -17,25 +17,23 @@ from __future__ import annotations
 
 import copy
 import json
-import tomllib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 from blacklion import scenario as _scenario
+from blacklion.fields import type_names, type_ok
 
 __all__ = ["NodeConfig", "NodeView", "RunResult", "Scenario", "load"]
-
-SECONDS = (int, float, str)  # 0.1, or "100 ms" as in a scenario file
 
 
 def load(path, variant: str | None = None) -> Scenario:
     """The scenario file at ``path`` (with ``variant``'s changes applied), checked as
     ``blacklion run`` checks it (a ScenarioError naming the file and field)."""
     path = Path(path)
-    _scenario.load(path, variant)  # every check of `blacklion run`, variants included
-    with open(path, "rb") as f:
-        data = tomllib.load(f)
+    data = _scenario.read(path)  # parsed once: checked here, then edited by the caller
+    _scenario.from_file(data, path, variant)  # every check of `blacklion run`, variants too
+    data = copy.deepcopy(data)
     variants = data.pop("variants", {})
     data.pop("batch", None)  # [batch] is `blacklion batch`'s
     if variant is not None:
@@ -43,14 +41,10 @@ def load(path, variant: str | None = None) -> Scenario:
     return Scenario(data, source=str(path), base_dir=path.resolve().parent, variant=variant)
 
 
-def _check(where: str, key: str, value: Any, types: tuple) -> None:
-    if isinstance(value, bool) and bool not in types:
-        ok = False
-    else:
-        ok = isinstance(value, types) or (float in types and isinstance(value, int))
-    if not ok:
-        names = " or ".join(t.__name__ for t in types)
-        raise TypeError(f"{where}.{key} must be {names} (got {value!r})")
+def _check(where: str, key: str, value: Any, types: type | tuple[type, ...]) -> None:
+    """The loader's rule for a key's type (``fields.type_ok``), as a TypeError when set."""
+    if not type_ok(value, types):
+        raise TypeError(f"{where}.{key} must be {type_names(types)} (got {value!r})")
 
 
 class NodeConfig:
@@ -82,8 +76,7 @@ class NodeConfig:
     def __setattr__(self, key: str, value: Any) -> None:
         self._known(key)
         if self._schema is not None:
-            types = self._schema[key][0]
-            _check(self._where, key, value, types if isinstance(types, tuple) else (types,))
+            _check(self._where, key, value, self._schema[key][0])
         self._table[key] = value
 
     def __delattr__(self, key: str) -> None:
@@ -169,25 +162,21 @@ class Scenario:
     def _get(self, key: str, default: Any = None) -> Any:
         return self.data.get(key, default)
 
-    def _set(self, key: str, value: Any, types: tuple, instead_of: str | None = None) -> None:
-        _check("scenario", key, value, types)
+    def _set(self, key: str, value: Any, instead_of: str | None = None) -> None:
+        from blacklion import scenario_models as sm  # the key's types: the file's model's
+
+        _check("scenario", key, value, sm.python_types(sm.Top.model_fields[key].annotation))
         self.data[key] = value
         if instead_of:
             self.data.pop(instead_of, None)
 
-    name = property(lambda s: s._get("name"), lambda s, v: s._set("name", v, (str,)))
-    seed = property(lambda s: s._get("seed", 0), lambda s, v: s._set("seed", v, (int,)))
-    pace = property(
-        lambda s: s._get("pace", "max"), lambda s, v: s._set("pace", v, (str, int, float))
-    )
-    dt = property(lambda s: s._get("dt"), lambda s, v: s._set("dt", v, SECONDS, "dt_ns"))
-    duration = property(
-        lambda s: s._get("duration"), lambda s, v: s._set("duration", v, SECONDS, "ticks")
-    )
-    ticks = property(lambda s: s._get("ticks"), lambda s, v: s._set("ticks", v, (int,), "duration"))
-    start_time = property(
-        lambda s: s._get("start_time", 0), lambda s, v: s._set("start_time", v, SECONDS)
-    )
+    name = property(lambda s: s._get("name"), lambda s, v: s._set("name", v))
+    seed = property(lambda s: s._get("seed", 0), lambda s, v: s._set("seed", v))
+    pace = property(lambda s: s._get("pace", "max"), lambda s, v: s._set("pace", v))
+    dt = property(lambda s: s._get("dt"), lambda s, v: s._set("dt", v, "dt_ns"))
+    duration = property(lambda s: s._get("duration"), lambda s, v: s._set("duration", v, "ticks"))
+    ticks = property(lambda s: s._get("ticks"), lambda s, v: s._set("ticks", v, "duration"))
+    start_time = property(lambda s: s._get("start_time", 0), lambda s, v: s._set("start_time", v))
 
     @property
     def nodes(self) -> Mapping[str, NodeView]:

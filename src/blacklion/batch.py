@@ -19,7 +19,6 @@ import subprocess
 import sys
 import threading
 import time
-import tomllib
 from pathlib import Path
 
 from blacklion import rundir
@@ -53,8 +52,9 @@ def read_data(path, variant: str | None) -> tuple[dict, dict | None]:
     """The scenario table (with ``variant`` laid over it) and its raw ``[batch]`` table."""
     from blacklion import scenario as sc
 
-    sc.load(path, variant)  # validates everything, [batch] and every variant included
-    data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    data = sc.read(path)  # parsed once
+    sc.from_file(data, path, variant)  # validates everything, [batch] and every variant included
+    data = copy.deepcopy(data)
     variants = data.pop("variants", {})
     raw_batch = data.pop("batch", None)
     if variant is not None:

@@ -16,8 +16,22 @@ from typing import Any
 
 class ScenarioError(ValueError):
     def __init__(self, source: str, field: str, message: str):
-        self.source, self.field = source, field
+        self.source, self.field, self.message = source, field, message
         super().__init__(f"{source}: {field}: {message}" if field else f"{source}: {message}")
+
+
+def type_ok(value: Any, types: type | tuple[type, ...]) -> bool:
+    """``value`` is of one of ``types`` (a type or a tuple of types, as a ``CONFIG`` entry
+    declares them): ``isinstance``, except that a bool (an int to Python) is only one where
+    ``bool`` is declared, and an int is a float only where ``int`` is declared too (``NUM``).
+    The rule of the loader (``validate_config``) and of the Python API's attributes alike."""
+    types = types if isinstance(types, tuple) else (types,)
+    return isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
+
+
+def type_names(types: type | tuple[type, ...]) -> str:
+    """``int or float``: ``types`` as the errors name them."""
+    return " or ".join(t.__name__ for t in (types if isinstance(types, tuple) else (types,)))
 
 
 def validate_config(schema: dict, config: dict, source: str, field: str) -> dict:
@@ -29,13 +43,8 @@ def validate_config(schema: dict, config: dict, source: str, field: str) -> dict
                 source, f"{field}.{k}", f"unknown key (known: {', '.join(sorted(schema))})"
             )
         types, _ = schema[k]
-        types = types if isinstance(types, tuple) else (types,)
-        if not isinstance(v, types) or (isinstance(v, bool) and bool not in types):
-            raise ScenarioError(
-                source,
-                f"{field}.{k}",
-                f"must be {' or '.join(t.__name__ for t in types)} (got {v!r})",
-            )
+        if not type_ok(v, types):
+            raise ScenarioError(source, f"{field}.{k}", f"must be {type_names(types)} (got {v!r})")
         out[k] = v
     for k, (_, default) in schema.items():
         out.setdefault(k, default)

@@ -608,6 +608,12 @@ def _checks(raw: list, source: str, base_dir: Path | None) -> list:
 def load(path, variant: str | None = None) -> Scenario:
     """Read and validate a scenario file; ``variant`` applies one of its ``[variants.<name>]``
     (every variant is validated either way, so a broken one is found before anybody runs it)."""
+    return from_file(read(path), path, variant)
+
+
+def read(path) -> dict:
+    """A scenario file's TOML as a table, or a ScenarioError naming the file (and the line,
+    for invalid TOML: tomllib's message gives it)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -620,9 +626,14 @@ def load(path, variant: str | None = None) -> Scenario:
             f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start})",
         ) from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(str(path), "", f"invalid TOML: {exc}") from None
+
+
+def from_file(data: dict, path, variant: str | None = None) -> Scenario:
+    """``load`` of a file already read (``read``): ``data`` is left as it is."""
+    path, data = Path(path), dict(data)
     source, base = str(path), path.resolve().parent
     variants = data.pop("variants", {})
     raw_batch = data.pop("batch", None)  # [batch]: for blacklion batch; checked below
@@ -639,7 +650,7 @@ def load(path, variant: str | None = None) -> Scenario:
             if exc.field.startswith("variants."):
                 raise
             where = f"variants.{name}" + (f" -> {exc.field}" if exc.field else "")
-            raise ScenarioError(source, where, str(exc).split(": ", 2)[-1]) from None
+            raise ScenarioError(source, where, exc.message) from None
         s.variant = name
         if name == variant:
             chosen = s

@@ -9,10 +9,11 @@ from __future__ import annotations
 import dataclasses
 import importlib
 
-# what a node type's config.py checks its CONFIG with (fields.py's, as ScenarioError)
-from blacklion.fields import validate_config
+# what a node type's config.py checks its CONFIG with (fields.py's, as ScenarioError), and
+# the type rule it applies to each key (also the Python API's, blacklion.api)
+from blacklion.fields import type_ok, validate_config
 
-__all__ = ["REGISTRY", "NodeType", "validate_config"]
+__all__ = ["REGISTRY", "NodeType", "type_ok", "validate_config"]
 
 
 @dataclasses.dataclass(frozen=True)
