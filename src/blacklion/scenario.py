@@ -478,16 +478,32 @@ def _node(
             raise bad("type", f"unknown node type {m.type!r} (known: {known})")
         kind = kind if "kind" in m.model_fields_set else REGISTRY[m.type].kind
     elif not m.router and "kind" not in m.model_fields_set:
-        kind = "sync"  # a router node that did not say: the Router class says (Router.kind)
+        kind = "sync"  # (a router node that did not say stays None: its Router.kind decides)
     if kind is not None:
         _one_of(source, f("kind"), kind, KINDS, ", ".join(KINDS))
     if m.on_failure not in ("abort", "continue"):
         raise bad("on_failure", f"must be 'abort' or 'continue' (got {m.on_failure!r})")
-    tt = m.tock_timeout
     n = NodeSpec(name=m.name, kind=kind, router=m.router, type=m.type, command=command)
     n.external, n.required, n.on_failure = m.external, m.required, m.on_failure
-    if tt is not None:
-        n.tock_timeout_s = float(_positive(source, f("tock_timeout"), tt, MAX_TIMEOUT_S, " s"))
+    _process(n, m, i, ctl, source, base_dir)
+    return n
+
+
+def _process(
+    n: NodeSpec, m: models.Node, i: int, ctl: ControllerSpec, source: str, base_dir: Path | None
+) -> None:
+    """A node's process: where and how it runs, restarts, its config, environment, CPUs."""
+    from blacklion.nodes import REGISTRY
+
+    def f(key: str) -> str:
+        return f"nodes[{i}].{key}"
+
+    def bad(key: str, message: str) -> ScenarioError:
+        return ScenarioError(source, f(key), message)
+
+    if m.tock_timeout is not None:
+        tt = _positive(source, f("tock_timeout"), m.tock_timeout, MAX_TIMEOUT_S, " s")
+        n.tock_timeout_s = float(tt)
     n.host, n.ssh_options, n.remote_python = m.host, m.ssh_options, m.remote_python
     _where(n, ctl, bad)
     n.token_file = m.token_file
@@ -528,7 +544,6 @@ def _node(
         )
     for key in ("inject_delay_ms", "inject_subscribe_delay_ms"):
         setattr(n, key, float(_within(source, f(key), getattr(m, key), 0)))
-    return n
 
 
 def _where(n: NodeSpec, ctl: ControllerSpec, bad) -> None:
