@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -125,9 +126,55 @@ def test_a_register_file_outside_the_guests_ram_is_refused(tmp_path):
 
 def test_a_hung_fsw_ends_the_run_and_qemu(tmp_path):
     """A wait point the FSW passes once and never again (exec_init): the first cycle never
-    comes back; the run fails naming the deadline, and QEMU is gone."""
-    s = _variant("arm-baremetal", tmp_path, 50, wait="exec_init", deadline_s=1.0)
+    comes back. Without an instruction budget the wall deadline (the backstop) ends it: the
+    run fails naming the deadline, and QEMU is gone."""
+    s = _variant("arm-baremetal", tmp_path, 50, wait="exec_init", deadline_s=1.0,
+                 max_instructions=-1)  # fmt: skip
     summary = _run(s, tmp_path / "run")
     assert summary["status"] != "completed"
     assert "did not reach its wait point exec_init within 1.0 s" in summary["error"]
     assert "hung" in summary["error"]
+
+
+def _hung(budget, out: Path, wait="exec_init") -> str:
+    s = _variant("arm-baremetal", out, 50, wait=wait, deadline_s=60.0, **budget)
+    summary = _run(s, out / "run")
+    assert summary["status"] == "failed", summary
+    assert not _qemu_on(out), "QEMU left running"
+    return summary["error"].splitlines()[-1]  # the node's error, after its traceback
+
+
+def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(tmp_path):
+    """The hung FSW above under an instruction budget (system.max_instructions): the gate
+    counts the cycle's instructions at every translation block and answers 'h' once they
+    exceed the budget; the node fails naming the cycle, the count and the budget, QEMU is
+    stopped — the same cycle and count on every run, well before the wall deadline (60 s)."""
+    got = [_hung({"max_instructions": 1_000_000}, tmp_path / f"r{i}") for i in range(2)]
+    assert got[0] == got[1], got
+    head, count, tail = re.fullmatch(
+        r"(RuntimeError: the FSW ran )(\d+)( instructions.*)", got[0]
+    ).groups()
+    assert 1_000_000 < int(count) < 1_000_100, count  # the block that crossed it: a few more
+    assert tail == (" instructions in cycle 0 without reaching its wait point exec_init "
+                    "(budget 1000000 instructions, system.max_instructions): hung; QEMU "
+                    "stopped"), tail  # fmt: skip
+    # by default the budget is the cycle's frame: 0.1 s at 10 Hz = 10**8 instructions of 1 ns
+    assert "(budget 100000000 instructions" in _hung({}, tmp_path / "frame")
+    # a boot that never reaches the wait point (a symbol the FSW never calls: newlib's errno)
+    boot = _hung({"max_instructions": 1_000_000}, tmp_path / "boot", wait="__errno")
+    assert re.search(r"the FSW ran 1000\d{3} instructions in its boot without reaching its "
+                     r"wait point __errno \(budget 1000000", boot), boot  # fmt: skip
+
+
+def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
+    from blacklion.nodes.board import system
+
+    assert system.KEYS["max_instructions"] == (int, 0)
+    sys_ = _parse(tmp_path).system
+    assert system.budget(sys_, 10) == 100_000_000  # the frame's instructions, icount shift 0
+    sys_.cfg["icount_shift"] = 3
+    assert system.budget(sys_, 10) == 12_500_000  # 8 ns per instruction
+    sys_.cfg["max_instructions"] = -1
+    assert system.budget(sys_, 10) == 0  # no limit: the gate counts inline
+    with pytest.raises(ScenarioError, match=r"system\.max_instructions: instructions > 0"):
+        _parse(tmp_path, system={"machine": "virt", "max_instructions": -2})

@@ -1,7 +1,7 @@
 /* gate.c: the board's lock-step gate for full-system QEMU, a TCG plugin
  * (docs/full-system.md).
  *
- *   qemu-system-arm ... -plugin libblgate.so,wait=0xADDR,bell=RFD,ack=WFD
+ *   qemu-system-arm ... -plugin libblgate.so,wait=0xADDR,bell=RFD,ack=WFD[,budget=N]
  *
  * The vCPU is held on the instruction at `wait` (the FSW's wait point,
  * bsp_gate) until the board writes one byte on the doorbell RFD; each later
@@ -10,7 +10,14 @@
  * ends QEMU. Blocked in the plugin, the vCPU executes nothing: under -icount
  * its guest time stands still, so the cycles' instruction counts and guest time
  * are the same on every run. The instructions are counted per translation
- * block, inline. */
+ * block, inline.
+ *
+ * With budget=N (> 0) a cycle (or the boot, before the first arrival) that has
+ * run more than N instructions without reaching `wait` is hung: the plugin
+ * answers 'h' (the boot: 'b') and the count, then holds the vCPU until the
+ * board kills QEMU. The count is then checked at the start of every translation
+ * block (a call per block instead of the inline add), so the cycle and the
+ * count are the same on every run. */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
 #include <stdio.h>
@@ -27,9 +34,10 @@ static int bell = -1, ack = -1;
 static uint64_t insns; /* guest instructions executed so far (inline counter) */
 static uint64_t released; /* insns when the vCPU last left the gate */
 static uint64_t arrivals;
+static uint64_t budget; /* instructions a cycle may run; 0: no limit */
 
-static void put_ack(uint64_t n) {
-  unsigned char b[9] = {'c'};
+static void put_ack(unsigned char what, uint64_t n) {
+  unsigned char b[9] = {what};
   for (int i = 0; i < 8; i++)
     b[1 + i] = (unsigned char)(n >> (8 * i));
   size_t done = 0;
@@ -47,7 +55,7 @@ static void at_gate(unsigned int vcpu, void *userdata) {
   (void)vcpu;
   (void)userdata;
   if (arrivals++ > 0)
-    put_ack(insns - released);
+    put_ack('c', insns - released);
   unsigned char b;
   ssize_t n;
   do {
@@ -58,11 +66,35 @@ static void at_gate(unsigned int vcpu, void *userdata) {
   released = insns;
 }
 
+/* Over budget: tell the board, then hold the vCPU until QEMU is ended (EOF on
+ * the doorbell, or the board's signal). */
+static void overrun(void) {
+  put_ack(arrivals ? 'h' : 'b', insns - released);
+  unsigned char b;
+  for (;;) {
+    ssize_t n = read(bell, &b, 1);
+    if (n == 0 || (n < 0 && errno != EINTR))
+      _exit(0);
+  }
+}
+
+static void tb_exec_budget(unsigned int vcpu, void *n) {
+  (void)vcpu;
+  insns += (uint64_t)(uintptr_t)n;
+  if (insns - released > budget)
+    overrun();
+}
+
 static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb) {
   (void)id;
   size_t n = qemu_plugin_tb_n_insns(tb);
-  qemu_plugin_register_vcpu_tb_exec_inline(tb, QEMU_PLUGIN_INLINE_ADD_U64,
-                                           &insns, n);
+  if (budget)
+    qemu_plugin_register_vcpu_tb_exec_cb(tb, tb_exec_budget,
+                                         QEMU_PLUGIN_CB_NO_REGS,
+                                         (void *)(uintptr_t)n);
+  else
+    qemu_plugin_register_vcpu_tb_exec_inline(tb, QEMU_PLUGIN_INLINE_ADD_U64,
+                                             &insns, n);
   for (size_t i = 0; i < n; i++) {
     struct qemu_plugin_insn *insn = qemu_plugin_tb_get_insn(tb, i);
     if (qemu_plugin_insn_vaddr(insn) == wait_at)
@@ -90,8 +122,11 @@ int qemu_plugin_install(qemu_plugin_id_t id, const qemu_info_t *info, int argc,
       bell = (int)v, have |= 2;
     else if (arg(argv[i], "ack", &v))
       ack = (int)v, have |= 4;
+    else if (arg(argv[i], "budget", &v))
+      budget = v;
     else {
-      fprintf(stderr, "blgate: unknown argument %s (wait=, bell=, ack=)\n",
+      fprintf(stderr,
+              "blgate: unknown argument %s (wait=, bell=, ack=, budget=)\n",
               argv[i]);
       return -1;
     }

@@ -116,7 +116,7 @@ class BoardRouter(Router):
         self.ack, ack_w = os.pipe()
         fsw, cfg = os.path.abspath(self.cfg["fsw"]), self.cfg  # not a $PATH name
         if self.system:  # the machine boots the ELF; the gate plugin holds the doorbell pipes
-            cmd = system.command(cfg, self.system, self.path, bell_r, ack_w)
+            cmd = system.command(cfg, self.system, self.path, bell_r, ack_w, self.hz)
         else:
             cmd = list(cfg["emulator"])
         if cmd and not self.system:  # qemu-user: gdb stub (the FSW waits for gdb), fixed base
@@ -233,13 +233,14 @@ class BoardRouter(Router):
             self._drain_downlink(dn, tm)
 
     def _gate(self, k: int, sys_: System) -> None:
-        """The gate's answer: 'c' and the cycle's instruction count, within the deadline (a
-        FSW that never comes back to its wait point is hung: QEMU is stopped)."""
+        """The gate's answer: 'c' and the cycle's instruction count. A FSW that never comes
+        back to its wait point is hung: over its instruction budget the gate answers 'h' (the
+        boot: 'b') and the count, the same on every run; the wall deadline is the backstop
+        (a gate without a budget, a QEMU stuck outside the guest). QEMU is stopped."""
         s, got = sys_.cfg, b""
         while len(got) < 9:
             if not select.select([self.ack], [], [], s["deadline_s"])[0]:
-                self.proc.kill()
-                self.proc.wait()
+                self._stop()
                 raise RuntimeError(
                     f"the FSW did not reach its wait point {s['wait']} within "
                     f"{s['deadline_s']} s (system.deadline_s) of cycle {k}: hung; QEMU stopped"
@@ -248,7 +249,20 @@ class BoardRouter(Router):
             if not more:
                 raise RuntimeError(f"the FSW stopped: {self._reap()}")
             got += more
-        self.tick_insns.append(int.from_bytes(got[1:], "little"))
+        n = int.from_bytes(got[1:], "little")
+        if got[:1] != b"c":
+            self._stop()
+            what = "its boot" if got[:1] == b"b" else f"cycle {k}"
+            raise RuntimeError(
+                f"the FSW ran {n} instructions in {what} without reaching its wait point "
+                f"{s['wait']} (budget {system.budget(sys_, self.hz)} instructions, "
+                "system.max_instructions): hung; QEMU stopped"
+            )
+        self.tick_insns.append(n)
+
+    def _stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
 
     def _fill_uplink(self, up) -> None:
         """Whole packets that fit the queue; the rest wait for a later cycle."""

@@ -33,6 +33,10 @@ KEYS = {  # key -> (type, default)
     "registers": (str, "bl_regfile"),  # ELF symbol: the register file's physical address
     "registers_at": (int, 0),  # or the address itself (0 = the symbol's)
     "icount_shift": (int, 0),  # guest ns per instruction = 2**shift
+    # guest instructions one cycle may run before reaching the wait point (else: hung, the
+    # same cycle and count on every run); 0 = its frame's (1 s / cycle_hz >> icount_shift),
+    # -1 = no limit (the gate's inline count: no call per translation block)
+    "max_instructions": (int, 0),
     "deadline_s": ((int, float), 10.0),  # wall time for one cycle to reach the wait point
 }
 PAGE = 4096
@@ -73,6 +77,9 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
         raise _err(source, f"{where}.ram_mib", "1 to 2048")
     if not 0 <= s["icount_shift"] <= 10:
         raise _err(source, f"{where}.icount_shift", "0 to 10")
+    if s["max_instructions"] < -1:
+        raise _err(source, f"{where}.max_instructions", "instructions > 0, 0 (the frame's) "
+                   "or -1 (no limit)")  # fmt: skip
     if s["deadline_s"] <= 0:
         raise _err(source, f"{where}.deadline_s", "seconds > 0")
     sys_ = System(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None)
@@ -140,9 +147,18 @@ def _check_window(sys_: System, size: int, source: str, where: str) -> None:
         raise _err(source, f"{where}.registers_at", f"{at:#x}: not on a {PAGE}-byte page")
 
 
-def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int) -> list[str]:
-    """The qemu-system command line: the machine on the shared RAM file, icount, the gate, the
-    UART on stderr, semihosting (the FSW's exit), the ELF by -kernel; gdb's stub if asked."""
+def budget(sys_: System, hz: int) -> int:
+    """The instructions a cycle may run (system.max_instructions; 0: its frame's under icount,
+    1 s / cycle_hz >> icount_shift); 0 = no limit."""
+    n = sys_.cfg["max_instructions"]
+    return max(n, 0) if n else (1_000_000_000 // hz) >> sys_.cfg["icount_shift"]
+
+
+def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int,
+            hz: int) -> list[str]:  # fmt: skip
+    """The qemu-system command line: the machine on the shared RAM file, icount, the gate (and
+    its instruction budget), the UART on stderr, semihosting (the FSW's exit), the ELF by
+    -kernel; gdb's stub if asked."""
     s, m = sys_.cfg, MACHINES[sys_.cfg["machine"]]
     mib = s["ram_mib"]
     gate = os.path.abspath(s["gate"])
@@ -152,7 +168,8 @@ def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int) -
            "-nodefaults", "-display", "none", "-monitor", "none", "-serial", "file:/dev/stderr",
            "-semihosting-config", "enable=on,target=native",
            "-icount", f"shift={s['icount_shift']},sleep=off,align=off",
-           "-plugin", f"{gate},wait={sys_.wait_at:#x},bell={bell_fd},ack={ack_fd}",
+           "-plugin", f"{gate},wait={sys_.wait_at:#x},bell={bell_fd},ack={ack_fd},"
+           f"budget={budget(sys_, hz)}",
            "-kernel", os.path.abspath(cfg["fsw"])]  # fmt: skip
     if cfg["gdb_port"]:
         cmd += ["-gdb", f"tcp:127.0.0.1:{cfg['gdb_port']}", "-S"]
