@@ -120,6 +120,11 @@ def test_a_register_file_outside_the_guests_ram_is_refused(tmp_path):
     ):
         with pytest.raises(ScenarioError, match=rf"registers_at: .*{where}.*outside the guest"):
             _parse(tmp_path, system=system)
+    small = {"machine": "virt", "ram_mib": 8, "registers_at": 0x40700000}  # the clock: not
+    with pytest.raises(ScenarioError, match=r"system\.clock: the clock block bl_clock at "
+                       r"0x40fff000 is outside the guest's RAM 0x40000000-0x40800000"):  # fmt: skip
+        _parse(tmp_path, system=small)
+    assert _parse(tmp_path, system={**small, "clock": ""}).system.clock_at is None
     with pytest.raises(ScenarioError, match=r"emulator: machine 'virt' runs under qemu-sys"):
         _parse(tmp_path, emulator=["qemu-ppc"])
 
@@ -178,3 +183,52 @@ def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
     assert system.budget(sys_, 10) == 0  # no limit: the gate counts inline
     with pytest.raises(ScenarioError, match=r"system\.max_instructions: instructions > 0"):
         _parse(tmp_path, system={"machine": "virt", "max_instructions": -2})
+
+
+def _clock_run(tmp_path: Path, ticks: int, start_ns: int, **over) -> list[tuple[int, int, int]]:
+    """The board node alone (no controller), the flat-sat's config: after each tick, the BSP's
+    clock read when the tick's last cycle started (bsp_cycle_time_ns: bsp_time_ns(), the
+    board's epoch + the virtual counter) and the clock block the board wrote (its start_ns, its
+    epoch_ns)."""
+    from blacklion.nodes.board.router import BoardRouter
+    from blacklion.router import NodeContext
+
+    cfg = {**scenario.load(SCENARIO, "arm-baremetal").node("sbc").config, **over}
+    tmp_path.mkdir(exist_ok=True)
+    cfg["regfile"] = str(tmp_path / "ram.bin")
+    r, got = BoardRouter(), []
+    r.initialize(NodeContext("sbc", cfg, 100_000_000, start_ns, ticks, 1))
+    try:
+        for k in range(ticks):
+            r.step(start_ns + k * 100_000_000, 100_000_000)
+            got.append(tuple(int(r.peek(a)[1]) for a in ("@bsp_cycle_time_ns",
+                       "@0x40fff000:u64", "@0x40fff008:u64")))  # fmt: skip
+    finally:
+        r.finish("done")
+    assert not _qemu_on(tmp_path), "QEMU left running"
+    return got
+
+
+def test_the_guest_clock_is_sim_time_at_every_cycle_start(tmp_path):
+    """Guest time mapped to sim time (docs/full-system.md, "Guest time"): the board writes each
+    cycle's start in guest time, (K + 1) frames, and the BSP sleeps on the virtual timer until
+    it (icount sleep=off warps the idle time); its clock then reads the cycle's sim time, start
+    + K frames, to the nanosecond — the same on a rerun. Two cycles per tick (cycle_hz = 20):
+    per cycle, the last one's."""
+    start = 1_000_000_000_000  # sim time 1000 s
+    runs = [_clock_run(tmp_path / f"r{i}", 20, start) for i in range(2)]
+    assert runs[0] == runs[1]
+    frame = 100_000_000
+    assert runs[0] == [(start + k * frame, (k + 1) * frame, start - frame) for k in range(20)]
+    fast = _clock_run(tmp_path / "fast", 10, start, cycle_hz=20)
+    half = frame // 2  # tick k runs cycles 2k and 2k + 1
+    assert fast == [(start + (2 * k + 1) * half, (2 * k + 2) * half, start - half)
+                    for k in range(10)]  # fmt: skip
+
+
+def test_without_the_clock_block_the_guest_time_is_the_instructions(tmp_path):
+    """system.clock = "": the board writes no clock block, the BSP does not sleep, its clock
+    reads guest time as the instructions alone (a few µs by cycle 5, not 0.5 s)."""
+    got = _clock_run(tmp_path, 6, 0, system={"machine": "virt", "clock": ""})
+    assert all(start == epoch == 0 for _, start, epoch in got)
+    assert 0 < got[-1][0] < 1_000_000 and sorted(t for t, _, _ in got) == [t for t, _, _ in got]

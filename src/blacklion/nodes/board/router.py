@@ -18,6 +18,7 @@ import mmap
 import os
 import select
 import signal
+import struct
 import subprocess
 import tempfile
 from typing import Any
@@ -67,6 +68,7 @@ class BoardRouter(Router):
         self._open_regfile()
         for r, v in self.cfg["identity"].items():
             self.map.write(self.regs, r, v)
+        self._clock_block()
         self._launch()
 
     def _compile(self) -> None:
@@ -110,6 +112,20 @@ class BoardRouter(Router):
         self.ram = mmap.mmap(fd, s.ram_bytes) if s else None  # @symbol peeks: guest memory
         os.close(fd)
         self.path = path
+
+    def _clock_block(self) -> None:
+        """A full-system board's guest time mapped to sim time (docs/full-system.md, "Guest
+        time"): the BSP sleeps, after each doorbell, until the cycle's start in guest time
+        (written per cycle, _cycle); the epoch is the sim time of guest time 0, one frame
+        before the run's start (the boot's frame)."""
+        s, self._cycle_start = self.system, None
+        if s is None or s.clock_at is None or self.ram is None:
+            return
+        q = struct.Struct(">Q" if s.big_endian else "<Q")
+        at = s.clock_at - s.ram_base
+        epoch = (self.start_ns - system.frame_start_ns(0, self.hz)) % (1 << 64)
+        q.pack_into(self.ram, at + 8, epoch)
+        self._cycle_start = (q.pack_into, self.ram, at)
 
     def _launch(self) -> None:
         bell_r, self.bell = os.pipe()
@@ -214,6 +230,9 @@ class BoardRouter(Router):
         up = self.cfg["uplink"]
         if up and self.up and m.read(self.regs, up["length"]) == 0:
             self._fill_uplink(up)
+        if self._cycle_start:
+            pack, ram, at = self._cycle_start
+            pack(ram, at, system.frame_start_ns(k, hz))
         os.write(self.bell, b"c")
         if self.system:
             self._gate(k, self.system)

@@ -32,6 +32,9 @@ KEYS = {  # key -> (type, default)
     "wait": (str, "bsp_gate"),  # ELF symbol: the FSW's wait point
     "registers": (str, "bl_regfile"),  # ELF symbol: the register file's physical address
     "registers_at": (int, 0),  # or the address itself (0 = the symbol's)
+    # ELF symbol: the BSP's clock block (the cycle's start in guest time, the epoch: guest
+    # time mapped to sim time); an ELF without it reads guest time unmapped; "" = none
+    "clock": (str, "bl_clock"),
     "icount_shift": (int, 0),  # guest ns per instruction = 2**shift
     # guest instructions one cycle may run before reaching the wait point (else: hung, the
     # same cycle and count on every run); 0 = its frame's (1 s / cycle_hz >> icount_shift),
@@ -40,6 +43,7 @@ KEYS = {  # key -> (type, default)
     "deadline_s": ((int, float), 10.0),  # wall time for one cycle to reach the wait point
 }
 PAGE = 4096
+CLOCK_BYTES = 16  # the clock block: u64 start_ns (each cycle), u64 epoch_ns (once)
 
 
 @dataclasses.dataclass
@@ -49,6 +53,8 @@ class System:
     ram_bytes: int
     wait_at: int | None  # None: the ELF is not built yet (checked again at launch)
     regs_at: int | None
+    clock_at: int | None = None  # the clock block (system.clock), if the ELF has one
+    big_endian: bool = False  # the ELF's byte order (the clock block's)
 
     @property
     def regs_offset(self) -> int:
@@ -110,6 +116,11 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
             raise _err(source, f"{field}.fsw", f"{name} has no symbol {sym!r} (system.{key}): "
                        "not built with a bare-metal BSP (fsw/bsp/virt)")  # fmt: skip
     sys_.wait_at = symbols[sys_.cfg["wait"]][0] & ~1  # a Thumb function's address has bit 0 set
+    sys_.big_endian = head[5] == 2
+    clock = sys_.cfg["clock"]
+    sys_.clock_at = (
+        (symbols[clock][0] if clock in symbols else _absolute(fsw, clock)) if clock else None
+    )
     if sys_.regs_at is None:
         sym = sys_.cfg["registers"]
         sys_.regs_at = symbols[sym][0] if sym in symbols else _absolute(fsw, sym)
@@ -145,6 +156,10 @@ def _check_window(sys_: System, size: int, source: str, where: str) -> None:
                    f"bytes) is outside the guest's RAM {lo:#x}-{hi:#x} (system.ram_mib)")  # fmt: skip
     if (at - lo) % PAGE:
         raise _err(source, f"{where}.registers_at", f"{at:#x}: not on a {PAGE}-byte page")
+    c = sys_.clock_at
+    if c is not None and not (lo <= c and c + CLOCK_BYTES <= hi):
+        raise _err(source, f"{where}.clock", f"the clock block {sys_.cfg['clock']} at {c:#x} is "
+                   f"outside the guest's RAM {lo:#x}-{hi:#x} (system.ram_mib)")  # fmt: skip
 
 
 def budget(sys_: System, hz: int) -> int:
@@ -190,3 +205,9 @@ def check_launch(sys_: System, cfg: dict, size: int) -> None:
     if not Path(sys_.cfg["gate"]).is_file():
         raise RuntimeError(f"{sys_.cfg['gate']}: the gate plugin is not built "
                            "(make -C fsw arm-baremetal)")  # fmt: skip
+
+
+def frame_start_ns(k: int, hz: int) -> int:
+    """Guest time at the start of cycle k: one frame per cycle, the boot in the frame before
+    cycle 0 (guest time starts at 0 with the boot's first instruction)."""
+    return (k + 1) * 1_000_000_000 // hz
