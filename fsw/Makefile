@@ -10,6 +10,8 @@
 #   make -C fsw arm-baremetal  # build/arm-baremetal/blacklion-fsw: bare-metal ELF for QEMU's ARM
 #                          # `virt` machine (bsp/virt/), and build/qemu/libblgate.so, the board's
 #                          # TCG plugin gate (qemu/gate.c; docs/full-system.md)
+#   make -C fsw mps2-baremetal  # build/mps2-baremetal/blacklion-fsw: bare-metal ELF for QEMU's
+#                          # Cortex-M3 `mps2-an385` machine (bsp/mps2/, soft float), and the gate
 #   make -C fsw check      # run the native unit tests
 # The C header build/gen/datasheet_gen.h is generated from datasheet.toml (never committed).
 PYTHON    ?= python3
@@ -28,8 +30,8 @@ CORE      := src/adcs_math.c src/ccsds.c src/adcs.c src/exec.c bsp/bsp_regs.c
 HDRS      := $(wildcard include/*.h src/*.h bsp/*.h) $(GEN)
 TARGET    := $(CORE) bsp/bsp_target.c src/main.c
 
-.PHONY: all native ppc arm aarch64 riscv64 sparc64 cross arm-baremetal check clean
-all: native cross arm-baremetal check
+.PHONY: all native ppc arm aarch64 riscv64 sparc64 cross arm-baremetal mps2-baremetal check clean
+all: native cross arm-baremetal mps2-baremetal check
 
 $(GEN): datasheet.toml tools/gen_header.py ../src/blacklion/fsw/datasheet.py
 	$(PYTHON) tools/gen_header.py --out $@
@@ -86,6 +88,15 @@ $(B)/arm-baremetal/blacklion-fsw: $(CORE) bsp/virt/bsp_virt.c bsp/virt/start.S b
 	@mkdir -p $(@D)
 	$(BAREMETAL_CC) $(CSTD) -ffp-contract=off $(VIRT_FLAGS) $(INC) -nostartfiles \
 	  -T bsp/virt/virt.ld -o $@ bsp/virt/start.S $(CORE) bsp/virt/bsp_virt.c -lm -lc -lgcc
+
+# bare metal on QEMU's mps2-an385 (Cortex-M3): Thumb-2, no FPU (soft float: libgcc's double
+# arithmetic and newlib's libm, correctly rounded as the hardware's is)
+MPS2_FLAGS := -mthumb -mcpu=cortex-m3 -mfloat-abi=soft
+mps2-baremetal: $(B)/mps2-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
+$(B)/mps2-baremetal/blacklion-fsw: $(CORE) bsp/mps2/bsp_mps2.c bsp/mps2/start.S bsp/mps2/mps2.ld $(HDRS)
+	@mkdir -p $(@D)
+	$(BAREMETAL_CC) $(CSTD) -ffp-contract=off $(MPS2_FLAGS) $(INC) -nostartfiles \
+	  -T bsp/mps2/mps2.ld -o $@ bsp/mps2/start.S $(CORE) bsp/mps2/bsp_mps2.c -lm -lc -lgcc
 
 # the gate: a TCG plugin for qemu-system-* (built for this host; its ABI in qemu/plugin_abi.h)
 $(B)/qemu/libblgate.so: qemu/gate.c qemu/plugin_abi.h

@@ -45,6 +45,7 @@ def _qemu_on(path: Path) -> list[int]:
 
 def _variant(name: str, tmp_path: Path, ticks: int | None = None, **system):
     """The flat-sat variant with the board's RAM file under tmp_path (and system keys)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     s = scenario.load(SCENARIO, name)
     cfg = s.node("sbc").config
     cfg["regfile"] = str(tmp_path / "ram.bin")
@@ -53,15 +54,18 @@ def _variant(name: str, tmp_path: Path, ticks: int | None = None, **system):
 
 
 def test_the_flatsat_bare_metal_records_the_powerpc_runs_bits(tmp_path):
-    """The whole 10 minutes: qemu-ppc's user-mode FSW and the bare-metal one on a full-system
-    ARM machine record the same bytes (same C, same rounding: newlib's asin/acos agree with
-    glibc's on every value this run takes)."""
+    """The whole 10 minutes: qemu-ppc's user-mode FSW and the bare-metal one on the two
+    full-system ARM machines — virt's Cortex-A15 (VFP) and mps2-an385's Cortex-M3 (no FPU: soft
+    float) — record the same bytes (same C, same rounding: newlib's asin/acos agree with
+    glibc's on every value this run takes; libgcc's soft doubles round as the hardware's)."""
     ppc = _run(scenario.load(SCENARIO), tmp_path / "ppc")
-    bare = _run(_variant("arm-baremetal", tmp_path, None), tmp_path / "bare")
-    assert ppc["status"] == bare["status"] == "completed", (ppc["error"], bare["error"])
-    assert [c["status"] for c in bare["checks"]] == ["passed"] * 4
     a = (tmp_path / "ppc" / "recording.blr").read_bytes()
-    assert a == (tmp_path / "bare" / "recording.blr").read_bytes()
+    assert ppc["status"] == "completed", ppc["error"]
+    for name in ("arm-baremetal", "mps2-baremetal"):
+        bare = _run(_variant(name, tmp_path / name, None), tmp_path / name / "run")
+        assert bare["status"] == "completed", (name, bare["error"])
+        assert [c["status"] for c in bare["checks"]] == ["passed"] * 4
+        assert a == (tmp_path / name / "run" / "recording.blr").read_bytes(), name
 
 
 def test_the_cpu_budget_is_the_same_on_every_run(tmp_path):
@@ -110,6 +114,19 @@ def test_an_elf_for_another_machine_is_refused(tmp_path):
         _parse(tmp_path, fsw=str(ROOT / "fsw/build/ppc/blacklion-fsw"), elf_byte_order="any")
     with pytest.raises(ScenarioError, match=r"no symbol 'bsp_gate'.*bare-metal BSP"):
         _parse(tmp_path, fsw=str(ROOT / "fsw/build/arm/blacklion-fsw"))  # Linux ARM, qemu-arm
+    # both ARM: the ELF of one machine on the other loads outside its memory
+    virt, mps2 = FSW, ROOT / "fsw" / "build" / "mps2-baremetal" / "blacklion-fsw"
+    m3 = {"machine": "mps2-an385"}
+    with pytest.raises(ScenarioError, match=r"config\.fsw: .* loads at 0x40100000-0x401\w+, "
+                       r"outside the memory of machine 'mps2-an385' \(0x21000000-0x22000000, "
+                       r"0x0-0x400000, .*\): not linked for it \(its BSP: fsw/bsp/mps2\)"):  # fmt: skip
+        _parse(tmp_path, fsw=str(virt), system=m3)
+    with pytest.raises(ScenarioError, match=r"loads at 0x0-0x\w+, outside the memory of machine "
+                       r"'virt' \(0x40000000-0x41000000\): not linked .*fsw/bsp/virt"):  # fmt: skip
+        _parse(tmp_path, fsw=str(mps2))
+    assert _parse(tmp_path, fsw=str(mps2), system=m3).system.regs_at == 0x21F00000
+    with pytest.raises(ScenarioError, match=r"ram_mib: machine 'mps2-an385' has 16 MiB of RAM"):
+        _parse(tmp_path, fsw=str(mps2), system={**m3, "ram_mib": 32})
 
 
 def test_a_register_file_outside_the_guests_ram_is_refused(tmp_path):
@@ -141,8 +158,8 @@ def test_a_hung_fsw_ends_the_run_and_qemu(tmp_path):
     assert "hung" in summary["error"]
 
 
-def _hung(budget, out: Path, wait="exec_init") -> str:
-    s = _variant("arm-baremetal", out, 50, wait=wait, deadline_s=60.0, **budget)
+def _hung(budget, out: Path, wait="exec_init", variant="arm-baremetal") -> str:
+    s = _variant(variant, out, 50, wait=wait, deadline_s=60.0, **budget)
     summary = _run(s, out / "run")
     assert summary["status"] == "failed", summary
     assert not _qemu_on(out), "QEMU left running"
@@ -165,6 +182,9 @@ def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(t
                     "stopped"), tail  # fmt: skip
     # by default the budget is the cycle's frame: 0.1 s at 10 Hz = 10**8 instructions of 1 ns
     assert "(budget 100000000 instructions" in _hung({}, tmp_path / "frame")
+    # the Cortex-M3 machine's gate is the same plugin
+    m3 = _hung({"max_instructions": 1_000_000}, tmp_path / "m3", variant="mps2-baremetal")
+    assert re.search(r"the FSW ran 1000\d{3} instructions in cycle 0 without", m3), m3
     # a boot that never reaches the wait point (a symbol the FSW never calls: newlib's errno)
     boot = _hung({"max_instructions": 1_000_000}, tmp_path / "boot", wait="__errno")
     assert re.search(r"the FSW ran 1000\d{3} instructions in its boot without reaching its "

@@ -18,9 +18,16 @@ from typing import Any
 from blacklion.fields import ScenarioError
 
 # the machines a board can be: emulator -> ELF e_machine, where RAM starts, the default CPU
+# (its BSP in fsw/bsp/), the memory an ELF may load into besides the RAM (start, end), a fixed
+# RAM size (MiB) if the machine has one
 MACHINES: dict[str, dict[str, Any]] = {
     "virt": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x40000000,
-             "cpu": "cortex-a15"},
+             "cpu": "cortex-a15", "bsp": "fsw/bsp/virt", "memory": [], "ram_mib": 0},
+    # Cortex-M3 (no FPU): SSRAM1 at 0 (the vector table), block RAM, SSRAM2/3; RAM 16 MiB
+    "mps2-an385": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x21000000,
+                   "cpu": "cortex-m3", "bsp": "fsw/bsp/mps2",
+                   "memory": [(0, 0x400000), (0x01000000, 0x01010000),
+                              (0x20000000, 0x20800000)], "ram_mib": 16},
 }  # fmt: skip
 E_MACHINE_NAMES = {2: "SPARC", 3: "x86", 8: "MIPS", 20: "PowerPC", 21: "PowerPC64", 40: "ARM",
                    43: "SPARC V9", 62: "x86-64", 183: "AArch64", 243: "RISC-V"}  # fmt: skip
@@ -81,6 +88,9 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
                    f"{' or '.join(m['emulators'])} (got {emu or 'none'!r})")  # fmt: skip
     if not 1 <= s["ram_mib"] <= 2048:
         raise _err(source, f"{where}.ram_mib", "1 to 2048")
+    if m["ram_mib"] and s["ram_mib"] != m["ram_mib"]:
+        raise _err(source, f"{where}.ram_mib", f"machine {s['machine']!r} has "
+                   f"{m['ram_mib']} MiB of RAM, no other size")  # fmt: skip
     if not 0 <= s["icount_shift"] <= 10:
         raise _err(source, f"{where}.icount_shift", "0 to 10")
     if s["max_instructions"] < -1:
@@ -114,7 +124,9 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         sym = sys_.cfg[key]
         if sym not in symbols and not _absolute(fsw, sym):
             raise _err(source, f"{field}.fsw", f"{name} has no symbol {sym!r} (system.{key}): "
-                       "not built with a bare-metal BSP (fsw/bsp/virt)")  # fmt: skip
+                       "not built with a bare-metal BSP "
+                       f"({MACHINES[sys_.cfg['machine']]['bsp']})")  # fmt: skip
+    _check_segments(sys_, fsw, name, source, field)
     sys_.wait_at = symbols[sys_.cfg["wait"]][0] & ~1  # a Thumb function's address has bit 0 set
     sys_.big_endian = head[5] == 2
     clock = sys_.cfg["clock"]
@@ -124,6 +136,29 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
     if sys_.regs_at is None:
         sym = sys_.cfg["registers"]
         sys_.regs_at = symbols[sym][0] if sym in symbols else _absolute(fsw, sym)
+
+
+def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
+    """Every segment QEMU loads (its physical address, as QEMU's ELF loader takes it) lies in
+    the machine's memory: an ELF linked for another machine of the same processor (virt's
+    RAM at 0x40000000, mps2's SSRAM at 0) is refused here, not left to fault in the guest."""
+    b = fsw.read_bytes()
+    if b[4] != 1:
+        return  # 64-bit ELFs: not for the machines above (e_machine refuses them)
+    bo = "<" if b[5] == 1 else ">"
+    phoff, phentsize, phnum = (struct.unpack_from(bo + f, b, o)[0] for f, o in
+                               (("I", 0x1C), ("H", 0x2A), ("H", 0x2C)))  # fmt: skip
+    m = MACHINES[sys_.cfg["machine"]]
+    mem = [(sys_.ram_base, sys_.ram_base + sys_.ram_bytes), *m["memory"]]
+    for i in range(phnum):
+        p_type, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIIIII", b, phoff + i * phentsize)
+        if p_type != 1 or memsz == 0:  # PT_LOAD
+            continue
+        if not any(lo <= paddr and paddr + memsz <= hi for lo, hi in mem):
+            where = ", ".join(f"{lo:#x}-{hi:#x}" for lo, hi in mem)
+            raise _err(source, f"{field}.fsw", f"{name} loads at {paddr:#x}-{paddr + memsz:#x}, "
+                       f"outside the memory of machine {sys_.cfg['machine']!r} ({where}): "
+                       f"not linked for it (its BSP: {m['bsp']})")  # fmt: skip
 
 
 def _absolute(fsw: Path, sym: str) -> int | None:
