@@ -74,7 +74,6 @@ def test_the_cpu_budget_is_the_same_on_every_run(tmp_path):
     runs = []
     for i in range(2):
         s = _variant("arm-baremetal-budget", tmp_path / f"r{i}", 1000)
-        (tmp_path / f"r{i}").mkdir()
         summary = _run(s, tmp_path / f"r{i}" / "run")
         assert summary["status"] == "completed", summary["error"]
         assert [c["status"] for c in summary["checks"]] == ["passed"]
@@ -177,12 +176,13 @@ def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(t
         r"(RuntimeError: the FSW ran )(\d+)( instructions.*)", got[0]
     ).groups()
     assert 1_000_000 < int(count) < 1_000_100, count  # the block that crossed it: a few more
-    assert tail == (" instructions in cycle 0 without reaching its wait point exec_init "
+    # cycle 0 passed its ack point (bsp_ack), then never waited: cycle 1 is the hung one
+    assert tail == (" instructions in cycle 1 without reaching its wait point exec_init "
                     "(budget 1000000 instructions, system.max_instructions): hung; QEMU "
                     "stopped"), tail  # fmt: skip
     # by default the budget is the cycle's frame: 0.1 s at 10 Hz = 10**8 instructions of 1 ns
     assert "(budget 100000000 instructions" in _hung({}, tmp_path / "frame")
-    # the Cortex-M3 machine's gate is the same plugin
+    # the Cortex-M3 machine's gate is the same plugin (its BSP has no ack point: cycle 0)
     m3 = _hung({"max_instructions": 1_000_000}, tmp_path / "m3", variant="mps2-baremetal")
     assert re.search(r"the FSW ran 1000\d{3} instructions in cycle 0 without", m3), m3
     # a boot that never reaches the wait point (a symbol the FSW never calls: newlib's errno)
@@ -207,9 +207,9 @@ def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
 
 def _clock_run(tmp_path: Path, ticks: int, start_ns: int, **over) -> list[tuple[int, int, int]]:
     """The board node alone (no controller), the flat-sat's config: after each tick, the BSP's
-    clock read when the tick's last cycle started (bsp_cycle_time_ns: bsp_time_ns(), the
-    board's epoch + the virtual counter) and the clock block the board wrote (its start_ns, its
-    epoch_ns)."""
+    clock at the start of the tick's last cycle's frame (bsp_cycle_time_ns: the board's epoch
+    + the virtual counter when the BSP woke) and the clock block the board wrote (its next_ns,
+    the next cycle's start; its epoch_ns)."""
     from blacklion.nodes.board.router import BoardRouter
     from blacklion.router import NodeContext
 
@@ -231,18 +231,19 @@ def _clock_run(tmp_path: Path, ticks: int, start_ns: int, **over) -> list[tuple[
 
 def test_the_guest_clock_is_sim_time_at_every_cycle_start(tmp_path):
     """Guest time mapped to sim time (docs/full-system.md, "Guest time"): the board writes each
-    cycle's start in guest time, (K + 1) frames, and the BSP sleeps on the virtual timer until
-    it (icount sleep=off warps the idle time); its clock then reads the cycle's sim time, start
-    + K frames, to the nanosecond — the same on a rerun. Two cycles per tick (cycle_hz = 20):
+    cycle's start in guest time, (K + 1) frames, before the doorbell of the cycle before, and
+    the BSP, after its ack, sleeps on the virtual timer until it (icount sleep=off warps the
+    idle time); its clock then reads the cycle's sim time, start + K frames, to the
+    nanosecond — the same on a rerun. Two cycles per tick (cycle_hz = 20):
     per cycle, the last one's."""
     start = 1_000_000_000_000  # sim time 1000 s
     runs = [_clock_run(tmp_path / f"r{i}", 20, start) for i in range(2)]
     assert runs[0] == runs[1]
     frame = 100_000_000
-    assert runs[0] == [(start + k * frame, (k + 1) * frame, start - frame) for k in range(20)]
+    assert runs[0] == [(start + k * frame, (k + 2) * frame, start - frame) for k in range(20)]
     fast = _clock_run(tmp_path / "fast", 10, start, cycle_hz=20)
     half = frame // 2  # tick k runs cycles 2k and 2k + 1
-    assert fast == [(start + (2 * k + 1) * half, (2 * k + 2) * half, start - half)
+    assert fast == [(start + (2 * k + 1) * half, (2 * k + 3) * half, start - half)
                     for k in range(10)]  # fmt: skip
 
 

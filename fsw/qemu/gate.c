@@ -2,6 +2,7 @@
  * (docs/full-system.md).
  *
  *   qemu-system-arm ... -plugin libblgate.so,wait=0xADDR,bell=RFD,ack=WFD[,budget=N]
+ *                                             [,done=0xADDR]
  *
  * The vCPU is held on the instruction at `wait` (the FSW's wait point,
  * bsp_gate) until the board writes one byte on the doorbell RFD; each later
@@ -11,6 +12,11 @@
  * its guest time stands still, so the cycles' instruction counts and guest time
  * are the same on every run. The instructions are counted per translation
  * block, inline.
+ *
+ * With done=ADDR the cycle's end is the FSW's arrival there instead (the first
+ * after the doorbell; the wait point answers if it comes first): the FSW may go
+ * on after its ack — the BSP's sleep until the next frame — while the board
+ * does the rest of its tick. The count is then from the doorbell to the ack.
  *
  * With budget=N (> 0) a cycle (or the boot, before the first arrival) that has
  * run more than N instructions without reaching `wait` is hung: the plugin
@@ -35,6 +41,8 @@ static uint64_t insns; /* guest instructions executed so far (inline counter) */
 static uint64_t released; /* insns when the vCPU last left the gate */
 static uint64_t arrivals;
 static uint64_t budget; /* instructions a cycle may run; 0: no limit */
+static uint64_t done_at; /* the ack point; 0: the wait point acks */
+static int acked = 1;    /* this cycle's ack is sent (none before the boot's) */
 
 static void put_ack(unsigned char what, uint64_t n) {
   unsigned char b[9] = {what};
@@ -51,11 +59,17 @@ static void put_ack(unsigned char what, uint64_t n) {
   }
 }
 
-static void at_gate(unsigned int vcpu, void *userdata) {
+static void at_done(unsigned int vcpu, void *userdata) {
   (void)vcpu;
   (void)userdata;
-  if (arrivals++ > 0)
+  if (!acked)
     put_ack('c', insns - released);
+  acked = 1;
+}
+
+static void at_gate(unsigned int vcpu, void *userdata) {
+  if (arrivals++ > 0)
+    at_done(vcpu, userdata);
   unsigned char b;
   ssize_t n;
   do {
@@ -64,6 +78,7 @@ static void at_gate(unsigned int vcpu, void *userdata) {
   if (n != 1)
     _exit(0); /* EOF: the board has stopped */
   released = insns;
+  acked = 0;
 }
 
 /* Over budget: tell the board, then hold the vCPU until QEMU is ended (EOF on
@@ -97,8 +112,12 @@ static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb) {
                                              &insns, n);
   for (size_t i = 0; i < n; i++) {
     struct qemu_plugin_insn *insn = qemu_plugin_tb_get_insn(tb, i);
-    if (qemu_plugin_insn_vaddr(insn) == wait_at)
+    uint64_t at = qemu_plugin_insn_vaddr(insn);
+    if (at == wait_at)
       qemu_plugin_register_vcpu_insn_exec_cb(insn, at_gate,
+                                             QEMU_PLUGIN_CB_NO_REGS, NULL);
+    else if (done_at && at == done_at)
+      qemu_plugin_register_vcpu_insn_exec_cb(insn, at_done,
                                              QEMU_PLUGIN_CB_NO_REGS, NULL);
   }
 }
@@ -124,9 +143,11 @@ int qemu_plugin_install(qemu_plugin_id_t id, const qemu_info_t *info, int argc,
       ack = (int)v, have |= 4;
     else if (arg(argv[i], "budget", &v))
       budget = v;
+    else if (arg(argv[i], "done", &v))
+      done_at = v;
     else {
       fprintf(stderr,
-              "blgate: unknown argument %s (wait=, bell=, ack=, budget=)\n",
+              "blgate: unknown argument %s (wait=, bell=, ack=, budget=, done=)\n",
               argv[i]);
       return -1;
     }

@@ -8,13 +8,15 @@
  * doorbell rings, and takes arriving there as the previous cycle's ack.
  * Messages go to the PL011 UART; a fatal error ends QEMU by semihosting.
  *
- * The clock (docs/full-system.md, "Guest time"): after the doorbell, the wait
- * sleeps (WFI on the generic timer's virtual timer, through the GIC) until the
- * cycle's start in guest time, which the board writes in bl_clock before each
- * doorbell; under -icount sleep=off QEMU warps guest time to the timer's
- * deadline. So every cycle starts at the same guest time on every run, one frame
- * per cycle, and bsp_time_ns() (the board's epoch + the virtual counter) reads
- * the cycle's sim time when the cycle starts. */
+ * The clock (docs/full-system.md, "Guest time"): after its ack (bsp_ack, the
+ * plugin's done point) the FSW sleeps (WFI on the generic timer's virtual timer,
+ * through the GIC) until the next cycle's start in guest time, which the board
+ * wrote in bl_clock before this cycle's doorbell, then waits at the gate; under
+ * -icount sleep=off QEMU warps guest time to the timer's deadline. So every
+ * cycle starts at the same guest time on every run, one frame per cycle, and
+ * bsp_time_ns() (the board's epoch + the virtual counter) reads the cycle's sim
+ * time when its frame starts. The sleep runs while the board does the rest of
+ * its tick. */
 #include <stdint.h>
 
 #include "bsp.h"
@@ -29,8 +31,9 @@ static exec_state fsw; /* all of the FSW's state: static, no allocation */
 
 /* Written by the board (shared RAM, never loaded or zeroed: virt.ld). */
 extern volatile struct {
-  uint64_t start_ns; /* guest time the coming cycle starts at (each doorbell) */
-  uint64_t epoch_ns; /* sim time at guest time 0 (once, before boot) */
+  uint64_t next_ns;  /* guest time the next cycle starts at (before each doorbell) */
+  uint64_t epoch_ns; /* sim time at guest time 0 (once, before the boot) */
+  uint64_t first_ns; /* guest time cycle 0 starts at (once, before the boot) */
 } bl_clock;
 
 #define GICD 0x08000000u /* GICv2 distributor */
@@ -39,7 +42,9 @@ extern volatile struct {
 #define REG(a) (*(volatile uint32_t *)(a))
 
 static uint32_t tick_ns; /* the generic timer's period, 1e9 / CNTFRQ (16 on QEMU) */
-uint64_t bsp_cycle_time_ns; /* bsp_time_ns() when the last cycle started */
+static uint64_t next_ns;  /* the coming cycle's start (guest time); 0: no clock */
+static uint64_t woke;     /* the virtual counter when the sleep ended */
+uint64_t bsp_cycle_time_ns; /* bsp_time_ns() when the last cycle's frame started */
 
 static uint64_t cntvct(void) {
   uint32_t lo, hi;
@@ -70,7 +75,7 @@ static void sleep_until(uint64_t ns) {
   __asm__ volatile("mcrr p15, 3, %0, %1, c14" : : "r"((uint32_t)t),
                    "r"((uint32_t)(t >> 32)));
   cntv_ctl(1); /* enabled, not masked */
-  while (cntvct() < t)
+  while ((woke = cntvct()) < t)
     __asm__ volatile("wfi");
   cntv_ctl(0);
   REG(GICD + 0x280) = 1u << VTIMER_INTID; /* GICD_ICPENDR0 */
@@ -86,15 +91,27 @@ __attribute__((noinline, used)) void bsp_gate(void) {
   __asm__ volatile("" ::: "memory");
 }
 
+/* The ack point: the plugin (done=) answers the board here; noinline so it has
+ * one address. */
+__attribute__((noinline, used)) void bsp_ack(void) {
+  __asm__ volatile("" ::: "memory");
+}
+
 int bsp_wait_cycle(void) {
+  if (next_ns) /* 0: the board maps no clock (system.clock = "") */
+    sleep_until(next_ns);
+  else
+    woke = cntvct();
   bsp_gate();
-  if (bl_clock.start_ns) /* 0: the board maps no clock (system.clock = "") */
-    sleep_until(bl_clock.start_ns);
-  bsp_cycle_time_ns = bsp_time_ns();
+  bsp_cycle_time_ns = bl_clock.epoch_ns + woke * tick_ns;
   return 0; /* the board stopping ends QEMU at the gate: no return for it */
 }
 
-void bsp_cycle_done(void) {}
+/* Read before the ack: the board writes the next value after it. */
+void bsp_cycle_done(void) {
+  next_ns = bl_clock.next_ns;
+  bsp_ack();
+}
 
 static void uart_puts(const char *s) {
   volatile uint32_t *uart = (volatile uint32_t *)UART0;
@@ -123,6 +140,7 @@ int main(void) {
     semihost_exit(0 == 1);
   }
   timer_init();
+  next_ns = bl_clock.first_ns;
   exec_init(&fsw, &ADCS_DEFAULT_PARAMS);
   exec_run(&fsw);
   semihost_exit(1);

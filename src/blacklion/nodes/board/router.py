@@ -115,9 +115,9 @@ class BoardRouter(Router):
 
     def _clock_block(self) -> None:
         """A full-system board's guest time mapped to sim time (docs/full-system.md, "Guest
-        time"): the BSP sleeps, after each doorbell, until the cycle's start in guest time
-        (written per cycle, _cycle); the epoch is the sim time of guest time 0, one frame
-        before the run's start (the boot's frame)."""
+        time"): the BSP sleeps, after each ack, until the next cycle's start in guest time
+        (written before each doorbell, _cycle; cycle 0's here); the epoch is the sim time of
+        guest time 0, one frame before the run's start (the boot's frame)."""
         s, self._cycle_start = self.system, None
         if s is None or s.clock_at is None or self.ram is None:
             return
@@ -125,6 +125,7 @@ class BoardRouter(Router):
         at = s.clock_at - s.ram_base
         epoch = (self.start_ns - system.frame_start_ns(0, self.hz)) % (1 << 64)
         q.pack_into(self.ram, at + 8, epoch)
+        q.pack_into(self.ram, at + 16, system.frame_start_ns(0, self.hz))
         self._cycle_start = (q.pack_into, self.ram, at)
 
     def _launch(self) -> None:
@@ -232,7 +233,7 @@ class BoardRouter(Router):
             self._fill_uplink(up)
         if self._cycle_start:
             pack, ram, at = self._cycle_start
-            pack(ram, at, system.frame_start_ns(k, hz))
+            pack(ram, at, system.frame_start_ns(k + 1, hz))  # read by the FSW after its ack
         os.write(self.bell, b"c")
         if self.system:
             self._gate(k, self.system)

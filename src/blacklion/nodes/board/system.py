@@ -37,6 +37,9 @@ KEYS = {  # key -> (type, default)
     "ram_mib": (int, 16),  # guest RAM, MiB
     "gate": (str, "fsw/build/qemu/libblgate.so"),  # the TCG plugin (make -C fsw arm-baremetal)
     "wait": (str, "bsp_gate"),  # ELF symbol: the FSW's wait point
+    # ELF symbol: the FSW's ack point, where its cycle's outputs are done (it may go on: the
+    # BSP's sleep until the next frame); an ELF without it acks at the wait point; "" = none
+    "done": (str, "bsp_ack"),
     "registers": (str, "bl_regfile"),  # ELF symbol: the register file's physical address
     "registers_at": (int, 0),  # or the address itself (0 = the symbol's)
     # ELF symbol: the BSP's clock block (the cycle's start in guest time, the epoch: guest
@@ -50,7 +53,7 @@ KEYS = {  # key -> (type, default)
     "deadline_s": ((int, float), 10.0),  # wall time for one cycle to reach the wait point
 }
 PAGE = 4096
-CLOCK_BYTES = 16  # the clock block: u64 start_ns (each cycle), u64 epoch_ns (once)
+CLOCK_BYTES = 24  # the clock block: u64 next_ns (each cycle), u64 epoch_ns, u64 first_ns
 
 
 @dataclasses.dataclass
@@ -61,6 +64,7 @@ class System:
     wait_at: int | None  # None: the ELF is not built yet (checked again at launch)
     regs_at: int | None
     clock_at: int | None = None  # the clock block (system.clock), if the ELF has one
+    done_at: int | None = None  # the ack point (system.done), if the ELF has one
     big_endian: bool = False  # the ELF's byte order (the clock block's)
 
     @property
@@ -129,6 +133,8 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
     _check_segments(sys_, fsw, name, source, field)
     sys_.wait_at = symbols[sys_.cfg["wait"]][0] & ~1  # a Thumb function's address has bit 0 set
     sys_.big_endian = head[5] == 2
+    done = sys_.cfg["done"]
+    sys_.done_at = symbols[done][0] & ~1 if done in symbols else None
     clock = sys_.cfg["clock"]
     sys_.clock_at = (
         (symbols[clock][0] if clock in symbols else _absolute(fsw, clock)) if clock else None
@@ -211,15 +217,15 @@ def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int,
     -kernel; gdb's stub if asked."""
     s, m = sys_.cfg, MACHINES[sys_.cfg["machine"]]
     mib = s["ram_mib"]
-    gate = os.path.abspath(s["gate"])
+    gate, n = os.path.abspath(s["gate"]), budget(sys_, hz)
+    opts = f",budget={n}" * bool(n) + (f",done={sys_.done_at:#x}" if sys_.done_at else "")
     cmd = [cfg["emulator"][0], "-M", f"{s['machine']},memory-backend=ram",
            "-cpu", s["cpu"] or m["cpu"], "-m", f"{mib}M",
            "-object", f"memory-backend-file,id=ram,size={mib}M,mem-path={ram_path},share=on",
            "-nodefaults", "-display", "none", "-monitor", "none", "-serial", "file:/dev/stderr",
            "-semihosting-config", "enable=on,target=native",
            "-icount", f"shift={s['icount_shift']},sleep=off,align=off",
-           "-plugin", f"{gate},wait={sys_.wait_at:#x},bell={bell_fd},ack={ack_fd},"
-           f"budget={budget(sys_, hz)}",
+           "-plugin", f"{gate},wait={sys_.wait_at:#x},bell={bell_fd},ack={ack_fd}{opts}",
            "-kernel", os.path.abspath(cfg["fsw"])]  # fmt: skip
     if cfg["gdb_port"]:
         cmd += ["-gdb", f"tcp:127.0.0.1:{cfg['gdb_port']}", "-S"]
