@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -44,6 +45,7 @@ def _qemu_on(path: Path) -> list[int]:
 
 def _variant(name: str, tmp_path: Path, ticks: int | None = None, **system):
     """The flat-sat variant with the board's RAM file under tmp_path (and system keys)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
     s = scenario.load(SCENARIO, name)
     cfg = s.node("sbc").config
     cfg["regfile"] = str(tmp_path / "ram.bin")
@@ -52,15 +54,18 @@ def _variant(name: str, tmp_path: Path, ticks: int | None = None, **system):
 
 
 def test_the_flatsat_bare_metal_records_the_powerpc_runs_bits(tmp_path):
-    """The whole 10 minutes: qemu-ppc's user-mode FSW and the bare-metal one on a full-system
-    ARM machine record the same bytes (same C, same rounding: newlib's asin/acos agree with
-    glibc's on every value this run takes)."""
+    """The whole 10 minutes: qemu-ppc's user-mode FSW and the bare-metal one on the two
+    full-system ARM machines — virt's Cortex-A15 (VFP) and mps2-an385's Cortex-M3 (no FPU: soft
+    float) — record the same bytes (same C, same rounding: newlib's asin/acos agree with
+    glibc's on every value this run takes; libgcc's soft doubles round as the hardware's)."""
     ppc = _run(scenario.load(SCENARIO), tmp_path / "ppc")
-    bare = _run(_variant("arm-baremetal", tmp_path, None), tmp_path / "bare")
-    assert ppc["status"] == bare["status"] == "completed", (ppc["error"], bare["error"])
-    assert [c["status"] for c in bare["checks"]] == ["passed"] * 4
     a = (tmp_path / "ppc" / "recording.blr").read_bytes()
-    assert a == (tmp_path / "bare" / "recording.blr").read_bytes()
+    assert ppc["status"] == "completed", ppc["error"]
+    for name in ("arm-baremetal", "mps2-baremetal"):
+        bare = _run(_variant(name, tmp_path / name, None), tmp_path / name / "run")
+        assert bare["status"] == "completed", (name, bare["error"])
+        assert [c["status"] for c in bare["checks"]] == ["passed"] * 4
+        assert a == (tmp_path / name / "run" / "recording.blr").read_bytes(), name
 
 
 def test_the_cpu_budget_is_the_same_on_every_run(tmp_path):
@@ -69,7 +74,6 @@ def test_the_cpu_budget_is_the_same_on_every_run(tmp_path):
     runs = []
     for i in range(2):
         s = _variant("arm-baremetal-budget", tmp_path / f"r{i}", 1000)
-        (tmp_path / f"r{i}").mkdir()
         summary = _run(s, tmp_path / f"r{i}" / "run")
         assert summary["status"] == "completed", summary["error"]
         assert [c["status"] for c in summary["checks"]] == ["passed"]
@@ -109,6 +113,19 @@ def test_an_elf_for_another_machine_is_refused(tmp_path):
         _parse(tmp_path, fsw=str(ROOT / "fsw/build/ppc/blacklion-fsw"), elf_byte_order="any")
     with pytest.raises(ScenarioError, match=r"no symbol 'bsp_gate'.*bare-metal BSP"):
         _parse(tmp_path, fsw=str(ROOT / "fsw/build/arm/blacklion-fsw"))  # Linux ARM, qemu-arm
+    # both ARM: the ELF of one machine on the other loads outside its memory
+    virt, mps2 = FSW, ROOT / "fsw" / "build" / "mps2-baremetal" / "blacklion-fsw"
+    m3 = {"machine": "mps2-an385"}
+    with pytest.raises(ScenarioError, match=r"config\.fsw: .* loads at 0x40100000-0x401\w+, "
+                       r"outside the memory of machine 'mps2-an385' \(0x21000000-0x22000000, "
+                       r"0x0-0x400000, .*\): not linked for it \(its BSP: fsw/bsp/mps2\)"):  # fmt: skip
+        _parse(tmp_path, fsw=str(virt), system=m3)
+    with pytest.raises(ScenarioError, match=r"loads at 0x0-0x\w+, outside the memory of machine "
+                       r"'virt' \(0x40000000-0x41000000\): not linked .*fsw/bsp/virt"):  # fmt: skip
+        _parse(tmp_path, fsw=str(mps2))
+    assert _parse(tmp_path, fsw=str(mps2), system=m3).system.regs_at == 0x21F00000
+    with pytest.raises(ScenarioError, match=r"ram_mib: machine 'mps2-an385' has 16 MiB of RAM"):
+        _parse(tmp_path, fsw=str(mps2), system={**m3, "ram_mib": 32})
 
 
 def test_a_register_file_outside_the_guests_ram_is_refused(tmp_path):
@@ -119,15 +136,120 @@ def test_a_register_file_outside_the_guests_ram_is_refused(tmp_path):
     ):
         with pytest.raises(ScenarioError, match=rf"registers_at: .*{where}.*outside the guest"):
             _parse(tmp_path, system=system)
+    small = {"machine": "virt", "ram_mib": 8, "registers_at": 0x40700000}  # the clock: not
+    with pytest.raises(ScenarioError, match=r"system\.clock: the clock block bl_clock at "
+                       r"0x40fff000 is outside the guest's RAM 0x40000000-0x40800000"):  # fmt: skip
+        _parse(tmp_path, system=small)
+    assert _parse(tmp_path, system={**small, "clock": ""}).system.clock_at is None
     with pytest.raises(ScenarioError, match=r"emulator: machine 'virt' runs under qemu-sys"):
         _parse(tmp_path, emulator=["qemu-ppc"])
 
 
 def test_a_hung_fsw_ends_the_run_and_qemu(tmp_path):
     """A wait point the FSW passes once and never again (exec_init): the first cycle never
-    comes back; the run fails naming the deadline, and QEMU is gone."""
-    s = _variant("arm-baremetal", tmp_path, 50, wait="exec_init", deadline_s=1.0)
+    comes back. Without an instruction budget the wall deadline (the backstop) ends it: the
+    run fails naming the deadline, and QEMU is gone."""
+    s = _variant("arm-baremetal", tmp_path, 50, wait="exec_init", deadline_s=1.0,
+                 max_instructions=-1)  # fmt: skip
     summary = _run(s, tmp_path / "run")
     assert summary["status"] != "completed"
     assert "did not reach its wait point exec_init within 1.0 s" in summary["error"]
     assert "hung" in summary["error"]
+
+
+def _hung(budget, out: Path, wait="exec_init", variant="arm-baremetal") -> str:
+    s = _variant(variant, out, 50, wait=wait, deadline_s=60.0, **budget)
+    summary = _run(s, out / "run")
+    assert summary["status"] == "failed", summary
+    assert not _qemu_on(out), "QEMU left running"
+    return summary["error"].splitlines()[-1]  # the node's error, after its traceback
+
+
+def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(tmp_path):
+    """The hung FSW above under an instruction budget (system.max_instructions): the gate
+    counts the cycle's instructions at every translation block and answers 'h' once they
+    exceed the budget; the node fails naming the cycle, the count and the budget, QEMU is
+    stopped — the same cycle and count on every run, well before the wall deadline (60 s)."""
+    got = [_hung({"max_instructions": 1_000_000}, tmp_path / f"r{i}") for i in range(2)]
+    assert got[0] == got[1], got
+    head, count, tail = re.fullmatch(
+        r"(RuntimeError: the FSW ran )(\d+)( instructions.*)", got[0]
+    ).groups()
+    assert 1_000_000 < int(count) < 1_000_100, count  # the block that crossed it: a few more
+    # cycle 0 passed its ack point (bsp_ack), then never waited: cycle 1 is the hung one
+    assert tail == (" instructions in cycle 1 without reaching its wait point exec_init "
+                    "(budget 1000000 instructions, system.max_instructions): hung; QEMU "
+                    "stopped"), tail  # fmt: skip
+    # by default the budget is the cycle's frame: 0.1 s at 10 Hz = 10**8 instructions of 1 ns
+    assert "(budget 100000000 instructions" in _hung({}, tmp_path / "frame")
+    # the Cortex-M3 machine's gate is the same plugin (its BSP has no ack point: cycle 0)
+    m3 = _hung({"max_instructions": 1_000_000}, tmp_path / "m3", variant="mps2-baremetal")
+    assert re.search(r"the FSW ran 1000\d{3} instructions in cycle 0 without", m3), m3
+    # a boot that never reaches the wait point (a symbol the FSW never calls: newlib's errno)
+    boot = _hung({"max_instructions": 1_000_000}, tmp_path / "boot", wait="__errno")
+    assert re.search(r"the FSW ran 1000\d{3} instructions in its boot without reaching its "
+                     r"wait point __errno \(budget 1000000", boot), boot  # fmt: skip
+
+
+def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
+    from blacklion.nodes.board import system
+
+    assert system.KEYS["max_instructions"] == (int, 0)
+    sys_ = _parse(tmp_path).system
+    assert system.budget(sys_, 10) == 100_000_000  # the frame's instructions, icount shift 0
+    sys_.cfg["icount_shift"] = 3
+    assert system.budget(sys_, 10) == 12_500_000  # 8 ns per instruction
+    sys_.cfg["max_instructions"] = -1
+    assert system.budget(sys_, 10) == 0  # no limit: the gate counts inline
+    with pytest.raises(ScenarioError, match=r"system\.max_instructions: instructions > 0"):
+        _parse(tmp_path, system={"machine": "virt", "max_instructions": -2})
+
+
+def _clock_run(tmp_path: Path, ticks: int, start_ns: int, **over) -> list[tuple[int, int, int]]:
+    """The board node alone (no controller), the flat-sat's config: after each tick, the BSP's
+    clock at the start of the tick's last cycle's frame (bsp_cycle_time_ns: the board's epoch
+    + the virtual counter when the BSP woke) and the clock block the board wrote (its next_ns,
+    the next cycle's start; its epoch_ns)."""
+    from blacklion.nodes.board.router import BoardRouter
+    from blacklion.router import NodeContext
+
+    cfg = {**scenario.load(SCENARIO, "arm-baremetal").node("sbc").config, **over}
+    tmp_path.mkdir(exist_ok=True)
+    cfg["regfile"] = str(tmp_path / "ram.bin")
+    r, got = BoardRouter(), []
+    r.initialize(NodeContext("sbc", cfg, 100_000_000, start_ns, ticks, 1))
+    try:
+        for k in range(ticks):
+            r.step(start_ns + k * 100_000_000, 100_000_000)
+            got.append(tuple(int(r.peek(a)[1]) for a in ("@bsp_cycle_time_ns",
+                       "@0x40fff000:u64", "@0x40fff008:u64")))  # fmt: skip
+    finally:
+        r.finish("done")
+    assert not _qemu_on(tmp_path), "QEMU left running"
+    return got
+
+
+def test_the_guest_clock_is_sim_time_at_every_cycle_start(tmp_path):
+    """Guest time mapped to sim time (docs/full-system.md, "Guest time"): the board writes each
+    cycle's start in guest time, (K + 1) frames, before the doorbell of the cycle before, and
+    the BSP, after its ack, sleeps on the virtual timer until it (icount sleep=off warps the
+    idle time); its clock then reads the cycle's sim time, start + K frames, to the
+    nanosecond — the same on a rerun. Two cycles per tick (cycle_hz = 20):
+    per cycle, the last one's."""
+    start = 1_000_000_000_000  # sim time 1000 s
+    runs = [_clock_run(tmp_path / f"r{i}", 20, start) for i in range(2)]
+    assert runs[0] == runs[1]
+    frame = 100_000_000
+    assert runs[0] == [(start + k * frame, (k + 2) * frame, start - frame) for k in range(20)]
+    fast = _clock_run(tmp_path / "fast", 10, start, cycle_hz=20)
+    half = frame // 2  # tick k runs cycles 2k and 2k + 1
+    assert fast == [(start + (2 * k + 1) * half, (2 * k + 3) * half, start - half)
+                    for k in range(10)]  # fmt: skip
+
+
+def test_without_the_clock_block_the_guest_time_is_the_instructions(tmp_path):
+    """system.clock = "": the board writes no clock block, the BSP does not sleep, its clock
+    reads guest time as the instructions alone (a few µs by cycle 5, not 0.5 s)."""
+    got = _clock_run(tmp_path, 6, 0, system={"machine": "virt", "clock": ""})
+    assert all(start == epoch == 0 for _, start, epoch in got)
+    assert 0 < got[-1][0] < 1_000_000 and sorted(t for t, _, _ in got) == [t for t, _, _ in got]

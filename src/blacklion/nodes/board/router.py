@@ -18,6 +18,7 @@ import mmap
 import os
 import select
 import signal
+import struct
 import subprocess
 import tempfile
 from typing import Any
@@ -67,6 +68,7 @@ class BoardRouter(Router):
         self._open_regfile()
         for r, v in self.cfg["identity"].items():
             self.map.write(self.regs, r, v)
+        self._clock_block()
         self._launch()
 
     def _compile(self) -> None:
@@ -111,12 +113,27 @@ class BoardRouter(Router):
         os.close(fd)
         self.path = path
 
+    def _clock_block(self) -> None:
+        """A full-system board's guest time mapped to sim time (docs/full-system.md, "Guest
+        time"): the BSP sleeps, after each ack, until the next cycle's start in guest time
+        (written before each doorbell, _cycle; cycle 0's here); the epoch is the sim time of
+        guest time 0, one frame before the run's start (the boot's frame)."""
+        s, self._cycle_start = self.system, None
+        if s is None or s.clock_at is None or self.ram is None:
+            return
+        q = struct.Struct(">Q" if s.big_endian else "<Q")
+        at = s.clock_at - s.ram_base
+        epoch = (self.start_ns - system.frame_start_ns(0, self.hz)) % (1 << 64)
+        q.pack_into(self.ram, at + 8, epoch)
+        q.pack_into(self.ram, at + 16, system.frame_start_ns(0, self.hz))
+        self._cycle_start = (q.pack_into, self.ram, at)
+
     def _launch(self) -> None:
         bell_r, self.bell = os.pipe()
         self.ack, ack_w = os.pipe()
         fsw, cfg = os.path.abspath(self.cfg["fsw"]), self.cfg  # not a $PATH name
         if self.system:  # the machine boots the ELF; the gate plugin holds the doorbell pipes
-            cmd = system.command(cfg, self.system, self.path, bell_r, ack_w)
+            cmd = system.command(cfg, self.system, self.path, bell_r, ack_w, self.hz)
         else:
             cmd = list(cfg["emulator"])
         if cmd and not self.system:  # qemu-user: gdb stub (the FSW waits for gdb), fixed base
@@ -214,6 +231,9 @@ class BoardRouter(Router):
         up = self.cfg["uplink"]
         if up and self.up and m.read(self.regs, up["length"]) == 0:
             self._fill_uplink(up)
+        if self._cycle_start:
+            pack, ram, at = self._cycle_start
+            pack(ram, at, system.frame_start_ns(k + 1, hz))  # read by the FSW after its ack
         os.write(self.bell, b"c")
         if self.system:
             self._gate(k, self.system)
@@ -233,13 +253,14 @@ class BoardRouter(Router):
             self._drain_downlink(dn, tm)
 
     def _gate(self, k: int, sys_: System) -> None:
-        """The gate's answer: 'c' and the cycle's instruction count, within the deadline (a
-        FSW that never comes back to its wait point is hung: QEMU is stopped)."""
+        """The gate's answer: 'c' and the cycle's instruction count. A FSW that never comes
+        back to its wait point is hung: over its instruction budget the gate answers 'h' (the
+        boot: 'b') and the count, the same on every run; the wall deadline is the backstop
+        (a gate without a budget, a QEMU stuck outside the guest). QEMU is stopped."""
         s, got = sys_.cfg, b""
         while len(got) < 9:
             if not select.select([self.ack], [], [], s["deadline_s"])[0]:
-                self.proc.kill()
-                self.proc.wait()
+                self._stop()
                 raise RuntimeError(
                     f"the FSW did not reach its wait point {s['wait']} within "
                     f"{s['deadline_s']} s (system.deadline_s) of cycle {k}: hung; QEMU stopped"
@@ -248,7 +269,20 @@ class BoardRouter(Router):
             if not more:
                 raise RuntimeError(f"the FSW stopped: {self._reap()}")
             got += more
-        self.tick_insns.append(int.from_bytes(got[1:], "little"))
+        n = int.from_bytes(got[1:], "little")
+        if got[:1] != b"c":
+            self._stop()
+            what = "its boot" if got[:1] == b"b" else f"cycle {k}"
+            raise RuntimeError(
+                f"the FSW ran {n} instructions in {what} without reaching its wait point "
+                f"{s['wait']} (budget {system.budget(sys_, self.hz)} instructions, "
+                "system.max_instructions): hung; QEMU stopped"
+            )
+        self.tick_insns.append(n)
+
+    def _stop(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
 
     def _fill_uplink(self, up) -> None:
         """Whole packets that fit the queue; the rest wait for a later cycle."""

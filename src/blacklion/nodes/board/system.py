@@ -18,9 +18,16 @@ from typing import Any
 from blacklion.fields import ScenarioError
 
 # the machines a board can be: emulator -> ELF e_machine, where RAM starts, the default CPU
+# (its BSP in fsw/bsp/), the memory an ELF may load into besides the RAM (start, end), a fixed
+# RAM size (MiB) if the machine has one
 MACHINES: dict[str, dict[str, Any]] = {
     "virt": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x40000000,
-             "cpu": "cortex-a15"},
+             "cpu": "cortex-a15", "bsp": "fsw/bsp/virt", "memory": [], "ram_mib": 0},
+    # Cortex-M3 (no FPU): SSRAM1 at 0 (the vector table), block RAM, SSRAM2/3; RAM 16 MiB
+    "mps2-an385": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x21000000,
+                   "cpu": "cortex-m3", "bsp": "fsw/bsp/mps2",
+                   "memory": [(0, 0x400000), (0x01000000, 0x01010000),
+                              (0x20000000, 0x20800000)], "ram_mib": 16},
 }  # fmt: skip
 E_MACHINE_NAMES = {2: "SPARC", 3: "x86", 8: "MIPS", 20: "PowerPC", 21: "PowerPC64", 40: "ARM",
                    43: "SPARC V9", 62: "x86-64", 183: "AArch64", 243: "RISC-V"}  # fmt: skip
@@ -30,12 +37,23 @@ KEYS = {  # key -> (type, default)
     "ram_mib": (int, 16),  # guest RAM, MiB
     "gate": (str, "fsw/build/qemu/libblgate.so"),  # the TCG plugin (make -C fsw arm-baremetal)
     "wait": (str, "bsp_gate"),  # ELF symbol: the FSW's wait point
+    # ELF symbol: the FSW's ack point, where its cycle's outputs are done (it may go on: the
+    # BSP's sleep until the next frame); an ELF without it acks at the wait point; "" = none
+    "done": (str, "bsp_ack"),
     "registers": (str, "bl_regfile"),  # ELF symbol: the register file's physical address
     "registers_at": (int, 0),  # or the address itself (0 = the symbol's)
+    # ELF symbol: the BSP's clock block (the cycle's start in guest time, the epoch: guest
+    # time mapped to sim time); an ELF without it reads guest time unmapped; "" = none
+    "clock": (str, "bl_clock"),
     "icount_shift": (int, 0),  # guest ns per instruction = 2**shift
+    # guest instructions one cycle may run before reaching the wait point (else: hung, the
+    # same cycle and count on every run); 0 = its frame's (1 s / cycle_hz >> icount_shift),
+    # -1 = no limit (the gate's inline count: no call per translation block)
+    "max_instructions": (int, 0),
     "deadline_s": ((int, float), 10.0),  # wall time for one cycle to reach the wait point
 }
 PAGE = 4096
+CLOCK_BYTES = 24  # the clock block: u64 next_ns (each cycle), u64 epoch_ns, u64 first_ns
 
 
 @dataclasses.dataclass
@@ -45,6 +63,9 @@ class System:
     ram_bytes: int
     wait_at: int | None  # None: the ELF is not built yet (checked again at launch)
     regs_at: int | None
+    clock_at: int | None = None  # the clock block (system.clock), if the ELF has one
+    done_at: int | None = None  # the ack point (system.done), if the ELF has one
+    big_endian: bool = False  # the ELF's byte order (the clock block's)
 
     @property
     def regs_offset(self) -> int:
@@ -71,8 +92,14 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
                    f"{' or '.join(m['emulators'])} (got {emu or 'none'!r})")  # fmt: skip
     if not 1 <= s["ram_mib"] <= 2048:
         raise _err(source, f"{where}.ram_mib", "1 to 2048")
+    if m["ram_mib"] and s["ram_mib"] != m["ram_mib"]:
+        raise _err(source, f"{where}.ram_mib", f"machine {s['machine']!r} has "
+                   f"{m['ram_mib']} MiB of RAM, no other size")  # fmt: skip
     if not 0 <= s["icount_shift"] <= 10:
         raise _err(source, f"{where}.icount_shift", "0 to 10")
+    if s["max_instructions"] < -1:
+        raise _err(source, f"{where}.max_instructions", "instructions > 0, 0 (the frame's) "
+                   "or -1 (no limit)")  # fmt: skip
     if s["deadline_s"] <= 0:
         raise _err(source, f"{where}.deadline_s", "seconds > 0")
     sys_ = System(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None)
@@ -101,11 +128,43 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         sym = sys_.cfg[key]
         if sym not in symbols and not _absolute(fsw, sym):
             raise _err(source, f"{field}.fsw", f"{name} has no symbol {sym!r} (system.{key}): "
-                       "not built with a bare-metal BSP (fsw/bsp/virt)")  # fmt: skip
+                       "not built with a bare-metal BSP "
+                       f"({MACHINES[sys_.cfg['machine']]['bsp']})")  # fmt: skip
+    _check_segments(sys_, fsw, name, source, field)
     sys_.wait_at = symbols[sys_.cfg["wait"]][0] & ~1  # a Thumb function's address has bit 0 set
+    sys_.big_endian = head[5] == 2
+    done = sys_.cfg["done"]
+    sys_.done_at = symbols[done][0] & ~1 if done in symbols else None
+    clock = sys_.cfg["clock"]
+    sys_.clock_at = (
+        (symbols[clock][0] if clock in symbols else _absolute(fsw, clock)) if clock else None
+    )
     if sys_.regs_at is None:
         sym = sys_.cfg["registers"]
         sys_.regs_at = symbols[sym][0] if sym in symbols else _absolute(fsw, sym)
+
+
+def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
+    """Every segment QEMU loads (its physical address, as QEMU's ELF loader takes it) lies in
+    the machine's memory: an ELF linked for another machine of the same processor (virt's
+    RAM at 0x40000000, mps2's SSRAM at 0) is refused here, not left to fault in the guest."""
+    b = fsw.read_bytes()
+    if b[4] != 1:
+        return  # 64-bit ELFs: not for the machines above (e_machine refuses them)
+    bo = "<" if b[5] == 1 else ">"
+    phoff, phentsize, phnum = (struct.unpack_from(bo + f, b, o)[0] for f, o in
+                               (("I", 0x1C), ("H", 0x2A), ("H", 0x2C)))  # fmt: skip
+    m = MACHINES[sys_.cfg["machine"]]
+    mem = [(sys_.ram_base, sys_.ram_base + sys_.ram_bytes), *m["memory"]]
+    for i in range(phnum):
+        p_type, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIIIII", b, phoff + i * phentsize)
+        if p_type != 1 or memsz == 0:  # PT_LOAD
+            continue
+        if not any(lo <= paddr and paddr + memsz <= hi for lo, hi in mem):
+            where = ", ".join(f"{lo:#x}-{hi:#x}" for lo, hi in mem)
+            raise _err(source, f"{field}.fsw", f"{name} loads at {paddr:#x}-{paddr + memsz:#x}, "
+                       f"outside the memory of machine {sys_.cfg['machine']!r} ({where}): "
+                       f"not linked for it (its BSP: {m['bsp']})")  # fmt: skip
 
 
 def _absolute(fsw: Path, sym: str) -> int | None:
@@ -138,21 +197,35 @@ def _check_window(sys_: System, size: int, source: str, where: str) -> None:
                    f"bytes) is outside the guest's RAM {lo:#x}-{hi:#x} (system.ram_mib)")  # fmt: skip
     if (at - lo) % PAGE:
         raise _err(source, f"{where}.registers_at", f"{at:#x}: not on a {PAGE}-byte page")
+    c = sys_.clock_at
+    if c is not None and not (lo <= c and c + CLOCK_BYTES <= hi):
+        raise _err(source, f"{where}.clock", f"the clock block {sys_.cfg['clock']} at {c:#x} is "
+                   f"outside the guest's RAM {lo:#x}-{hi:#x} (system.ram_mib)")  # fmt: skip
 
 
-def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int) -> list[str]:
-    """The qemu-system command line: the machine on the shared RAM file, icount, the gate, the
-    UART on stderr, semihosting (the FSW's exit), the ELF by -kernel; gdb's stub if asked."""
+def budget(sys_: System, hz: int) -> int:
+    """The instructions a cycle may run (system.max_instructions; 0: its frame's under icount,
+    1 s / cycle_hz >> icount_shift); 0 = no limit."""
+    n = sys_.cfg["max_instructions"]
+    return max(n, 0) if n else (1_000_000_000 // hz) >> sys_.cfg["icount_shift"]
+
+
+def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int,
+            hz: int) -> list[str]:  # fmt: skip
+    """The qemu-system command line: the machine on the shared RAM file, icount, the gate (and
+    its instruction budget), the UART on stderr, semihosting (the FSW's exit), the ELF by
+    -kernel; gdb's stub if asked."""
     s, m = sys_.cfg, MACHINES[sys_.cfg["machine"]]
     mib = s["ram_mib"]
-    gate = os.path.abspath(s["gate"])
+    gate, n = os.path.abspath(s["gate"]), budget(sys_, hz)
+    opts = f",budget={n}" * bool(n) + (f",done={sys_.done_at:#x}" if sys_.done_at else "")
     cmd = [cfg["emulator"][0], "-M", f"{s['machine']},memory-backend=ram",
            "-cpu", s["cpu"] or m["cpu"], "-m", f"{mib}M",
            "-object", f"memory-backend-file,id=ram,size={mib}M,mem-path={ram_path},share=on",
            "-nodefaults", "-display", "none", "-monitor", "none", "-serial", "file:/dev/stderr",
            "-semihosting-config", "enable=on,target=native",
            "-icount", f"shift={s['icount_shift']},sleep=off,align=off",
-           "-plugin", f"{gate},wait={sys_.wait_at:#x},bell={bell_fd},ack={ack_fd}",
+           "-plugin", f"{gate},wait={sys_.wait_at:#x},bell={bell_fd},ack={ack_fd}{opts}",
            "-kernel", os.path.abspath(cfg["fsw"])]  # fmt: skip
     if cfg["gdb_port"]:
         cmd += ["-gdb", f"tcp:127.0.0.1:{cfg['gdb_port']}", "-S"]
@@ -173,3 +246,9 @@ def check_launch(sys_: System, cfg: dict, size: int) -> None:
     if not Path(sys_.cfg["gate"]).is_file():
         raise RuntimeError(f"{sys_.cfg['gate']}: the gate plugin is not built "
                            "(make -C fsw arm-baremetal)")  # fmt: skip
+
+
+def frame_start_ns(k: int, hz: int) -> int:
+    """Guest time at the start of cycle k: one frame per cycle, the boot in the frame before
+    cycle 0 (guest time starts at 0 with the boot's first instruction)."""
+    return (k + 1) * 1_000_000_000 // hz
