@@ -149,14 +149,14 @@ $(BINDINGS)/prefix/.stamp: $(CPP_SOURCES) cpp/include/blacklion/blacklion.h cpp/
 	cmake --install $(CPP_BUILD) --prefix $(abspath $(BINDINGS)/prefix) > /dev/null
 	touch $@
 
-$(BINDINGS)/polyglot/c/blacklion-c-oscillator: examples/polyglot/c/oscillator.c \
+$(BINDINGS)/polyglot/c/blacklion-c-oscillator: $(wildcard examples/polyglot/c/*.c) \
     examples/polyglot/c/CMakeLists.txt $(BINDINGS)/prefix/.stamp
 	PKG_CONFIG_PATH=$(abspath $(BINDINGS)/prefix/lib/pkgconfig) \
 	  cmake --fresh -S examples/polyglot/c -B $(BINDINGS)/polyglot/c > /dev/null
 	cmake --build $(BINDINGS)/polyglot/c
 
 # the same C node with AddressSanitizer, for tests/test_conformance.py's leak check
-$(BINDINGS)/polyglot/c-asan/blacklion-c-oscillator: examples/polyglot/c/oscillator.c \
+$(BINDINGS)/polyglot/c-asan/blacklion-c-oscillator: $(wildcard examples/polyglot/c/*.c) \
     examples/polyglot/c/CMakeLists.txt $(BINDINGS)/prefix/.stamp
 	PKG_CONFIG_PATH=$(abspath $(BINDINGS)/prefix/lib/pkgconfig) \
 	  cmake --fresh -S examples/polyglot/c -B $(BINDINGS)/polyglot/c-asan -DBLACKLION_ASAN=ON > /dev/null

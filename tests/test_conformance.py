@@ -214,6 +214,7 @@ CPP_TEST_NODE = (  # tests/test_cpp_interop.py's TEST_NODE: the reference ground
     / "blacklion-test-node"
 )
 LISTENERS = {
+    "c": BUILD / "polyglot" / "c" / "blacklion-c-listener",
     "go": BUILD / "go" / "blacklion-go-listener",
     "java": BUILD / "java" / "blacklion-java-listener",
     "rust": BUILD / "rust" / "blacklion-rust-listener",

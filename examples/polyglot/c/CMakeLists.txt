@@ -1,4 +1,4 @@
-# The C oscillator node, built against an installed libblacklion found with pkg-config:
+# The C oscillator and listener nodes, built against an installed libblacklion found with pkg-config:
 #   cmake --install build/cpp --prefix PREFIX
 #   PKG_CONFIG_PATH=PREFIX/lib/pkgconfig cmake -S examples/polyglot/c -B build/polyglot/c
 #   cmake --build build/polyglot/c
@@ -24,14 +24,18 @@ add_custom_command(
   VERBATIM)
 add_custom_target(oscillator_types DEPENDS "${TYPES}")
 
-add_executable(blacklion-c-oscillator oscillator.c)
-add_dependencies(blacklion-c-oscillator oscillator_types)
-target_link_libraries(blacklion-c-oscillator PRIVATE PkgConfig::BLACKLION)
-target_compile_definitions(blacklion-c-oscillator PRIVATE "BL_TYPES_FILE=\"${TYPES}\"")
-# Python's arithmetic: IEEE doubles, each operation rounded (no fused multiply-add).
-target_compile_options(blacklion-c-oscillator PRIVATE -Wall -Wextra -ffp-contract=off)
-set_target_properties(blacklion-c-oscillator PROPERTIES BUILD_RPATH "${BLACKLION_LIBRARY_DIRS}")
-if(BLACKLION_ASAN)
-  target_compile_options(blacklion-c-oscillator PRIVATE -fsanitize=address -fno-omit-frame-pointer)
-  target_link_options(blacklion-c-oscillator PRIVATE -fsanitize=address)
-endif()
+# the oscillator (a sync node) and a listener
+foreach(node oscillator listener)
+  set(exe blacklion-c-${node})
+  add_executable(${exe} ${node}.c)
+  add_dependencies(${exe} oscillator_types)
+  target_link_libraries(${exe} PRIVATE PkgConfig::BLACKLION)
+  target_compile_definitions(${exe} PRIVATE "BL_TYPES_FILE=\"${TYPES}\"")
+  # Python's arithmetic: IEEE doubles, each operation rounded (no fused multiply-add).
+  target_compile_options(${exe} PRIVATE -Wall -Wextra -ffp-contract=off)
+  set_target_properties(${exe} PROPERTIES BUILD_RPATH "${BLACKLION_LIBRARY_DIRS}")
+  if(BLACKLION_ASAN)
+    target_compile_options(${exe} PRIVATE -fsanitize=address -fno-omit-frame-pointer)
+    target_link_options(${exe} PRIVATE -fsanitize=address)
+  endif()
+endforeach()
