@@ -125,7 +125,7 @@ def entries(run_dir) -> list[dict]:
 class _Classes:
     """Message classes by full type name from the run's schema (None: not in it)."""
 
-    def __init__(self, pool):
+    def __init__(self, pool) -> None:
         self.pool = pool
         self.classes: dict = {}
 
@@ -147,7 +147,7 @@ class _Timeline:
     messages tick after tick, an entry per changed packet), telecommands, and the changes of
     the discrete telemetry in ADCS_HK, which also answer the telecommands waiting."""
 
-    def __init__(self, cls: _Classes, ds):
+    def __init__(self, cls: _Classes, ds) -> None:
         self.cls, self.ds = cls, ds
         self.out: list[dict] = []
         self.pending: list[dict] = []  # telecommands not yet answered
