@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
 from pathlib import Path
 
 import pytest
@@ -168,27 +167,25 @@ def _hung(budget, out: Path, wait="exec_init", variant="arm-baremetal") -> str:
 def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(tmp_path):
     """The hung FSW above under an instruction budget (system.max_instructions): the gate
     counts the cycle's instructions at every translation block and answers 'h' once they
-    exceed the budget; the node fails naming the cycle, the count and the budget, QEMU is
-    stopped — the same cycle and count on every run, well before the wall deadline (60 s)."""
+    exceed the budget; the node fails naming the cycle and the budget, QEMU is stopped — the
+    same cycle on every run, well before the wall deadline (60 s). (Not the count where the
+    gate saw it: icount splits translation blocks where the host interrupts the vCPU, so the
+    block that crosses the budget ends a few instructions later or sooner; seen under load.)"""
     got = [_hung({"max_instructions": 1_000_000}, tmp_path / f"r{i}") for i in range(2)]
     assert got[0] == got[1], got
-    head, count, tail = re.fullmatch(
-        r"(RuntimeError: the FSW ran )(\d+)( instructions.*)", got[0]
-    ).groups()
-    assert 1_000_000 < int(count) < 1_000_100, count  # the block that crossed it: a few more
     # cycle 0 passed its ack point (bsp_ack), then never waited: cycle 1 is the hung one
-    assert tail == (" instructions in cycle 1 without reaching its wait point exec_init "
-                    "(budget 1000000 instructions, system.max_instructions): hung; QEMU "
-                    "stopped"), tail  # fmt: skip
+    assert got[0] == (
+        "RuntimeError: the FSW ran more than 1000000 instructions (system.max_instructions) "
+        "in cycle 1 without reaching its wait point exec_init: hung; QEMU stopped"
+    ), got[0]
     # by default the budget is the cycle's frame: 0.1 s at 10 Hz = 10**8 instructions of 1 ns
-    assert "(budget 100000000 instructions" in _hung({}, tmp_path / "frame")
+    assert "more than 100000000 instructions" in _hung({}, tmp_path / "frame")
     # the Cortex-M3 machine's gate is the same plugin (its BSP has no ack point: cycle 0)
     m3 = _hung({"max_instructions": 1_000_000}, tmp_path / "m3", variant="mps2-baremetal")
-    assert re.search(r"the FSW ran 1000\d{3} instructions in cycle 0 without", m3), m3
+    assert "(system.max_instructions) in cycle 0 without" in m3, m3
     # a boot that never reaches the wait point (a symbol the FSW never calls: newlib's errno)
     boot = _hung({"max_instructions": 1_000_000}, tmp_path / "boot", wait="__errno")
-    assert re.search(r"the FSW ran 1000\d{3} instructions in its boot without reaching its "
-                     r"wait point __errno \(budget 1000000", boot), boot  # fmt: skip
+    assert "in its boot without reaching its wait point __errno: hung" in boot, boot
 
 
 def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):

@@ -17,6 +17,8 @@
  * after the doorbell; the wait point answers if it comes first): the FSW may go
  * on after its ack — the BSP's sleep until the next frame — while the board
  * does the rest of its tick. The count is then from the doorbell to the ack.
+ * The first cycle's ack there is 'C' and holds the vCPU until the board writes
+ * one more byte: the board checks the register map with the FSW standing still.
  *
  * With budget=N (> 0) a cycle (or the boot, before the first arrival) that has
  * run more than N instructions without reaching `wait` is hung: the plugin
@@ -59,17 +61,8 @@ static void put_ack(unsigned char what, uint64_t n) {
   }
 }
 
-static void at_done(unsigned int vcpu, void *userdata) {
-  (void)vcpu;
-  (void)userdata;
-  if (!acked)
-    put_ack('c', insns - released);
-  acked = 1;
-}
-
-static void at_gate(unsigned int vcpu, void *userdata) {
-  if (arrivals++ > 0)
-    at_done(vcpu, userdata);
+/* One byte from the board on the doorbell; EOF ends QEMU. */
+static void read_bell(void) {
   unsigned char b;
   ssize_t n;
   do {
@@ -77,6 +70,27 @@ static void at_gate(unsigned int vcpu, void *userdata) {
   } while (n < 0 && errno == EINTR);
   if (n != 1)
     _exit(0); /* EOF: the board has stopped */
+}
+
+static void at_done(unsigned int vcpu, void *userdata) {
+  (void)vcpu;
+  (void)userdata;
+  if (acked)
+    return;
+  acked = 1;
+  /* the first cycle's ack at the ack point ('C'): held until the board has
+   * checked the register map, so an FSW that runs on instead of sleeping cannot
+   * race it */
+  int hold = userdata == &done_at && arrivals == 1;
+  put_ack(hold ? 'C' : 'c', insns - released);
+  if (hold)
+    read_bell();
+}
+
+static void at_gate(unsigned int vcpu, void *userdata) {
+  if (arrivals++ > 0)
+    at_done(vcpu, userdata);
+  read_bell();
   released = insns;
   acked = 0;
 }
@@ -118,7 +132,7 @@ static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb) {
                                              QEMU_PLUGIN_CB_NO_REGS, NULL);
     else if (done_at && at == done_at)
       qemu_plugin_register_vcpu_insn_exec_cb(insn, at_done,
-                                             QEMU_PLUGIN_CB_NO_REGS, NULL);
+                                             QEMU_PLUGIN_CB_NO_REGS, &done_at);
   }
 }
 

@@ -235,8 +235,9 @@ class BoardRouter(Router):
             pack, ram, at = self._cycle_start
             pack(ram, at, system.frame_start_ns(k + 1, hz))  # read by the FSW after its ack
         os.write(self.bell, b"c")
+        held = False
         if self.system:
-            self._gate(k, self.system)
+            held = self._gate(k, self.system)
         elif os.read(self.ack, 1) != b"c":
             raise RuntimeError(f"the FSW stopped: {self._reap()}")
         self.cycles += 1
@@ -248,12 +249,15 @@ class BoardRouter(Router):
                     f"not 1: it does not keep the register map of {self.map.path} (addresses or "
                     "byte order?); `blacklion datasheet show` lists it"
                 )
+        if held:  # the gate holds the FSW at its first ack until the check above is done
+            os.write(self.bell, b"r")
         dn = self.cfg["downlink"]
         if dn:
             self._drain_downlink(dn, tm)
 
-    def _gate(self, k: int, sys_: System) -> None:
-        """The gate's answer: 'c' and the cycle's instruction count. A FSW that never comes
+    def _gate(self, k: int, sys_: System) -> bool:
+        """The gate's answer: 'c' and the cycle's instruction count ('C': the first cycle's ack,
+        the FSW held there until the board writes a byte; returns whether). A FSW that never comes
         back to its wait point is hung: over its instruction budget the gate answers 'h' (the
         boot: 'b') and the count, the same on every run; the wall deadline is the backstop
         (a gate without a budget, a QEMU stuck outside the guest). QEMU is stopped."""
@@ -270,15 +274,18 @@ class BoardRouter(Router):
                 raise RuntimeError(f"the FSW stopped: {self._reap()}")
             got += more
         n = int.from_bytes(got[1:], "little")
-        if got[:1] != b"c":
+        if got[:1] not in (b"c", b"C"):
             self._stop()
             what = "its boot" if got[:1] == b"b" else f"cycle {k}"
+            # the count where the gate saw it (n) is the budget plus the rest of a translation
+            # block, and icount splits blocks where the host interrupted the vCPU: not named
             raise RuntimeError(
-                f"the FSW ran {n} instructions in {what} without reaching its wait point "
-                f"{s['wait']} (budget {system.budget(sys_, self.hz)} instructions, "
-                "system.max_instructions): hung; QEMU stopped"
+                f"the FSW ran more than {system.budget(sys_, self.hz)} instructions "
+                f"(system.max_instructions) in {what} without reaching its wait point "
+                f"{s['wait']}: hung; QEMU stopped"
             )
         self.tick_insns.append(n)
+        return got[:1] == b"C"
 
     def _stop(self) -> None:
         self.proc.kill()
