@@ -240,7 +240,10 @@ def test_a_listener_hears_the_run_and_is_never_waited_for(lang, tmp_path):
         f'[[nodes]]\nname = "viz"\nkind = "listener"\ncommand = {cmd}\n'
         'config = { names = ["m1.state", "m2.state"] }\n'
     )
-    summary, d = run(tmp_path, "listen", [node("m1", lang), node("m2"), listener], "ticks = 400\n")
+    # paced (1 s of wall time): a listener's feed is lossy, and a run over in 0.08 s gave a
+    # listener that joined late its last frames only (one name), under load
+    top = "ticks = 400\npace = 4\n"
+    summary, d = run(tmp_path, "listen", [node("m1", lang), node("m2"), listener], top)
     assert summary["status"] == "completed", summary["error"]
     assert summary["nodes"]["viz"]["exit_code"] == 0
     line = [x for x in (d / "logs" / "viz.log").read_text().splitlines() if x.startswith("{")]
