@@ -18,6 +18,8 @@ APT_PACKAGES += gcc gcc-powerpc-linux-gnu gcc-arm-linux-gnueabihf gcc-aarch64-li
   gcc-riscv64-linux-gnu gcc-sparc64-linux-gnu qemu-user file
 # bare-metal FSW on full-system QEMU (docs/full-system.md): ARM bare-metal gcc and newlib, qemu-system-arm
 APT_PACKAGES += gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm
+# ... and RISC-V's: qemu-system-riscv32 (qemu-system-misc), bare-metal gcc and picolibc
+APT_PACKAGES += qemu-system-misc gcc-riscv64-unknown-elf picolibc-riscv64-unknown-elf
 # the ground system (ground/): Java 17 (the JDK: our Yamcs preprocessor is compiled) and Maven for
 # Yamcs; gdb-multiarch for the emulated FSW
 APT_PACKAGES += openjdk-17-jdk-headless maven gdb-multiarch

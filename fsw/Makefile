@@ -12,6 +12,9 @@
 #                          # TCG plugin gate (qemu/gate.c; docs/full-system.md)
 #   make -C fsw mps2-baremetal  # build/mps2-baremetal/blacklion-fsw: bare-metal ELF for QEMU's
 #                          # Cortex-M3 `mps2-an385` machine (bsp/mps2/, soft float), and the gate
+#   make -C fsw riscv-baremetal  # build/riscv-baremetal/blacklion-fsw: bare-metal ELF for QEMU's
+#                          # RISC-V `virt` machine, 32-bit (qemu-system-riscv32; bsp/riscv-virt/,
+#                          # RV32IMAFDC hard float, picolibc), and the gate
 #   make -C fsw check      # run the native unit tests
 # The C header build/gen/datasheet_gen.h is generated from datasheet.toml (never committed).
 PYTHON    ?= python3
@@ -22,6 +25,7 @@ AARCH64_CC ?= aarch64-linux-gnu-gcc
 RISCV64_CC ?= riscv64-linux-gnu-gcc
 SPARC64_CC ?= sparc64-linux-gnu-gcc
 BAREMETAL_CC ?= arm-none-eabi-gcc
+RISCV_BAREMETAL_CC ?= riscv64-unknown-elf-gcc
 B         := build
 GEN       := $(B)/gen/datasheet_gen.h
 CSTD      := -std=c99 -Wall -Wextra -Werror -Wno-missing-field-initializers -O2
@@ -30,8 +34,8 @@ CORE      := src/adcs_math.c src/ccsds.c src/adcs.c src/exec.c bsp/bsp_regs.c
 HDRS      := $(wildcard include/*.h src/*.h bsp/*.h) $(GEN)
 TARGET    := $(CORE) bsp/bsp_target.c src/main.c
 
-.PHONY: all native ppc arm aarch64 riscv64 sparc64 cross arm-baremetal mps2-baremetal check clean
-all: native cross arm-baremetal mps2-baremetal check
+.PHONY: all native ppc arm aarch64 riscv64 sparc64 cross arm-baremetal mps2-baremetal riscv-baremetal check clean
+all: native cross arm-baremetal mps2-baremetal riscv-baremetal check
 
 $(GEN): datasheet.toml tools/gen_header.py ../src/blacklion/fsw/datasheet.py
 	$(PYTHON) tools/gen_header.py --out $@
@@ -97,6 +101,17 @@ $(B)/mps2-baremetal/blacklion-fsw: $(CORE) bsp/mps2/bsp_mps2.c bsp/mps2/start.S 
 	@mkdir -p $(@D)
 	$(BAREMETAL_CC) $(CSTD) -ffp-contract=off $(MPS2_FLAGS) $(INC) -nostartfiles \
 	  -T bsp/mps2/mps2.ld -o $@ bsp/mps2/start.S $(CORE) bsp/mps2/bsp_mps2.c -lm -lc -lgcc
+
+# bare metal on QEMU's RISC-V virt, 32-bit (qemu-system-riscv32): RV32IMAFDC, hard double
+# (ilp32d), machine mode; picolibc's libc and libm (the multilib rv32imafdc/ilp32d), its
+# crt0 not used (bsp/riscv-virt/start.S)
+RISCV_VIRT_FLAGS := -march=rv32imafdc -mabi=ilp32d -mcmodel=medany --specs=picolibc.specs
+riscv-baremetal: $(B)/riscv-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
+$(B)/riscv-baremetal/blacklion-fsw: $(CORE) bsp/riscv-virt/bsp_riscv_virt.c bsp/riscv-virt/start.S bsp/riscv-virt/riscv-virt.ld $(HDRS)
+	@mkdir -p $(@D)
+	$(RISCV_BAREMETAL_CC) $(CSTD) -ffp-contract=off $(RISCV_VIRT_FLAGS) $(INC) -nostartfiles \
+	  -T bsp/riscv-virt/riscv-virt.ld -o $@ bsp/riscv-virt/start.S $(CORE) \
+	  bsp/riscv-virt/bsp_riscv_virt.c -lm -lc -lgcc
 
 # the gate: a TCG plugin for qemu-system-* (built for this host; its ABI in qemu/plugin_abi.h)
 $(B)/qemu/libblgate.so: qemu/gate.c qemu/plugin_abi.h

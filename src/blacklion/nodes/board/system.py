@@ -17,18 +17,36 @@ from typing import Any
 
 from blacklion.fields import ScenarioError
 
-# the machines a board can be: emulator -> ELF e_machine, where RAM starts, the default CPU
-# (its BSP in fsw/bsp/), the memory an ELF may load into besides the RAM (start, end), a fixed
-# RAM size (MiB) if the machine has one
+# the machines a board can be: an id -> the machine (-M; default: the id), emulator -> ELF
+# e_machine, where RAM starts, the default CPU (its BSP in fsw/bsp/), the memory an ELF may
+# load into besides the RAM (start, end), a fixed RAM size (MiB) if the machine has one. One
+# machine name may be two processors' (virt: ARM's and RISC-V's): the emulator picks which.
 MACHINES: dict[str, dict[str, Any]] = {
     "virt": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x40000000,
-             "cpu": "cortex-a15", "bsp": "fsw/bsp/virt", "memory": [], "ram_mib": 0},
+             "cpu": "cortex-a15", "bsp": "fsw/bsp/virt", "memory": [], "ram_mib": 0,
+             "make": "arm-baremetal"},
     # Cortex-M3 (no FPU): SSRAM1 at 0 (the vector table), block RAM, SSRAM2/3; RAM 16 MiB
     "mps2-an385": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x21000000,
                    "cpu": "cortex-m3", "bsp": "fsw/bsp/mps2",
                    "memory": [(0, 0x400000), (0x01000000, 0x01010000),
-                              (0x20000000, 0x20800000)], "ram_mib": 16},
+                              (0x20000000, 0x20800000)], "ram_mib": 16,
+                   "make": "mps2-baremetal"},
+    # RISC-V virt, 32-bit (RV32GC, machine mode): -bios none jumps to the RAM base, where the
+    # ELF is linked; QEMU's device tree at the last 2 MiB boundary below the RAM's end
+    "riscv-virt": {"machine": "virt", "emulators": {"qemu-system-riscv32": (243, "RISC-V")},
+                   "ram_base": 0x80000000, "cpu": "rv32", "bsp": "fsw/bsp/riscv-virt",
+                   "memory": [], "ram_mib": 0, "args": ["-bios", "none"],
+                   "make": "riscv-baremetal"},
 }  # fmt: skip
+
+
+def machine(name: str, emulator: str) -> dict[str, Any] | None:
+    """The MACHINES entry of machine ``name`` under ``emulator`` (basename); else the first of
+    that name (its emulators name the right one), None if there is none."""
+    named = [m for k, m in MACHINES.items() if m.get("machine", k) == name]
+    return next((m for m in named if emulator in m["emulators"]), named[0] if named else None)
+
+
 E_MACHINE_NAMES = {2: "SPARC", 3: "x86", 8: "MIPS", 20: "PowerPC", 21: "PowerPC64", 40: "ARM",
                    43: "SPARC V9", 62: "x86-64", 183: "AArch64", 243: "RISC-V"}  # fmt: skip
 KEYS = {  # key -> (type, default)
@@ -66,6 +84,7 @@ class System:
     clock_at: int | None = None  # the clock block (system.clock), if the ELF has one
     done_at: int | None = None  # the ack point (system.done), if the ELF has one
     big_endian: bool = False  # the ELF's byte order (the clock block's)
+    m: dict = dataclasses.field(default_factory=dict)  # the MACHINES entry
 
     @property
     def regs_offset(self) -> int:
@@ -83,13 +102,16 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
 
     where = f"{field}.system"
     s = validate_config(KEYS, cfg["system"], source, where)
-    m = MACHINES.get(s["machine"])
-    if m is None:
-        raise _err(source, f"{where}.machine", f"unknown (known: {', '.join(MACHINES)})")
     emu = os.path.basename(cfg["emulator"][0]) if cfg["emulator"] else ""
+    m = machine(s["machine"], emu)
+    if m is None:
+        known = dict.fromkeys(m.get("machine", k) for k, m in MACHINES.items())
+        raise _err(source, f"{where}.machine", f"unknown (known: {', '.join(known)})")
     if emu not in m["emulators"]:
+        emus = [e for k, x in MACHINES.items() if x.get("machine", k) == s["machine"]
+                for e in x["emulators"]]  # fmt: skip
         raise _err(source, f"{field}.emulator", f"machine {s['machine']!r} runs under "
-                   f"{' or '.join(m['emulators'])} (got {emu or 'none'!r})")  # fmt: skip
+                   f"{' or '.join(emus)} (got {emu or 'none'!r})")  # fmt: skip
     if not 1 <= s["ram_mib"] <= 2048:
         raise _err(source, f"{where}.ram_mib", "1 to 2048")
     if m["ram_mib"] and s["ram_mib"] != m["ram_mib"]:
@@ -102,7 +124,7 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
                    "or -1 (no limit)")  # fmt: skip
     if s["deadline_s"] <= 0:
         raise _err(source, f"{where}.deadline_s", "seconds > 0")
-    sys_ = System(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None)
+    sys_ = System(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None, m=m)
     if fsw.is_file():
         _check_elf(sys_, m["emulators"][emu], fsw, cfg["fsw"], source, field)
     if sys_.regs_at is not None:
@@ -129,7 +151,7 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         if sym not in symbols and not _absolute(fsw, sym):
             raise _err(source, f"{field}.fsw", f"{name} has no symbol {sym!r} (system.{key}): "
                        "not built with a bare-metal BSP "
-                       f"({MACHINES[sys_.cfg['machine']]['bsp']})")  # fmt: skip
+                       f"({sys_.m['bsp']})")  # fmt: skip
     _check_segments(sys_, fsw, name, source, field)
     sys_.wait_at = symbols[sys_.cfg["wait"]][0] & ~1  # a Thumb function's address has bit 0 set
     sys_.big_endian = head[5] == 2
@@ -154,7 +176,7 @@ def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
     bo = "<" if b[5] == 1 else ">"
     phoff, phentsize, phnum = (struct.unpack_from(bo + f, b, o)[0] for f, o in
                                (("I", 0x1C), ("H", 0x2A), ("H", 0x2C)))  # fmt: skip
-    m = MACHINES[sys_.cfg["machine"]]
+    m = sys_.m
     mem = [(sys_.ram_base, sys_.ram_base + sys_.ram_bytes), *m["memory"]]
     for i in range(phnum):
         p_type, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIIIII", b, phoff + i * phentsize)
@@ -215,11 +237,11 @@ def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int,
     """The qemu-system command line: the machine on the shared RAM file, icount, the gate (and
     its instruction budget), the UART on stderr, semihosting (the FSW's exit), the ELF by
     -kernel; gdb's stub if asked."""
-    s, m = sys_.cfg, MACHINES[sys_.cfg["machine"]]
+    s, m = sys_.cfg, sys_.m
     mib = s["ram_mib"]
     gate, n = os.path.abspath(s["gate"]), budget(sys_, hz)
     opts = f",budget={n}" * bool(n) + (f",done={sys_.done_at:#x}" if sys_.done_at else "")
-    cmd = [cfg["emulator"][0], "-M", f"{s['machine']},memory-backend=ram",
+    cmd = [cfg["emulator"][0], "-M", f"{s['machine']},memory-backend=ram", *m.get("args", []),
            "-cpu", s["cpu"] or m["cpu"], "-m", f"{mib}M",
            "-object", f"memory-backend-file,id=ram,size={mib}M,mem-path={ram_path},share=on",
            "-nodefaults", "-display", "none", "-monitor", "none", "-serial", "file:/dev/stderr",
@@ -239,13 +261,14 @@ def check_launch(sys_: System, cfg: dict, size: int) -> None:
     fsw, where = Path(cfg["fsw"]), "config"
     if sys_.wait_at is None:
         if not fsw.is_file():
-            raise RuntimeError(f"{cfg['fsw']}: no such FSW ELF (make -C fsw arm-baremetal)")
-        m = MACHINES[sys_.cfg["machine"]]["emulators"][os.path.basename(cfg["emulator"][0])]
+            raise RuntimeError(f"{cfg['fsw']}: no such FSW ELF (make -C fsw "
+                               f"{sys_.m['make']})")  # fmt: skip
+        m = sys_.m["emulators"][os.path.basename(cfg["emulator"][0])]
         _check_elf(sys_, m, fsw, cfg["fsw"], "the board node", where)
         _check_window(sys_, size, "the board node", f"{where}.system")
     if not Path(sys_.cfg["gate"]).is_file():
         raise RuntimeError(f"{sys_.cfg['gate']}: the gate plugin is not built "
-                           "(make -C fsw arm-baremetal)")  # fmt: skip
+                           f"(make -C fsw {sys_.m['make']})")  # fmt: skip
 
 
 def frame_start_ns(k: int, hz: int) -> int:
