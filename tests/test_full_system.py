@@ -53,19 +53,26 @@ def _variant(name: str, tmp_path: Path, ticks: int | None = None, **system):
     return dataclasses.replace(s, ticks=ticks) if ticks else s
 
 
-def test_the_flatsat_bare_metal_records_the_powerpc_runs_bits(tmp_path):
-    """The whole 10 minutes: qemu-ppc's user-mode FSW and the bare-metal one on the two
-    full-system ARM machines — virt's Cortex-A15 (VFP) and mps2-an385's Cortex-M3 (no FPU: soft
-    float) — record the same bytes (same C, same rounding: newlib's asin/acos agree with
-    glibc's on every value this run takes; libgcc's soft doubles round as the hardware's)."""
-    ppc = _run(scenario.load(SCENARIO), tmp_path / "ppc")
-    a = (tmp_path / "ppc" / "recording.blr").read_bytes()
+@pytest.fixture(scope="module")
+def ppc_recording(tmp_path_factory) -> bytes:
+    """The 10-minute flat-sat's recording with qemu-ppc's user-mode FSW (once per module)."""
+    out = tmp_path_factory.mktemp("ppc")
+    ppc = _run(scenario.load(SCENARIO), out / "run")
     assert ppc["status"] == "completed", ppc["error"]
-    for name in ("arm-baremetal", "mps2-baremetal"):
-        bare = _run(_variant(name, tmp_path / name, None), tmp_path / name / "run")
-        assert bare["status"] == "completed", (name, bare["error"])
-        assert [c["status"] for c in bare["checks"]] == ["passed"] * 4
-        assert a == (tmp_path / name / "run" / "recording.blr").read_bytes(), name
+    return (out / "run" / "recording.blr").read_bytes()
+
+
+@pytest.mark.parametrize("name", ["arm-baremetal", "mps2-baremetal", "riscv-baremetal"])
+def test_the_flatsat_bare_metal_records_the_powerpc_runs_bits(tmp_path, ppc_recording, name):
+    """The whole 10 minutes: qemu-ppc's user-mode FSW and the bare-metal one on each
+    full-system machine — ARM virt's Cortex-A15 (VFP), mps2-an385's Cortex-M3 (no FPU: soft
+    float), RISC-V virt's RV32IMAFDC (hard double, picolibc) — record the same bytes (same C,
+    same rounding: newlib's and picolibc's asin/acos agree with glibc's on every value this run
+    takes; libgcc's soft doubles round as the hardware's)."""
+    bare = _run(_variant(name, tmp_path, None), tmp_path / "run")
+    assert bare["status"] == "completed", (name, bare["error"])
+    assert [c["status"] for c in bare["checks"]] == ["passed"] * 4
+    assert ppc_recording == (tmp_path / "run" / "recording.blr").read_bytes(), name
 
 
 def test_the_cpu_budget_is_the_same_on_every_run(tmp_path):
@@ -126,6 +133,37 @@ def test_an_elf_for_another_machine_is_refused(tmp_path):
     assert _parse(tmp_path, fsw=str(mps2), system=m3).system.regs_at == 0x21F00000
     with pytest.raises(ScenarioError, match=r"ram_mib: machine 'mps2-an385' has 16 MiB of RAM"):
         _parse(tmp_path, fsw=str(mps2), system={**m3, "ram_mib": 32})
+
+
+RISCV = ROOT / "fsw" / "build" / "riscv-baremetal" / "blacklion-fsw"
+
+
+def test_an_elf_for_another_processor_is_refused_on_riscv_virt(tmp_path):
+    """machine = "virt" is ARM's under qemu-system-arm and RISC-V's under qemu-system-riscv32:
+    the emulator picks the machine, the ELF must be for its processor — the ARM virt ELF on
+    the RISC-V board is refused, and the RISC-V ELF on the ARM one."""
+    rv = {"emulator": ["qemu-system-riscv32"]}
+    got = _parse(tmp_path, fsw=str(RISCV), **rv).system
+    assert (got.ram_base, got.regs_at, got.clock_at) == (0x80000000, 0x80F00000, 0x80FFF000)
+    with pytest.raises(ScenarioError, match=r"config\.fsw: .*arm-baremetal/blacklion-fsw is an "
+                       r"ELF for ARM; the machine 'virt' runs RISC-V ELFs"):  # fmt: skip
+        _parse(tmp_path, fsw=str(FSW), **rv)
+    with pytest.raises(ScenarioError, match=r"config\.fsw: .*riscv-baremetal/blacklion-fsw is an "
+                       r"ELF for RISC-V; the machine 'virt' runs ARM ELFs"):  # fmt: skip
+        _parse(tmp_path, fsw=str(RISCV))
+    with pytest.raises(ScenarioError, match=r"config\.fsw: .*riscv-baremetal.* is an ELF for "
+                       r"RISC-V; the machine 'mps2-an385' runs ARM ELFs"):  # fmt: skip
+        _parse(tmp_path, fsw=str(RISCV), system={"machine": "mps2-an385"})
+    with pytest.raises(ScenarioError, match=r"emulator: machine 'virt' runs under "
+                       r"qemu-system-arm or qemu-system-riscv32 \(got 'qemu-system-riscv64'\)"):  # fmt: skip
+        _parse(tmp_path, fsw=str(RISCV), emulator=["qemu-system-riscv64"])
+    with pytest.raises(ScenarioError, match=r"emulator: machine 'mps2-an385' runs under "
+                       r"qemu-system-arm \(got 'qemu-system-riscv32'\)"):  # fmt: skip
+        _parse(tmp_path, fsw=str(RISCV), system={"machine": "mps2-an385"}, **rv)
+    # the Linux riscv64 ELF (qemu-riscv64's): RISC-V, but 64-bit
+    with pytest.raises(ScenarioError, match=r"riscv64/blacklion-fsw is a 64-bit ELF; the machine "
+                       r"'virt' runs 32-bit RISC-V ELFs"):  # fmt: skip
+        _parse(tmp_path, fsw=str(ROOT / "fsw/build/riscv64/blacklion-fsw"), **rv)
 
 
 def test_a_register_file_outside_the_guests_ram_is_refused(tmp_path):
@@ -191,6 +229,21 @@ def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(t
                      r"wait point __errno \(budget 1000000", boot), boot  # fmt: skip
 
 
+def test_a_hung_fsw_on_riscv_virt_is_stopped_by_its_instruction_budget(tmp_path):
+    """The same gate on the RISC-V machine: the hung cycle (the one after the last ack, as on
+    ARM virt: its BSP has the ack point) and its count the same on every run; a boot that
+    never reaches the wait point (bsp_fault: the trap handler, never called) too."""
+    budget = {"max_instructions": 1_000_000}
+    got = [_hung(budget, tmp_path / f"r{i}", variant="riscv-baremetal") for i in range(2)]
+    assert got[0] == got[1], got
+    assert re.fullmatch(r"RuntimeError: the FSW ran 1000\d{3} instructions in cycle 1 without "
+                        r"reaching its wait point exec_init \(budget 1000000 instructions, "
+                        r"system.max_instructions\): hung; QEMU stopped", got[0]), got[0]  # fmt: skip
+    boot = _hung(budget, tmp_path / "boot", wait="bsp_fault", variant="riscv-baremetal")
+    assert re.search(r"the FSW ran 1000\d{3} instructions in its boot without reaching its "
+                     r"wait point bsp_fault \(budget 1000000", boot), boot  # fmt: skip
+
+
 def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
     from blacklion.nodes.board import system
 
@@ -205,7 +258,8 @@ def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
         _parse(tmp_path, system={"machine": "virt", "max_instructions": -2})
 
 
-def _clock_run(tmp_path: Path, ticks: int, start_ns: int, **over) -> list[tuple[int, int, int]]:
+def _clock_run(tmp_path: Path, ticks: int, start_ns: int, variant: str = "arm-baremetal",
+               clock: int = 0x40FFF000, **over) -> list[tuple[int, int, int]]:  # fmt: skip
     """The board node alone (no controller), the flat-sat's config: after each tick, the BSP's
     clock at the start of the tick's last cycle's frame (bsp_cycle_time_ns: the board's epoch
     + the virtual counter when the BSP woke) and the clock block the board wrote (its next_ns,
@@ -213,7 +267,7 @@ def _clock_run(tmp_path: Path, ticks: int, start_ns: int, **over) -> list[tuple[
     from blacklion.nodes.board.router import BoardRouter
     from blacklion.router import NodeContext
 
-    cfg = {**scenario.load(SCENARIO, "arm-baremetal").node("sbc").config, **over}
+    cfg = {**scenario.load(SCENARIO, variant).node("sbc").config, **over}
     tmp_path.mkdir(exist_ok=True)
     cfg["regfile"] = str(tmp_path / "ram.bin")
     r, got = BoardRouter(), []
@@ -222,34 +276,41 @@ def _clock_run(tmp_path: Path, ticks: int, start_ns: int, **over) -> list[tuple[
         for k in range(ticks):
             r.step(start_ns + k * 100_000_000, 100_000_000)
             got.append(tuple(int(r.peek(a)[1]) for a in ("@bsp_cycle_time_ns",
-                       "@0x40fff000:u64", "@0x40fff008:u64")))  # fmt: skip
+                       f"@{clock:#x}:u64", f"@{clock + 8:#x}:u64")))  # fmt: skip
     finally:
         r.finish("done")
     assert not _qemu_on(tmp_path), "QEMU left running"
     return got
 
 
-def test_the_guest_clock_is_sim_time_at_every_cycle_start(tmp_path):
+CLOCKS = pytest.mark.parametrize(("variant", "clock"), [("arm-baremetal", 0x40FFF000),
+                                 ("riscv-baremetal", 0x80FFF000)], ids=["arm", "riscv"])  # fmt: skip
+
+
+@CLOCKS
+def test_the_guest_clock_is_sim_time_at_every_cycle_start(tmp_path, variant, clock):
     """Guest time mapped to sim time (docs/full-system.md, "Guest time"): the board writes each
     cycle's start in guest time, (K + 1) frames, before the doorbell of the cycle before, and
     the BSP, after its ack, sleeps on the virtual timer until it (icount sleep=off warps the
     idle time); its clock then reads the cycle's sim time, start + K frames, to the
     nanosecond — the same on a rerun. Two cycles per tick (cycle_hz = 20):
-    per cycle, the last one's."""
+    per cycle, the last one's. On ARM virt the BSP sleeps on the generic timer's virtual
+    timer (16 ns counts), on RISC-V virt on the CLINT's mtimecmp (mtime: 100 ns counts)."""
     start = 1_000_000_000_000  # sim time 1000 s
-    runs = [_clock_run(tmp_path / f"r{i}", 20, start) for i in range(2)]
+    runs = [_clock_run(tmp_path / f"r{i}", 20, start, variant, clock) for i in range(2)]
     assert runs[0] == runs[1]
     frame = 100_000_000
     assert runs[0] == [(start + k * frame, (k + 2) * frame, start - frame) for k in range(20)]
-    fast = _clock_run(tmp_path / "fast", 10, start, cycle_hz=20)
+    fast = _clock_run(tmp_path / "fast", 10, start, variant, clock, cycle_hz=20)
     half = frame // 2  # tick k runs cycles 2k and 2k + 1
     assert fast == [(start + (2 * k + 1) * half, (2 * k + 3) * half, start - half)
                     for k in range(10)]  # fmt: skip
 
 
-def test_without_the_clock_block_the_guest_time_is_the_instructions(tmp_path):
+@CLOCKS
+def test_without_the_clock_block_the_guest_time_is_the_instructions(tmp_path, variant, clock):
     """system.clock = "": the board writes no clock block, the BSP does not sleep, its clock
     reads guest time as the instructions alone (a few µs by cycle 5, not 0.5 s)."""
-    got = _clock_run(tmp_path, 6, 0, system={"machine": "virt", "clock": ""})
+    got = _clock_run(tmp_path, 6, 0, variant, clock, system={"machine": "virt", "clock": ""})
     assert all(start == epoch == 0 for _, start, epoch in got)
     assert 0 < got[-1][0] < 1_000_000 and sorted(t for t, _, _ in got) == [t for t, _, _ in got]

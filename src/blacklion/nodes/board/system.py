@@ -143,6 +143,9 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         what = E_MACHINE_NAMES.get(e_machine, f"e_machine {e_machine}")
         raise _err(source, f"{field}.fsw", f"{name} is an ELF for {what}; the machine "
                    f"{sys_.cfg['machine']!r} runs {machine[1]} ELFs")  # fmt: skip
+    if head[4] != 1:  # every machine above is 32-bit (qemu-system-riscv32, not -riscv64)
+        raise _err(source, f"{field}.fsw", f"{name} is a 64-bit ELF; the machine "
+                   f"{sys_.cfg['machine']!r} runs 32-bit {machine[1]} ELFs")  # fmt: skip
     symbols = Elf.read(str(fsw)).symbols
     for key in ("wait", "registers"):
         if key == "registers" and sys_.regs_at is not None:
