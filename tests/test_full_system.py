@@ -244,6 +244,18 @@ def test_a_hung_fsw_on_riscv_virt_is_stopped_by_its_instruction_budget(tmp_path)
                      r"wait point bsp_fault \(budget 1000000", boot), boot  # fmt: skip
 
 
+def test_a_fsw_that_stops_on_riscv_virt_ends_the_run_with_its_exit_code(tmp_path):
+    """The register file where the BSP does not look (registers_at, not bl_regfile): its
+    SBC.magic check fails, it says so on the UART and ends QEMU through the SiFive test device
+    with exit code 1 — the run fails naming it, QEMU is gone."""
+    s = _variant("riscv-baremetal", tmp_path, 5, registers_at=0x80D00000)
+    summary = _run(s, tmp_path / "run")
+    assert summary["status"] == "failed", summary
+    assert summary["error"].splitlines()[-1] == "RuntimeError: the FSW stopped: exit code 1"
+    log = (tmp_path / "run" / "logs" / "sbc.log").read_text()
+    assert "fsw: bl_regfile: not a register file of this datasheet version" in log
+
+
 def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
     from blacklion.nodes.board import system
 

@@ -234,7 +234,10 @@ class BoardRouter(Router):
         if self._cycle_start:
             pack, ram, at = self._cycle_start
             pack(ram, at, system.frame_start_ns(k + 1, hz))  # read by the FSW after its ack
-        os.write(self.bell, b"c")
+        try:
+            os.write(self.bell, b"c")
+        except BrokenPipeError:  # the FSW (QEMU) has exited: its exit code is the cause
+            raise RuntimeError(f"the FSW stopped: {self._reap()}") from None
         if self.system:
             self._gate(k, self.system)
         elif os.read(self.ack, 1) != b"c":
