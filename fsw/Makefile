@@ -15,6 +15,8 @@
 #   make -C fsw riscv-baremetal  # build/riscv-baremetal/blacklion-fsw: bare-metal ELF for QEMU's
 #                          # RISC-V `virt` machine, 32-bit (qemu-system-riscv32; bsp/riscv-virt/,
 #                          # RV32IMAFDC hard float, picolibc), and the gate
+#   make -C fsw riscv64-baremetal  # build/riscv64-baremetal/blacklion-fsw: the same for its
+#                          # 64-bit machine (qemu-system-riscv64; RV64IMAFDC), and the gate
 #   make -C fsw check      # run the native unit tests
 # The C header build/gen/datasheet_gen.h is generated from datasheet.toml (never committed).
 PYTHON    ?= python3
@@ -34,8 +36,8 @@ CORE      := src/adcs_math.c src/ccsds.c src/adcs.c src/exec.c bsp/bsp_regs.c
 HDRS      := $(wildcard include/*.h src/*.h bsp/*.h) $(GEN)
 TARGET    := $(CORE) bsp/bsp_target.c src/main.c
 
-.PHONY: all native ppc arm aarch64 riscv64 sparc64 cross arm-baremetal mps2-baremetal riscv-baremetal check clean
-all: native cross arm-baremetal mps2-baremetal riscv-baremetal check
+.PHONY: all native ppc arm aarch64 riscv64 sparc64 cross arm-baremetal mps2-baremetal riscv-baremetal riscv64-baremetal check clean
+all: native cross arm-baremetal mps2-baremetal riscv-baremetal riscv64-baremetal check
 
 $(GEN): datasheet.toml tools/gen_header.py ../src/blacklion/fsw/datasheet.py
 	$(PYTHON) tools/gen_header.py --out $@
@@ -110,6 +112,16 @@ riscv-baremetal: $(B)/riscv-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
 $(B)/riscv-baremetal/blacklion-fsw: $(CORE) bsp/riscv-virt/bsp_riscv_virt.c bsp/riscv-virt/start.S bsp/riscv-virt/riscv-virt.ld $(HDRS)
 	@mkdir -p $(@D)
 	$(RISCV_BAREMETAL_CC) $(CSTD) -ffp-contract=off $(RISCV_VIRT_FLAGS) $(INC) -nostartfiles \
+	  -T bsp/riscv-virt/riscv-virt.ld -o $@ bsp/riscv-virt/start.S $(CORE) \
+	  bsp/riscv-virt/bsp_riscv_virt.c -lm -lc -lgcc
+
+# ... and on its 64-bit machine (qemu-system-riscv64): RV64IMAFDC, lp64d (picolibc's default
+# multilib), the same BSP
+RISCV64_VIRT_FLAGS := -march=rv64imafdc -mabi=lp64d -mcmodel=medany --specs=picolibc.specs
+riscv64-baremetal: $(B)/riscv64-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
+$(B)/riscv64-baremetal/blacklion-fsw: $(CORE) bsp/riscv-virt/bsp_riscv_virt.c bsp/riscv-virt/start.S bsp/riscv-virt/riscv-virt.ld $(HDRS)
+	@mkdir -p $(@D)
+	$(RISCV_BAREMETAL_CC) $(CSTD) -ffp-contract=off $(RISCV64_VIRT_FLAGS) $(INC) -nostartfiles \
 	  -T bsp/riscv-virt/riscv-virt.ld -o $@ bsp/riscv-virt/start.S $(CORE) \
 	  bsp/riscv-virt/bsp_riscv_virt.c -lm -lc -lgcc
 

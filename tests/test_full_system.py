@@ -62,13 +62,15 @@ def ppc_recording(tmp_path_factory) -> bytes:
     return (out / "run" / "recording.blr").read_bytes()
 
 
-@pytest.mark.parametrize("name", ["arm-baremetal", "mps2-baremetal", "riscv-baremetal"])
+@pytest.mark.parametrize(
+    "name", ["arm-baremetal", "mps2-baremetal", "riscv-baremetal", "riscv64-baremetal"]
+)
 def test_the_flatsat_bare_metal_records_the_powerpc_runs_bits(tmp_path, ppc_recording, name):
     """The whole 10 minutes: qemu-ppc's user-mode FSW and the bare-metal one on each
     full-system machine — ARM virt's Cortex-A15 (VFP), mps2-an385's Cortex-M3 (no FPU: soft
-    float), RISC-V virt's RV32IMAFDC (hard double, picolibc) — record the same bytes (same C,
-    same rounding: newlib's and picolibc's asin/acos agree with glibc's on every value this run
-    takes; libgcc's soft doubles round as the hardware's)."""
+    float), RISC-V virt's RV32IMAFDC and RV64IMAFDC (hard double, picolibc) — record the same
+    bytes (same C, same rounding: newlib's and picolibc's asin/acos agree with glibc's on every
+    value this run takes; libgcc's soft doubles round as the hardware's)."""
     bare = _run(_variant(name, tmp_path, None), tmp_path / "run")
     assert bare["status"] == "completed", (name, bare["error"])
     assert [c["status"] for c in bare["checks"]] == ["passed"] * 4
@@ -136,12 +138,14 @@ def test_an_elf_for_another_machine_is_refused(tmp_path):
 
 
 RISCV = ROOT / "fsw" / "build" / "riscv-baremetal" / "blacklion-fsw"
+RISCV64 = ROOT / "fsw" / "build" / "riscv64-baremetal" / "blacklion-fsw"
 
 
 def test_an_elf_for_another_processor_is_refused_on_riscv_virt(tmp_path):
-    """machine = "virt" is ARM's under qemu-system-arm and RISC-V's under qemu-system-riscv32:
-    the emulator picks the machine, the ELF must be for its processor — the ARM virt ELF on
-    the RISC-V board is refused, and the RISC-V ELF on the ARM one."""
+    """machine = "virt" is ARM's under qemu-system-arm and RISC-V's under qemu-system-riscv32
+    and -riscv64: the emulator picks the machine, the ELF must be for its processor and its
+    class — the ARM virt ELF on the RISC-V board is refused, and the RISC-V ELF on the ARM
+    one; the 32-bit RISC-V ELF on the 64-bit machine, and back."""
     rv = {"emulator": ["qemu-system-riscv32"]}
     got = _parse(tmp_path, fsw=str(RISCV), **rv).system
     assert (got.ram_base, got.regs_at, got.clock_at) == (0x80000000, 0x80F00000, 0x80FFF000)
@@ -154,16 +158,27 @@ def test_an_elf_for_another_processor_is_refused_on_riscv_virt(tmp_path):
     with pytest.raises(ScenarioError, match=r"config\.fsw: .*riscv-baremetal.* is an ELF for "
                        r"RISC-V; the machine 'mps2-an385' runs ARM ELFs"):  # fmt: skip
         _parse(tmp_path, fsw=str(RISCV), system={"machine": "mps2-an385"})
-    with pytest.raises(ScenarioError, match=r"emulator: machine 'virt' runs under "
-                       r"qemu-system-arm or qemu-system-riscv32 \(got 'qemu-system-riscv64'\)"):  # fmt: skip
-        _parse(tmp_path, fsw=str(RISCV), emulator=["qemu-system-riscv64"])
+    with pytest.raises(ScenarioError, match=r"emulator: machine 'virt' runs under qemu-system-"
+                       r"arm or qemu-system-riscv32 or qemu-system-riscv64 \(got 'qemu-ppc'\)"):  # fmt: skip
+        _parse(tmp_path, fsw=str(RISCV), emulator=["qemu-ppc"])
+    rv64 = {"emulator": ["qemu-system-riscv64"]}
+    got = _parse(tmp_path, fsw=str(RISCV64), **rv64).system
+    assert (got.ram_base, got.regs_at, got.clock_at) == (0x80000000, 0x80F00000, 0x80FFF000)
+    with pytest.raises(ScenarioError, match=r"riscv-baremetal/blacklion-fsw is a 32-bit ELF; the "
+                       r"machine 'virt' \(qemu-system-riscv64\) runs 64-bit RISC-V ELFs"):  # fmt: skip
+        _parse(tmp_path, fsw=str(RISCV), **rv64)
+    with pytest.raises(ScenarioError, match=r"riscv64-baremetal/blacklion-fsw is a 64-bit ELF; "
+                       r"the machine 'virt' \(qemu-system-riscv32\) runs 32-bit RISC-V ELFs"):  # fmt: skip
+        _parse(tmp_path, fsw=str(RISCV64), **rv)
+    with pytest.raises(ScenarioError, match=r"arm-baremetal/blacklion-fsw is an ELF for ARM; the "
+                       r"machine 'virt' runs RISC-V ELFs"):  # fmt: skip
+        _parse(tmp_path, fsw=str(FSW), **rv64)
     with pytest.raises(ScenarioError, match=r"emulator: machine 'mps2-an385' runs under "
                        r"qemu-system-arm \(got 'qemu-system-riscv32'\)"):  # fmt: skip
         _parse(tmp_path, fsw=str(RISCV), system={"machine": "mps2-an385"}, **rv)
-    # the Linux riscv64 ELF (qemu-riscv64's): RISC-V, but 64-bit
-    with pytest.raises(ScenarioError, match=r"riscv64/blacklion-fsw is a 64-bit ELF; the machine "
-                       r"'virt' runs 32-bit RISC-V ELFs"):  # fmt: skip
-        _parse(tmp_path, fsw=str(ROOT / "fsw/build/riscv64/blacklion-fsw"), **rv)
+    # the Linux riscv64 ELF (qemu-riscv64's): RISC-V, 64-bit, no BSP
+    with pytest.raises(ScenarioError, match=r"no symbol 'bsp_gate'.*\(fsw/bsp/riscv-virt\)"):
+        _parse(tmp_path, fsw=str(ROOT / "fsw/build/riscv64/blacklion-fsw"), **rv64)
 
 
 def test_a_register_file_outside_the_guests_ram_is_refused(tmp_path):
@@ -229,17 +244,18 @@ def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(t
                      r"wait point __errno \(budget 1000000", boot), boot  # fmt: skip
 
 
-def test_a_hung_fsw_on_riscv_virt_is_stopped_by_its_instruction_budget(tmp_path):
+@pytest.mark.parametrize("variant", ["riscv-baremetal", "riscv64-baremetal"])
+def test_a_hung_fsw_on_riscv_virt_is_stopped_by_its_instruction_budget(tmp_path, variant):
     """The same gate on the RISC-V machine: the hung cycle (the one after the last ack, as on
     ARM virt: its BSP has the ack point) and its count the same on every run; a boot that
     never reaches the wait point (bsp_fault: the trap handler, never called) too."""
     budget = {"max_instructions": 1_000_000}
-    got = [_hung(budget, tmp_path / f"r{i}", variant="riscv-baremetal") for i in range(2)]
+    got = [_hung(budget, tmp_path / f"r{i}", variant=variant) for i in range(2)]
     assert got[0] == got[1], got
     assert re.fullmatch(r"RuntimeError: the FSW ran 1000\d{3} instructions in cycle 1 without "
                         r"reaching its wait point exec_init \(budget 1000000 instructions, "
                         r"system.max_instructions\): hung; QEMU stopped", got[0]), got[0]  # fmt: skip
-    boot = _hung(budget, tmp_path / "boot", wait="bsp_fault", variant="riscv-baremetal")
+    boot = _hung(budget, tmp_path / "boot", wait="bsp_fault", variant=variant)
     assert re.search(r"the FSW ran 1000\d{3} instructions in its boot without reaching its "
                      r"wait point bsp_fault \(budget 1000000", boot), boot  # fmt: skip
 
@@ -296,7 +312,8 @@ def _clock_run(tmp_path: Path, ticks: int, start_ns: int, variant: str = "arm-ba
 
 
 CLOCKS = pytest.mark.parametrize(("variant", "clock"), [("arm-baremetal", 0x40FFF000),
-                                 ("riscv-baremetal", 0x80FFF000)], ids=["arm", "riscv"])  # fmt: skip
+                                 ("riscv-baremetal", 0x80FFF000), ("riscv64-baremetal", 0x80FFF000)],
+                                 ids=["arm", "riscv", "riscv64"])  # fmt: skip
 
 
 @CLOCKS
@@ -307,7 +324,9 @@ def test_the_guest_clock_is_sim_time_at_every_cycle_start(tmp_path, variant, clo
     idle time); its clock then reads the cycle's sim time, start + K frames, to the
     nanosecond — the same on a rerun. Two cycles per tick (cycle_hz = 20):
     per cycle, the last one's. On ARM virt the BSP sleeps on the generic timer's virtual
-    timer (16 ns counts), on RISC-V virt on the CLINT's mtimecmp (mtime: 100 ns counts)."""
+    timer (16 ns counts), on RISC-V virt on the CLINT's mtimecmp (mtime: 100 ns counts; QEMU
+    7.2 arms it relative to the current count, so the BSP writes it just after the count
+    turns: bsp_riscv_virt.c)."""
     start = 1_000_000_000_000  # sim time 1000 s
     runs = [_clock_run(tmp_path / f"r{i}", 20, start, variant, clock) for i in range(2)]
     assert runs[0] == runs[1]

@@ -1,5 +1,6 @@
-/* bsp_riscv_virt.c: the FSW's BSP on QEMU's RISC-V `virt` machine (RV32IMAFDC,
- * qemu-system-riscv32), bare metal in machine mode (docs/full-system.md).
+/* bsp_riscv_virt.c: the FSW's BSP on QEMU's RISC-V `virt` machine (RV32IMAFDC
+ * under qemu-system-riscv32, RV64IMAFDC under qemu-system-riscv64: the same
+ * source), bare metal in machine mode (docs/full-system.md).
  *
  * As on ARM's virt (bsp/virt/bsp_virt.c): the register file is RAM at
  * bl_regfile (riscv-virt.ld), in the guest RAM the board node shares with QEMU;
@@ -58,9 +59,16 @@ static void mtimecmp(uint64_t t) { /* high half to all ones first: no early matc
 }
 
 /* Sleep until guest time `ns` (rounded up to mtime's 100 ns): mtimecmp, WFI,
- * then the compare value back to the far future (MTIP cleared). */
+ * then the compare value back to the far future (MTIP cleared). QEMU 7.2 arms
+ * the timer relative to the current count (now + (mtimecmp - mtime) * 100 ns),
+ * so the hart would wake as far after the deadline as guest time was into its
+ * count when mtimecmp was written (0-99 ns): first wait for the count to turn,
+ * then the wake is a few ns after the deadline and mtime reads the deadline's
+ * count. */
 static void sleep_until(uint64_t ns) {
-  uint64_t t = (ns + TICK_NS - 1) / TICK_NS;
+  uint64_t t = (ns + TICK_NS - 1) / TICK_NS, now = mtime();
+  while (mtime() == now) {
+  }
   mtimecmp(t);
   while ((woke = mtime()) < t)
     __asm__ volatile("wfi");
@@ -107,11 +115,12 @@ static void uart_puts(const char *s) {
   }
 }
 
-static void uart_hex(uint32_t v) {
-  char b[11] = "0x";
-  for (int i = 0; i < 8; i++)
-    b[2 + i] = "0123456789abcdef"[(v >> (28 - 4 * i)) & 0xFu];
-  b[10] = 0;
+static void uart_hex(uintptr_t v) { /* XLEN / 4 hex digits */
+  enum { N = 2 * sizeof v };
+  char b[N + 3] = "0x";
+  for (int i = 0; i < N; i++)
+    b[2 + i] = "0123456789abcdef"[(v >> (4 * (N - 1 - i))) & 0xFu];
+  b[N + 2] = 0;
   uart_puts(b);
 }
 
@@ -122,7 +131,7 @@ static void __attribute__((noreturn)) test_exit(int code) {
 }
 
 /* start.S's trap vector: any exception (a bad access, an illegal instruction). */
-void bsp_fault(uint32_t mcause, uint32_t mepc, uint32_t mtval) {
+void bsp_fault(uintptr_t mcause, uintptr_t mepc, uintptr_t mtval) {
   uart_puts("fsw: fault: mcause ");
   uart_hex(mcause);
   uart_puts(" mepc ");

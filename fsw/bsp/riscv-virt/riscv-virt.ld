@@ -1,5 +1,5 @@
-/* riscv-virt.ld: memory map of the FSW on QEMU's RISC-V `virt` machine, 32-bit
- * (qemu-system-riscv32; docs/full-system.md).
+/* riscv-virt.ld: memory map of the FSW on QEMU's RISC-V `virt` machine, 32- or 64-bit
+ * (qemu-system-riscv32, qemu-system-riscv64: the same map; docs/full-system.md).
  *   0x80000000  RAM base: the FSW image (-bios none: the reset vector jumps here), .text,
  *               .rodata, .data, .sdata, TLS (picolibc's errno), .bss, then its stack
  *   0x80E00000  QEMU's device tree (the last 2 MiB boundary below the end of 16 MiB RAM)

@@ -1,5 +1,5 @@
-/* start.S: reset entry of the FSW on QEMU's RISC-V `virt` machine (RV32IMAFDC, bare metal,
- * machine mode). With -bios none QEMU's reset vector jumps to the RAM base, where this is
+/* start.S: reset entry of the FSW on QEMU's RISC-V `virt` machine (RV32IMAFDC or RV64IMAFDC,
+ * bare metal, machine mode). With -bios none QEMU's reset vector jumps to the RAM base, where this is
  * linked, with the ELF's segments loaded. Set gp, sp and tp (picolibc's errno is
  * thread-local), the trap vector (bsp_fault: a fault ends QEMU), zero .tbss and .bss, turn
  * on the FPU (mstatus.FS), call main. */

@@ -37,6 +37,11 @@ MACHINES: dict[str, dict[str, Any]] = {
                    "ram_base": 0x80000000, "cpu": "rv32", "bsp": "fsw/bsp/riscv-virt",
                    "memory": [], "ram_mib": 0, "args": ["-bios", "none"],
                    "make": "riscv-baremetal"},
+    # ... and 64-bit (RV64GC): the same memory map, the same BSP built for it
+    "riscv64-virt": {"machine": "virt", "emulators": {"qemu-system-riscv64": (243, "RISC-V")},
+                     "ram_base": 0x80000000, "cpu": "rv64", "bsp": "fsw/bsp/riscv-virt",
+                     "memory": [], "ram_mib": 0, "args": ["-bios", "none"],
+                     "make": "riscv64-baremetal", "bits": 64},
 }  # fmt: skip
 
 
@@ -143,9 +148,11 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         what = E_MACHINE_NAMES.get(e_machine, f"e_machine {e_machine}")
         raise _err(source, f"{field}.fsw", f"{name} is an ELF for {what}; the machine "
                    f"{sys_.cfg['machine']!r} runs {machine[1]} ELFs")  # fmt: skip
-    if head[4] != 1:  # every machine above is 32-bit (qemu-system-riscv32, not -riscv64)
-        raise _err(source, f"{field}.fsw", f"{name} is a 64-bit ELF; the machine "
-                   f"{sys_.cfg['machine']!r} runs 32-bit {machine[1]} ELFs")  # fmt: skip
+    bits = sys_.m.get("bits", 32)  # qemu-system-riscv32 or -riscv64: the ELF's class
+    if head[4] != bits // 32:
+        raise _err(source, f"{field}.fsw", f"{name} is a {96 - bits}-bit ELF; the machine "
+                   f"{sys_.cfg['machine']!r} ({next(iter(sys_.m['emulators']))}) runs "
+                   f"{bits}-bit {machine[1]} ELFs")  # fmt: skip
     symbols = Elf.read(str(fsw)).symbols
     for key in ("wait", "registers"):
         if key == "registers" and sys_.regs_at is not None:
@@ -174,15 +181,18 @@ def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
     the machine's memory: an ELF linked for another machine of the same processor (virt's
     RAM at 0x40000000, mps2's SSRAM at 0) is refused here, not left to fault in the guest."""
     b = fsw.read_bytes()
-    if b[4] != 1:
-        return  # 64-bit ELFs: not for the machines above (e_machine refuses them)
-    bo = "<" if b[5] == 1 else ">"
+    is64, bo = b[4] == 2, "<" if b[5] == 1 else ">"
     phoff, phentsize, phnum = (struct.unpack_from(bo + f, b, o)[0] for f, o in
-                               (("I", 0x1C), ("H", 0x2A), ("H", 0x2C)))  # fmt: skip
+                               ((("Q", 0x20), ("H", 0x36), ("H", 0x38)) if is64 else
+                                (("I", 0x1C), ("H", 0x2A), ("H", 0x2C))))  # fmt: skip
     m = sys_.m
     mem = [(sys_.ram_base, sys_.ram_base + sys_.ram_bytes), *m["memory"]]
     for i in range(phnum):
-        p_type, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIIIII", b, phoff + i * phentsize)
+        at = phoff + i * phentsize
+        if is64:  # p_type, p_flags, p_offset, p_vaddr, p_paddr, p_filesz, p_memsz
+            p_type, _, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIQQQQQ", b, at)
+        else:  # p_type, p_offset, p_vaddr, p_paddr, p_filesz, p_memsz
+            p_type, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIIIII", b, at)
         if p_type != 1 or memsz == 0:  # PT_LOAD
             continue
         if not any(lo <= paddr and paddr + memsz <= hi for lo, hi in mem):
@@ -195,18 +205,21 @@ def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
 def _absolute(fsw: Path, sym: str) -> int | None:
     """A linker-script symbol (SHN_ABS, no type: debug.Elf keeps only objects and functions)."""
     b = fsw.read_bytes()
-    if b[4] != 1:
-        return None  # 64-bit ELFs: not needed by the machines above
-    bo = "<" if b[5] == 1 else ">"
+    is64, bo = b[4] == 2, "<" if b[5] == 1 else ">"
     shoff, shentsize, shnum = (struct.unpack_from(bo + f, b, o)[0] for f, o in
-                               (("I", 0x20), ("H", 0x2E), ("H", 0x30)))  # fmt: skip
+                               ((("Q", 0x28), ("H", 0x3A), ("H", 0x3C)) if is64 else
+                                (("I", 0x20), ("H", 0x2E), ("H", 0x30))))  # fmt: skip
+    sh_fmt = bo + ("IIQQQQIIQQ" if is64 else "IIIIIIIIII")
     for i in range(shnum):
-        sh = struct.unpack_from(bo + "IIIIIIIIII", b, shoff + i * shentsize)
+        sh = struct.unpack_from(sh_fmt, b, shoff + i * shentsize)
         if sh[1] != 2:  # SHT_SYMTAB
             continue
-        strtab = struct.unpack_from(bo + "IIIIIIIIII", b, shoff + sh[6] * shentsize)[4]
-        for p in range(sh[4], sh[4] + sh[5], 16):
-            n, value, _, _, _, shndx = struct.unpack_from(bo + "IIIBBH", b, p)
+        strtab = struct.unpack_from(sh_fmt, b, shoff + sh[6] * shentsize)[4]
+        for p in range(sh[4], sh[4] + sh[5], 24 if is64 else 16):
+            if is64:  # st_name, st_info, st_other, st_shndx, st_value, st_size
+                n, _, _, shndx, value, _ = struct.unpack_from(bo + "IBBHQQ", b, p)
+            else:  # st_name, st_value, st_size, st_info, st_other, st_shndx
+                n, value, _, _, _, shndx = struct.unpack_from(bo + "IIIBBH", b, p)
             end = b.find(b"\0", strtab + n)
             if shndx == 0xFFF1 and b[strtab + n : end].decode() == sym:
                 return value
