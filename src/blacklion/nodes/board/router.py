@@ -245,7 +245,13 @@ class BoardRouter(Router):
         self.cycles += 1
         if k == 0 and self.cfg["done"]:
             n = m.read(self.regs, self.cfg["done"])
-            if n != 1:
+            # a full-system FSW runs on after its ack point (system.done): one that never comes
+            # back to its wait point (hung: its budget names it in cycle 1) may have counted
+            # more cycles by now, as fast as the host runs QEMU; a wrong map reads 0 or a
+            # byte-swapped 1 (1 << 24 for a u32)
+            swapped = 1 << 8 * (self.map.regs[self.cfg["done"]].size - 1)
+            runs_on = self.system is not None and self.system.done_at is not None
+            if n != 1 and not (runs_on and 1 < n < swapped):
                 raise RuntimeError(
                     f"the FSW acknowledged its first cycle but {self.cfg['done']} is {n:#x}, "
                     f"not 1: it does not keep the register map of {self.map.path} (addresses or "
