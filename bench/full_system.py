@@ -3,12 +3,13 @@
 
     python bench/full_system.py [--rounds 5] [--record FILE.md]
 
-The flat-sat (scenarios/flatsat.toml, 6000 ticks, one FSW cycle per tick) three ways, the
+The flat-sat (scenarios/flatsat.toml, 6000 ticks, one FSW cycle per tick) five ways, the
 order rotating per round: as shipped (the PowerPC FSW under qemu-ppc), ``--variant
 arm-baremetal`` (the bare-metal FSW on qemu-system-arm's virt machine, the gate plugin,
-icount; docs/full-system.md) and ``--variant native`` (the x86-64 build). Per run: ticking
-wall time per tick and the board node's CPU per tick (summary.json). The three record the same
-bytes (tests/test_full_system.py, tests/test_flatsat.py).
+icount; docs/full-system.md), ``--variant riscv-baremetal`` and ``riscv64-baremetal`` (on
+qemu-system-riscv32's and -riscv64's virt) and ``--variant native`` (the x86-64 build). Per
+run: ticking wall time per tick and the board node's CPU per tick (summary.json). All record
+the same bytes (tests/test_full_system.py, tests/test_flatsat.py).
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from pathlib import Path
 from _common import emit, flatsat_summary
 
 ARMS = [("qemu-user (qemu-ppc)", None), ("full-system (qemu-system-arm virt)", "arm-baremetal"),
+        ("full-system (qemu-system-riscv32 virt)", "riscv-baremetal"),
+        ("full-system (qemu-system-riscv64 virt)", "riscv64-baremetal"),
         ("native (x86-64)", "native")]  # fmt: skip
 
 
@@ -38,7 +41,7 @@ def main() -> None:
     got: dict[str, list] = {label: [] for label, _ in ARMS}
     with tempfile.TemporaryDirectory() as d:
         for k in range(a.rounds):
-            order = ARMS[k % 3 :] + ARMS[: k % 3]
+            order = ARMS[k % len(ARMS) :] + ARMS[: k % len(ARMS)]
             for i, (label, variant) in enumerate(order):
                 got[label].append(run(variant, Path(d) / f"r{k}-{i}"))
                 print(f"round {k + 1} {label}: {got[label][-1][0]:.0f} µs/tick, "
