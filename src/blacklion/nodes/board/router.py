@@ -234,7 +234,10 @@ class BoardRouter(Router):
         if self._cycle_start:
             pack, ram, at = self._cycle_start
             pack(ram, at, system.frame_start_ns(k + 1, hz))  # read by the FSW after its ack
-        os.write(self.bell, b"c")
+        try:
+            os.write(self.bell, b"c")
+        except BrokenPipeError:  # the FSW (QEMU) has exited: its exit code is the cause
+            raise RuntimeError(f"the FSW stopped: {self._reap()}") from None
         held = False
         if self.system:
             held = self._gate(k, self.system)
@@ -242,7 +245,7 @@ class BoardRouter(Router):
             raise RuntimeError(f"the FSW stopped: {self._reap()}")
         self.cycles += 1
         if k == 0 and self.cfg["done"]:
-            n = m.read(self.regs, self.cfg["done"])
+            n = m.read(self.regs, self.cfg["done"])  # (a full-system FSW is held: 'C')
             if n != 1:
                 raise RuntimeError(
                     f"the FSW acknowledged its first cycle but {self.cfg['done']} is {n:#x}, "

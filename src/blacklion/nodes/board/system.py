@@ -17,18 +17,41 @@ from typing import Any
 
 from blacklion.fields import ScenarioError
 
-# the machines a board can be: emulator -> ELF e_machine, where RAM starts, the default CPU
-# (its BSP in fsw/bsp/), the memory an ELF may load into besides the RAM (start, end), a fixed
-# RAM size (MiB) if the machine has one
+# the machines a board can be: an id -> the machine (-M; default: the id), emulator -> ELF
+# e_machine, where RAM starts, the default CPU (its BSP in fsw/bsp/), the memory an ELF may
+# load into besides the RAM (start, end), a fixed RAM size (MiB) if the machine has one. One
+# machine name may be two processors' (virt: ARM's and RISC-V's): the emulator picks which.
 MACHINES: dict[str, dict[str, Any]] = {
     "virt": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x40000000,
-             "cpu": "cortex-a15", "bsp": "fsw/bsp/virt", "memory": [], "ram_mib": 0},
+             "cpu": "cortex-a15", "bsp": "fsw/bsp/virt", "memory": [], "ram_mib": 0,
+             "make": "arm-baremetal"},
     # Cortex-M3 (no FPU): SSRAM1 at 0 (the vector table), block RAM, SSRAM2/3; RAM 16 MiB
     "mps2-an385": {"emulators": {"qemu-system-arm": (40, "ARM")}, "ram_base": 0x21000000,
                    "cpu": "cortex-m3", "bsp": "fsw/bsp/mps2",
                    "memory": [(0, 0x400000), (0x01000000, 0x01010000),
-                              (0x20000000, 0x20800000)], "ram_mib": 16},
+                              (0x20000000, 0x20800000)], "ram_mib": 16,
+                   "make": "mps2-baremetal"},
+    # RISC-V virt, 32-bit (RV32GC, machine mode): -bios none jumps to the RAM base, where the
+    # ELF is linked; QEMU's device tree at the last 2 MiB boundary below the RAM's end
+    "riscv-virt": {"machine": "virt", "emulators": {"qemu-system-riscv32": (243, "RISC-V")},
+                   "ram_base": 0x80000000, "cpu": "rv32", "bsp": "fsw/bsp/riscv-virt",
+                   "memory": [], "ram_mib": 0, "args": ["-bios", "none"],
+                   "make": "riscv-baremetal"},
+    # ... and 64-bit (RV64GC): the same memory map, the same BSP built for it
+    "riscv64-virt": {"machine": "virt", "emulators": {"qemu-system-riscv64": (243, "RISC-V")},
+                     "ram_base": 0x80000000, "cpu": "rv64", "bsp": "fsw/bsp/riscv-virt",
+                     "memory": [], "ram_mib": 0, "args": ["-bios", "none"],
+                     "make": "riscv64-baremetal", "bits": 64},
 }  # fmt: skip
+
+
+def machine(name: str, emulator: str) -> dict[str, Any] | None:
+    """The MACHINES entry of machine ``name`` under ``emulator`` (basename); else the first of
+    that name (its emulators name the right one), None if there is none."""
+    named = [m for k, m in MACHINES.items() if m.get("machine", k) == name]
+    return next((m for m in named if emulator in m["emulators"]), named[0] if named else None)
+
+
 E_MACHINE_NAMES = {2: "SPARC", 3: "x86", 8: "MIPS", 20: "PowerPC", 21: "PowerPC64", 40: "ARM",
                    43: "SPARC V9", 62: "x86-64", 183: "AArch64", 243: "RISC-V"}  # fmt: skip
 KEYS = {  # key -> (type, default)
@@ -66,6 +89,7 @@ class System:
     clock_at: int | None = None  # the clock block (system.clock), if the ELF has one
     done_at: int | None = None  # the ack point (system.done), if the ELF has one
     big_endian: bool = False  # the ELF's byte order (the clock block's)
+    m: dict = dataclasses.field(default_factory=dict)  # the MACHINES entry
 
     @property
     def regs_offset(self) -> int:
@@ -83,13 +107,16 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
 
     where = f"{field}.system"
     s = validate_config(KEYS, cfg["system"], source, where)
-    m = MACHINES.get(s["machine"])
-    if m is None:
-        raise _err(source, f"{where}.machine", f"unknown (known: {', '.join(MACHINES)})")
     emu = os.path.basename(cfg["emulator"][0]) if cfg["emulator"] else ""
+    m = machine(s["machine"], emu)
+    if m is None:
+        known = dict.fromkeys(m.get("machine", k) for k, m in MACHINES.items())
+        raise _err(source, f"{where}.machine", f"unknown (known: {', '.join(known)})")
     if emu not in m["emulators"]:
+        emus = [e for k, x in MACHINES.items() if x.get("machine", k) == s["machine"]
+                for e in x["emulators"]]  # fmt: skip
         raise _err(source, f"{field}.emulator", f"machine {s['machine']!r} runs under "
-                   f"{' or '.join(m['emulators'])} (got {emu or 'none'!r})")  # fmt: skip
+                   f"{' or '.join(emus)} (got {emu or 'none'!r})")  # fmt: skip
     if not 1 <= s["ram_mib"] <= 2048:
         raise _err(source, f"{where}.ram_mib", "1 to 2048")
     if m["ram_mib"] and s["ram_mib"] != m["ram_mib"]:
@@ -102,7 +129,7 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
                    "or -1 (no limit)")  # fmt: skip
     if s["deadline_s"] <= 0:
         raise _err(source, f"{where}.deadline_s", "seconds > 0")
-    sys_ = System(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None)
+    sys_ = System(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None, m=m)
     if fsw.is_file():
         _check_elf(sys_, m["emulators"][emu], fsw, cfg["fsw"], source, field)
     if sys_.regs_at is not None:
@@ -121,6 +148,11 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         what = E_MACHINE_NAMES.get(e_machine, f"e_machine {e_machine}")
         raise _err(source, f"{field}.fsw", f"{name} is an ELF for {what}; the machine "
                    f"{sys_.cfg['machine']!r} runs {machine[1]} ELFs")  # fmt: skip
+    bits = sys_.m.get("bits", 32)  # qemu-system-riscv32 or -riscv64: the ELF's class
+    if head[4] != bits // 32:
+        raise _err(source, f"{field}.fsw", f"{name} is a {96 - bits}-bit ELF; the machine "
+                   f"{sys_.cfg['machine']!r} ({next(iter(sys_.m['emulators']))}) runs "
+                   f"{bits}-bit {machine[1]} ELFs")  # fmt: skip
     symbols = Elf.read(str(fsw)).symbols
     for key in ("wait", "registers"):
         if key == "registers" and sys_.regs_at is not None:
@@ -129,7 +161,7 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         if sym not in symbols and not _absolute(fsw, sym):
             raise _err(source, f"{field}.fsw", f"{name} has no symbol {sym!r} (system.{key}): "
                        "not built with a bare-metal BSP "
-                       f"({MACHINES[sys_.cfg['machine']]['bsp']})")  # fmt: skip
+                       f"({sys_.m['bsp']})")  # fmt: skip
     _check_segments(sys_, fsw, name, source, field)
     sys_.wait_at = symbols[sys_.cfg["wait"]][0] & ~1  # a Thumb function's address has bit 0 set
     sys_.big_endian = head[5] == 2
@@ -149,15 +181,18 @@ def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
     the machine's memory: an ELF linked for another machine of the same processor (virt's
     RAM at 0x40000000, mps2's SSRAM at 0) is refused here, not left to fault in the guest."""
     b = fsw.read_bytes()
-    if b[4] != 1:
-        return  # 64-bit ELFs: not for the machines above (e_machine refuses them)
-    bo = "<" if b[5] == 1 else ">"
+    is64, bo = b[4] == 2, "<" if b[5] == 1 else ">"
     phoff, phentsize, phnum = (struct.unpack_from(bo + f, b, o)[0] for f, o in
-                               (("I", 0x1C), ("H", 0x2A), ("H", 0x2C)))  # fmt: skip
-    m = MACHINES[sys_.cfg["machine"]]
+                               ((("Q", 0x20), ("H", 0x36), ("H", 0x38)) if is64 else
+                                (("I", 0x1C), ("H", 0x2A), ("H", 0x2C))))  # fmt: skip
+    m = sys_.m
     mem = [(sys_.ram_base, sys_.ram_base + sys_.ram_bytes), *m["memory"]]
     for i in range(phnum):
-        p_type, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIIIII", b, phoff + i * phentsize)
+        at = phoff + i * phentsize
+        if is64:  # p_type, p_flags, p_offset, p_vaddr, p_paddr, p_filesz, p_memsz
+            p_type, _, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIQQQQQ", b, at)
+        else:  # p_type, p_offset, p_vaddr, p_paddr, p_filesz, p_memsz
+            p_type, _, _, paddr, _, memsz = struct.unpack_from(bo + "IIIIII", b, at)
         if p_type != 1 or memsz == 0:  # PT_LOAD
             continue
         if not any(lo <= paddr and paddr + memsz <= hi for lo, hi in mem):
@@ -170,18 +205,21 @@ def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
 def _absolute(fsw: Path, sym: str) -> int | None:
     """A linker-script symbol (SHN_ABS, no type: debug.Elf keeps only objects and functions)."""
     b = fsw.read_bytes()
-    if b[4] != 1:
-        return None  # 64-bit ELFs: not needed by the machines above
-    bo = "<" if b[5] == 1 else ">"
+    is64, bo = b[4] == 2, "<" if b[5] == 1 else ">"
     shoff, shentsize, shnum = (struct.unpack_from(bo + f, b, o)[0] for f, o in
-                               (("I", 0x20), ("H", 0x2E), ("H", 0x30)))  # fmt: skip
+                               ((("Q", 0x28), ("H", 0x3A), ("H", 0x3C)) if is64 else
+                                (("I", 0x20), ("H", 0x2E), ("H", 0x30))))  # fmt: skip
+    sh_fmt = bo + ("IIQQQQIIQQ" if is64 else "IIIIIIIIII")
     for i in range(shnum):
-        sh = struct.unpack_from(bo + "IIIIIIIIII", b, shoff + i * shentsize)
+        sh = struct.unpack_from(sh_fmt, b, shoff + i * shentsize)
         if sh[1] != 2:  # SHT_SYMTAB
             continue
-        strtab = struct.unpack_from(bo + "IIIIIIIIII", b, shoff + sh[6] * shentsize)[4]
-        for p in range(sh[4], sh[4] + sh[5], 16):
-            n, value, _, _, _, shndx = struct.unpack_from(bo + "IIIBBH", b, p)
+        strtab = struct.unpack_from(sh_fmt, b, shoff + sh[6] * shentsize)[4]
+        for p in range(sh[4], sh[4] + sh[5], 24 if is64 else 16):
+            if is64:  # st_name, st_info, st_other, st_shndx, st_value, st_size
+                n, _, _, shndx, value, _ = struct.unpack_from(bo + "IBBHQQ", b, p)
+            else:  # st_name, st_value, st_size, st_info, st_other, st_shndx
+                n, value, _, _, _, shndx = struct.unpack_from(bo + "IIIBBH", b, p)
             end = b.find(b"\0", strtab + n)
             if shndx == 0xFFF1 and b[strtab + n : end].decode() == sym:
                 return value
@@ -215,11 +253,11 @@ def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int,
     """The qemu-system command line: the machine on the shared RAM file, icount, the gate (and
     its instruction budget), the UART on stderr, semihosting (the FSW's exit), the ELF by
     -kernel; gdb's stub if asked."""
-    s, m = sys_.cfg, MACHINES[sys_.cfg["machine"]]
+    s, m = sys_.cfg, sys_.m
     mib = s["ram_mib"]
     gate, n = os.path.abspath(s["gate"]), budget(sys_, hz)
     opts = f",budget={n}" * bool(n) + (f",done={sys_.done_at:#x}" if sys_.done_at else "")
-    cmd = [cfg["emulator"][0], "-M", f"{s['machine']},memory-backend=ram",
+    cmd = [cfg["emulator"][0], "-M", f"{s['machine']},memory-backend=ram", *m.get("args", []),
            "-cpu", s["cpu"] or m["cpu"], "-m", f"{mib}M",
            "-object", f"memory-backend-file,id=ram,size={mib}M,mem-path={ram_path},share=on",
            "-nodefaults", "-display", "none", "-monitor", "none", "-serial", "file:/dev/stderr",
@@ -239,13 +277,14 @@ def check_launch(sys_: System, cfg: dict, size: int) -> None:
     fsw, where = Path(cfg["fsw"]), "config"
     if sys_.wait_at is None:
         if not fsw.is_file():
-            raise RuntimeError(f"{cfg['fsw']}: no such FSW ELF (make -C fsw arm-baremetal)")
-        m = MACHINES[sys_.cfg["machine"]]["emulators"][os.path.basename(cfg["emulator"][0])]
+            raise RuntimeError(f"{cfg['fsw']}: no such FSW ELF (make -C fsw "
+                               f"{sys_.m['make']})")  # fmt: skip
+        m = sys_.m["emulators"][os.path.basename(cfg["emulator"][0])]
         _check_elf(sys_, m, fsw, cfg["fsw"], "the board node", where)
         _check_window(sys_, size, "the board node", f"{where}.system")
     if not Path(sys_.cfg["gate"]).is_file():
         raise RuntimeError(f"{sys_.cfg['gate']}: the gate plugin is not built "
-                           "(make -C fsw arm-baremetal)")  # fmt: skip
+                           f"(make -C fsw {sys_.m['make']})")  # fmt: skip
 
 
 def frame_start_ns(k: int, hz: int) -> int:
