@@ -26,31 +26,11 @@ a scenario is validated, not with ``blacklion.scenario``.
 
 from __future__ import annotations
 
-import difflib
-import types
-import typing
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from blacklion.models import NUM, SCALAR, SECONDS, Table, check, extra, key, python_types
 
-from blacklion.fields import ScenarioError
-
-NUM = int | float
-SECONDS = int | float | str  # exact seconds: a number or a decimal string ("0.1")
-SCALAR = int | float | bool | str
-
-
-def key(doc: str, default: Any = None, *, enum: Any = None, items: Any = None) -> Any:
-    """A table's key: its documentation, its default (``...``: required), the allowed values
-    (a tuple, or "module:NAME" of the code's own) and a list's or table's element type."""
-    extra = {k: v for k, v in (("enum", enum), ("items", items)) if v is not None}
-    return Field(default, description=doc, json_schema_extra=extra or None)
-
-
-class Table(BaseModel):
-    """A TOML table: only its declared keys, each of its declared type."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
+__all__ = ["TABLES", "Table", "extra", "key", "python_types", "validate"]
 
 
 class Controller(Table):
@@ -171,92 +151,15 @@ TABLES: dict[str, type[Table]] = {
 }
 
 
-def python_types(annotation: Any) -> tuple[type, ...]:
-    """A field's annotation as the tuple of Python types it takes (None left out)."""
-    args = typing.get_args(annotation) if _is_union(annotation) else (annotation,)
-    out = []
-    for a in args:
-        a = typing.get_origin(a) or a
-        if a is type(None):
-            continue
-        out.append(dict if isinstance(a, type) and issubclass(a, BaseModel) else a)
-    return tuple(out)
-
-
-def _is_union(annotation: Any) -> bool:
-    return typing.get_origin(annotation) in (typing.Union, types.UnionType)
-
-
-def extra(model: type[Table], name: str) -> dict:
-    e = model.model_fields[name].json_schema_extra
-    return e if isinstance(e, dict) else {}
-
-
 def validate(data: Any, source: str) -> Top:
     """``data`` (a parsed scenario file) as a ``Top``, or the first mistake as ScenarioError."""
-    try:
-        return Top.model_validate(data)
-    except ValidationError as exc:
-        raise _error(exc, data, source) from None
+    return check(Top, data, source, order=_reading_order)  # type: ignore[return-value]
 
 
-def _error(exc: ValidationError, data: Any, source: str) -> ScenarioError:
-    """The first error in the hand-written loader's reading order, in its words: a table's
-    types, then its unknown keys (pydantic's order), the top level before [[nodes]], then
-    [[pokes]]."""
-    first = sorted(exc.errors(), key=_reading_order)[0]
-    model: type[Table] = Top
-    path, value, at_table = "", data, True  # at_table: the loc points at a whole table
-    loc = list(first["loc"])
-    while loc:
-        seg = loc.pop(0)
-        if seg not in model.model_fields:  # an unknown key of this table
-            known = sorted(model.model_fields)
-            close = difflib.get_close_matches(str(seg), known, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(known)})"
-            return ScenarioError(source, _join(path, str(seg)), "unknown key" + hint)
-        path, value, at_table = _join(path, str(seg)), value.get(seg), False
-        annotation = model.model_fields[seg].annotation
-        sub = _model_of(annotation)
-        if sub is None:
-            break
-        if typing.get_origin(annotation) is list and loc and isinstance(loc[0], int):
-            i = loc.pop(0)
-            path, value, at_table = f"{path}[{i}]", value[i], True
-        if not loc or not isinstance(value, dict):
-            break
-        model = sub
-    if first["type"] == "missing":
-        field = _join(path, str(first["loc"][-1])) if at_table or not path else path
-        return ScenarioError(source, field, "is required")
-    if at_table:
-        got = type(value).__name__
-        return ScenarioError(source, path or "(top level)", f"must be a table (got {got})")
-    names = " or ".join(
-        t.__name__ for t in python_types(model.model_fields[_last(path)].annotation)
-    )
-    return ScenarioError(source, path, f"must be {names} (got {value!r})")
-
-
-def _reading_order(e: Any) -> int:
+def _reading_order(e: Any, data: Any) -> int:
+    """The hand-written loader's reading order: a table's types, then its unknown keys
+    (pydantic's order), the top level before [[nodes]], then [[pokes]]."""
     loc = e["loc"]
     if len(loc) < 2 or loc[0] not in ("nodes", "pokes"):
         return 1 if len(loc) == 1 and e["type"] == "extra_forbidden" else 0
     return 2 if loc[0] == "nodes" else 3
-
-
-def _model_of(annotation: Any) -> type[Table] | None:
-    if isinstance(annotation, type) and issubclass(annotation, Table):
-        return annotation
-    args = typing.get_args(annotation)
-    if typing.get_origin(annotation) is list and args and issubclass(args[0], Table):
-        return args[0]
-    return None
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
-def _last(path: str) -> str:
-    return path.rsplit(".", 1)[-1].split("[")[0]

@@ -3,8 +3,8 @@
 One source of truth: the tables ``scenario.from_dict`` reads are the typed models of
 blacklion.scenario_models, which validate them; ``TABLES`` (key -> ``Key``) is read from
 those models' fields (their types, documentation, enumerations and element types); a node's
-``config`` comes from its type's ``CONFIG`` (blacklion.nodes), ``[report]`` from
-blacklion.report.config's, and the keys of ``[compare]``, ``[[checks]]`` and ``[[faults]]``
+``config`` from its type's ``Config`` model (blacklion.nodes), nested tables included, ``[report]``
+from blacklion.report.config's, and the keys of ``[compare]``, ``[[checks]]`` and ``[[faults]]``
 from those modules' ``KEYS``.
 
 The schema checks keys, types, required keys and the values of enumerations. Ranges, paths
@@ -29,7 +29,7 @@ SECONDS = (int, float, str)  # exact seconds: a number or a decimal string ("0.1
 
 @dataclasses.dataclass(frozen=True)
 class Key:
-    types: Any  # a type or a tuple of types, as in a node's CONFIG (str, int, (int, float), ...)
+    types: Any  # a type or a tuple of types (str, int, (int, float), ...)
     doc: str = ""
     #: allowed values, or "module:NAME" of the code's own tuple/dict of them
     enum: Any = None
@@ -126,7 +126,7 @@ def _tuple(t) -> tuple:
 
 
 def json_types(types) -> str | list[str]:
-    """Python types (a CONFIG entry's) -> JSON Schema ``type``; int and float are "number"."""
+    """Python types (a key's) -> JSON Schema ``type``; int and float are "number"."""
     names = [_JSON[t] for t in _tuple(types)]
     if "number" in names and "integer" in names:
         names.remove("integer")
@@ -170,18 +170,34 @@ def table_schema(keys: dict[str, Key], closed: bool = True, partial: bool = Fals
     return s
 
 
-def config_schema(config: dict, title: str = "") -> dict:
-    """A ``CONFIG`` (key -> (types, default)) as a closed object with the defaults."""
+def model_schema(model: Any, title: str = "") -> dict:
+    """A table's model (blacklion.models.Table) as a closed object: each key's type, its
+    documentation, default and values, a sub-table's (or a list of them's) keys in turn."""
+    from blacklion import models
+
     props = {}
-    for k, (types, default) in config.items():
-        p: dict[str, Any] = {"type": json_types(types)}
+    for k, f in model.model_fields.items():
+        e = models.extra(model, k)
+        p = key_schema(Key(models.python_types(f.annotation), f.description or "",
+                           e.get("enum"), e.get("items")))  # fmt: skip
+        sub = models.sub_table(f.annotation)
+        if sub is not None:
+            inner = model_schema(sub)
+            if list in models.python_types(f.annotation):
+                p["items"] = inner
+            else:
+                p |= {k2: v for k2, v in inner.items() if k2 != "type"}
         try:
-            json.dumps(default)
-            p["default"] = default
+            p["default"] = json.loads(json.dumps(f.default)) if f.default is not None else None
         except (TypeError, ValueError):
             pass
+        if p.get("default") is None:
+            p.pop("default", None)
         props[k] = p
+    required = [k for k, f in model.model_fields.items() if f.is_required()]
     s: dict[str, Any] = {"type": "object", "properties": props, "additionalProperties": False}
+    if required:
+        s["required"] = required
     if title:
         s["title"] = title
     return s
@@ -193,7 +209,7 @@ def node_config_schema(node_type: str) -> dict:
 
     if node_type not in REGISTRY:
         raise KeyError(f"unknown node type {node_type!r} (known: {', '.join(sorted(REGISTRY))})")
-    s = config_schema(REGISTRY[node_type].schema(), f"config of a {node_type} node")
+    s = model_schema(REGISTRY[node_type].model(), f"config of a {node_type} node")
     return {"$schema": DRAFT, **s}
 
 
@@ -255,18 +271,18 @@ def _batch() -> dict:
 def schema() -> dict:
     """The JSON Schema of a scenario file."""
     from blacklion.nodes import REGISTRY
-    from blacklion.report.config import CONFIG as REPORT
+    from blacklion.report.config import Config as REPORT
 
     TABLES = tables()
     defs: dict[str, Any] = {
-        f"config.{t}": config_schema(REGISTRY[t].schema(), f"config of a {t} node")
+        f"config.{t}": model_schema(REGISTRY[t].model(), f"config of a {t} node")
         for t in sorted(REGISTRY)
     }
     defs |= {
         "controller": table_schema(TABLES["controller"]),
         "security": table_schema(TABLES["security"]),
         "recording": table_schema(TABLES["recording"]),
-        "report": config_schema(REPORT),
+        "report": model_schema(REPORT),
         "compare": _compare(),
         "node": _node(),
         "check": _checks(),

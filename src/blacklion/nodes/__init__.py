@@ -1,7 +1,8 @@
 """Node types that ship with Black Lion, by the name a scenario's ``type = "..."`` uses.
 
 Adding a node type: make a folder ``nodes/<type>/`` with ``router.py`` (the Router),
-``config.py`` (its ``CONFIG`` schema), a README and tests, then add one line here.
+``config.py`` (its ``Config`` model: blacklion.models), a README and tests, then add one line
+here.
 """
 
 from __future__ import annotations
@@ -9,9 +10,12 @@ from __future__ import annotations
 import dataclasses
 import importlib
 
-# what a node type's config.py checks its CONFIG with (fields.py's, as ScenarioError), and
-# the type rule it applies to each key (also the Python API's, blacklion.api)
-from blacklion.fields import type_ok, validate_config
+from typing import Any
+
+from blacklion import fields
+
+# the type rule of a key (also the Python API's, blacklion.api)
+from blacklion.fields import type_ok
 
 __all__ = ["REGISTRY", "NodeType", "type_ok", "validate_config"]
 
@@ -20,19 +24,49 @@ __all__ = ["REGISTRY", "NodeType", "type_ok", "validate_config"]
 class NodeType:
     router: str  # "module:Class"
     kind: str
-    config: str  # module holding CONFIG, a dict: key -> (type or tuple of types, default)
+    config: str  # module holding ``Config``, the config's model (blacklion.models.Table)
+
+    def model(self) -> type:
+        mod = importlib.import_module(self.config)
+        if not hasattr(mod, "Config"):  # TRANSITION (removed once every type has its model)
+            from pydantic import create_model
+
+            from blacklion.models import Table
+
+            fields = {
+                k: (_union(t), d) for k, (t, d) in mod.CONFIG.items()
+            }
+            return create_model("Config", __base__=Table, **fields)
+        return mod.Config
 
     def schema(self) -> dict:
-        return importlib.import_module(self.config).CONFIG
+        """key -> (types, default) of the config's keys (blacklion.models.config_table)."""
+        from blacklion.models import config_table
+
+        return config_table(self.model())
 
     def validate(self, config: dict, source: str, field: str) -> dict:
         """The config module's own ``validate(config, source, field)`` if it has one (checks
-        beyond types: shapes, ranges; raises ScenarioError naming the field), else CONFIG's."""
+        beyond types: shapes, ranges; raises ScenarioError naming the field), else the model's;
+        the config with its defaults."""
         mod = importlib.import_module(self.config)
         check = getattr(mod, "validate", None)
         if check is not None:
             return check(config, source, field)
-        return validate_config(mod.CONFIG, config, source, field)
+        from blacklion.models import checked
+
+        return checked(mod.Config, config, source, field)
+
+
+def validate_config(schema: Any, config: dict, source: str, field: str) -> dict:
+    """A Router's ``config`` checked against its ``schema`` (ScenarioError naming the field),
+    with its defaults: ``schema`` is the config's model (a blacklion.models.Table, as every
+    node type's ``Config``), or a dict key -> (types, default) as older Routers declare it."""
+    if isinstance(schema, dict):
+        return fields.validate_config(schema, config, source, field)
+    from blacklion.models import checked
+
+    return checked(schema, config, source, field)
 
 
 REGISTRY: dict[str, NodeType] = {
@@ -75,3 +109,10 @@ REGISTRY: dict[str, NodeType] = {
         "blacklion.nodes.yamcs.router:YamcsRouter", "async", "blacklion.nodes.yamcs.config"
     ),
 }
+
+
+def _union(t):  # TRANSITION
+    import functools
+    import operator
+
+    return functools.reduce(operator.or_, t) if isinstance(t, tuple) else t

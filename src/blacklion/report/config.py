@@ -1,4 +1,4 @@
-"""The scenario's ``[report]`` table: ``CONFIG`` and ``validate`` (fields named on error).
+"""The scenario's ``[report]`` table: its model ``Config`` and ``validate`` (fields named on error).
 
 A scenario with a ``[report]`` table gets its report written at the end of ``blacklion run``;
 ``blacklion report RUN_DIR`` writes it for any run directory (with these defaults if the run's
@@ -6,23 +6,26 @@ scenario has none)."""
 
 from __future__ import annotations
 
-from blacklion.fields import ScenarioError, validate_config
+from blacklion.fields import ScenarioError
+from blacklion.models import Table, checked, key
 
-CONFIG = {
-    # node whose <spacecraft>.truth / .sun / .rw messages are the truth
-    "spacecraft": (str, "sc"),
-    # CcsdsPackets name of the flight software's downlink (ADCS_HK packets)
-    "telemetry": (str, "sbc.tm"),
-    # CcsdsPackets names of the telecommand uplink; [] = every CcsdsPackets name that the
-    # telemetry's publisher subscribes to (from topology.json)
-    "uplink": (list, []),
-    # the body axis the FSW points at the sun (fsw/src/adcs.c: +x)
-    "sun_axis_b": (list, [1.0, 0.0, 0.0]),
-}
+
+class Config(Table):
+    spacecraft: str = key("node whose <spacecraft>.truth / .sun / .rw messages are the truth", "sc")
+    telemetry: str = key("CcsdsPackets name of the flight software's downlink (ADCS_HK)", "sbc.tm")
+    uplink: list = key(
+        "CcsdsPackets names of the telecommand uplink; [] = every CcsdsPackets name the"
+        " telemetry's publisher subscribes to (from topology.json)",
+        [],
+        items=str,
+    )
+    sun_axis_b: list = key(
+        "the body axis the FSW points at the sun (fsw/src/adcs.c: +x)", [1.0, 0.0, 0.0], items=float
+    )
 
 
 def validate(table: dict, source: str, field: str = "report") -> dict:
-    c = validate_config(CONFIG, table, source, field)
+    c = checked(Config, table, source, field)
     axis = c["sun_axis_b"]
     if len(axis) != 3 or not all(
         isinstance(x, int | float) and not isinstance(x, bool) for x in axis

@@ -16,7 +16,8 @@ import numpy as np
 
 from blacklion import recording, timeline
 from blacklion.fsw.datasheet import TC_HEADER_BYTES, TYPES, Datasheet, checksum, load
-from blacklion.report.config import CONFIG
+from blacklion.models import filled
+from blacklion.report.config import Config
 
 CCSDS_TYPE = "blacklion.sim.v1.CcsdsPackets"
 GROUND_TM_TYPE = "blacklion.sim.v1.GroundTelemetry"  # a ground station's decoded telemetry
@@ -129,7 +130,7 @@ def config_for(run_dir: Path) -> dict:
     table = None
     if p.exists():
         table = json.loads(p.read_text()).get("report")
-    c = {k: default for k, (_, default) in CONFIG.items()}
+    c = filled(Config, {})
     c.update(table or {})
     return c
 

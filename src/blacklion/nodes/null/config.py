@@ -1,7 +1,9 @@
-"""Config schema of the null node: key -> (type, default)."""
+"""Config of the null node, as its model (blacklion.models)."""
 
-CONFIG = {
-    "payload_bytes": (int, 64),  # size of the blob published each tick
-    "publish": (str, ""),  # message name to publish ("" = "<node>.out")
-    "subscribe": (list, []),  # message names to receive
-}
+from blacklion.models import Table, key
+
+
+class Config(Table):
+    payload_bytes: int = key("size of the blob published each tick", 64)
+    publish: str = key('message name to publish ("" = "<node>.out")', "")
+    subscribe: list = key("message names to receive", [], items=str)

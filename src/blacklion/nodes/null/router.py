@@ -6,14 +6,14 @@ It measures Black Lion's own cost (bench/null_nodes.py) and serves the protocol 
 from __future__ import annotations
 
 from blacklion.bench.v1.null_pb2 import Blob
-from blacklion.nodes import validate_config
-from blacklion.nodes.null.config import CONFIG
+from blacklion.models import checked
+from blacklion.nodes.null.config import Config
 from blacklion.router import NodeContext, Router
 
 
 class NullRouter(Router):
     def initialize(self, ctx: NodeContext) -> None:
-        cfg = validate_config(CONFIG, ctx.config, "config", ctx.name)
+        cfg = checked(Config, ctx.config, "config", ctx.name)
         self.out = cfg["publish"] or f"{ctx.name}.out"
         self.provides = {self.out: Blob}
         self.wants = {n: Blob for n in cfg["subscribe"]}
