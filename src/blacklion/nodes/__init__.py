@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-
 from typing import Any
 
 from blacklion import fields
@@ -33,9 +32,7 @@ class NodeType:
 
             from blacklion.models import Table
 
-            fields = {
-                k: (_union(t), d) for k, (t, d) in mod.CONFIG.items()
-            }
+            fields = {k: (_union(t), d) for k, (t, d) in mod.CONFIG.items()}
             return create_model("Config", __base__=Table, **fields)
         return mod.Config
 
