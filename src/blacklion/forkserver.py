@@ -52,6 +52,7 @@ PRELOAD = (
     "blacklion.delegate",
     "blacklion.router",
     "blacklion.nodes",
+    "blacklion.models",  # pydantic: every node type's config is a model (~0.1 s CPU to import)
     "blacklion.security",
     "blacklion.cpp_engine",
 )
