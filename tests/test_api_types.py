@@ -1,27 +1,36 @@
 """The Python API (blacklion.api) checks a value's type by the loader's own rule
-(fields.type_ok, as nodes.validate_config applies it) and reads a scenario file once."""
+(fields.type_ok, as the models of blacklion.models apply it) and reads a scenario file once."""
 
+import functools
+import operator
 import tomllib
 
+import pydantic
 import pytest
 
-from blacklion import api, fields
+from blacklion import api, fields, models
 from blacklion import scenario as sc
 
-TYPES = [int, float, (int, float), bool, (int, float, bool, str), str, list, (list, str)]
+TYPES = [int, (int, float), bool, (int, float, bool, str), str, list, (list, str), dict]
 VALUES = [1, 1.5, True, "x", [1], {}]
+
+
+def model_of(types) -> type:
+    """A table with one key ``k`` of ``types``, as a node type's Config declares it."""
+    annotation = functools.reduce(operator.or_, types) if isinstance(types, tuple) else types
+    return pydantic.create_model("M", __base__=models.Table, k=(annotation | None, None))
 
 
 @pytest.mark.parametrize("types", TYPES, ids=repr)
 def test_a_value_the_api_takes_is_one_the_loader_takes(types):
-    schema = {"k": (types, None)}
+    model = model_of(types)
     for v in VALUES:
         try:
-            fields.validate_config(schema, {"k": v}, "x.toml", "config")
+            models.check(model, {"k": v}, "x.toml", "config")
             loader = True
         except sc.ScenarioError:
             loader = False
-        cfg = api.NodeConfig({}, schema, "nodes.a.config")
+        cfg = api.NodeConfig({}, model, "nodes.a.config")
         try:
             cfg.k = v
             took = True
@@ -31,10 +40,50 @@ def test_a_value_the_api_takes_is_one_the_loader_takes(types):
         assert took == loader == fields.type_ok(v, types), (types, v)
 
 
-def test_an_int_is_not_a_float_where_only_float_is_declared():
-    cfg = api.NodeConfig({}, {"gain": (float, 1.0)}, "nodes.a.config")
-    with pytest.raises(TypeError, match="must be float"):
-        cfg.gain = 2  # as the loader: `gain = 2` in the file is refused too
+def all_models():
+    from blacklion.nodes import REGISTRY
+    from blacklion.report.config import Config as Report
+    from blacklion.scenario_models import TABLES
+
+    seen, todo = [], [*TABLES.values(), Report, *(t.model() for t in REGISTRY.values())]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.append(m)
+            todo += [s for f in m.model_fields.values() if (s := models.sub_table(f.annotation))]
+    return seen
+
+
+def test_no_key_is_a_bare_float():
+    """pydantic takes an int for a ``float`` key (and makes it a float), ``type_ok`` does not:
+    a number is declared ``NUM`` (int | float), where the two rules agree."""
+    for m in all_models():
+        for name, f in m.model_fields.items():
+            types = models.python_types(f.annotation)
+            assert not (float in types and int not in types), f"{m.__name__}.{name}: {types}"
+
+
+def test_a_sub_table_is_a_view_of_its_model(write_scenario):
+    class Tank(models.Table):
+        propellant_kg: models.NUM = models.key("kg", 10.0)
+        model: str = models.key("the tank model", "constant_volume")
+
+    class Config(models.Table):
+        tank: Tank = models.key("the tank", {"model": "constant_volume"})
+        gain: models.NUM = models.key("a gain", 1.0)
+
+    table: dict = {}
+    cfg = api.NodeConfig(table, Config, "nodes.a.config")
+    assert cfg.tank.propellant_kg == 10.0 and table == {}  # read: the defaults, nothing set
+    cfg.tank.propellant_kg = 20
+    assert table == {"tank": {"model": "constant_volume", "propellant_kg": 20}}
+    with pytest.raises(TypeError, match=r"nodes\.a\.config\.tank\.propellant_kg must be int or"):
+        cfg.tank.propellant_kg = "x"
+    with pytest.raises(AttributeError, match="has no key 'kg'"):
+        cfg.tank.kg = 1
+    with pytest.raises(TypeError, match=r"nodes\.a\.config\.tank\.kg: unknown key"):
+        cfg.tank = {"kg": 1}
+    assert table["tank"]["propellant_kg"] == 20
 
 
 def test_the_top_level_attributes_take_the_models_types(write_scenario):

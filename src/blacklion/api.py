@@ -49,41 +49,74 @@ def _check(where: str, key: str, value: Any, types: type | tuple[type, ...]) -> 
 
 class NodeConfig:
     """A node's ``config`` table as attributes. For a shipped node type the keys are its
-    schema's (``blacklion.nodes``): an unknown key or a value of the wrong type is refused
-    here; reading a key not set gives the type's default. Nested tables and lists are plain
-    values: assign a whole new one to change it."""
+    ``Config`` model's (``blacklion.nodes``): an unknown key or a value of the wrong type is
+    refused here; reading a key not set gives the type's default. A sub-table (``wheels``,
+    ``srp``) is a ``NodeConfig`` of its own model: ``cfg.wheels.type = "Honeywell_HR12"`` sets
+    one of its keys (on a copy of the default if the table was not set). Lists of tables are
+    plain values: assign a whole new one to change it (it is checked as it is set)."""
 
-    def __init__(self, table: dict, schema: dict | None, where: str):
+    def __init__(self, table: dict, model: Any, where: str, parent: tuple | None = None):
         object.__setattr__(self, "_table", table)
-        object.__setattr__(self, "_schema", schema)
+        object.__setattr__(self, "_model", model)
         object.__setattr__(self, "_where", where)
+        object.__setattr__(self, "_parent", parent)  # (NodeConfig, key) it is not yet set in
 
     def _known(self, key: str) -> None:
-        if self._schema is not None and key not in self._schema:
-            known = ", ".join(sorted(self._schema))
+        if self._model is not None and key not in self._model.model_fields:
+            known = ", ".join(sorted(self._model.model_fields))
             raise AttributeError(f"{self._where} has no key {key!r} (known: {known})")
 
     def __getattr__(self, key: str) -> Any:
         if key.startswith("_"):
             raise AttributeError(key)
-        if key in self._table:
-            return self._table[key]
         self._known(key)
-        if self._schema is None:
+        if key not in self._table and self._model is None:
             raise AttributeError(f"{self._where} has no key {key!r} set")
-        return copy.deepcopy(self._schema[key][1])
+        if key in self._table:
+            value, parent = self._table[key], None
+        else:
+            value, parent = copy.deepcopy(self._model.model_fields[key].default), (self, key)
+        sub = self._sub(key)
+        if sub is not None and isinstance(value, dict):
+            return NodeConfig(value, sub, f"{self._where}.{key}", parent)
+        return value
+
+    def _sub(self, key: str) -> Any:
+        """The model of ``key`` if its value is one table (not a list of them)."""
+        from blacklion import models
+
+        if self._model is None:
+            return None
+        annotation = self._model.model_fields[key].annotation
+        return None if list in models.python_types(annotation) else models.sub_table(annotation)
 
     def __setattr__(self, key: str, value: Any) -> None:
         self._known(key)
-        if self._schema is not None:
-            _check(self._where, key, value, self._schema[key][0])
+        if self._model is not None:
+            from blacklion import models
+
+            field = self._model.model_fields[key]
+            _check(self._where, key, value, models.python_types(field.annotation))
+            try:
+                models.check_key(self._model, key, value, "", self._where)
+            except _scenario.ScenarioError as exc:
+                raise TypeError(f"{exc.field}: {exc.message}") from None
         self._table[key] = value
+        self._attach()
+
+    def _attach(self) -> None:
+        """A sub-table read from its default and then set becomes its parent's value."""
+        if self._parent is not None:
+            parent, key = self._parent
+            parent._table[key] = self._table
+            object.__setattr__(self, "_parent", None)
+            parent._attach()
 
     def __delattr__(self, key: str) -> None:
         self._table.pop(key, None)
 
     def __dir__(self) -> list[str]:
-        return sorted(set(self._table) | set(self._schema or ()))
+        return sorted(set(self._table) | set(self._model.model_fields if self._model else ()))
 
     def to_dict(self) -> dict:
         """The keys set in the scenario (not the defaults)."""
@@ -114,7 +147,7 @@ class NodeView:
         table = self._table.setdefault("config", {})
         t = REGISTRY.get(self.type) if self.type else None
         where = f"nodes.{self.name}.config"
-        return NodeConfig(table, t.schema() if t is not None else None, where)
+        return NodeConfig(table, t.model() if t is not None else None, where)
 
     @property
     def env(self) -> dict:

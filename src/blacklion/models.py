@@ -183,3 +183,14 @@ def checked(model: type[Table], data: Any, source: str, field: str) -> dict:
     defaults of the keys it leaves out: a node's config as it is launched with."""
     check(model, data, source, field)
     return filled(model, data)
+
+
+def check_key(model: type[Table], name: str, value: Any, source: str, field: str) -> None:
+    """``value`` as ``model``'s key ``name`` (its sub-table's keys and types too), or the
+    first mistake in it as ScenarioError; the table's other keys are not looked at."""
+    try:
+        model.model_validate({name: value})
+    except ValidationError as exc:
+        mine = [e for e in exc.errors() if e["loc"] and e["loc"][0] == name]
+        if mine:
+            raise _error(model, mine[0], {name: value}, source, field) from None
