@@ -106,10 +106,10 @@ def filled(model: type[Table], data: dict) -> dict:
 
 
 #: an error's rank in the order a reader meets mistakes (the lowest is reported)
-Order = Callable[[dict, Any], Any]
+Order = Callable[[Any, Any], Any]
 
 
-def input_order(error: dict, data: Any) -> Any:
+def input_order(error: Any, data: Any) -> Any:
     """The first key of the table as written that is wrong, then a missing required key."""
     head = error["loc"][0] if error["loc"] else None
     if isinstance(data, dict) and head in data:
