@@ -9,9 +9,7 @@ package main
 import (
 	"encoding/json"
 	"errors"
-	"fmt"
 	"os"
-	"sort"
 	"time"
 
 	blacklion "blacklion.dev/go"
@@ -32,24 +30,9 @@ type ground struct {
 }
 
 func (g *ground) Initialize(ctx blacklion.Context) error {
-	var raw map[string]json.RawMessage
-	if err := json.Unmarshal([]byte(ctx.ConfigJSON), &raw); err != nil {
-		return fmt.Errorf("config: %v", err)
-	}
-	known := map[string]bool{"publish": true, "subscribe": true, "at_s": true, "report": true, "broken": true}
-	var unknown []string
-	for k := range raw {
-		if !known[k] {
-			unknown = append(unknown, "'"+k+"'")
-		}
-	}
-	if len(unknown) > 0 {
-		sort.Strings(unknown)
-		return fmt.Errorf("unknown ground config keys: %v", unknown)
-	}
 	g.c = config{Publish: "ground.cmd"}
-	if err := json.Unmarshal([]byte(ctx.ConfigJSON), &g.c); err != nil {
-		return fmt.Errorf("config: %v", err)
+	if err := blacklion.DecodeConfig(ctx, &g.c); err != nil {
+		return err
 	}
 	g.Provide(g.c.Publish, &examplesv1.MassState{})
 	for _, n := range g.c.Subscribe {

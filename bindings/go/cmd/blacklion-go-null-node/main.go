@@ -5,10 +5,8 @@
 package main
 
 import (
-	"encoding/json"
 	"fmt"
 	"os"
-	"sort"
 
 	blacklion "blacklion.dev/go"
 	benchv1 "blacklion.dev/go/pb/blacklion/bench/v1"
@@ -29,23 +27,8 @@ type null struct {
 
 func (n *null) Initialize(ctx blacklion.Context) error {
 	c := config{PayloadBytes: 64}
-	var raw map[string]json.RawMessage
-	if err := json.Unmarshal([]byte(ctx.ConfigJSON), &raw); err != nil {
-		return fmt.Errorf("config: %v", err)
-	}
-	known := map[string]bool{"payload_bytes": true, "publish": true, "subscribe": true}
-	var keys []string
-	for k := range raw {
-		keys = append(keys, k)
-	}
-	sort.Strings(keys)
-	for _, k := range keys {
-		if !known[k] {
-			return fmt.Errorf("config.%s: unknown key (known: payload_bytes, publish, subscribe)", k)
-		}
-	}
-	if err := json.Unmarshal([]byte(ctx.ConfigJSON), &c); err != nil {
-		return fmt.Errorf("config: %v", err)
+	if err := blacklion.DecodeConfig(ctx, &c); err != nil {
+		return err
 	}
 	if c.PayloadBytes < 0 {
 		return fmt.Errorf("config.payload_bytes: must be >= 0")

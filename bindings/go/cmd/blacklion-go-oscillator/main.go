@@ -4,10 +4,10 @@
 package main
 
 import (
-	"encoding/json"
+	"errors"
 	"fmt"
 	"os"
-	"sort"
+	"strings"
 
 	blacklion "blacklion.dev/go"
 	examplesv1 "blacklion.dev/go/pb/blacklion/examples/v1"
@@ -54,24 +54,12 @@ func (m *mass) advance(dtS float64) {
 
 func (m *mass) Initialize(ctx blacklion.Context) error {
 	m.p = params{Me: "m1", Other: "m2", MassKg: 1, KWall: 1, KCouple: 0.5, Substeps: 10}
-	var raw map[string]json.RawMessage
-	if err := json.Unmarshal([]byte(ctx.ConfigJSON), &raw); err != nil {
-		return fmt.Errorf("config: %v", err)
-	}
-	known := map[string]bool{"me": true, "other": true, "mass_kg": true, "k_wall_n_m": true,
-		"k_couple_n_m": true, "x0_m": true, "v0_m_s": true, "substeps": true}
-	var unknown []string
-	for k := range raw {
-		if !known[k] {
-			unknown = append(unknown, "'"+k+"'")
+	if err := blacklion.DecodeConfig(ctx, &m.p); err != nil {
+		var u *blacklion.UnknownKeysError
+		if errors.As(err, &u) { // the words of oscillator.py (and of the other languages' twins)
+			return fmt.Errorf("unknown oscillator config keys: ['%s']", strings.Join(u.Keys, "', '"))
 		}
-	}
-	if len(unknown) > 0 {
-		sort.Strings(unknown)
-		return fmt.Errorf("unknown oscillator config keys: %v", unknown)
-	}
-	if err := json.Unmarshal([]byte(ctx.ConfigJSON), &m.p); err != nil {
-		return fmt.Errorf("config: %v", err)
+		return err
 	}
 	m.out = m.p.Me + ".state"
 	m.Provide(m.out, &examplesv1.MassState{})
