@@ -1,4 +1,4 @@
-"""Config of the replay node: ``CONFIG`` and ``validate`` (errors name the file and field).
+"""Config of the replay node: its model ``Config`` and ``validate`` (errors name the file and field).
 
 ``recording`` is a run directory (or its ``recording.blr``): absolute, or relative to the
 scenario file's folder; ``validate`` makes it absolute, so the node finds it from any cwd.
@@ -9,12 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 
 from blacklion.fields import ScenarioError
-from blacklion.nodes import validate_config
+from blacklion.models import Table, checked, key
 
-CONFIG = {
-    "recording": (str, ""),  # the run directory (or recording.blr) to replay
-    "names": (list, []),  # message names (globs) to publish at their recorded ticks
-}
+
+class Config(Table):
+    recording: str = key("the run directory (or recording.blr) to replay", "")
+    names: list = key("message names (globs) to publish at their recorded ticks", [], items=str)
 
 
 def resolve(value: str, source: str) -> Path:
@@ -28,7 +28,7 @@ def resolve(value: str, source: str) -> Path:
 
 
 def validate(config: dict, source: str, field: str) -> dict:
-    c = validate_config(CONFIG, config, source, field)
+    c = checked(Config, config, source, field)
     if not c["recording"]:
         raise ScenarioError(source, f"{field}.recording", "required: the run directory to replay")
     rec = resolve(c["recording"], source)
