@@ -1,26 +1,36 @@
-"""Config of the telecommand-script node: ``CONFIG`` and ``validate`` (fields named on error)."""
+"""Config of the telecommand-script node: its model ``Config`` and ``validate`` (fields named
+on error)."""
 
 from __future__ import annotations
 
 import dataclasses
 
-from blacklion.nodes import validate_config
-from blacklion.nodes.basilisk.config import NUM, Fields
+from blacklion.models import SECONDS, Table, checked, key
+from blacklion.nodes.basilisk.config import Fields
 
 CORRUPTIONS = ("", "checksum", "apid", "length")
 
-CONFIG = {
-    "uplink": (str, ""),  # message name to publish; "" = "<node>.uplink"
-    # [{ at_s, command = "SET_MODE", args = { mode = "MONITOR" }, corrupt = "" }], in time order;
-    # corrupt = "checksum" | "apid" | "length" sends a deliberately bad packet
-    "commands": (list, []),
-}
-COMMAND_KEYS: dict[str, tuple] = {  # key -> (type(s), default)
-    "at_s": (NUM + (str,), None),
-    "command": (str, None),
-    "args": (dict, {}),
-    "corrupt": (str, ""),
-}
+
+class Command(Table):
+    """One telecommand of ``commands``."""
+
+    at_s: SECONDS | None = key("when it is sent, in seconds from the start (needed)", None)
+    command: str | None = key('the datasheet\'s command name, e.g. "SET_MODE" (needed)', None)
+    args: dict = key('its arguments, e.g. { mode = "MONITOR" }', {})
+    corrupt: str = key(
+        '"checksum" | "apid" | "length" sends a deliberately bad packet; "" = a good one',
+        "",
+        enum=CORRUPTIONS,
+    )
+
+
+class Config(Table):
+    uplink: str = key('message name to publish; "" = "<node>.uplink"', "")
+    commands: list[Command] = key(
+        '[{ at_s, command = "SET_MODE", args = { mode = "MONITOR" }, corrupt = "" }], in time'
+        ' order; corrupt = "checksum" | "apid" | "length" sends a deliberately bad packet',
+        [],
+    )
 
 
 @dataclasses.dataclass
@@ -33,12 +43,12 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Script
     from blacklion.fsw.datasheet import load
 
     ds = load()
-    c = validate_config(CONFIG, config, source, field)
+    c = checked(Config, config, source, field)
     f = Fields(source, field)
     out = []
     for i, s in enumerate(c["commands"]):
         g = f.at("commands").at(i)
-        t = g.table(s, COMMAND_KEYS)
+        t = checked(Command, s, source, g.field)
         if t["at_s"] is None or t["command"] is None:
             raise g.error("needs at_s and command")
         if t["command"] not in ds.commands:
@@ -56,4 +66,4 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Script
 
 def validate(config: dict, source: str, field: str) -> dict:
     parse(config, source, field)
-    return validate_config(CONFIG, config, source, field)
+    return checked(Config, config, source, field)
