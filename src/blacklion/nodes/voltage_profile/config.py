@@ -1,29 +1,52 @@
-"""Config of the voltage-profile node: ``CONFIG`` and ``validate`` (fields named on error)."""
+"""Config of the voltage-profile node: its model ``Config`` and ``validate`` (fields named on
+error)."""
 
 from __future__ import annotations
 
 import dataclasses
 
-from blacklion.nodes import validate_config
-from blacklion.nodes.basilisk.config import NUM, Fields
+from blacklion.models import NUM, SECONDS, Table, checked, key
+from blacklion.nodes.basilisk.config import Fields
 
 TIMINGS = ("fsw", "direct")
 
-CONFIG = {
-    "command": (str, ""),  # message name to publish; "" = "<node>.rw_voltage"
-    "wheels": (int, 4),  # voltages per command
-    "steps": (list, []),  # [{ at_s, voltage_v = [...] }]: piecewise constant from at_s on
-    "sines": (list, []),  # [{ amplitude_v = [...], period_s, phase_deg = 0 }]: added on top
-    "timing": (str, "fsw"),  # "fsw": computed in step k, published in tick k+1; "direct": in tick k
-    "firings": (
-        list,
-        [],
-    ),  # [{ at_s, on_time_s = [...] }]: one thruster command each, at_s increasing
-    "thruster_command": (str, ""),  # its message name; "" = "<node>.thr_on_time"
-}
-FIRING_KEYS = {"at_s": (NUM + (str,), None), "on_time_s": (list, None)}
-STEP_KEYS = {"at_s": (NUM + (str,), None), "voltage_v": (list, None)}
-SINE_KEYS = {"amplitude_v": (list, None), "period_s": (NUM, None), "phase_deg": (NUM, 0.0)}
+
+class Step(Table):
+    """One step of ``steps``: the voltages from ``at_s`` on."""
+
+    at_s: SECONDS | None = key("from when, in seconds from the start (needed)", None)
+    voltage_v: list | None = key("one voltage per wheel, V (needed)", None, items=float)
+
+
+class Sine(Table):
+    """One sine of ``sines``, added on top of the steps."""
+
+    amplitude_v: list | None = key("one amplitude per wheel, V (needed)", None, items=float)
+    period_s: NUM | None = key("its period, s (needed)", None)
+    phase_deg: NUM = key("its phase, degrees", 0.0)
+
+
+class Firing(Table):
+    """One thruster command of ``firings``."""
+
+    at_s: SECONDS | None = key("when, in seconds from the start (needed)", None)
+    on_time_s: list | None = key("one on-time per thruster, s (needed)", None, items=float)
+
+
+class Config(Table):
+    command: str = key('message name to publish; "" = "<node>.rw_voltage"', "")
+    wheels: int = key("voltages per command", 4)
+    steps: list[Step] = key("[{ at_s, voltage_v = [...] }]: piecewise constant from at_s on", [])
+    sines: list[Sine] = key("[{ amplitude_v = [...], period_s, phase_deg = 0 }]: added on top", [])
+    timing: str = key(
+        '"fsw": computed in step k, published in tick k+1; "direct": in tick k',
+        "fsw",
+        enum=TIMINGS,
+    )
+    firings: list[Firing] = key(
+        "[{ at_s, on_time_s = [...] }]: one thruster command each, at_s increasing", []
+    )
+    thruster_command: str = key('its message name; "" = "<node>.thr_on_time"', "")
 
 
 @dataclasses.dataclass
@@ -38,7 +61,7 @@ class ProfileConfig:
 
 
 def parse(config: dict, source: str = "config", field: str = "config") -> ProfileConfig:
-    c = validate_config(CONFIG, config, source, field)
+    c = checked(Config, config, source, field)
     f = Fields(source, field)
     n = c["wheels"]
     if n < 1:
@@ -46,7 +69,7 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Profil
     steps = []
     for i, s in enumerate(c["steps"]):
         g = f.at("steps").at(i)
-        t = g.table(s, STEP_KEYS)
+        t = checked(Step, s, source, g.field)
         if t["at_s"] is None or t["voltage_v"] is None:
             raise g.error("needs at_s and voltage_v")
         steps.append(
@@ -60,7 +83,7 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Profil
     sines = []
     for i, s in enumerate(c["sines"]):
         g = f.at("sines").at(i)
-        t = g.table(s, SINE_KEYS)
+        t = checked(Sine, s, source, g.field)
         if t["amplitude_v"] is None or t["period_s"] is None:
             raise g.error("needs amplitude_v and period_s")
         sines.append(
@@ -73,11 +96,11 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Profil
     firings: list[tuple[int, list[float]]] = []  # (at, ns; on-times, s)
     for i, s in enumerate(c["firings"]):
         g = f.at("firings").at(i)
-        t = g.table(s, FIRING_KEYS)
+        t = checked(Firing, s, source, g.field)
         if t["at_s"] is None or t["on_time_s"] is None:
             raise g.error("needs at_s and on_time_s")
         on = t["on_time_s"]
-        n_thr = len(on) if isinstance(on, list) else 0
+        n_thr = len(on)
         if firings and n_thr != len(firings[0][1]):
             raise g.at("on_time_s").error(
                 f"{n_thr} on-times, firings[0] has {len(firings[0][1])} (one per thruster)"
@@ -101,4 +124,4 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Profil
 
 def validate(config: dict, source: str, field: str) -> dict:
     parse(config, source, field)
-    return validate_config(CONFIG, config, source, field)
+    return checked(Config, config, source, field)
