@@ -1,40 +1,45 @@
-"""Config of the visualization node: ``CONFIG`` and ``validate`` (errors name file and field)."""
+"""Config of the visualization node: its model ``Config`` and ``validate`` (errors name file
+and field)."""
 
 from __future__ import annotations
 
 import math
 
 from blacklion.fields import ScenarioError, is_loopback
-from blacklion.nodes import validate_config
+from blacklion.models import NUM, Table, checked, key
 from blacklion.protocol.wire import NAME_RE
 
-NUM = (int, float)
 
-CONFIG = {
-    "host": (str, "127.0.0.1"),  # address the page is served on
-    "port": (int, 0),  # 0 = any free port (the URL is logged and written to viz.json)
-    "allow_remote": (bool, False),  # serve on a non-loopback host (no authentication!)
-    "spacecraft": (str, "sc"),  # the spacecraft node whose messages are shown
-    "truth": (str, ""),  # SpacecraftTruth name; "" = "<spacecraft>.truth"
-    "sun": (str, ""),  # SunVector name; "" = "<spacecraft>.sun"
-    "rw": (str, ""),  # WheelState name; "" = "<spacecraft>.rw"
-    # Environment name (Earth, Sun, eclipse: the spacecraft node's `environment` models);
-    # "" = none shown. "auto" = "<spacecraft>.environment"
-    "environment": (str, ""),
-    # FswCpu name (a full-system board's <node>.cpu: the FSW's cycle against its frame);
-    # "" = none shown
-    "cpu": (str, ""),
-    "max_fps": (NUM, 25),  # frames per second per browser, at most
-    "history": (int, 4000),  # samples kept for the plots (older ones thinned, never dropped)
-    "sun_axis_b": (list, [1.0, 0.0, 0.0]),  # body axis meant to point at the sun (the FSW's)
-    "wheel_max_rpm": (NUM, 0),  # full scale of the wheel bars; 0 = follow the largest seen
-    "title": (str, ""),  # page title; "" = "Black Lion — <scenario>"
-}
+class Config(Table):
+    host: str = key("address the page is served on", "127.0.0.1")
+    port: int = key("0 = any free port (the URL is logged and written to viz.json)", 0)
+    allow_remote: bool = key("serve on a non-loopback host (no authentication!)", False)
+    spacecraft: str = key("the spacecraft node whose messages are shown", "sc")
+    truth: str = key('SpacecraftTruth name; "" = "<spacecraft>.truth"', "")
+    sun: str = key('SunVector name; "" = "<spacecraft>.sun"', "")
+    rw: str = key('WheelState name; "" = "<spacecraft>.rw"', "")
+    environment: str = key(
+        "Environment name (Earth, Sun, eclipse: the spacecraft node's `environment` models);"
+        ' "" = none shown. "auto" = "<spacecraft>.environment"',
+        "",
+    )
+    cpu: str = key(
+        "FswCpu name (a full-system board's <node>.cpu: the FSW's cycle against its frame);"
+        ' "" = none shown',
+        "",
+    )
+    max_fps: NUM = key("frames per second per browser, at most", 25)
+    history: int = key("samples kept for the plots (older ones thinned, never dropped)", 4000)
+    sun_axis_b: list = key(
+        "body axis meant to point at the sun (the FSW's)", [1.0, 0.0, 0.0], items=float
+    )
+    wheel_max_rpm: NUM = key("full scale of the wheel bars; 0 = follow the largest seen", 0)
+    title: str = key('page title; "" = "Black Lion — <scenario>"', "")
 
 
 def validate(config: dict, source: str = "config", field: str = "config") -> dict:
-    """Types (``CONFIG``), then values; returns the table with defaults and names filled in."""
-    c = validate_config(CONFIG, config, source, field)
+    """Types (``Config``), then values; returns the table with defaults and names filled in."""
+    c = checked(Config, config, source, field)
 
     def bad(key: str, why: str):
         return ScenarioError(source, f"{field}.{key}", why)
@@ -51,10 +56,10 @@ def validate(config: dict, source: str = "config", field: str = "config") -> dic
         raise bad("port", f"must be 0..65535 (got {c['port']})")
     if not NAME_RE.fullmatch(c["spacecraft"]):
         raise bad("spacecraft", f"{c['spacecraft']!r} is not a valid node name")
-    for key in ("truth", "sun", "rw"):
-        c[key] = c[key] or f"{c['spacecraft']}.{key}"
-        if not NAME_RE.fullmatch(c[key]):
-            raise bad(key, f"{c[key]!r} is not a valid message name")
+    for name in ("truth", "sun", "rw"):
+        c[name] = c[name] or f"{c['spacecraft']}.{name}"
+        if not NAME_RE.fullmatch(c[name]):
+            raise bad(name, f"{c[name]!r} is not a valid message name")
     if len({c["truth"], c["sun"], c["rw"]}) != 3:
         raise bad("truth", "truth, sun and rw must be three different message names")
     if c["environment"] == "auto":
@@ -69,7 +74,7 @@ def validate(config: dict, source: str = "config", field: str = "config") -> dic
             raise bad("cpu", f"{c['cpu']!r} is not a valid message name")
         if c["cpu"] in (c["truth"], c["sun"], c["rw"], c["environment"]):
             raise bad("cpu", "must differ from truth, sun, rw and environment")
-    if isinstance(c["max_fps"], bool) or not 0.5 <= c["max_fps"] <= 60:
+    if not 0.5 <= c["max_fps"] <= 60:
         raise bad("max_fps", f"must be between 0.5 and 60 (got {c['max_fps']})")
     if c["history"] < 10:
         raise bad("history", f"must be >= 10 (got {c['history']})")
