@@ -1,4 +1,4 @@
-"""Config of the yamcs node: ``CONFIG`` and ``validate`` (fields named on error)."""
+"""Config of the yamcs node: its model ``Config`` and ``validate`` (fields named on error)."""
 
 from __future__ import annotations
 
@@ -6,59 +6,80 @@ import datetime as _dt
 from pathlib import Path
 
 from blacklion.fields import ScenarioError
-from blacklion.nodes import validate_config
-from blacklion.nodes.basilisk.config import NUM
+from blacklion.models import NUM, Table, checked, key
 from blacklion.nodes.ground_station.config import resolve
 
-CONFIG = {
-    # message names of the flight computer's downlink (blacklion.sim.v1.CcsdsPackets) to forward
-    # to Yamcs's telemetry link; the C++ SBC node publishes "<node>.tm"
-    "downlink": (list, ["sbc.tm"]),
-    # message name the telecommands from Yamcs are published on; "" = "<node>.uplink". The SBC
-    # node's `uplink` list must include it.
-    "uplink": (str, ""),
-    # loopback ports; 0 = pick a free one at start (never fixed ports in CI). Give http_port a
-    # number (e.g. 8090) to open the web interface at a known address.
-    "http_port": (int, 0),
-    "tm_port": (int, 0),  # Yamcs's UDP telemetry link listens here
-    "tc_port": (int, 0),  # the node listens here for Yamcs's UDP telecommand link
-    # accept on tc_port only datagrams from the Yamcs process's own socket (Linux /proc); false:
-    # anything that reaches the port goes up (bypassing Yamcs's command history)
-    "tc_from_yamcs_only": (bool, True),
-    # mission time of the run's start (sim time start_time): Yamcs's mission time and the
-    # generation time of every packet (MET from the cFS secondary header) count from it
-    "epoch_utc": (str, "2026-01-01T00:00:00Z"),
-    # the XTCE mission database; "" = ground/mdb/blacklion.xml (`make mdb`)
-    "mdb": (str, ""),
-    # the board datasheet the mdb was made from (`blacklion datasheet xtce`): the web
-    # interface's displays list its packets' fields; "" = fsw/datasheet.toml
-    "datasheet": (str, ""),
-    # Yamcs's jars; "" = build/yamcs/lib (`make yamcs`)
-    "yamcs_lib": (str, ""),
-    "java": (str, "java"),
-    # Yamcs must answer within start_timeout_s of its launch, else the node fails. initialize
-    # waits at most initialize_wait_s for it (keep it below the scenario's phase_timeout,
-    # default 30 s); if Yamcs is slower, the run starts without it: telemetry is kept and sent
-    # once it is up, and the procedure starts then
-    "start_timeout_s": (NUM, 90.0),
-    "initialize_wait_s": (NUM, 25.0),
-    # where Yamcs's etc/, data/, displays/ and yamcs.log go; "" = RUN_DIR/<node>/ (the run
-    # directory, BLACKLION_RUN_DIR), or a temporary directory removed at the end when the node
-    # runs outside `blacklion run`
-    "work_dir": (str, ""),
-    # a mission procedure (ground/procedures/*.py, `def procedure(ground, **params)`), run on
-    # yamcs-client in the node's own thread; "" = none (command from the web interface)
-    "procedure": (str, ""),
-    "params": (dict, {}),  # keyword arguments of the procedure
-    # a failed procedure (exception, timeout, refused command) fails the node, so the run aborts
-    # (per the node's policy); false: logged, Yamcs and the bridge go on
-    "abort_on_failure": (bool, True),
-}
+
+class Config(Table):
+    downlink: list = key(
+        "message names of the flight computer's downlink (blacklion.sim.v1.CcsdsPackets) to"
+        ' forward to Yamcs\'s telemetry link; the C++ SBC node publishes "<node>.tm"',
+        ["sbc.tm"],
+        items=str,
+    )
+    uplink: str = key(
+        'message name the telecommands from Yamcs are published on; "" = "<node>.uplink". The'
+        " SBC node's `uplink` list must include it.",
+        "",
+    )
+    http_port: int = key(
+        "loopback ports; 0 = pick a free one at start (never fixed ports in CI). Give http_port"
+        " a number (e.g. 8090) to open the web interface at a known address.",
+        0,
+    )
+    tm_port: int = key("Yamcs's UDP telemetry link listens here", 0)
+    tc_port: int = key("the node listens here for Yamcs's UDP telecommand link", 0)
+    tc_from_yamcs_only: bool = key(
+        "accept on tc_port only datagrams from the Yamcs process's own socket (Linux /proc);"
+        " false: anything that reaches the port goes up (bypassing Yamcs's command history)",
+        True,
+    )
+    epoch_utc: str = key(
+        "mission time of the run's start (sim time start_time): Yamcs's mission time and the"
+        " generation time of every packet (MET from the cFS secondary header) count from it",
+        "2026-01-01T00:00:00Z",
+    )
+    mdb: str = key('the XTCE mission database; "" = ground/mdb/blacklion.xml (`make mdb`)', "")
+    datasheet: str = key(
+        "the board datasheet the mdb was made from (`blacklion datasheet xtce`): the web"
+        " interface's displays list its packets' fields; \"\" = fsw/datasheet.toml",
+        "",
+    )
+    yamcs_lib: str = key('Yamcs\'s jars; "" = build/yamcs/lib (`make yamcs`)', "")
+    java: str = key("the java command", "java")
+    start_timeout_s: NUM = key(
+        "Yamcs must answer within start_timeout_s of its launch, else the node fails", 90.0
+    )
+    initialize_wait_s: NUM = key(
+        "initialize waits at most initialize_wait_s for Yamcs (keep it below the scenario's"
+        " phase_timeout, default 30 s); if Yamcs is slower, the run starts without it:"
+        " telemetry is kept and sent once it is up, and the procedure starts then",
+        25.0,
+    )
+    work_dir: str = key(
+        'where Yamcs\'s etc/, data/, displays/ and yamcs.log go; "" = RUN_DIR/<node>/ (the run'
+        " directory, BLACKLION_RUN_DIR), or a temporary directory removed at the end when the"
+        " node runs outside `blacklion run`",
+        "",
+    )
+    procedure: str = key(
+        "a mission procedure (ground/procedures/*.py, `def procedure(ground, **params)`), run"
+        ' on yamcs-client in the node\'s own thread; "" = none (command from the web interface)',
+        "",
+    )
+    params: dict = key("keyword arguments of the procedure", {})
+    abort_on_failure: bool = key(
+        "a failed procedure (exception, timeout, refused command) fails the node, so the run"
+        " aborts (per the node's policy); false: logged, Yamcs and the bridge go on",
+        True,
+    )
+
+
 PATHS = ("mdb", "datasheet", "yamcs_lib", "procedure")  # work_dir: as given (never the repository)
 
 
 def validate(config: dict, source: str, field: str) -> dict:
-    c = validate_config(CONFIG, config, source, field)
+    c = checked(Config, config, source, field)
     for k in ("http_port", "tm_port", "tc_port"):
         if not 0 <= c[k] <= 65535:
             raise ScenarioError(source, f"{field}.{k}", f"must be a port 0..65535 (got {c[k]})")
