@@ -1,4 +1,5 @@
-"""Config of the ground station node: ``CONFIG`` and ``validate`` (errors name file and field).
+"""Config of the ground station node: its model ``Config`` and ``validate`` (errors name file
+and field).
 
 Paths (``procedure``, ``mdb``) are absolute, or relative to the scenario file's folder if the
 file is there, else to the repository root; ``validate`` resolves them (repository-relative when
@@ -12,28 +13,36 @@ import dataclasses
 from pathlib import Path
 from typing import Literal
 
-from blacklion.nodes import validate_config
+from blacklion.models import Table, checked, key
 from blacklion.nodes.basilisk.config import Fields
 
 ROOT = Path(__file__).resolve().parents[4]
 DEFAULT_MDB = "ground/mdb/blacklion.xml"
 
-CONFIG = {
-    # the procedure file (defines `def procedure(ground, **params)`); "" = none: only decode
-    "procedure": (str, ""),
-    "params": (dict, {}),  # keyword arguments of the procedure
-    "uplink": (str, ""),  # CcsdsPackets telecommands are published here; "" = "<node>.uplink"
-    "downlink": (list, ["sbc.tm"]),  # CcsdsPackets names to decode
-    "mdb": (str, DEFAULT_MDB),  # the XTCE mission database (make mdb)
-    # the board datasheet the mdb was generated from ("" = fsw/datasheet.toml): checked
-    "datasheet": (str, ""),
-    # a failed procedure (exception, timeout, refused command it did not catch) fails the node,
-    # so the run aborts (per the node's policy); false: logged, the station keeps decoding
-    "abort_on_failure": (bool, True),
-    # publish <node>.telemetry (GroundTelemetry: what was decoded, each tick it got packets);
-    # false: decode for the procedure only (the single-process flat-sat's ground)
-    "telemetry": (bool, True),
-}
+
+class Config(Table):
+    procedure: str = key(
+        'the procedure file (defines `def procedure(ground, **params)`); "" = none: only decode',
+        "",
+    )
+    params: dict = key("keyword arguments of the procedure", {})
+    uplink: str = key('CcsdsPackets telecommands are published here; "" = "<node>.uplink"', "")
+    downlink: list = key("CcsdsPackets names to decode", ["sbc.tm"], items=str)
+    mdb: str = key("the XTCE mission database (make mdb)", DEFAULT_MDB)
+    datasheet: str = key(
+        'the board datasheet the mdb was generated from ("" = fsw/datasheet.toml): checked', ""
+    )
+    abort_on_failure: bool = key(
+        "a failed procedure (exception, timeout, refused command it did not catch) fails the"
+        " node, so the run aborts (per the node's policy); false: logged, the station keeps"
+        " decoding",
+        True,
+    )
+    telemetry: bool = key(
+        "publish <node>.telemetry (GroundTelemetry: what was decoded, each tick it got packets);"
+        " false: decode for the procedure only (the single-process flat-sat's ground)",
+        True,
+    )
 
 
 @dataclasses.dataclass
@@ -85,7 +94,7 @@ def _procedure_parameters(path: Path, f: Fields) -> tuple[set[str], bool]:
 
 
 def parse(config: dict, source: str = "config", field: str = "config") -> StationConfig:
-    c = validate_config(CONFIG, config, source, field)
+    c = checked(Config, config, source, field)
     f = Fields(source, field)
     procedure = None
     if c["procedure"]:
@@ -134,7 +143,7 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Statio
 
 def validate(config: dict, source: str, field: str) -> dict:
     p = parse(config, source, field)
-    out = validate_config(CONFIG, config, source, field)
+    out = checked(Config, config, source, field)
     if p.procedure is not None:
         out["procedure"] = _shown(p.procedure)
     out["mdb"] = _shown(p.mdb)
