@@ -86,44 +86,52 @@ $(B)/sparc64/blacklion-fsw: $(TARGET) $(HDRS)
 	@mkdir -p $(@D)
 	$(SPARC64_CC) $(CSTD) -ffp-contract=off -static $(INC) -o $@ $(TARGET) -lm
 
+# The bare-metal BSPs: bsp/bsp_gate.c (the register file, the gate, the clock, main; shared)
+# over the machine's bsp_<machine>.c and its bsp_machine.h (-Ibsp/<machine>); the ARM
+# machines' exit is bsp/arm_semihost.c (semihosting)
+GATE_BSP := bsp/bsp_gate.c
+
 # bare metal on QEMU's ARM virt (Cortex-A15): Thumb-2, VFPv3-D16 hard float (the multilib
 # Debian's newlib has), no unaligned accesses (the MMU is off: all memory is Device memory)
 VIRT_FLAGS := -mthumb -march=armv7-a+fp -mfloat-abi=hard -mno-unaligned-access
 arm-baremetal: $(B)/arm-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
-$(B)/arm-baremetal/blacklion-fsw: $(CORE) bsp/virt/bsp_virt.c bsp/virt/start.S bsp/virt/virt.ld $(HDRS)
+VIRT_BSP := $(GATE_BSP) bsp/arm_semihost.c bsp/virt/bsp_virt.c
+$(B)/arm-baremetal/blacklion-fsw: $(CORE) $(VIRT_BSP) bsp/virt/bsp_machine.h bsp/virt/start.S bsp/virt/virt.ld $(HDRS)
 	@mkdir -p $(@D)
-	$(BAREMETAL_CC) $(CSTD) -ffp-contract=off $(VIRT_FLAGS) $(INC) -nostartfiles \
-	  -T bsp/virt/virt.ld -o $@ bsp/virt/start.S $(CORE) bsp/virt/bsp_virt.c -lm -lc -lgcc
+	$(BAREMETAL_CC) $(CSTD) -ffp-contract=off $(VIRT_FLAGS) $(INC) -Ibsp -Ibsp/virt -nostartfiles \
+	  -T bsp/virt/virt.ld -o $@ bsp/virt/start.S $(CORE) $(VIRT_BSP) -lm -lc -lgcc
 
 # bare metal on QEMU's mps2-an385 (Cortex-M3): Thumb-2, no FPU (soft float: libgcc's double
 # arithmetic and newlib's libm, correctly rounded as the hardware's is)
 MPS2_FLAGS := -mthumb -mcpu=cortex-m3 -mfloat-abi=soft
 mps2-baremetal: $(B)/mps2-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
-$(B)/mps2-baremetal/blacklion-fsw: $(CORE) bsp/mps2/bsp_mps2.c bsp/mps2/start.S bsp/mps2/mps2.ld $(HDRS)
+MPS2_BSP := $(GATE_BSP) bsp/arm_semihost.c bsp/mps2/bsp_mps2.c
+$(B)/mps2-baremetal/blacklion-fsw: $(CORE) $(MPS2_BSP) bsp/mps2/bsp_machine.h bsp/mps2/start.S bsp/mps2/mps2.ld $(HDRS)
 	@mkdir -p $(@D)
-	$(BAREMETAL_CC) $(CSTD) -ffp-contract=off $(MPS2_FLAGS) $(INC) -nostartfiles \
-	  -T bsp/mps2/mps2.ld -o $@ bsp/mps2/start.S $(CORE) bsp/mps2/bsp_mps2.c -lm -lc -lgcc
+	$(BAREMETAL_CC) $(CSTD) -ffp-contract=off $(MPS2_FLAGS) $(INC) -Ibsp -Ibsp/mps2 -nostartfiles \
+	  -T bsp/mps2/mps2.ld -o $@ bsp/mps2/start.S $(CORE) $(MPS2_BSP) -lm -lc -lgcc
 
 # bare metal on QEMU's RISC-V virt, 32-bit (qemu-system-riscv32): RV32IMAFDC, hard double
 # (ilp32d), machine mode; picolibc's libc and libm (the multilib rv32imafdc/ilp32d), its
 # crt0 not used (bsp/riscv-virt/start.S)
 RISCV_VIRT_FLAGS := -march=rv32imafdc -mabi=ilp32d -mcmodel=medany --specs=picolibc.specs
+RISCV_BSP := $(GATE_BSP) bsp/riscv-virt/bsp_riscv_virt.c
 riscv-baremetal: $(B)/riscv-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
-$(B)/riscv-baremetal/blacklion-fsw: $(CORE) bsp/riscv-virt/bsp_riscv_virt.c bsp/riscv-virt/start.S bsp/riscv-virt/riscv-virt.ld $(HDRS)
+$(B)/riscv-baremetal/blacklion-fsw: $(CORE) $(RISCV_BSP) bsp/riscv-virt/bsp_machine.h bsp/riscv-virt/start.S bsp/riscv-virt/riscv-virt.ld $(HDRS)
 	@mkdir -p $(@D)
-	$(RISCV_BAREMETAL_CC) $(CSTD) -ffp-contract=off $(RISCV_VIRT_FLAGS) $(INC) -nostartfiles \
-	  -T bsp/riscv-virt/riscv-virt.ld -o $@ bsp/riscv-virt/start.S $(CORE) \
-	  bsp/riscv-virt/bsp_riscv_virt.c -lm -lc -lgcc
+	$(RISCV_BAREMETAL_CC) $(CSTD) -ffp-contract=off $(RISCV_VIRT_FLAGS) $(INC) -Ibsp -Ibsp/riscv-virt \
+	  -nostartfiles -T bsp/riscv-virt/riscv-virt.ld -o $@ bsp/riscv-virt/start.S $(CORE) \
+	  $(RISCV_BSP) -lm -lc -lgcc
 
 # ... and on its 64-bit machine (qemu-system-riscv64): RV64IMAFDC, lp64d (picolibc's default
 # multilib), the same BSP
 RISCV64_VIRT_FLAGS := -march=rv64imafdc -mabi=lp64d -mcmodel=medany --specs=picolibc.specs
 riscv64-baremetal: $(B)/riscv64-baremetal/blacklion-fsw $(B)/qemu/libblgate.so
-$(B)/riscv64-baremetal/blacklion-fsw: $(CORE) bsp/riscv-virt/bsp_riscv_virt.c bsp/riscv-virt/start.S bsp/riscv-virt/riscv-virt.ld $(HDRS)
+$(B)/riscv64-baremetal/blacklion-fsw: $(CORE) $(RISCV_BSP) bsp/riscv-virt/bsp_machine.h bsp/riscv-virt/start.S bsp/riscv-virt/riscv-virt.ld $(HDRS)
 	@mkdir -p $(@D)
-	$(RISCV_BAREMETAL_CC) $(CSTD) -ffp-contract=off $(RISCV64_VIRT_FLAGS) $(INC) -nostartfiles \
-	  -T bsp/riscv-virt/riscv-virt.ld -o $@ bsp/riscv-virt/start.S $(CORE) \
-	  bsp/riscv-virt/bsp_riscv_virt.c -lm -lc -lgcc
+	$(RISCV_BAREMETAL_CC) $(CSTD) -ffp-contract=off $(RISCV64_VIRT_FLAGS) $(INC) -Ibsp -Ibsp/riscv-virt \
+	  -nostartfiles -T bsp/riscv-virt/riscv-virt.ld -o $@ bsp/riscv-virt/start.S $(CORE) \
+	  $(RISCV_BSP) -lm -lc -lgcc
 
 # the gate: a TCG plugin for qemu-system-* (built for this host; its ABI in qemu/plugin_abi.h)
 $(B)/qemu/libblgate.so: qemu/gate.c qemu/plugin_abi.h
