@@ -257,11 +257,21 @@ def test_a_hung_fsw_on_riscv_virt_is_stopped_by_its_instruction_budget(tmp_path,
     assert "in its boot without reaching its wait point bsp_fault: hung" in boot, boot
 
 
-def test_a_fsw_that_stops_on_riscv_virt_ends_the_run_with_its_exit_code(tmp_path):
+@pytest.mark.parametrize(
+    ("variant", "at"),
+    [
+        ("arm-baremetal", 0x40D00000),
+        ("mps2-baremetal", 0x21D00000),
+        ("riscv-baremetal", 0x80D00000),
+    ],
+)
+def test_a_fsw_that_stops_ends_the_run_with_its_exit_code(tmp_path, variant, at):
     """The register file where the BSP does not look (registers_at, not bl_regfile): its
-    SBC.magic check fails, it says so on the UART and ends QEMU through the SiFive test device
-    with exit code 1 — the run fails naming it, QEMU is gone."""
-    s = _variant("riscv-baremetal", tmp_path, 5, registers_at=0x80D00000)
+    SBC.magic check fails, it says so on the UART and ends QEMU with exit code 1 — on ARM by
+    semihosting (virt's Cortex-A15: SVC 0xAB, which QEMU takes on A-profile; the BKPT 0xAB of
+    M-profile there was a prefetch abort, and the run waited out its deadline), on RISC-V
+    through the SiFive test device. The run fails naming it at once, QEMU is gone."""
+    s = _variant(variant, tmp_path, 5, registers_at=at)
     summary = _run(s, tmp_path / "run")
     assert summary["status"] == "failed", summary
     assert summary["error"].splitlines()[-1] == "RuntimeError: the FSW stopped: exit code 1"
