@@ -270,9 +270,10 @@ def test_a_fsw_that_stops_on_riscv_virt_ends_the_run_with_its_exit_code(tmp_path
 
 
 def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
+    from blacklion.models import config_table
     from blacklion.nodes.board import system
 
-    assert system.KEYS["max_instructions"] == (int, 0)
+    assert config_table(system.System)["max_instructions"] == ((int,), 0)
     sys_ = _parse(tmp_path).system
     assert system.budget(sys_, 10) == 100_000_000  # the frame's instructions, icount shift 0
     sys_.cfg["icount_shift"] = 3

@@ -15,45 +15,83 @@ from typing import TYPE_CHECKING
 from google.protobuf import symbol_database
 
 from blacklion.fields import ScenarioError
+from blacklion.models import NUM, Table, checked, key
+from blacklion.nodes.board.system import System
 
 if TYPE_CHECKING:
     from blacklion.fsw.regmap import RegisterMap
-    from blacklion.nodes.board.system import System
+    from blacklion.nodes.board.system import FullSystem
 
-CONFIG = {  # key -> (type, default); the shapes are checked by validate()
-    "datasheet": (str, ""),  # the board's datasheet (docs/datasheet.md); required
-    "fsw": (str, ""),  # the FSW executable; required
-    "emulator": (list, []),  # e.g. ["qemu-arm"]; [] = run the executable natively
-    "cycle_hz": ((int, float), 0),  # FSW cycles per sim second; 0 = the datasheet's
-    "identity": (dict, {}),  # register -> value, written once before the FSW starts
-    "clock": (dict, {}),  # cycle / seconds / subseconds -> register, written every cycle
-    "done": (str, ""),  # register the FSW counts its cycles in: checked after the first
-    "inputs": (list, []),  # [{message, type, registers = {register: field path(s)}}]
-    "outputs": (list, []),  # [{message, type, time_tag, fields = {field: register(s)}}]
-    "uplink": (dict, {}),  # {messages = [...], queue, length}: CcsdsPackets in
-    "downlink": (dict, {}),  # {message, queue, length}: CcsdsPackets out
-    "regfile": (str, ""),  # the register file's path ("" = a temporary file)
-    # "datasheet": an ELF fsw must be of the datasheet's byte order; "any": it reads its
-    # registers byte by byte in the datasheet's order, whatever its processor's
-    "elf_byte_order": (str, "datasheet"),
-    # the tick compiled (nodes/board/native.py) on the C++ Delegate; false: in Python
-    "compiled": (bool, True),
-    # the emulator's gdb stub (qemu -g): a TCP port or a Unix socket path; the FSW waits for
-    # gdb before its first instruction (docs/debugging.md)
-    "gdb_port": (int, 0),
-    "gdb_socket": (str, ""),
-    # where qemu-user puts guest memory in its own (-B): @symbol peeks read it there
-    "guest_base": (int, 0x10000000000),
-    # a full-system board (qemu-system-*, a bare-metal ELF): {machine = "virt", ...}; the keys
-    # in system.py, the machine in docs/full-system.md; {} = qemu-user or native
-    "system": (dict, {}),
-}
+
+class Clock(Table):
+    """The ``clock`` table: which registers the board writes the time to, every cycle."""
+
+    cycle: str | None = key("register of the cycle count", None)
+    seconds: str | None = key("register of the sim time's whole seconds", None)
+    subseconds: str | None = key("register of the sim time's fraction of a second", None)
+
+
+class Uplink(Table):
+    """The ``uplink`` table: CcsdsPackets in (all three keys, or no table)."""
+
+    messages: list | None = key("the CcsdsPackets message names", None, items=str)
+    queue: str | None = key("register the packets are written to", None)
+    length: str | None = key("register of the queue's length in bytes", None)
+
+
+class Downlink(Table):
+    """The ``downlink`` table: CcsdsPackets out (all three keys, or no table)."""
+
+    message: str | None = key("the CcsdsPackets message name", None)
+    queue: str | None = key("register the FSW writes the packets to", None)
+    length: str | None = key("register of the queue's length in bytes", None)
+
+
+class Config(Table):
+    """key -> its type and default; the shapes are checked by validate()."""
+
+    datasheet: str = key("the board's datasheet (docs/datasheet.md); required", "")
+    fsw: str = key("the FSW executable; required", "")
+    emulator: list = key('e.g. ["qemu-arm"]; [] = run the executable natively', [], items=str)
+    cycle_hz: NUM = key("FSW cycles per sim second; 0 = the datasheet's", 0)
+    identity: dict = key("register -> value, written once before the FSW starts", {})
+    clock: Clock = key("cycle / seconds / subseconds -> register, written every cycle", {})
+    done: str = key("register the FSW counts its cycles in: checked after the first", "")
+    inputs: list = key("[{message, type, registers = {register: field path(s)}}]", [])
+    outputs: list = key("[{message, type, time_tag, fields = {field: register(s)}}]", [])
+    uplink: Uplink = key("{messages = [...], queue, length}: CcsdsPackets in", {})
+    downlink: Downlink = key("{message, queue, length}: CcsdsPackets out", {})
+    regfile: str = key('the register file\'s path ("" = a temporary file)', "")
+    elf_byte_order: str = key(
+        '"datasheet": an ELF fsw must be of the datasheet\'s byte order; "any": it reads its'
+        " registers byte by byte in the datasheet's order, whatever its processor's",
+        "datasheet",
+    )
+    compiled: bool = key(
+        "the tick compiled (nodes/board/native.py) on the C++ Delegate; false: in Python", True
+    )
+    gdb_port: int = key(
+        "the emulator's gdb stub (qemu -g): a TCP port; the FSW waits for gdb before its first"
+        " instruction (docs/debugging.md)",
+        0,
+    )
+    gdb_socket: str = key("the emulator's gdb stub on a Unix socket path (as gdb_port)", "")
+    guest_base: int = key(
+        "where qemu-user puts guest memory in its own (-B): @symbol peeks read it there",
+        0x10000000000,
+    )
+    system: System = key(
+        'a full-system board (qemu-system-*, a bare-metal ELF): {machine = "virt", ...}; the'
+        " keys in system.py, the machine in docs/full-system.md; {} = qemu-user or native",
+        {},
+    )
+
+
 PROTO_MODULES = (
     "blacklion.sim.v1.spacecraft_pb2",
     "blacklion.sim.v1.ground_pb2",
     "blacklion.sim.v1.board_pb2",
 )
-CLOCK_KEYS = ("cycle", "seconds", "subseconds")
 
 
 @dataclasses.dataclass
@@ -113,7 +151,7 @@ class Board:
     regs: RegisterMap
     inputs: list[Input]
     outputs: list[Output]
-    system: System | None = None  # of a full-system board
+    system: FullSystem | None = None  # of a full-system board
 
 
 def validate(config: dict, source: str, field: str) -> dict:
@@ -124,12 +162,11 @@ def validate(config: dict, source: str, field: str) -> dict:
 def parse(config: dict, source: str, field: str) -> Board:
     from blacklion.fsw.datasheet import DatasheetError
     from blacklion.fsw.regmap import RegisterMap
-    from blacklion.nodes import validate_config
 
-    cfg = validate_config(CONFIG, config, source, field)
-    for key in ("datasheet", "fsw"):
-        if not cfg[key]:
-            raise _err(source, f"{field}.{key}", "required")
+    cfg = checked(Config, config, source, field)
+    for name in ("datasheet", "fsw"):
+        if not cfg[name]:
+            raise _err(source, f"{field}.{name}", "required")
     try:
         regs = RegisterMap(_resolve(cfg["datasheet"], source))
     except (OSError, DatasheetError) as exc:
@@ -157,24 +194,22 @@ def parse(config: dict, source: str, field: str) -> Board:
     for r in list(cfg["identity"]) + [cfg["done"]] * bool(cfg["done"]):
         reg(r, f"{field}.identity")
     for k, r in cfg["clock"].items():
-        if k not in CLOCK_KEYS:
-            raise _err(source, f"{field}.clock.{k}", f"unknown (known: {', '.join(CLOCK_KEYS)})")
         reg(r, f"{field}.clock.{k}")
     inputs = [_input(x, source, f"{field}.inputs[{i}]", reg) for i, x in enumerate(cfg["inputs"])]
     outputs = [
         _output(x, source, f"{field}.outputs[{i}]", reg) for i, x in enumerate(cfg["outputs"])
     ]
-    for key, need in (
+    for name, need in (
         ("uplink", ("messages", "queue", "length")),
         ("downlink", ("message", "queue", "length")),
     ):
-        q = cfg[key]
+        q = cfg[name]
         if q:
             missing = [k for k in need if k not in q]
             if missing:
-                raise _err(source, f"{field}.{key}", f"needs {', '.join(need)}")
-            reg(q["queue"], f"{field}.{key}.queue")
-            reg(q["length"], f"{field}.{key}.length")
+                raise _err(source, f"{field}.{name}", f"needs {', '.join(need)}")
+            reg(q["queue"], f"{field}.{name}.queue")
+            reg(q["length"], f"{field}.{name}.length")
     return Board(cfg, regs, inputs, outputs, machine)
 
 

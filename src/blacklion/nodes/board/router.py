@@ -25,7 +25,7 @@ from typing import Any
 
 from blacklion.nodes.board import debug, native, system
 from blacklion.nodes.board.config import parse
-from blacklion.nodes.board.system import System
+from blacklion.nodes.board.system import FullSystem
 from blacklion.router import NodeContext, Router
 from blacklion.sim.v1.board_pb2 import FswCpu
 from blacklion.sim.v1.spacecraft_pb2 import CcsdsPackets
@@ -172,7 +172,7 @@ class BoardRouter(Router):
         if self.system:
             self.pending.append((self.cpu_name, self._cpu(t_ns, self.system)))
 
-    def _cpu(self, t_ns: int, sys_: System) -> FswCpu:
+    def _cpu(self, t_ns: int, sys_: FullSystem) -> FswCpu:
         """This tick's cycles' guest instructions; guest time = instructions << icount shift
         (the definition of -icount: each instruction takes 2**shift ns of guest time)."""
         n, self.tick_insns = self.tick_insns, []
@@ -258,7 +258,7 @@ class BoardRouter(Router):
         if dn:
             self._drain_downlink(dn, tm)
 
-    def _gate(self, k: int, sys_: System) -> bool:
+    def _gate(self, k: int, sys_: FullSystem) -> bool:
         """The gate's answer: 'c' and the cycle's instruction count ('C': the first cycle's ack,
         the FSW held there until the board writes a byte; returns whether). A FSW that never comes
         back to its wait point is hung: over its instruction budget the gate answers 'h' (the

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from blacklion.fields import ScenarioError
+from blacklion.models import NUM, Table, checked, key
 
 # the machines a board can be: an id -> the machine (-M; default: the id), emulator -> ELF
 # e_machine, where RAM starts, the default CPU (its BSP in fsw/bsp/), the memory an ELF may
@@ -54,33 +55,47 @@ def machine(name: str, emulator: str) -> dict[str, Any] | None:
 
 E_MACHINE_NAMES = {2: "SPARC", 3: "x86", 8: "MIPS", 20: "PowerPC", 21: "PowerPC64", 40: "ARM",
                    43: "SPARC V9", 62: "x86-64", 183: "AArch64", 243: "RISC-V"}  # fmt: skip
-KEYS = {  # key -> (type, default)
-    "machine": (str, ""),  # a MACHINES name; required
-    "cpu": (str, ""),  # "" = the machine's
-    "ram_mib": (int, 16),  # guest RAM, MiB
-    "gate": (str, "fsw/build/qemu/libblgate.so"),  # the TCG plugin (make -C fsw arm-baremetal)
-    "wait": (str, "bsp_gate"),  # ELF symbol: the FSW's wait point
-    # ELF symbol: the FSW's ack point, where its cycle's outputs are done (it may go on: the
-    # BSP's sleep until the next frame); an ELF without it acks at the wait point; "" = none
-    "done": (str, "bsp_ack"),
-    "registers": (str, "bl_regfile"),  # ELF symbol: the register file's physical address
-    "registers_at": (int, 0),  # or the address itself (0 = the symbol's)
-    # ELF symbol: the BSP's clock block (the cycle's start in guest time, the epoch: guest
-    # time mapped to sim time); an ELF without it reads guest time unmapped; "" = none
-    "clock": (str, "bl_clock"),
-    "icount_shift": (int, 0),  # guest ns per instruction = 2**shift
-    # guest instructions one cycle may run before reaching the wait point (else: hung, the
-    # same cycle and count on every run); 0 = its frame's (1 s / cycle_hz >> icount_shift),
-    # -1 = no limit (the gate's inline count: no call per translation block)
-    "max_instructions": (int, 0),
-    "deadline_s": ((int, float), 10.0),  # wall time for one cycle to reach the wait point
-}
+
+
+class System(Table):
+    """The ``system`` table of a board's config."""
+
+    machine: str = key("a MACHINES name; required", "")
+    cpu: str = key('"" = the machine\'s', "")
+    ram_mib: int = key("guest RAM, MiB", 16)
+    gate: str = key("the TCG plugin (make -C fsw arm-baremetal)", "fsw/build/qemu/libblgate.so")
+    wait: str = key("ELF symbol: the FSW's wait point", "bsp_gate")
+    done: str = key(
+        "ELF symbol: the FSW's ack point, where its cycle's outputs are done (it may go on:"
+        " the BSP's sleep until the next frame); an ELF without it acks at the wait point;"
+        ' "" = none',
+        "bsp_ack",
+    )
+    registers: str = key("ELF symbol: the register file's physical address", "bl_regfile")
+    registers_at: int = key("or the address itself (0 = the symbol's)", 0)
+    clock: str = key(
+        "ELF symbol: the BSP's clock block (the cycle's start in guest time, the epoch: guest"
+        ' time mapped to sim time); an ELF without it reads guest time unmapped; "" = none',
+        "bl_clock",
+    )
+    icount_shift: int = key("guest ns per instruction = 2**shift", 0)
+    max_instructions: int = key(
+        "guest instructions one cycle may run before reaching the wait point (else: hung, the"
+        " same cycle and count on every run); 0 = its frame's (1 s / cycle_hz >> icount_shift),"
+        " -1 = no limit (the gate's inline count: no call per translation block)",
+        0,
+    )
+    deadline_s: NUM = key("wall time for one cycle to reach the wait point", 10.0)
+
+
 PAGE = 4096
 CLOCK_BYTES = 24  # the clock block: u64 next_ns (each cycle), u64 epoch_ns, u64 first_ns
 
 
 @dataclasses.dataclass
-class System:
+class FullSystem:
+    """The ``system`` table as the node uses it: checked against the machine and the ELF."""
+
     cfg: dict
     ram_base: int
     ram_bytes: int
@@ -101,12 +116,10 @@ def _err(source, field, text):
     return ScenarioError(source, field, text)
 
 
-def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> System:
+def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> FullSystem:
     """The ``system`` table checked against the machine, the emulator and the FSW's ELF."""
-    from blacklion.nodes import validate_config
-
     where = f"{field}.system"
-    s = validate_config(KEYS, cfg["system"], source, where)
+    s = checked(System, cfg["system"], source, where)
     emu = os.path.basename(cfg["emulator"][0]) if cfg["emulator"] else ""
     m = machine(s["machine"], emu)
     if m is None:
@@ -129,7 +142,7 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
                    "or -1 (no limit)")  # fmt: skip
     if s["deadline_s"] <= 0:
         raise _err(source, f"{where}.deadline_s", "seconds > 0")
-    sys_ = System(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None, m=m)
+    sys_ = FullSystem(s, m["ram_base"], s["ram_mib"] << 20, None, s["registers_at"] or None, m=m)
     if fsw.is_file():
         _check_elf(sys_, m["emulators"][emu], fsw, cfg["fsw"], source, field)
     if sys_.regs_at is not None:
@@ -137,7 +150,7 @@ def parse(cfg: dict, regfile_bytes: int, fsw: Path, source: str, field: str) -> 
     return sys_
 
 
-def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field) -> None:
+def _check_elf(sys_: FullSystem, machine: tuple, fsw: Path, name: str, source, field) -> None:
     from blacklion.nodes.board.debug import Elf
 
     head = fsw.read_bytes()[:20]
@@ -154,12 +167,12 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
                    f"{sys_.cfg['machine']!r} ({next(iter(sys_.m['emulators']))}) runs "
                    f"{bits}-bit {machine[1]} ELFs")  # fmt: skip
     symbols = Elf.read(str(fsw)).symbols
-    for key in ("wait", "registers"):
-        if key == "registers" and sys_.regs_at is not None:
+    for k in ("wait", "registers"):
+        if k == "registers" and sys_.regs_at is not None:
             continue
-        sym = sys_.cfg[key]
+        sym = sys_.cfg[k]
         if sym not in symbols and not _absolute(fsw, sym):
-            raise _err(source, f"{field}.fsw", f"{name} has no symbol {sym!r} (system.{key}): "
+            raise _err(source, f"{field}.fsw", f"{name} has no symbol {sym!r} (system.{k}): "
                        "not built with a bare-metal BSP "
                        f"({sys_.m['bsp']})")  # fmt: skip
     _check_segments(sys_, fsw, name, source, field)
@@ -176,7 +189,7 @@ def _check_elf(sys_: System, machine: tuple, fsw: Path, name: str, source, field
         sys_.regs_at = symbols[sym][0] if sym in symbols else _absolute(fsw, sym)
 
 
-def _check_segments(sys_: System, fsw: Path, name: str, source, field) -> None:
+def _check_segments(sys_: FullSystem, fsw: Path, name: str, source, field) -> None:
     """Every segment QEMU loads (its physical address, as QEMU's ELF loader takes it) lies in
     the machine's memory: an ELF linked for another machine of the same processor (virt's
     RAM at 0x40000000, mps2's SSRAM at 0) is refused here, not left to fault in the guest."""
@@ -226,7 +239,7 @@ def _absolute(fsw: Path, sym: str) -> int | None:
     return None
 
 
-def _check_window(sys_: System, size: int, source: str, where: str) -> None:
+def _check_window(sys_: FullSystem, size: int, source: str, where: str) -> None:
     lo, hi = sys_.ram_base, sys_.ram_base + sys_.ram_bytes
     at = sys_.regs_at
     assert at is not None  # given, or _check_elf found it
@@ -241,14 +254,14 @@ def _check_window(sys_: System, size: int, source: str, where: str) -> None:
                    f"outside the guest's RAM {lo:#x}-{hi:#x} (system.ram_mib)")  # fmt: skip
 
 
-def budget(sys_: System, hz: int) -> int:
+def budget(sys_: FullSystem, hz: int) -> int:
     """The instructions a cycle may run (system.max_instructions; 0: its frame's under icount,
     1 s / cycle_hz >> icount_shift); 0 = no limit."""
     n = sys_.cfg["max_instructions"]
     return max(n, 0) if n else (1_000_000_000 // hz) >> sys_.cfg["icount_shift"]
 
 
-def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int,
+def command(cfg: dict, sys_: FullSystem, ram_path: str, bell_fd: int, ack_fd: int,
             hz: int) -> list[str]:  # fmt: skip
     """The qemu-system command line: the machine on the shared RAM file, icount, the gate (and
     its instruction budget), the UART on stderr, semihosting (the FSW's exit), the ELF by
@@ -272,7 +285,7 @@ def command(cfg: dict, sys_: System, ram_path: str, bell_fd: int, ack_fd: int,
     return cmd + list(cfg["emulator"][1:])
 
 
-def check_launch(sys_: System, cfg: dict, size: int) -> None:
+def check_launch(sys_: FullSystem, cfg: dict, size: int) -> None:
     """At the run's start: the ELF and the gate are built (the scenario may load before)."""
     fsw, where = Path(cfg["fsw"]), "config"
     if sys_.wait_at is None:
