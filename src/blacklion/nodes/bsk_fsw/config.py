@@ -1,4 +1,4 @@
-"""Config of the Basilisk flight-software node: ``CONFIG`` and ``validate`` (as in
+"""Config of the Basilisk flight-software node: its model ``Config`` and ``validate`` (as in
 ``nodes/basilisk/config.py``, whose field checks it shares)."""
 
 from __future__ import annotations
@@ -7,12 +7,9 @@ import dataclasses
 
 import numpy as np
 
-from blacklion.nodes import validate_config
+from blacklion.models import NUM, SECONDS, Table, checked, filled, key
+from blacklion.nodes import REGISTRY
 from blacklion.nodes.basilisk.config import (
-    CONFIG as SC_CONFIG,
-)
-from blacklion.nodes.basilisk.config import (
-    NUM,
     Fields,
     WheelsConfig,
     inertia,
@@ -24,25 +21,37 @@ from blacklion.nodes.basilisk.config import (
 GUIDANCE = ("inertial3D", "sunSafePoint")
 NAV = ("truth", "sensors")
 
-CONFIG = {
-    "spacecraft": (str, "sc"),  # the spacecraft node's name: its messages are <spacecraft>.*
-    "nav": (str, "truth"),  # attitude and rate from <sc>.truth, or from <sc>.<head> and <sc>.imu
-    "star_trackers": (list, ["st1", "st2"]),  # nav = "sensors": heads, in order of preference
-    "guidance": (str, "inertial3D"),  # or "sunSafePoint" (sun direction from <sc>.sun)
-    "sigma_rn": (list, [0.0, 0.0, 0.0]),  # inertial3D: the reference attitude, MRP
-    "sun_axis_b": (list, [0.0, 0.0, 1.0]),  # sunSafePoint: the body axis to point at the sun
-    "sun_spin_rate_rad_s": (NUM, 0.0),  # sunSafePoint: spin about the sun line
-    "K": (NUM, 3.5),  # mrpFeedback attitude gain, N m
-    "P": (NUM, 30.0),  # mrpFeedback rate gain, N m s
-    "Ki": (NUM, -1.0),  # mrpFeedback integral gain, 1/s; < 0 = off
-    "integral_limit_n_m": (NUM, 0.0),  # mrpFeedback integral torque limit
-    "inertia_kg_m2": (list, SC_CONFIG["inertia_kg_m2"][1]),  # what the FSW believes
-    "wheels": (dict, SC_CONFIG["wheels"][1]),  # the wheels as the FSW knows them (same table)
-    "control_axes_b": (list, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
-    "voltage_min_v": (NUM, 0.0),  # rwMotorVoltage VMin
-    "voltage_max_v": (NUM, 10.0),  # rwMotorVoltage VMax (the voltage of u_max)
-    "task_period_s": (NUM + (str,), 0),  # FSW rate; 0 = the scenario's dt, else a multiple of it
-}
+
+def _spacecraft(name: str):
+    """The default of the spacecraft's (basilisk) config key ``name``: the FSW believes it."""
+    return REGISTRY["basilisk"].model().model_fields[name].default
+
+
+class Config(Table):
+    spacecraft: str = key("the spacecraft node's name: its messages are <spacecraft>.*", "sc")
+    nav: str = key("attitude and rate from <sc>.truth, or from <sc>.<head> and <sc>.imu", "truth")
+    star_trackers: list = key(
+        'nav = "sensors": heads, in order of preference', ["st1", "st2"], items=str
+    )
+    guidance: str = key('or "sunSafePoint" (sun direction from <sc>.sun)', "inertial3D")
+    sigma_rn: list = key("inertial3D: the reference attitude, MRP", [0.0, 0.0, 0.0], items=float)
+    sun_axis_b: list = key(
+        "sunSafePoint: the body axis to point at the sun", [0.0, 0.0, 1.0], items=float
+    )
+    sun_spin_rate_rad_s: NUM = key("sunSafePoint: spin about the sun line", 0.0)
+    K: NUM = key("mrpFeedback attitude gain, N m", 3.5)
+    P: NUM = key("mrpFeedback rate gain, N m s", 30.0)
+    Ki: NUM = key("mrpFeedback integral gain, 1/s; < 0 = off", -1.0)
+    integral_limit_n_m: NUM = key("mrpFeedback integral torque limit", 0.0)
+    inertia_kg_m2: list = key("what the FSW believes", _spacecraft("inertia_kg_m2"))
+    wheels: dict = key("the wheels as the FSW knows them (same table)", _spacecraft("wheels"))
+    control_axes_b: list = key(
+        "the controlled body axes: 1 to 3 (3-vectors)",
+        [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+    )
+    voltage_min_v: NUM = key("rwMotorVoltage VMin", 0.0)
+    voltage_max_v: NUM = key("rwMotorVoltage VMax (the voltage of u_max)", 10.0)
+    task_period_s: SECONDS = key("FSW rate; 0 = the scenario's dt, else a multiple of it", 0)
 
 
 @dataclasses.dataclass
@@ -67,7 +76,7 @@ class FswConfig:
 
 
 def parse(config: dict, source: str = "config", field: str = "config") -> FswConfig:
-    c = validate_config(CONFIG, config, source, field)
+    c = checked(Config, config, source, field)
     f = Fields(source, field)
     heads = c["star_trackers"]
     if not all(isinstance(h, str) and h.isidentifier() for h in heads):
@@ -75,7 +84,7 @@ def parse(config: dict, source: str = "config", field: str = "config") -> FswCon
     if c["nav"] == "sensors" and not heads:
         raise f.at("star_trackers").error("nav = 'sensors' needs at least one head")
     axes_v = c["control_axes_b"]
-    if not isinstance(axes_v, list) or not 1 <= len(axes_v) <= 3:
+    if not 1 <= len(axes_v) <= 3:
         raise f.at("control_axes_b").error("must be a list of 1 to 3 axes (3-vectors)")
     axes = np.array(
         [unit(f.at("control_axes_b").at(i).vector(a, nonzero=True)) for i, a in enumerate(axes_v)]
@@ -109,7 +118,7 @@ def parse(config: dict, source: str = "config", field: str = "config") -> FswCon
 
 def validate(config: dict, source: str, field: str) -> dict:
     parse(config, source, field)
-    return validate_config(CONFIG, config, source, field)
+    return filled(Config, config)
 
 
 def check_task_period(period_ns: int, dt_ns: int, field: str = "config.task_period_s") -> int:
