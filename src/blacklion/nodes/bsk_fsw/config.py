@@ -24,7 +24,7 @@ NAV = ("truth", "sensors")
 
 def _spacecraft(name: str):
     """The default of the spacecraft's (basilisk) config key ``name``: the FSW believes it."""
-    return REGISTRY["basilisk"].model().model_fields[name].default
+    return REGISTRY["basilisk"].schema()[name][1]
 
 
 class Config(Table):
