@@ -104,8 +104,16 @@ registers = {{ "{reg}" = {field} }}
          "[]", "nodes[0].config.inputs[0].type", "no protobuf message type"),
         (INPUT.format(type="blacklion.sim.v1.RateMeasurement", reg="GYRO.omega", field='"valid"'),
          "[]", "nodes[0].config.inputs[0].registers.GYRO.omega", "1 field(s) for a register of 3"),
+        ('clock = { cycel = "CTRL.cycle" }\n', "[]", "nodes[0].config.clock.cycel",
+         "unknown key (did you mean 'cycle'?)"),
+        ('downlink = { message = "tm", queue = "Q", length = "L", bytes = 4 }\n', "[]",
+         "nodes[0].config.downlink.bytes", "unknown key (known: length, message, queue)"),
+        ("downlink = { queue = 'Q' }\n", "[]", "nodes[0].config.downlink",
+         "needs message, queue, length"),
+        ('system = { machine = "virt", ram_mib = "16" }\n', "[]", "nodes[0].config.system.ram_mib",
+         "must be int (got '16')"),
     ],
-    ids=["emulator", "register", "field", "type", "count"],
+    ids=["emulator", "register", "field", "type", "count", "clock", "downlink", "needs", "system"],
 )  # fmt: skip
 def test_a_bad_wiring_is_a_one_line_error_naming_the_field(tmp_path, extra, emulator, field, words):
     p = tmp_path / "s.toml"
