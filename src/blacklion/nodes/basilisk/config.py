@@ -1,7 +1,7 @@
-"""Config of the Basilisk spacecraft node: ``CONFIG`` (key -> (types, default)) and ``validate``,
-which checks everything else (shapes, ranges, wheel types, positive-definite inertia) and names
-the field on error, e.g.
-``scenario.toml: nodes[0].config.inertia_kg_m2: must be symmetric positive definite``.
+"""Config of the Basilisk spacecraft node: its model ``Config`` (blacklion.models: keys, types,
+defaults; a model per sub-table, ``Wheels``, ``StarTracker``, ...) and ``validate``, which checks
+everything else (shapes, ranges, wheel types, positive-definite inertia) and names the field on
+error, e.g. ``scenario.toml: nodes[0].config.inertia_kg_m2: must be symmetric positive definite``.
 
 This module imports no Basilisk (the scenario loader imports it): ``parse`` turns a checked
 table into a ``SpacecraftConfig`` of plain numbers and numpy arrays for ``sim.py``.
@@ -16,9 +16,12 @@ from typing import Any
 import numpy as np
 
 from blacklion.fields import ScenarioError, seconds_to_ns
+from blacklion.models import NUM as NUMBER
+from blacklion.models import SECONDS, Table, checked, config_table, key
 from blacklion.nodes import validate_config
 
-NUM = (int, float)
+NUM = (int, float)  # the numbers of the hand checks (isinstance; other nodes' configs import it)
+AXES = NUMBER | list  # a number for every axis, or one per axis
 
 # rwFactory types (Basilisk.utilities.simIncludeRW) -> the max_momentum_nms values they accept
 # (None: the type has one fixed momentum capacity)
@@ -31,6 +34,14 @@ WHEEL_TYPES: dict[str, tuple[float, ...] | None] = {
 }
 WHEEL_MODELS = ("BalancedWheels", "JitterSimple", "JitterFullyCoupled")
 LAYOUTS = ("pyramid", "three_axis_skew", "custom")
+MAX_THRUSTERS = 36  # THRArrayOnTimeCmdMsgPayload.OnTimeRequest[MAX_EFF_CNT]
+TANK_MODELS = {
+    "constant_volume": "FuelTankModelConstantVolume",
+    "constant_density": "FuelTankModelConstantDensity",
+}
+MAGNETIC_MODELS = ("dipole", "wmm")
+# WMM2025 (the coefficient file the PyPI package pygeomag installs): its validity
+WMM_VALID = ("2025-01-01", "2030-01-01")
 
 DEFAULT_WHEELS = {
     "type": "Honeywell_HR16",
@@ -42,125 +53,144 @@ DEFAULT_STAR_TRACKERS = [
     {"name": "st2", "boresight_b": [0.0, -0.70710678118654757, 0.70710678118654757]},
 ]
 
-CONFIG = {
-    "mass_kg": (NUM, 750.0),
-    "inertia_kg_m2": (list, [[900.0, 0.0, 0.0], [0.0, 800.0, 0.0], [0.0, 0.0, 600.0]]),
-    "sigma_bn": (list, [0.0, 0.0, 0.0]),  # initial attitude, MRP
-    "omega_bn_b_rad_s": (list, [0.0, 0.0, 0.0]),  # initial rate
-    "orbit": (dict, {}),  # classical elements about the Earth; {} = fixed position, no gravity
-    "position_n_m": (list, [7.0e6, 0.0, 0.0]),  # the fixed position when there is no orbit
-    "task_period_s": (NUM + (str,), 0),  # Basilisk integration step; 0 = the scenario's dt
-    "wheels": (dict, DEFAULT_WHEELS),
-    "voltage_to_torque_n_m_v": (NUM, 0.02),  # motor gain of motorVoltageInterface
-    "voltage_command": (str, "fsw.rw_voltage"),  # message name of the wheel voltage command
-    "max_voltage_v": (NUM, 0.0),  # motor driver saturation, |V| clipped to it; 0 = none
-    "star_trackers": (list, DEFAULT_STAR_TRACKERS),
-    "imu": (dict, {}),
-    "css": (list, []),
-    "sun_direction_n": (list, [1.0, 0.0, 0.0]),  # fixed inertial sun direction
+
+class Orbit(Table):
+    """Classical elements about the Earth: all six, or none (``{}``)."""
+
+    a_m: NUMBER | None = key("semi-major axis", None)
+    e: NUMBER | None = key("eccentricity, in [0, 1)", None)
+    i_deg: NUMBER | None = key("inclination", None)
+    raan_deg: NUMBER | None = key("right ascension of the ascending node", None)
+    argp_deg: NUMBER | None = key("argument of periapsis", None)
+    f_deg: NUMBER | None = key("true anomaly", None)
+
+
+class Wheels(Table):
+    type: str = key("rwFactory type", "Honeywell_HR16", enum=tuple(WHEEL_TYPES))
+    max_momentum_nms: NUMBER = key("momentum capacity (one of the type's)", 50.0)
+    layout: str = key("spin axes: a pyramid, x/y/z + skew, or spin_axes_b", "pyramid", enum=LAYOUTS)
+    pyramid_elevation_deg: NUMBER = key(
+        "elevation of the pyramid's axes", math.degrees(math.atan(1 / math.sqrt(2)))
+    )
+    spin_axes_b: list | None = key('layout = "custom": one 3-vector per wheel', None)
+    initial_speed_rpm: list | None = key("one per wheel; default: all 0", None, items=float)
+    model: str = key("Basilisk's wheel model", "BalancedWheels", enum=WHEEL_MODELS)
+    use_friction: bool = key("Coulomb/viscous friction of the type", False)
+    use_max_torque: bool = key("the type's torque limit", True)
+
+
+class StarTracker(Table):
+    name: str | None = key("the head's name (required), e.g. 'st1'", None)
+    boresight_b: list | None = key("the head's boresight in B (required)", None, items=float)
+    noise_std_rad: AXES = key("per axis, of the Gauss-Markov increment", 1e-4)
+    noise_correlation: NUMBER = key("Gauss-Markov propagation a (A = a I): 0 white, 1 walk", 0.0)
+    walk_bounds_rad: AXES = key("<= 0: unbounded", 0.0)
+    sun_exclusion_deg: NUMBER = key("no attitude with the sun this close to the boresight", 30.0)
+
+
+class Imu(Table):
+    noise_std_rad_s: AXES = key("per axis, of the Gauss-Markov increment", 1e-5)
+    noise_correlation: NUMBER = key("Gauss-Markov propagation a: 0 white, 1 walk", 0.0)
+    walk_bounds_rad_s: AXES = key("<= 0: unbounded", 0.0)
+    bias_rad_s: AXES = key("constant rate bias", 0.0)
+    max_rate_rad_s: NUMBER = key("saturation", 1e6)
+    platform_ypr_deg: list = key("body -> platform 3-2-1 angles", [0.0, 0.0, 0.0], items=float)
+
+
+class Css(Table):
+    normal_b: list | None = key("the sensor's normal in B (required)", None, items=float)
+    fov_deg: NUMBER = key("half-angle", 90.0)
+    scale: NUMBER = key("output at normal incidence", 1.0)
+    noise_std: NUMBER = key("white noise of the output", 0.0)
+
+
+class Srp(Table):
+    area_m2: NUMBER = key("the cannonball's cross-section", 4.0)
+    reflection: NUMBER = key("coefficient of reflection C_R, in [1, 2]", 1.3)
+
+
+class Facet(Table):
+    area_m2: NUMBER | None = key("the facet's area (required)", None)
+    normal_b: list | None = key("outward normal, in B (normalized; required)", None, items=float)
+    position_b_m: list = key("centre of pressure relative to B, in B", [0.0, 0.0, 0.0], items=float)
+    specular: NUMBER = key("specular reflection coefficient", 0.0)
+    diffuse: NUMBER = key("diffuse reflection coefficient; absorbed: 1 - specular - diffuse", 0.0)
+
+
+class Drag(Table):
+    area_m2: NUMBER = key("the cannonball's cross-section", 4.0)
+    cd: NUMBER = key("drag coefficient", 2.2)
+    base_density_kg_m3: NUMBER = key("density at the Earth's surface", 1.217)
+    scale_height_m: NUMBER = key("the exponential atmosphere's scale height", 8500.0)
+
+
+class Magnetometer(Table):
+    noise_std_t: AXES = key("per axis, white", 1e-8)
+    bias_t: AXES = key("constant bias", 0.0)
+    scale: NUMBER = key("scale factor", 1.0)
+    platform_ypr_deg: list = key("body -> sensor 3-2-1 angles", [0.0, 0.0, 0.0], items=float)
+
+
+class TorqueBars(Table):
+    axes_b: list = key("one axis per bar", [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    max_dipole_a_m2: NUMBER = key("each bar's saturation", 30.0)
+    command: str = key("message name of the dipole command", "fsw.mtb_dipole")
+
+
+class Thruster(Table):
+    position_b_m: list | None = key("where it acts, from B, in B (required)", None, items=float)
+    direction_b: list | None = key("its direction in B (normalized; required)", None, items=float)
+    max_thrust_n: NUMBER | None = key("thrust when on (required)", None)
+    isp_s: NUMBER | None = key("steady-state specific impulse (required)", None)
+    min_on_time_s: NUMBER = key("shorter requests do not start a firing", 0.0)
+
+
+class FuelTank(Table):
+    propellant_kg: NUMBER | None = key("the propellant at the start (required)", None)
+    radius_m: NUMBER | None = key("the spherical tank's radius (required)", None)
+    position_b_m: list = key("the tank's centre relative to B, in B", [0.0, 0.0, 0.0], items=float)
+    model: str = key("Basilisk's tank model", "constant_volume", enum=tuple(TANK_MODELS))
+
+
+class Config(Table):
+    mass_kg: NUMBER = key("the spacecraft's mass", 750.0)
+    inertia_kg_m2: list = key(
+        "about the centre of mass, in B", [[900.0, 0.0, 0.0], [0.0, 800.0, 0.0], [0.0, 0.0, 600.0]]
+    )
+    sigma_bn: list = key("initial attitude, MRP", [0.0, 0.0, 0.0], items=float)
+    omega_bn_b_rad_s: list = key("initial rate", [0.0, 0.0, 0.0], items=float)
+    orbit: Orbit = key("classical elements about the Earth; {} = fixed position, no gravity", {})
+    position_n_m: list = key("the position when there is no orbit", [7.0e6, 0.0, 0.0], items=float)
+    task_period_s: SECONDS = key("Basilisk integration step; 0 = the scenario's dt", 0)
+    wheels: Wheels = key("the reaction wheels", DEFAULT_WHEELS)
+    voltage_to_torque_n_m_v: NUMBER = key("motor gain of motorVoltageInterface", 0.02)
+    voltage_command: str = key("message name of the wheel voltage command", "fsw.rw_voltage")
+    max_voltage_v: NUMBER = key("motor driver saturation, |V| clipped to it; 0 = none", 0.0)
+    star_trackers: list[StarTracker] = key("the star tracker heads", DEFAULT_STAR_TRACKERS)
+    imu: Imu = key("the rate gyro", {})
+    css: list[Css] = key("coarse sun sensors, one table each", [])
+    sun_direction_n: list = key("fixed inertial sun direction", [1.0, 0.0, 0.0], items=float)
     # the environment (issue 30): each off by default
-    "epoch_utc": (str, ""),  # the scenario start in UTC, ISO 8601 ("2026-03-20T12:00:00")
-    "ephemeris": (bool, False),  # Sun, Earth, Moon from SPICE (DE440) at epoch_utc
-    "eclipse": (bool, False),  # Earth and Moon shadow: CSS, star tracker exclusion, SRP
-    "gravity_gradient": (bool, False),  # gravity-gradient torque of the Earth (needs orbit)
-    "srp": (dict, {}),  # cannonball solar radiation pressure; {} = off
-    "srp_facets": (list, []),  # faceted solar radiation pressure (instead of srp); [] = off
-    "drag": (dict, {}),  # exponential atmosphere and cannonball drag; {} = off (needs orbit)
-    "magnetic_field": ((bool, str), False),  # true or "dipole": centered dipole; "wmm": WMM2025
-    "magnetometer": (dict, {}),  # three-axis magnetometer; {} = none (needs magnetic_field)
-    "torque_bars": (dict, {}),  # magnetic torque bars; {} = none (needs magnetic_field)
+    epoch_utc: str = key('the scenario start in UTC, ISO 8601 ("2026-03-20T12:00:00")', "")
+    ephemeris: bool = key("Sun, Earth, Moon from SPICE (DE440) at epoch_utc", False)
+    eclipse: bool = key("Earth and Moon shadow: CSS, star tracker exclusion, SRP", False)
+    gravity_gradient: bool = key("gravity-gradient torque of the Earth (needs orbit)", False)
+    srp: Srp = key("cannonball solar radiation pressure; {} = off", {})
+    srp_facets: list[Facet] = key("faceted solar radiation pressure (instead of srp); [] = off", [])
+    drag: Drag = key("exponential atmosphere and cannonball drag; {} = off (needs orbit)", {})
+    magnetic_field: bool | str = key('true or "dipole": centered dipole; "wmm": WMM2025', False)
+    magnetometer: Magnetometer = key("3-axis magnetometer; {} = none (needs magnetic_field)", {})
+    torque_bars: TorqueBars = key("magnetic torque bars; {} = none (needs magnetic_field)", {})
     # propulsion (issue 30): thrusters commanded by on-time, burning the fuel tank's propellant
-    "thrusters": (list, []),  # one table per thruster; [] = none
-    "thruster_command": (str, "fsw.thr_on_time"),  # message name of the on-time command
-    "fuel_tank": (dict, {}),  # the thrusters' propellant; {} = none (needed by thrusters)
-    "plot": (bool, False),  # write <node>_sigma_omega.png into $BLACKLION_RUN_DIR at the end
-}
+    thrusters: list[Thruster] = key("one table per thruster; [] = none", [])
+    thruster_command: str = key("message name of the on-time command", "fsw.thr_on_time")
+    fuel_tank: FuelTank = key("the thrusters' propellant; {} = none (needed by thrusters)", {})
+    plot: bool = key("write <node>_sigma_omega.png into $BLACKLION_RUN_DIR at the end", False)
 
-SRP_KEYS = {
-    "area_m2": (NUM, 4.0),  # the cannonball's cross-section
-    "reflection": (NUM, 1.3),  # coefficient of reflection C_R, in [1, 2]
-}
-DRAG_KEYS = {
-    "area_m2": (NUM, 4.0),
-    "cd": (NUM, 2.2),
-    "base_density_kg_m3": (NUM, 1.217),  # density at the Earth's surface
-    "scale_height_m": (NUM, 8500.0),
-}
-MAGNETOMETER_KEYS = {
-    "noise_std_t": (NUM + (list,), 1e-8),  # per axis, white
-    "bias_t": (NUM + (list,), 0.0),
-    "scale": (NUM, 1.0),
-    "platform_ypr_deg": (list, [0.0, 0.0, 0.0]),  # body -> sensor 3-2-1 angles
-}
-TORQUE_BAR_KEYS = {
-    "axes_b": (list, [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),  # one per bar
-    "max_dipole_a_m2": (NUM, 30.0),
-    "command": (str, "fsw.mtb_dipole"),  # message name of the dipole command
-}
 
-FACET_KEYS = {
-    "area_m2": (NUM, None),
-    "normal_b": (list, None),  # outward normal, in B (normalized)
-    "position_b_m": (list, [0.0, 0.0, 0.0]),  # centre of pressure relative to B, in B
-    "specular": (NUM, 0.0),  # specular reflection coefficient
-    "diffuse": (NUM, 0.0),  # diffuse reflection coefficient; absorbed: 1 - specular - diffuse
-}
-THRUSTER_KEYS = {
-    "position_b_m": (list, None),  # where the thrust acts, relative to B, in B
-    "direction_b": (list, None),  # the thrust's direction on the spacecraft, in B (normalized)
-    "max_thrust_n": (NUM, None),
-    "isp_s": (NUM, None),  # steady-state specific impulse
-    "min_on_time_s": (NUM, 0.0),  # shorter requests do not start a firing
-}
-MAX_THRUSTERS = 36  # THRArrayOnTimeCmdMsgPayload.OnTimeRequest[MAX_EFF_CNT]
-TANK_MODELS = {
-    "constant_volume": "FuelTankModelConstantVolume",
-    "constant_density": "FuelTankModelConstantDensity",
-}
-FUEL_TANK_KEYS = {
-    "propellant_kg": (NUM, None),  # the propellant at the start
-    "radius_m": (NUM, None),  # the spherical tank's radius
-    "position_b_m": (list, [0.0, 0.0, 0.0]),  # the tank's centre relative to B, in B
-    "model": (str, "constant_volume"),  # Basilisk's tank model (TANK_MODELS)
-}
-MAGNETIC_MODELS = ("dipole", "wmm")
-# WMM2025 (the coefficient file the PyPI package pygeomag installs): its validity
-WMM_VALID = ("2025-01-01", "2030-01-01")
-
-ORBIT_KEYS = ("a_m", "e", "i_deg", "raan_deg", "argp_deg", "f_deg")
-WHEEL_KEYS = {
-    "type": (str, "Honeywell_HR16"),
-    "max_momentum_nms": (NUM, 50.0),
-    "layout": (str, "pyramid"),
-    "pyramid_elevation_deg": (NUM, math.degrees(math.atan(1 / math.sqrt(2)))),
-    "spin_axes_b": (list, None),  # layout = "custom": one 3-vector per wheel
-    "initial_speed_rpm": (list, None),  # default: all 0
-    "model": (str, "BalancedWheels"),
-    "use_friction": (bool, False),
-    "use_max_torque": (bool, True),
-}
-STAR_TRACKER_KEYS = {
-    "name": (str, None),
-    "boresight_b": (list, None),
-    "noise_std_rad": (NUM + (list,), 1e-4),  # per axis, of the Gauss-Markov increment
-    "noise_correlation": (NUM, 0.0),  # Gauss-Markov propagation a (A = a I): 0 white, 1 walk
-    "walk_bounds_rad": (NUM + (list,), 0.0),  # <= 0: unbounded
-    "sun_exclusion_deg": (NUM, 30.0),
-}
-IMU_KEYS = {
-    "noise_std_rad_s": (NUM + (list,), 1e-5),
-    "noise_correlation": (NUM, 0.0),
-    "walk_bounds_rad_s": (NUM + (list,), 0.0),
-    "bias_rad_s": (NUM + (list,), 0.0),
-    "max_rate_rad_s": (NUM, 1e6),
-    "platform_ypr_deg": (list, [0.0, 0.0, 0.0]),  # body -> platform 3-2-1 angles
-}
-CSS_KEYS = {
-    "normal_b": (list, None),
-    "fov_deg": (NUM, 90.0),  # half-angle
-    "scale": (NUM, 1.0),
-    "noise_std": (NUM, 0.0),
-}
+# TRANSITION: key -> (types, default), derived from Config, while bsk_fsw's config (a CONFIG
+# dict still) reads its defaults of inertia_kg_m2 and wheels from it
+CONFIG = config_table(Config)
 
 
 @dataclasses.dataclass
@@ -264,9 +294,9 @@ class EnvironmentConfig:
     ephemeris: bool
     eclipse: bool
     gravity_gradient: bool
-    srp: dict | None  # SRP_KEYS -> float
+    srp: dict | None  # Srp's keys -> float
     srp_facets: list[FacetConfig]  # [] = no faceted SRP
-    drag: dict | None  # DRAG_KEYS -> float
+    drag: dict | None  # Drag's keys -> float
     magnetic_field: str  # "" = none, else a MAGNETIC_MODELS name
     magnetometer: MagnetometerConfig | None
     torque_bars: TorqueBarsConfig | None
@@ -292,7 +322,7 @@ class SpacecraftConfig:
     inertia_kg_m2: np.ndarray
     sigma_bn: np.ndarray
     omega_bn_b_rad_s: np.ndarray
-    orbit: dict | None  # ORBIT_KEYS -> float, or None
+    orbit: dict | None  # Orbit's keys -> float, or None
     position_n_m: np.ndarray
     task_period_ns: int  # 0 = the scenario's dt
     wheels: WheelsConfig
@@ -324,11 +354,14 @@ class Fields:
     def error(self, message: str) -> ScenarioError:
         return ScenarioError(self.source, self.field, message)
 
-    def table(self, value: Any, schema: dict) -> dict:
-        """``value`` must be a table of ``schema``'s keys; returns it with defaults."""
+    def table(self, value: Any, model: type[Table] | dict) -> dict:
+        """``value`` must be a table of ``model`` (blacklion.models.checked); returns it with
+        defaults. TRANSITION: ``model`` may still be a dict key -> (types, default)."""
         if not isinstance(value, dict):
             raise self.error(f"must be a table (got {value!r})")
-        return validate_config(schema, value, self.source, self.field)
+        if isinstance(model, dict):
+            return validate_config(model, value, self.source, self.field)
+        return checked(model, value, self.source, self.field)
 
     def number(self, value: Any, *, positive: bool = False, min: float | None = None) -> float:
         if isinstance(value, bool) or not isinstance(value, NUM) or not math.isfinite(value):
@@ -415,7 +448,7 @@ def spin_axes(layout: str, elevation_deg: float) -> np.ndarray:
 
 
 def wheels(f: Fields, value: Any) -> WheelsConfig:
-    w = f.table(value, WHEEL_KEYS)
+    w = f.table(value, Wheels)
     wtype = f.at("type").choice(w["type"], list(WHEEL_TYPES))
     allowed = WHEEL_TYPES[wtype]
     momentum = None
@@ -428,7 +461,7 @@ def wheels(f: Fields, value: Any) -> WheelsConfig:
     layout = f.at("layout").choice(w["layout"], LAYOUTS)
     if layout == "custom":
         axes_v = w["spin_axes_b"]
-        if not isinstance(axes_v, list) or not axes_v:
+        if not axes_v:
             raise f.at("spin_axes_b").error(
                 "layout = 'custom' needs spin_axes_b: a list of 3-vectors, one per wheel"
             )
@@ -469,7 +502,7 @@ def star_trackers(f: Fields, value: Any) -> list[StarTrackerConfig]:
     out, names = [], set()
     for i, head in enumerate(value):
         h = f.at(i)
-        t = h.table(head, STAR_TRACKER_KEYS)
+        t = h.table(head, StarTracker)
         name = t["name"]
         if name is None:
             raise h.at("name").error("is required (the head's name, e.g. 'st1')")
@@ -496,7 +529,7 @@ def star_trackers(f: Fields, value: Any) -> list[StarTrackerConfig]:
 
 
 def imu(f: Fields, value: Any) -> ImuConfig:
-    t = f.table(value, IMU_KEYS)
+    t = f.table(value, Imu)
     return ImuConfig(
         noise_std_rad_s=np.abs(f.at("noise_std_rad_s").vector_or_scalar(t["noise_std_rad_s"])),
         noise_correlation=correlation(f.at("noise_correlation"), t["noise_correlation"]),
@@ -511,7 +544,7 @@ def css(f: Fields, value: Any) -> list[CssConfig]:
     out = []
     for i, s in enumerate(value):
         h = f.at(i)
-        t = h.table(s, CSS_KEYS)
+        t = h.table(s, Css)
         if t["normal_b"] is None:
             raise h.at("normal_b").error("is required (the sensor's normal in B)")
         fov = h.at("fov_deg").number(t["fov_deg"], positive=True)
@@ -531,13 +564,11 @@ def css(f: Fields, value: Any) -> list[CssConfig]:
 def orbit(f: Fields, value: dict) -> dict | None:
     if not value:
         return None
-    missing = [k for k in ORBIT_KEYS if k not in value]
-    unknown = [k for k in value if k not in ORBIT_KEYS]
-    if unknown:
-        raise f.at(unknown[0]).error(f"unknown key (known: {', '.join(ORBIT_KEYS)})")
+    keys = list(Orbit.model_fields)
+    missing = [k for k in keys if k not in value]
     if missing:
-        raise f.error(f"needs all of {', '.join(ORBIT_KEYS)} (missing {', '.join(missing)})")
-    o = {k: f.at(k).number(value[k]) for k in ORBIT_KEYS}
+        raise f.error(f"needs all of {', '.join(keys)} (missing {', '.join(missing)})")
+    o = {k: f.at(k).number(value[k]) for k in keys}
     if not o["a_m"] > 6.378e6:
         raise f.at("a_m").error(f"must exceed the Earth's radius, 6378 km (got {o['a_m']:g} m)")
     if not 0.0 <= o["e"] < 1.0:
@@ -561,18 +592,18 @@ def epoch(f: Fields, value: str) -> str:
     return t.replace(tzinfo=None).isoformat(timespec="microseconds")
 
 
-def numbers(f: Fields, value: dict, schema: dict, positive=()) -> dict | None:
+def numbers(f: Fields, value: dict, model: type[Table], positive=()) -> dict | None:
     """An optional model's table of numbers ({} = off), defaults applied."""
     if not value:
         return None
-    t = f.table(value, schema)
-    return {k: f.at(k).number(t[k], positive=k in positive) for k in schema}
+    t = f.table(value, model)
+    return {k: f.at(k).number(t[k], positive=k in positive) for k in model.model_fields}
 
 
 def magnetometer(f: Fields, value: dict) -> MagnetometerConfig | None:
     if not value:
         return None
-    t = f.table(value, MAGNETOMETER_KEYS)
+    t = f.table(value, Magnetometer)
     return MagnetometerConfig(
         noise_std_t=np.abs(f.at("noise_std_t").vector_or_scalar(t["noise_std_t"])),
         bias_t=f.at("bias_t").vector_or_scalar(t["bias_t"]),
@@ -584,9 +615,9 @@ def magnetometer(f: Fields, value: dict) -> MagnetometerConfig | None:
 def torque_bars(f: Fields, value: dict) -> TorqueBarsConfig | None:
     if not value:
         return None
-    t = f.table(value, TORQUE_BAR_KEYS)
+    t = f.table(value, TorqueBars)
     axes = t["axes_b"]
-    if not isinstance(axes, list) or not axes:
+    if not axes:
         raise f.at("axes_b").error("must be a list of 3-vectors, one per torque bar")
     return TorqueBarsConfig(
         axes_b=np.array(
@@ -601,10 +632,10 @@ def facets(f: Fields, value: list) -> list[FacetConfig]:
     out = []
     for i, facet in enumerate(value):
         h = f.at(i)
-        t = h.table(facet, FACET_KEYS)
-        for key in ("area_m2", "normal_b"):
-            if t[key] is None:
-                raise h.at(key).error("is required (a facet needs its area and normal)")
+        t = h.table(facet, Facet)
+        for k in ("area_m2", "normal_b"):
+            if t[k] is None:
+                raise h.at(k).error("is required (a facet needs its area and normal)")
         spec = h.at("specular").number(t["specular"], min=0.0)
         diff = h.at("diffuse").number(t["diffuse"], min=0.0)
         if spec + diff > 1.0:
@@ -645,10 +676,10 @@ def propulsion(f: Fields, c: dict) -> PropulsionConfig | None:
     thrusters = []
     for i, thr in enumerate(c["thrusters"]):
         h = f.at("thrusters").at(i)
-        t = h.table(thr, THRUSTER_KEYS)
-        for key in ("position_b_m", "direction_b", "max_thrust_n", "isp_s"):
-            if t[key] is None:
-                raise h.at(key).error("is required")
+        t = h.table(thr, Thruster)
+        for k in ("position_b_m", "direction_b", "max_thrust_n", "isp_s"):
+            if t[k] is None:
+                raise h.at(k).error("is required")
         thrusters.append(
             ThrusterConfig(
                 position_b_m=h.at("position_b_m").vector(t["position_b_m"]),
@@ -659,10 +690,10 @@ def propulsion(f: Fields, c: dict) -> PropulsionConfig | None:
             )
         )
     g = f.at("fuel_tank")
-    t = g.table(c["fuel_tank"], FUEL_TANK_KEYS)
-    for key in ("propellant_kg", "radius_m"):
-        if t[key] is None:
-            raise g.at(key).error("is required")
+    t = g.table(c["fuel_tank"], FuelTank)
+    for k in ("propellant_kg", "radius_m"):
+        if t[k] is None:
+            raise g.at(k).error("is required")
     tank = FuelTankConfig(
         propellant_kg=g.at("propellant_kg").number(t["propellant_kg"], positive=True),
         radius_m=g.at("radius_m").number(t["radius_m"], positive=True),
@@ -682,9 +713,9 @@ def environment(f: Fields, c: dict, has_orbit: bool) -> EnvironmentConfig:
         ephemeris=c["ephemeris"],
         eclipse=c["eclipse"],
         gravity_gradient=c["gravity_gradient"],
-        srp=numbers(f.at("srp"), c["srp"], SRP_KEYS, positive=("area_m2",)),
+        srp=numbers(f.at("srp"), c["srp"], Srp, positive=("area_m2",)),
         srp_facets=facets(f.at("srp_facets"), c["srp_facets"]),
-        drag=numbers(f.at("drag"), c["drag"], DRAG_KEYS, positive=tuple(DRAG_KEYS)),
+        drag=numbers(f.at("drag"), c["drag"], Drag, positive=tuple(Drag.model_fields)),
         magnetic_field=magnetic_model(f.at("magnetic_field"), c["magnetic_field"]),
         magnetometer=magnetometer(f.at("magnetometer"), c["magnetometer"]),
         torque_bars=torque_bars(f.at("torque_bars"), c["torque_bars"]),
@@ -693,12 +724,12 @@ def environment(f: Fields, c: dict, has_orbit: bool) -> EnvironmentConfig:
         raise f.at("ephemeris").error("needs epoch_utc (the UTC time of the scenario start)")
     if env.srp and not 1.0 <= env.srp["reflection"] <= 2.0:
         raise f.at("srp.reflection").error(f"must be in [1, 2] (got {env.srp['reflection']:g})")
-    for key in ("gravity_gradient", "drag"):
-        if getattr(env, key) and not has_orbit:
-            raise f.at(key).error("needs an orbit (the Earth's gravity)")
-    for key in ("magnetometer", "torque_bars"):
-        if getattr(env, key) is not None and not env.magnetic_field:
-            raise f.at(key).error("needs magnetic_field = true")
+    for k in ("gravity_gradient", "drag"):
+        if getattr(env, k) and not has_orbit:
+            raise f.at(k).error("needs an orbit (the Earth's gravity)")
+    for k in ("magnetometer", "torque_bars"):
+        if getattr(env, k) is not None and not env.magnetic_field:
+            raise f.at(k).error("needs magnetic_field = true")
     if env.magnetic_field == "wmm":
         if not env.epoch_utc:
             raise f.at("magnetic_field").error(
@@ -714,8 +745,11 @@ def environment(f: Fields, c: dict, has_orbit: bool) -> EnvironmentConfig:
 
 def parse(config: dict, source: str = "config", field: str = "config") -> SpacecraftConfig:
     """A checked ``SpacecraftConfig`` from the node's config table (defaults applied)."""
-    c = validate_config(CONFIG, config, source, field)
-    f = Fields(source, field)
+    return spacecraft(checked(Config, config, source, field), Fields(source, field))
+
+
+def spacecraft(c: dict, f: Fields) -> SpacecraftConfig:
+    """The ``SpacecraftConfig`` of ``c``, a table ``Config`` checked (its values checked here)."""
     sts = star_trackers(f.at("star_trackers"), c["star_trackers"])
     cfg = SpacecraftConfig(
         mass_kg=f.at("mass_kg").number(c["mass_kg"], positive=True),
@@ -746,22 +780,23 @@ def parse(config: dict, source: str = "config", field: str = "config") -> Spacec
         names.append(("torque_bars.command", cfg.env.torque_bars.command))
     if cfg.propulsion is not None:
         names.append(("thruster_command", cfg.propulsion.command))
-    for i, (key, name) in enumerate(names):
+    for i, (k, name) in enumerate(names):
         for other, earlier in names[:i]:
             if name == earlier:
-                raise f.at(key).error(f"{name!r} is also another command's message name ({other})")
-    for key, name in names:
+                raise f.at(k).error(f"{name!r} is also another command's message name ({other})")
+    for k, name in names:
         try:
             check_name(name)
         except Exception as exc:
-            raise f.at(key).error(str(exc)) from None
+            raise f.at(k).error(str(exc)) from None
     return cfg
 
 
 def validate(config: dict, source: str, field: str) -> dict:
     """Scenario-load check (``NodeType.validate``): the table with top-level defaults filled."""
-    parse(config, source, field)
-    return validate_config(CONFIG, config, source, field)
+    c = checked(Config, config, source, field)
+    spacecraft(c, Fields(source, field))
+    return c
 
 
 def check_task_period(cfg_period_ns: int, dt_ns: int, field: str = "config.task_period_s") -> int:
