@@ -154,6 +154,19 @@ def test_a_good_configuration_loads_with_defaults(write_scenario):
         ("wheel_count = 4", "nodes[1].config.wheel_count", "unknown key"),
         ('voltage_command = "bad name!"', "nodes[1].config.voltage_command", "invalid"),
         ("css = [{ fov_deg = 60.0 }]", "nodes[1].config.css[0].normal_b", "required"),
+        # the sub-tables' keys and types (their models: Wheels, StarTracker, Orbit, ...)
+        ("wheels = { type = 16 }", "nodes[1].config.wheels.type", "must be str (got 16)"),
+        (
+            'star_trackers = [{ name = "st1", boresight_b = [0, 0, 1], noise_std_rad = "x" }]',
+            "nodes[1].config.star_trackers[0].noise_std_rad",
+            "must be int or float or list (got 'x')",
+        ),
+        ("star_trackers = [5]", "nodes[1].config.star_trackers[0]", "must be a table"),
+        (
+            "orbit = { a_m = 7e6, e = 0.0, i_deg = 0, raan_deg = 0, argp_deg = 0, f_dg = 0 }",
+            "nodes[1].config.orbit.f_dg",
+            "unknown key (did you mean 'f_deg'?)",
+        ),
     ],
 )
 def test_bad_spacecraft_config_names_the_field(write_scenario, sc, field, words):
