@@ -26,15 +26,7 @@ class NodeType:
     config: str  # module holding ``Config``, the config's model (blacklion.models.Table)
 
     def model(self) -> type:
-        mod = importlib.import_module(self.config)
-        if not hasattr(mod, "Config"):  # TRANSITION (removed once every type has its model)
-            from pydantic import create_model
-
-            from blacklion.models import Table
-
-            fields = {k: (_union(t), d) for k, (t, d) in mod.CONFIG.items()}
-            return create_model("Config", __base__=Table, **fields)
-        return mod.Config
+        return importlib.import_module(self.config).Config
 
     def schema(self) -> dict:
         """key -> (types, default) of the config's keys (blacklion.models.config_table)."""
@@ -106,10 +98,3 @@ REGISTRY: dict[str, NodeType] = {
         "blacklion.nodes.yamcs.router:YamcsRouter", "async", "blacklion.nodes.yamcs.config"
     ),
 }
-
-
-def _union(t):  # TRANSITION
-    import functools
-    import operator
-
-    return functools.reduce(operator.or_, t) if isinstance(t, tuple) else t

@@ -17,8 +17,7 @@ import numpy as np
 
 from blacklion.fields import ScenarioError, seconds_to_ns
 from blacklion.models import NUM as NUMBER
-from blacklion.models import SECONDS, Table, checked, config_table, key
-from blacklion.nodes import validate_config
+from blacklion.models import SECONDS, Table, checked, key
 
 NUM = (int, float)  # the numbers of the hand checks (isinstance; other nodes' configs import it)
 AXES = NUMBER | list  # a number for every axis, or one per axis
@@ -188,11 +187,6 @@ class Config(Table):
     plot: bool = key("write <node>_sigma_omega.png into $BLACKLION_RUN_DIR at the end", False)
 
 
-# TRANSITION: key -> (types, default), derived from Config, while bsk_fsw's config (a CONFIG
-# dict still) reads its defaults of inertia_kg_m2 and wheels from it
-CONFIG = config_table(Config)
-
-
 @dataclasses.dataclass
 class WheelsConfig:
     type: str
@@ -354,13 +348,11 @@ class Fields:
     def error(self, message: str) -> ScenarioError:
         return ScenarioError(self.source, self.field, message)
 
-    def table(self, value: Any, model: type[Table] | dict) -> dict:
+    def table(self, value: Any, model: type[Table]) -> dict:
         """``value`` must be a table of ``model`` (blacklion.models.checked); returns it with
-        defaults. TRANSITION: ``model`` may still be a dict key -> (types, default)."""
+        defaults."""
         if not isinstance(value, dict):
             raise self.error(f"must be a table (got {value!r})")
-        if isinstance(model, dict):
-            return validate_config(model, value, self.source, self.field)
         return checked(model, value, self.source, self.field)
 
     def number(self, value: Any, *, positive: bool = False, min: float | None = None) -> float:

@@ -8,9 +8,10 @@ import dataclasses
 import numpy as np
 
 from blacklion.models import NUM, SECONDS, Table, checked, filled, key
-from blacklion.nodes import REGISTRY
+from blacklion.nodes.basilisk.config import Config as Spacecraft
 from blacklion.nodes.basilisk.config import (
     Fields,
+    Wheels,
     WheelsConfig,
     inertia,
     mrp,
@@ -24,7 +25,7 @@ NAV = ("truth", "sensors")
 
 def _spacecraft(name: str):
     """The default of the spacecraft's (basilisk) config key ``name``: the FSW believes it."""
-    return REGISTRY["basilisk"].schema()[name][1]
+    return Spacecraft.model_fields[name].default
 
 
 class Config(Table):
@@ -44,7 +45,7 @@ class Config(Table):
     Ki: NUM = key("mrpFeedback integral gain, 1/s; < 0 = off", -1.0)
     integral_limit_n_m: NUM = key("mrpFeedback integral torque limit", 0.0)
     inertia_kg_m2: list = key("what the FSW believes", _spacecraft("inertia_kg_m2"))
-    wheels: dict = key("the wheels as the FSW knows them (same table)", _spacecraft("wheels"))
+    wheels: Wheels = key("the wheels as the FSW knows them (same table)", _spacecraft("wheels"))
     control_axes_b: list = key(
         "the controlled body axes: 1 to 3 (3-vectors)",
         [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
