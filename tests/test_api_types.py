@@ -108,3 +108,24 @@ def test_load_parses_the_file_once(write_scenario, monkeypatch):
     assert s.pace == 1 and s.name.endswith("_slow") and "variants" not in s.data
     s.seed = 3
     assert "seed" not in sc.read(path)  # the editable copy is the API's own
+
+
+def test_a_basilisk_sub_table_is_set_key_by_key(write_scenario):
+    s = api.load(
+        write_scenario("dt = 0.1\nduration = 1\n[[nodes]]\nname = 'sc'\ntype = 'basilisk'\n")
+    )
+    cfg = s.nodes["sc"].config
+    cfg.wheels.type = "Honeywell_HR12"
+    cfg.srp.area_m2 = 5.0
+    assert s.data["nodes"][0]["config"] == {
+        "wheels": {"type": "Honeywell_HR12", "max_momentum_nms": 50.0, "layout": "pyramid"},
+        "srp": {"area_m2": 5.0},
+    }
+    assert s.validate().nodes[0].config["wheels"]["type"] == "Honeywell_HR12"
+    with pytest.raises(TypeError, match=r"nodes\.sc\.config\.thrusters\[0\]\.isp_s: must be int"):
+        cfg.thrusters = [{"isp_s": "x"}]
+    with pytest.raises(AttributeError, match=r"nodes\.sc\.config\.wheels has no key 'typ'"):
+        cfg.wheels.typ = "x"
+    cfg.wheels.max_momentum_nms = 75.0  # HR12 comes in 12, 25, 50: the node type's own check
+    with pytest.raises(sc.ScenarioError, match="Honeywell_HR12 comes in 12, 25, 50 Nms"):
+        s.validate()
