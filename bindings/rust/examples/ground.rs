@@ -3,9 +3,10 @@
 //! = i, velocity_m_s = sim time in s) at each time of config `at_s`, receives the names of
 //! config `subscribe`, and at the end writes {"reason", "seen", "sent_at_ns"} to config
 //! `report`. With config `broken = true` (the C++ `broken-ground` role) the application panics
-//! at 0.3 s: a node failure.
+//! at 0.3 s: a node failure. Another config key fails initialize (`config::check_keys`).
 use std::time::Duration;
 
+use blacklion::config::check_keys;
 use blacklion::pb::blacklion::examples::v1::MassState;
 use blacklion::{run_async_node, App, AsyncRouter, Context, Ports, RouterError};
 use serde_json::{json, Value};
@@ -28,6 +29,8 @@ impl Ground {
 impl AsyncRouter for Ground {
     fn initialize(&mut self, ctx: &Context, ports: &mut Ports) -> Result<(), RouterError> {
         self.cfg = serde_json::from_str(&ctx.config_json)?;
+        let keys = self.cfg.as_object().ok_or("config must be a JSON object")?.keys();
+        check_keys(keys, &["at_s", "broken", "publish", "report", "subscribe"])?;
         self.out = self.cfg.get("publish").and_then(Value::as_str).unwrap_or("ground.cmd").into();
         ports.provide::<MassState>(&self.out);
         for n in self.cfg.get("subscribe").and_then(Value::as_array).into_iter().flatten() {

@@ -7,6 +7,7 @@
 //!   {"payload_bytes": 64, "publish": "", "subscribe": []}
 //! Scenario:  [[nodes]] name = "r1"  command = ["build/rust/blacklion-rust-null-node"]
 //!            config = { subscribe = ["p1.out"] }
+use blacklion::config::check_keys;
 use blacklion::pb::blacklion::bench::v1::Blob;
 use blacklion::{run_node, Context, Message, Ports, Publication, Router, RouterError};
 
@@ -25,6 +26,7 @@ impl Router for Null {
     fn initialize(&mut self, ctx: &Context) -> Result<(), RouterError> {
         let v: serde_json::Value = serde_json::from_str(&ctx.config_json)?;
         let cfg = v.as_object().ok_or("config must be a JSON object")?;
+        check_keys(cfg.keys(), &["payload_bytes", "publish", "subscribe"])?;
         let mut payload = 64;
         let mut out = String::new();
         for (key, value) in cfg {
@@ -39,12 +41,7 @@ impl Router for Null {
                         self.ports.want::<Blob>(n.as_str().ok_or("config.subscribe: names")?);
                     }
                 }
-                _ => {
-                    return Err(format!(
-                        "config.{key}: unknown key (known: payload_bytes, publish, subscribe)"
-                    )
-                    .into())
-                }
+                _ => unreachable!("check_keys refused {key}"),
             }
         }
         if out.is_empty() {

@@ -1,6 +1,7 @@
 //! One mass of examples/oscillators as a Rust node: the same arithmetic as oscillator.py,
 //! operation for operation (Rust never fuses a multiply-add on its own), so a run with it
 //! records the bytes of the all-Python run.
+use blacklion::config::check_keys;
 use blacklion::pb::blacklion::examples::v1::MassState;
 use blacklion::{run_node, Context, Message, Ports, Publication, Router, RouterError, Variable};
 
@@ -31,12 +32,11 @@ fn params(config: &str) -> Result<Params, RouterError> {
     let obj = v.as_object().ok_or("config: not a table")?;
     const KNOWN: [&str; 8] =
         ["me", "other", "mass_kg", "k_wall_n_m", "k_couple_n_m", "x0_m", "v0_m_s", "substeps"];
-    let mut unknown: Vec<String> =
-        obj.keys().filter(|k| !KNOWN.contains(&k.as_str())).map(|k| format!("'{k}'")).collect();
-    if !unknown.is_empty() {
-        unknown.sort();
-        return Err(format!("unknown oscillator config keys: [{}]", unknown.join(", ")).into());
-    }
+    // the words of oscillator.py (and of the other languages' twins), every unknown key
+    check_keys(obj.keys(), &KNOWN).map_err(|u| {
+        let keys: Vec<String> = u.keys.iter().map(|k| format!("'{k}'")).collect();
+        format!("unknown oscillator config keys: [{}]", keys.join(", "))
+    })?;
     let num = |k: &str, d: f64| -> Result<f64, RouterError> {
         match obj.get(k) {
             None => Ok(d),

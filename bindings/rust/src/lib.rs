@@ -10,8 +10,11 @@
 //!   the run through an [`App`] (send, inbox, wait_until; lock-step by default).
 //! - [`run_node`], [`run_async_node`]: the node's command line and environment, as the other
 //!   Delegates.
+//! - [`config::check_keys`]: a node's config refusing the keys it does not know, in the words
+//!   of the other languages (`config.KEY: unknown key (known: ...)`).
 
 mod async_node;
+pub mod config;
 mod core;
 mod delegate;
 mod link;
