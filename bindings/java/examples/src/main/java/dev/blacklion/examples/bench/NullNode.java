@@ -2,6 +2,7 @@ package dev.blacklion.examples.bench;
 
 import blacklion.bench.v1.Null.Blob;
 import com.google.protobuf.ByteString;
+import dev.blacklion.Config;
 import dev.blacklion.Context;
 import dev.blacklion.Message;
 import dev.blacklion.Node;
@@ -38,7 +39,9 @@ public final class NullNode extends Router {
     long size = 64;
     String out = "";
     List<?> subs = List.of();
-    for (Map.Entry<String, Object> e : ctx.config().entrySet()) {
+    Map<String, Object> cfg = ctx.config();
+    Config.checkKeys(cfg, KEYS);
+    for (Map.Entry<String, Object> e : cfg.entrySet()) {
       Object v = e.getValue();
       switch (e.getKey()) {
         case "payload_bytes":
@@ -60,8 +63,7 @@ public final class NullNode extends Router {
           subs = (List<?>) v;
           break;
         default:
-          throw new IllegalArgumentException(
-              "config." + e.getKey() + ": unknown key (known: " + String.join(", ", KEYS) + ")");
+          throw new IllegalStateException("checkKeys let " + e.getKey() + " through");
       }
     }
     out = out.isEmpty() ? ctx.name() + ".out" : out;

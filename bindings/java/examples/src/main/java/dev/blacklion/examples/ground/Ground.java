@@ -2,6 +2,7 @@ package dev.blacklion.examples.ground;
 
 import blacklion.examples.v1.Oscillator.MassState;
 import dev.blacklion.AsyncRouter;
+import dev.blacklion.Config;
 import dev.blacklion.Context;
 import dev.blacklion.Json;
 import dev.blacklion.Node;
@@ -23,7 +24,7 @@ import java.util.StringJoiner;
  * {"reason", "seen", "sent_at_ns"}} to {@code report} (if given): the finish reason, how many
  * messages it received, the sim times it sent at. With {@code broken = true} (the C++ {@code
  * broken-ground}) its application throws at 0.3 s: a node failure. Another config key fails
- * initialize. Scenario: {@code kind = "async"}, {@code command =
+ * initialize ({@link Config#checkKeys}). Scenario: {@code kind = "async"}, {@code command =
  * ["build/java/blacklion-java-ground"]}.
  */
 public final class Ground extends AsyncRouter {
@@ -38,7 +39,9 @@ public final class Ground extends AsyncRouter {
 
   @Override
   public void initialize(Context ctx) {
-    for (Map.Entry<String, Object> e : ctx.config().entrySet()) {
+    Map<String, Object> cfg = ctx.config();
+    Config.checkKeys(cfg, KEYS);
+    for (Map.Entry<String, Object> e : cfg.entrySet()) {
       Object v = e.getValue();
       switch (e.getKey()) {
         case "publish":
@@ -64,8 +67,7 @@ public final class Ground extends AsyncRouter {
           broken = (Boolean) v;
           break;
         default:
-          throw new IllegalArgumentException(
-              "config." + e.getKey() + ": unknown key (keys: " + String.join(", ", KEYS) + ")");
+          throw new IllegalStateException("checkKeys let " + e.getKey() + " through");
       }
     }
     provide(out, MassState.getDefaultInstance());

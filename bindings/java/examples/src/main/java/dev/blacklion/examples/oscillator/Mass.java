@@ -1,6 +1,7 @@
 package dev.blacklion.examples.oscillator;
 
 import blacklion.examples.v1.Oscillator.MassState;
+import dev.blacklion.Config;
 import dev.blacklion.Context;
 import dev.blacklion.Json;
 import dev.blacklion.Message;
@@ -10,7 +11,6 @@ import dev.blacklion.Router;
 import dev.blacklion.Variable;
 import java.util.List;
 import java.util.Map;
-import java.util.TreeSet;
 
 /**
  * One mass of examples/oscillators as a Java node: the same arithmetic as oscillator.py, operation
@@ -60,11 +60,11 @@ public final class Mass extends Router {
   @Override
   public void initialize(Context ctx) {
     Map<String, Object> cfg = ctx.config();
-    TreeSet<String> unknown = new TreeSet<>(cfg.keySet());
-    unknown.removeAll(KEYS);
-    if (!unknown.isEmpty()) {
+    try {
+      Config.checkKeys(cfg, KEYS);
+    } catch (Config.UnknownKeysException e) { // the words of oscillator.py (and of its twins)
       StringBuilder b = new StringBuilder();
-      for (String k : unknown) {
+      for (String k : e.keys()) {
         b.append(b.length() == 0 ? "" : ", ").append('\'').append(k).append('\'');
       }
       throw new IllegalArgumentException("unknown oscillator config keys: [" + b + "]");
