@@ -9,7 +9,9 @@
 //   viz            listener: counts what it sees; writes {"reason", "count", "ticks"}
 //   ground         async: sends `ground.cmd` (config.publish) = MassState(i, sim time) at each
 //                  config.at_s from its own thread; writes {"reason", "seen", "sent_at_ns"}
-//   broken-ground  async: its application throws at 0.3 s
+//   broken-ground  async: its application throws at 0.3 s (also the ground with config.broken)
+//                  The ground refuses a config key it does not know, in the words of the other
+//                  languages' grounds: "config.KEY: unknown key (known: at_s, broken, ...)".
 //   counter        sync: routers_for_tests:Counter for the debugger: publishes `<name>.x` =
 //                  MassState(x, n), steps x += rate (if enabled), n += 1; exposes the variables
 //                  x, rate, n, enabled, label and ticks (read-only) to blacklion ctl
@@ -17,6 +19,7 @@
 #include <cstring>
 #include <fstream>
 #include <iostream>
+#include <set>
 #include <stdexcept>
 
 #include <nlohmann/json.hpp>
@@ -37,6 +40,23 @@ void write_report(const json& cfg, const json& report) {
     if (!cfg.contains("report")) return;
     std::ofstream f(cfg["report"].get<std::string>());
     f << report.dump();
+}
+
+// Refuses a key of cfg (a JSON object) that `known` does not hold, as the Python node types and
+// the other languages' helpers do (Go's DecodeConfig, Rust's config::check_keys, Java's
+// Config.checkKeys): the first unknown key in sorted order, and the known keys sorted.
+void check_keys(const json& cfg, const std::set<std::string>& known) {
+    if (!cfg.is_object()) throw std::invalid_argument("config must be a JSON object");
+    std::set<std::string> unknown;
+    for (const auto& item : cfg.items()) {
+        if (!known.count(item.key())) unknown.insert(item.key());
+    }
+    if (unknown.empty()) return;
+    std::string names;
+    for (const auto& k : known)
+        names += (names.empty() ? "" : ", ") + k;
+    throw std::invalid_argument("config." + *unknown.begin() + ": unknown key (known: " + names +
+                                ")");
 }
 
 class Reporter : public blacklion::Router {
@@ -109,6 +129,8 @@ class Ground : public blacklion::AsyncRouter {
     explicit Ground(bool broken) : broken_(broken) {}
     void initialize(const NodeContext& ctx) override {
         cfg_ = json::parse(ctx.config_json);
+        check_keys(cfg_, {"at_s", "broken", "publish", "report", "subscribe"});
+        broken_ = broken_ || cfg_.value("broken", false);
         out_ = cfg_.value("publish", std::string("ground.cmd"));
         provide<MassState>(out_);
         for (const auto& n : cfg_.value("subscribe", json::array())) {
