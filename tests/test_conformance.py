@@ -317,6 +317,28 @@ def test_a_failing_async_application_is_a_node_failure_naming_it(lang, ground, t
     assert report is None
 
 
+GROUND_COMMANDS = {  # every language's ground: ASYNC_GROUNDS and the C++ reference's role
+    **{lang: [str(path)] for lang, path in ASYNC_GROUNDS.items()},
+    "cpp": [str(CPP_TEST_NODE), "--role", "ground"],
+}
+
+
+@pytest.mark.parametrize("who", sorted(GROUND_COMMANDS))
+def test_an_async_ground_refuses_a_misspelt_config_key_naming_it(who, tmp_path):
+    """Each language's ground refuses keys it does not know in the words of Go's DecodeConfig
+    and the Python node types: the first unknown key (sorted), then the known keys sorted."""
+    command = GROUND_COMMANDS[who]
+    if not Path(command[0]).is_file():
+        pytest.skip(f"{command[0]} is not built: run `make bindings` (C++: `make cpp`)")
+    summary, _, report = ground_ring(tmp_path, who, command, reprot="x", publsh="ground.cmd")
+    assert summary["status"] == "failed"
+    assert "node 'ground' failed" in summary["error"], summary["error"]
+    known = "at_s, broken, publish, report, subscribe"
+    assert f"config.publsh: unknown key (known: {known})" in summary["error"], summary["error"]
+    assert summary["nodes"]["ground"]["exit_code"] == 1
+    assert report is None
+
+
 @pytest.mark.parametrize("lang", sorted(ASYNC_GROUNDS), indirect=True)
 def test_sigterm_ends_an_async_node_and_its_application_exit_143(lang, ground, tmp_path):
     """SIGTERM to the async node mid-run (paced): the Delegate ends, the application's
