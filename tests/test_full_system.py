@@ -131,7 +131,8 @@ def test_an_elf_for_another_machine_is_refused(tmp_path):
     with pytest.raises(ScenarioError, match=r"loads at 0x0-0x\w+, outside the memory of machine "
                        r"'virt' \(0x40000000-0x41000000\): not linked .*fsw/bsp/virt"):  # fmt: skip
         _parse(tmp_path, fsw=str(mps2))
-    assert _parse(tmp_path, fsw=str(mps2), system=m3).system.regs_at == 0x21F00000
+    got = _parse(tmp_path, fsw=str(mps2), system=m3).system
+    assert (got.regs_at, got.clock_at) == (0x21F00000, 0x21FFF000)
     with pytest.raises(ScenarioError, match=r"ram_mib: machine 'mps2-an385' has 16 MiB of RAM"):
         _parse(tmp_path, fsw=str(mps2), system={**m3, "ram_mib": 32})
 
@@ -295,7 +296,8 @@ def test_the_instruction_budget_is_checked_when_the_scenario_loads(tmp_path):
 
 
 def _clock_run(tmp_path: Path, ticks: int, start_ns: int, variant: str = "arm-baremetal",
-               clock: int = 0x40FFF000, **over) -> list[tuple[int, int, int]]:  # fmt: skip
+               clock: int = 0x40FFF000, dt: int = 100_000_000,
+               **over) -> list[tuple[int, int, int]]:  # fmt: skip
     """The board node alone (no controller), the flat-sat's config: after each tick, the BSP's
     clock at the start of the tick's last cycle's frame (bsp_cycle_time_ns: the board's epoch
     + the virtual counter when the BSP woke) and the clock block the board wrote (its next_ns,
@@ -307,10 +309,10 @@ def _clock_run(tmp_path: Path, ticks: int, start_ns: int, variant: str = "arm-ba
     tmp_path.mkdir(exist_ok=True)
     cfg["regfile"] = str(tmp_path / "ram.bin")
     r, got = BoardRouter(), []
-    r.initialize(NodeContext("sbc", cfg, 100_000_000, start_ns, ticks, 1))
+    r.initialize(NodeContext("sbc", cfg, dt, start_ns, ticks, 1))
     try:
         for k in range(ticks):
-            r.step(start_ns + k * 100_000_000, 100_000_000)
+            r.step(start_ns + k * dt, dt)
             got.append(tuple(int(r.peek(a)[1]) for a in ("@bsp_cycle_time_ns",
                        f"@{clock:#x}:u64", f"@{clock + 8:#x}:u64")))  # fmt: skip
     finally:
@@ -320,8 +322,9 @@ def _clock_run(tmp_path: Path, ticks: int, start_ns: int, variant: str = "arm-ba
 
 
 CLOCKS = pytest.mark.parametrize(("variant", "clock"), [("arm-baremetal", 0x40FFF000),
-                                 ("riscv-baremetal", 0x80FFF000), ("riscv64-baremetal", 0x80FFF000)],
-                                 ids=["arm", "riscv", "riscv64"])  # fmt: skip
+                                 ("mps2-baremetal", 0x21FFF000), ("riscv-baremetal", 0x80FFF000),
+                                 ("riscv64-baremetal", 0x80FFF000)],
+                                 ids=["arm", "mps2", "riscv", "riscv64"])  # fmt: skip
 
 
 @CLOCKS
@@ -350,6 +353,16 @@ def test_the_guest_clock_is_sim_time_at_every_cycle_start(tmp_path, variant, clo
 def test_without_the_clock_block_the_guest_time_is_the_instructions(tmp_path, variant, clock):
     """system.clock = "": the board writes no clock block, the BSP does not sleep, its clock
     reads guest time as the instructions alone (a few µs by cycle 5, not 0.5 s)."""
-    got = _clock_run(tmp_path, 6, 0, variant, clock, system={"machine": "virt", "clock": ""})
+    machine = scenario.load(SCENARIO, variant).node("sbc").config["system"]["machine"]
+    got = _clock_run(tmp_path, 6, 0, variant, clock, system={"machine": machine, "clock": ""})
     assert all(start == epoch == 0 for _, start, epoch in got)
     assert 0 < got[-1][0] < 1_000_000 and sorted(t for t, _, _ in got) == [t for t, _, _ in got]
+
+
+def test_the_mps2_clock_goes_on_past_its_timers_wrap(tmp_path):
+    """On mps2-an385 the clock is a 32-bit CMSDK timer at 25 MHz (bsp_mps2.c), which wraps
+    every 2^32 counts, 171.8 s of guest time; the BSP counts the wraps: 180 one-second cycles
+    (cycle_hz = 1, 1 s ticks) read the cycle's sim time at every start, across the wrap."""
+    second = 1_000_000_000
+    got = _clock_run(tmp_path, 180, 0, "mps2-baremetal", 0x21FFF000, dt=second, cycle_hz=1)
+    assert got == [(k * second, (k + 2) * second, -second % (1 << 64)) for k in range(180)]

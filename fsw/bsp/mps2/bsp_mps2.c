@@ -1,19 +1,81 @@
 /* bsp_mps2.c: the FSW's BSP on QEMU's `mps2-an385` machine (Cortex-M3, no FPU:
  * soft float), bare metal (docs/full-system.md): what is this machine's; the
- * register file, the gate and main() are bsp_gate.c's, the exit
+ * register file, the gate, the clock and main() are bsp_gate.c's, the exit
  * arm_semihost.c's (semihosting).
  *
- * Messages go to the CMSDK UART0; a fault ends QEMU by semihosting. No clock
- * block, no ack point: guest time is the instructions (docs/full-system.md,
- * "Other machines"). */
+ * Messages go to the CMSDK UART0; a fault ends QEMU by semihosting.
+ *
+ * The clock: the machine's two CMSDK APB timers, which count the 25 MHz system
+ * clock (40 ns; QEMU clocks them from guest time, as it does SysTick). TIMER0
+ * is the clock: start.S starts it free-running from its first instructions,
+ * counting down from 0xFFFFFFFF, and bsp_machine_now() counts its wraps (each
+ * 2^32 counts, 171.8 s: it is read at least once a cycle). TIMER1 is the
+ * deadline: a sleep loads it with the counts to go, and with its interrupt
+ * enabled in the NVIC and PRIMASK set (start.S) sleeps in WFI — a pending
+ * interrupt that PRIMASK alone masks wakes the core (ARMv7-M), no handler
+ * runs. SysTick would do too, but its 24 bits (0.67 s) hold neither the clock
+ * nor a long frame. */
 #include <stdint.h>
 
 #include "bsp_gate.h"
+#include "bsp_machine.h"
 
-#define UART0 0x40004000u /* CMSDK APB UART: DATA +0, STATE +4, CTRL +8, BAUDDIV +0x10 */
+/* CMSDK APB UART: DATA +0, STATE +4, CTRL +8, BAUDDIV +0x10 */
+#define UART0 0x40004000u
+/* CMSDK APB timers: CTRL +0, VALUE +4, RELOAD +8, INTSTATUS +0xC */
+#define TIMER0 0x40000000u
+#define TIMER1 0x40001000u
+#define TIMER1_IRQ 9u
+#define TIMER_EN 1u    /* CTRL: enable */
+#define TIMER_IRQEN 8u /* CTRL: interrupt enable */
+#define NVIC_ISER0 0xE000E100u
+#define NVIC_ICPR0 0xE000E280u
 #define REG(a) (*(volatile uint32_t *)(a))
 
-void bsp_machine_init(void) {}
+/* TIMER0's wraps and its last count (bsp_machine_now) */
+static uint32_t wraps, last;
+
+/* TIMER0's counts since start.S started it: its VALUE counts down from
+ * 0xFFFFFFFF; a count below the last read is a wrap. */
+uint64_t bsp_machine_now(void) {
+  uint32_t count = ~REG(TIMER0 + 4);
+  if (count < last)
+    wraps++;
+  last = count;
+  return ((uint64_t)wraps << 32) | count;
+}
+
+void bsp_machine_init(void) {
+  REG(TIMER1) = 0;
+  REG(NVIC_ISER0) = 1u << TIMER1_IRQ; /* its pending state wakes WFI */
+}
+
+/* Sleep until guest time `ns` (rounded up to the clock's 40 ns): TIMER1 loaded
+ * with the counts to go, WFI until its interrupt, then TIMER1 off and its
+ * interrupt cleared (in the timer and the NVIC). TIMER1 counts from when it is
+ * loaded, not in step with TIMER0, and the wake comes some instructions after
+ * its interrupt: loaded for the whole wait just after TIMER0's count turned
+ * (RISC-V virt's way, bsp_riscv_virt.c), the clock still read a count late in
+ * 14 of the clock test's 20 cycles. So TIMER1 is loaded for two counts (80 ns)
+ * less, and the rest of the wait is spent reading TIMER0 until it reaches the
+ * deadline's count: the clock then reads exactly that count (a read is 11
+ * instructions, less than a count). More than 2^32 counts to go: in steps. */
+uint64_t bsp_machine_sleep_until(uint64_t ns) {
+  uint64_t t = (ns + TICK_NS - 1) / TICK_NS, woke;
+  while ((woke = bsp_machine_now()) + 2 < t) {
+    uint64_t d = t - woke - 2;
+    REG(TIMER1 + 4) = d > 0xFFFFFFFFu ? 0xFFFFFFFFu : (uint32_t)d; /* VALUE */
+    REG(TIMER1) = TIMER_EN | TIMER_IRQEN;
+    while (!(REG(TIMER1 + 0xC) & 1u))
+      __asm__ volatile("wfi");
+    REG(TIMER1) = 0;
+    REG(TIMER1 + 0xC) = 1u; /* INTCLEAR */
+    REG(NVIC_ICPR0) = 1u << TIMER1_IRQ;
+  }
+  while (woke < t)
+    woke = bsp_machine_now();
+  return woke;
+}
 
 void bsp_machine_puts(const char *s) {
   REG(UART0 + 0x10) = 16; /* BAUDDIV: the smallest the UART takes */
