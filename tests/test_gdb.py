@@ -1,7 +1,8 @@
 """The emulated flight software under a debugger: the SBC node with `gdb_port` starts
-`qemu-ppc -g PORT` (the board node the same; on the full-system ARM machine `qemu-system-arm
--gdb tcp:...:PORT -S`); gdb-multiarch attaches in batch mode, breaks in the ADCS cycle
-function, continues, and sees the breakpoint hit; after it detaches the run completes.
+`qemu-ppc -g PORT` (the board node the same; on the full-system ARM and RISC-V machines
+`qemu-system-arm -gdb tcp:...:PORT -S`, `qemu-system-riscv32`/`-riscv64`); gdb-multiarch
+attaches in batch mode, breaks in the ADCS cycle function, continues, and sees the breakpoint
+hit; after it detaches the run completes.
 
 The FSW stops before its first instruction until gdb attaches, and while it sits at the
 breakpoint the SBC node waits in its step: the scenario gives the node a large tock_timeout.
@@ -9,6 +10,7 @@ breakpoint the SBC node waits in its step: the scenario gives the node a large t
 
 from __future__ import annotations
 
+import re
 import shutil
 import socket
 import subprocess
@@ -77,17 +79,31 @@ FULL_SYSTEM_NODE = BOARD_NODE.replace(str(PPC_FSW), str(ARM_FSW)).replace(
     'emulator = ["qemu-system-arm"]\nelf_byte_order = "any"\n'
     'system = { machine = "virt", deadline_s = 120 }',  # the FSW may sit in gdb for a while
 )
+RISCV_FSW = {
+    b: ROOT / "fsw" / "build" / f"riscv{b}-baremetal" / "blacklion-fsw" for b in ("", "64")
+}
+FULL_SYSTEM_RISCV_NODE = {
+    b: FULL_SYSTEM_NODE.replace(str(ARM_FSW), str(RISCV_FSW[b])).replace(
+        "qemu-system-arm", f"qemu-system-riscv{b or '32'}"
+    )
+    for b in RISCV_FSW
+}
+MTIME = 0x0200BFF8  # RISC-V virt's CLINT mtime
 NODES = {  # id: (node table, the FSW's ELF)
     "sbc-node": (SBC_NODE, PPC_FSW),
     "board-node": (BOARD_NODE, PPC_FSW),
     "full-system": (FULL_SYSTEM_NODE, ARM_FSW),
+    "full-system-riscv32": (FULL_SYSTEM_RISCV_NODE[""], RISCV_FSW[""]),
+    "full-system-riscv64": (FULL_SYSTEM_RISCV_NODE["64"], RISCV_FSW["64"]),
 }
 
 
 @pytest.mark.parametrize("which", list(NODES))
 def test_gdb_breakpoint_in_the_adcs_cycle(tmp_path, procs, which):
     node, elf = NODES[which]
-    if not elf.exists() or (which == "full-system" and not shutil.which("qemu-system-arm")):
+    emulator = {"full-system": "qemu-system-arm", "full-system-riscv32": "qemu-system-riscv32",
+                "full-system-riscv64": "qemu-system-riscv64"}.get(which)  # fmt: skip
+    if not elf.exists() or (emulator and not shutil.which(emulator)):
         pytest.skip(f"needs {elf} (make fsw) and its emulator")
     port = free_port()
     path = tmp_path / "gdb.toml"
@@ -128,6 +144,7 @@ name = "sbc"
             "continue",
             "-ex",
             "x/1wx &fsw",
+            *(["-ex", f"x/2wx {MTIME:#x}"] if which.startswith("full-system-riscv") else []),
             "-ex",
             "delete",
             "-ex",
@@ -144,5 +161,12 @@ name = "sbc"
     assert "Breakpoint 1, " in text and "adcs_cycle (" in text, text
     # stopped in the first cycle, before exec_cycle counted it: fsw.cycle is still 0
     assert "<fsw>:\t0x00000000" in text, text
+    if which.startswith("full-system-riscv"):
+        # guest time did not move while gdb stopped the hart: mtime (100 ns counts) is cycle
+        # 0's start, one 100 ms frame, and its few instructions so far (docs/full-system.md,
+        # "Debugging": QEMU warps guest time to the next timer deadline when gdb stops the
+        # vCPU, and the BSP once parked mtimecmp at "never": the run hung after the detach)
+        lo, hi = re.search(rf"{MTIME:#x}:\t(0x\w+)\t(0x\w+)", text).groups()
+        assert 1_000_000 <= int(hi, 16) << 32 | int(lo, 16) < 1_001_000, text
     res = finish(p)
     assert res["rc"] == 0, res["stderr"]

@@ -211,6 +211,10 @@ FULL_SYSTEM = BOARD.replace(str(PPC_FSW), str(ARM_FSW)).replace(
     'emulator = ["qemu-ppc"]',
     'emulator = ["qemu-system-arm"]\nelf_byte_order = "any"\nsystem = { machine = "virt" }',
 )
+MPS2_FSW = ROOT / "fsw" / "build" / "mps2-baremetal" / "blacklion-fsw"
+FULL_SYSTEM_MPS2 = FULL_SYSTEM.replace(str(ARM_FSW), str(MPS2_FSW)).replace(
+    'machine = "virt"', 'machine = "mps2-an385"'
+)
 RISCV_FSW = {b: ROOT / "fsw" / "build" / f"{v}-baremetal" / "blacklion-fsw"
              for b, v in (("32", "riscv"), ("64", "riscv64"))}  # fmt: skip
 FULL_SYSTEM_RISCV = {
@@ -224,6 +228,7 @@ BOARDS = {  # id: (node, the FSW's ELF, its nm)
     "sbc-node": (None, PPC_FSW, "powerpc-linux-gnu-nm"),
     "board-node": (BOARD, PPC_FSW, "powerpc-linux-gnu-nm"),
     "full-system": (FULL_SYSTEM, ARM_FSW, "arm-none-eabi-nm"),
+    "full-system-mps2": (FULL_SYSTEM_MPS2, MPS2_FSW, "arm-none-eabi-nm"),
     "full-system-riscv32": (FULL_SYSTEM_RISCV["32"], RISCV_FSW["32"], "riscv64-unknown-elf-nm"),
     "full-system-riscv64": (FULL_SYSTEM_RISCV["64"], RISCV_FSW["64"], "riscv64-unknown-elf-nm"),
 }
@@ -233,8 +238,8 @@ BOARDS = {  # id: (node, the FSW's ELF, its nm)
 @pytest.mark.parametrize("board", list(BOARDS))
 def test_sbc_registers_by_name_and_fsw_memory_by_symbol(tmp_path, procs, board):
     """The same answers from the C++ SBC node, from the board node on its datasheet, and from
-    the board node on the full-system ARM and RISC-V machines (the guest's RAM through its
-    file)."""
+    the board node on the full-system ARM (virt, mps2-an385) and RISC-V machines (the guest's
+    RAM through its file)."""
     node, elf, nm_tool = BOARDS[board]
     if not elf.exists() or not shutil.which(nm_tool):
         pytest.skip(f"needs {elf} (make fsw) and {nm_tool}")

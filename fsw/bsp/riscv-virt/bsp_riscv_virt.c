@@ -38,8 +38,14 @@ static void mtimecmp(uint64_t t) { /* high half to all ones first: no early matc
   REG32(CLINT_MTIMECMP + 4) = (uint32_t)(t >> 32);
 }
 
-/* Sleep until guest time `ns` (rounded up to mtime's 100 ns): mtimecmp, WFI,
- * then the compare value back to the far future (MTIP cleared). QEMU 7.2 arms
+/* Sleep until guest time `ns` (rounded up to mtime's 100 ns): mtimecmp, WFI.
+ * mtimecmp stays at the passed deadline (MTIP pending, no trap: interrupts are
+ * off in mstatus; the next sleep's compare value clears it): so no QEMU timer
+ * is armed while the FSW runs. When gdb stops the hart, QEMU (-icount
+ * sleep=off) warps guest time to the next timer deadline; a compare value
+ * parked at all ones armed one at "never" (INT64_MAX ns), and after gdb's
+ * detach guest time stood at 2^63 ns, every timer due at once: the hart made
+ * no progress. QEMU 7.2 arms
  * the timer relative to the current count (now + (mtimecmp - mtime) * 100 ns),
  * so the hart would wake as far after the deadline as guest time was into its
  * count when mtimecmp was written (0-99 ns): first wait for the count to turn,
@@ -52,7 +58,6 @@ uint64_t bsp_machine_sleep_until(uint64_t ns) {
   mtimecmp(t);
   while ((woke = mtime()) < t)
     __asm__ volatile("wfi");
-  mtimecmp(~(uint64_t)0);
   return woke;
 }
 
