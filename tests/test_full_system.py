@@ -234,9 +234,10 @@ def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(t
     ), got[0]
     # by default the budget is the cycle's frame: 0.1 s at 10 Hz = 10**8 instructions of 1 ns
     assert "more than 100000000 instructions" in _hung({}, tmp_path / "frame")
-    # the Cortex-M3 machine's gate is the same plugin (its BSP has no ack point: cycle 0)
+    # the Cortex-M3 machine's gate is the same plugin (its BSP has the clock and so the ack
+    # point: cycle 1, as on virt)
     m3 = _hung({"max_instructions": 1_000_000}, tmp_path / "m3", variant="mps2-baremetal")
-    assert "(system.max_instructions) in cycle 0 without" in m3, m3
+    assert m3 == got[0], m3
     # a boot that never reaches the wait point (a symbol the FSW never calls: newlib's errno)
     boot = _hung({"max_instructions": 1_000_000}, tmp_path / "boot", wait="__errno")
     assert "in its boot without reaching its wait point __errno: hung" in boot, boot
