@@ -140,26 +140,56 @@ def _repeated(f) -> bool:
     return r if r is not None else f.label == FieldDescriptor.LABEL_REPEATED
 
 
+# per message type and key prefix, how flatten reads each field, made once:
+# (field name, kind, key in the flat dict, detail: the nested plan or the enum's names)
+_SCALAR, _LIST, _MAP, _MESSAGES, _MESSAGE, _ENUM = range(6)
+_PLANS: dict = {}
+
+
+def _plan(desc, prefix: str) -> list[tuple[str, int, str, object]]:
+    plan = _PLANS.get((desc, prefix))
+    if plan is None:
+        plan = []
+        for f in desc.fields:
+            key = prefix + f.name
+            if _repeated(f):
+                if f.type == FieldDescriptor.TYPE_MESSAGE:
+                    kind = _MAP if f.message_type.GetOptions().map_entry else _MESSAGES
+                else:
+                    kind = _LIST
+                plan.append((f.name, kind, key, None))
+            elif f.type == FieldDescriptor.TYPE_MESSAGE:
+                plan.append((f.name, _MESSAGE, key, _plan(f.message_type, key + ".")))
+            elif f.type == FieldDescriptor.TYPE_ENUM:
+                names = {n: v.name for n, v in f.enum_type.values_by_number.items()}
+                plan.append((f.name, _ENUM, key, names))
+            else:
+                plan.append((f.name, _SCALAR, key, None))
+        _PLANS[(desc, prefix)] = plan
+    return plan
+
+
+def _fill(msg, plan, out: dict) -> dict:
+    for name, kind, key, detail in plan:
+        v = getattr(msg, name)
+        if kind == _SCALAR:
+            out[key] = v
+        elif kind == _MESSAGE:
+            _fill(v, detail, out)
+        elif kind == _LIST:
+            out[key] = list(v)
+        elif kind == _MESSAGES:
+            out[key] = [_fill(x, _plan(x.DESCRIPTOR, ""), {}) for x in v]
+        elif kind == _MAP:
+            out[key] = dict(v)
+        else:  # an enum: its value's name, the number if the type does not know it
+            out[key] = detail.get(v, v)
+    return out
+
+
 def flatten(msg, prefix: str = "", out: dict | None = None) -> dict:
     """Protobuf message -> flat dict; nested fields as ``a.b``, repeated fields as lists."""
-    out = {} if out is None else out
-    for f in msg.DESCRIPTOR.fields:
-        key = prefix + f.name
-        v = getattr(msg, f.name)
-        if _repeated(f):
-            if f.type == FieldDescriptor.TYPE_MESSAGE and not f.message_type.GetOptions().map_entry:
-                out[key] = [flatten(x) for x in v]
-            else:
-                out[key] = list(v) if not hasattr(v, "items") else dict(v)
-        elif f.type == FieldDescriptor.TYPE_MESSAGE:
-            flatten(v, key + ".", out)
-        elif f.type == FieldDescriptor.TYPE_ENUM:
-            out[key] = (
-                f.enum_type.values_by_number[v].name if v in f.enum_type.values_by_number else v
-            )
-        else:
-            out[key] = v
-    return out
+    return _fill(msg, _plan(msg.DESCRIPTOR, prefix), {} if out is None else out)
 
 
 def load(run_dir) -> dict:
