@@ -79,8 +79,9 @@ def episodes(transitions: list[Transition]) -> list[dict]:
     return out
 
 
-def from_recording(run_dir, names=("sbc.tm",), mdb=None) -> list[Transition]:
-    """Every transition in a run's recorded downlink (``names``: the CcsdsPackets messages)."""
+def from_recording(run_dir, names=("sbc.tm",), mdb=None, data=None) -> list[Transition]:
+    """Every transition in a run's recorded downlink (``names``: the CcsdsPackets messages);
+    ``data``: the run's recording if already loaded (``recording.load(run_dir)``)."""
     import json
 
     from blacklion import recording
@@ -92,7 +93,7 @@ def from_recording(run_dir, names=("sbc.tm",), mdb=None) -> list[Transition]:
     sp = run_dir / "scenario.json"
     if sp.exists():
         start_ns = json.loads(sp.read_text()).get("start_time_ns", 0)
-    data = recording.load(run_dir)
+    data = recording.load(run_dir) if data is None else data
     mon = AlarmMonitor(mdb)
     rows: list[tuple] = []  # (sim_time_ns, packets)
     for n in names:

@@ -255,7 +255,7 @@ def _alarms(run_dir: Path, tm_name: str, data) -> tuple[list[dict], dict]:
         mdb = MissionDatabase.load()
     except (MdbError, OSError, ImportError):
         return [], {}  # no mission database (`make mdb`): no alarm list
-    return limits.episodes(limits.from_recording(run_dir, (tm_name,), mdb)), mdb.units
+    return limits.episodes(limits.from_recording(run_dir, (tm_name,), mdb, data)), mdb.units
 
 
 def _node_log_procedures(run_dir: Path, summary: dict) -> list[dict]:
