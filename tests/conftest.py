@@ -117,6 +117,39 @@ def alien_fsw(tmp_path):
     return p
 
 
+FLATSAT = ROOT / "scenarios" / "flatsat.toml"
+
+
+@pytest.fixture(scope="session")
+def flatsat_pair(tmp_path_factory):
+    """The paper's flat-sat as shipped (10 minutes of sim time), run twice side by side (one
+    core each): `blacklion run` in a child process and runner.run here; the second is also the
+    determinism check under load. ``[(run_dir, summary), (run_dir, summary)]``, once per
+    session: tests/test_flatsat.py checks these runs, and the variants there and in
+    tests/test_full_system.py compare their recordings with the first one's."""
+    from blacklion import runner, scenario
+
+    a = tmp_path_factory.mktemp("flatsat0") / "run"
+    b = tmp_path_factory.mktemp("flatsat1") / "run"
+    child = subprocess.Popen(
+        [sys.executable, "-m", "blacklion", "run", str(FLATSAT), "--out", str(b), "--quiet"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        summary = runner.run(scenario.load(FLATSAT), a, quiet=True)
+        _, err = child.communicate(timeout=300)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert summary["status"] == "completed", summary["error"]
+    assert child.returncode == 0, err
+    return [(a, summary), (b, json.loads((b / "summary.json").read_text()))]
+
+
 def run_endpoints(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0) -> dict:
     """The run's endpoints.json once its controller has written it (atomically), while
     ``proc`` — the run — is alive; its stderr if it ends first."""

@@ -6,8 +6,6 @@ Everything is checked from the run directory: the recording decoded with the FSW
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -47,30 +45,12 @@ def event_names(packets) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    """Two runs side by side (one core each): `blacklion run` in a child process and
-    runner.run here; the second is also the determinism check under load."""
-    a = tmp_path_factory.mktemp("flatsat0") / "run"
-    b = tmp_path_factory.mktemp("flatsat1") / "run"
-    child = subprocess.Popen(
-        [sys.executable, "-m", "blacklion", "run", str(SCENARIO), "--out", str(b), "--quiet"],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        summary = runner.run(scenario.load(SCENARIO), a, quiet=True)
-        _, err = child.communicate(timeout=300)
-    finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
-    assert summary["status"] == "completed", summary["error"]
-    assert child.returncode == 0, err
-    other = json.loads((b / "summary.json").read_text())
+def runs(flatsat_pair):
+    """conftest's ``flatsat_pair`` (two runs side by side, once per session), the first run's
+    recording and its housekeeping decoded."""
+    (a, _), _ = flatsat_pair
     data = recording.load(a)
-    return [(a, summary), (b, other)], data, decode_hk(data)
+    return flatsat_pair, data, decode_hk(data)
 
 
 def test_the_scenario_is_the_papers():

@@ -53,12 +53,11 @@ def _variant(name: str, tmp_path: Path, ticks: int | None = None, **system):
 
 
 @pytest.fixture(scope="module")
-def ppc_recording(tmp_path_factory) -> bytes:
-    """The 10-minute flat-sat's recording with qemu-ppc's user-mode FSW (once per module)."""
-    out = tmp_path_factory.mktemp("ppc")
-    ppc = _run(scenario.load(SCENARIO), out / "run")
-    assert ppc["status"] == "completed", ppc["error"]
-    return (out / "run" / "recording.blr").read_bytes()
+def ppc_recording(flatsat_pair) -> bytes:
+    """The 10-minute flat-sat's recording with qemu-ppc's user-mode FSW: conftest's
+    ``flatsat_pair``, run once per session and shared with tests/test_flatsat.py."""
+    (run_dir, _), _ = flatsat_pair
+    return (run_dir / "recording.blr").read_bytes()
 
 
 @pytest.mark.parametrize(
