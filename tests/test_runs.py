@@ -192,7 +192,9 @@ def test_node_crash_stops_the_run_and_names_the_node(tmp_path, transport):
 @pytest.mark.parametrize("transport", TRANSPORTS)
 def test_hung_node_is_detected_within_the_tock_timeout(tmp_path, transport):
     nodes = [node("a", subscribe=["b.x"]), node("b", subscribe=["a.x"], hang_at=2)]
-    summary, _ = go(scen(tmp_path, transport, nodes, duration=2.0), tmp_path)
+    # the hung b never exits by itself: 1 s of finish_timeout (not 5) before its SIGTERM
+    s = scen(tmp_path, transport, nodes, duration=2.0, controller="finish_timeout = 1")
+    summary, _ = go(s, tmp_path)
     assert summary["status"] == "failed"
     assert "tick 2" in summary["error"] and "no Tock from b" in summary["error"]
     assert summary["nodes"]["b"]["status"] == "failed"
@@ -614,7 +616,9 @@ def test_policy_continue_runs_on_without_the_failed_node(tmp_path, how):
         node("b", subscribe=["a.x"], **{how: 3}).replace(ENV, ENV + '\non_failure = "continue"'),
         node("c", subscribe=["a.x"], report=str(tmp_path / "c.json")),
     ]
-    summary, run_dir = go(scen(tmp_path, "ipc", nodes, duration=1.0), tmp_path)
+    # a hung b never exits by itself: 2 s of finish_timeout (not 5) before its SIGTERM
+    s = scen(tmp_path, "ipc", nodes, duration=1.0, controller="finish_timeout = 2")
+    summary, run_dir = go(s, tmp_path)
     assert summary["status"] == "completed", summary["error"]
     assert list(summary["dropped_nodes"]) == ["b"] and summary["nodes"]["b"]["status"] == "failed"
     a = json.loads((tmp_path / "a.json").read_text())
