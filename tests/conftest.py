@@ -23,6 +23,30 @@ os.environ["BLACKLION_NODE_TOKEN_FILE"] = str(NODE_TOKEN)
 EXTERNAL = f'external = true\ntoken_file = "{NODE_TOKEN}"\n'
 
 
+#: fixtures that take more than ~10 s (a 10-minute flat-sat, a wheel built, Yamcs started), as
+#: (the module that defines them, name): every test that needs one is marked ``slow`` (as the
+#: tests that take as long by themselves are, with ``@pytest.mark.slow``)
+SLOW_FIXTURES = {
+    ("conftest", "flatsat_pair"),
+    ("test_packaging", "dist"),
+    ("test_yamcs", "live"),
+    ("test_report", "run_dir"),
+    ("test_report", "fault_run"),
+    ("test_diff", "flatsat_runs"),
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """``slow`` on the tests that need one of SLOW_FIXTURES (``pytest -m "not slow"``)."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        for name in getattr(item, "fixturenames", ()):
+            defs = info.name2fixturedefs.get(name, ()) if info else ()
+            if any((d.func.__module__, name) in SLOW_FIXTURES for d in defs):
+                item.add_marker(pytest.mark.slow)
+                break
+
+
 @pytest.fixture(scope="module")
 def ds():
     """The flight computer's datasheet (fsw/datasheet.toml)."""

@@ -572,6 +572,7 @@ def test_each_model_distributed_equals_one_process_basilisk(tmp_path, model):
     assert np.abs(np.asarray(ref[f"env.{key}"])).max() > 0, key
 
 
+@pytest.mark.slow
 def test_the_flatsat_environment_variant_crosses_the_shadow_and_still_points(tmp_path):
     """--variant environment end to end (the FSW under qemu-ppc, the headless ground): only the
     spacecraft's environment, the ground's settling window, the viz's Earth and the recorded

@@ -66,6 +66,7 @@ def ran(out: Path, i: int) -> dict:
     return json.loads((out / f"run-{i:04d}" / "scenario.json").read_text())
 
 
+@pytest.mark.slow
 def test_runs_in_parallel_with_own_seeds_dispersed_and_deterministic(write_scenario, tmp_path):
     path = write_scenario(
         SCENARIO

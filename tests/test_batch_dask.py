@@ -100,6 +100,7 @@ def _gone(pids: list[int]) -> None:
         assert not _alive(pid), f"process {pid} left behind"
 
 
+@pytest.mark.slow
 def test_a_killed_worker_s_runs_are_retried_on_the_other_and_the_table_is_complete(
     write_scenario, tmp_path, cluster
 ):
@@ -155,6 +156,7 @@ def test_a_killed_worker_s_runs_are_retried_on_the_other_and_the_table_is_comple
     assert md5(out / rec) == md5(alone / rec)
 
 
+@pytest.mark.slow
 def test_one_recording_locally_embedded_shipped_and_alone(write_scenario, tmp_path, cluster):
     path = write_scenario(SCENARIO + DISPERSED)
     ways = {
@@ -181,6 +183,7 @@ def test_one_recording_locally_embedded_shipped_and_alone(write_scenario, tmp_pa
     assert [r["status"] for r in rows(tmp_path / "shipped")] == ["completed"] * 3
 
 
+@pytest.mark.slow
 def test_resume_keeps_finished_runs_and_the_report_reruns_a_failing_one(write_scenario, tmp_path):
     path = write_scenario(SCENARIO + CHECK + DISPERSED)
     out = tmp_path / "out"
@@ -268,6 +271,7 @@ def _children(pid: int) -> list:
     return psutil.Process(pid).children(recursive=True)
 
 
+@pytest.mark.slow
 def test_an_unreachable_scheduler_is_one_line(write_scenario, tmp_path):
     path = write_scenario(SCENARIO)
     r = batch(path, "--scheduler", "tcp://127.0.0.1:9", "--out", tmp_path / "out", timeout=60)

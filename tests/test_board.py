@@ -190,6 +190,7 @@ def test_every_register_of_the_datasheet_is_a_variable_for_peek_and_poke(example
 YAMCS_LIB = ROOT / "build" / "yamcs" / "lib"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(
     not (any(YAMCS_LIB.glob("yamcs-core-*.jar")) and shutil.which("java")),
     reason="needs make yamcs and Java",

@@ -216,6 +216,7 @@ def test_the_yamcs_variant_differs_only_in_the_ground():
     assert set(b.record_names) <= set(a.record_names)
 
 
+@pytest.mark.slow
 def test_the_yamcs_variant_runs_the_sequence(tmp_path):
     """Yamcs as the ground: its procedure (on yamcs-client) sends "monitoring only" through
     Yamcs's telecommand link, the FSW accepts it and reports lock (25 s of sim, 5x real time)."""

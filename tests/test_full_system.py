@@ -75,6 +75,7 @@ def test_the_flatsat_bare_metal_records_the_powerpc_runs_bits(tmp_path, ppc_reco
     assert ppc_recording == (tmp_path / "run" / "recording.blr").read_bytes(), name
 
 
+@pytest.mark.slow
 def test_the_cpu_budget_is_the_same_on_every_run(tmp_path):
     """sbc.cpu: one cycle per tick, its guest instructions counted by the gate; two runs
     record the same bytes (guest time is the instructions, icount); the budget check passes."""
@@ -216,6 +217,7 @@ def _hung(budget, out: Path, wait="exec_init", variant="arm-baremetal") -> str:
     return summary["error"].splitlines()[-1]  # the node's error, after its traceback
 
 
+@pytest.mark.slow
 def test_a_hung_fsw_is_stopped_by_its_instruction_budget_the_same_on_every_run(tmp_path):
     """The hung FSW above under an instruction budget (system.max_instructions): the gate
     counts the cycle's instructions at every translation block and answers 'h' once they

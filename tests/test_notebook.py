@@ -20,6 +20,7 @@ def _text(cell) -> str:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not NATIVE_FSW.exists(), reason="needs make fsw")
 @pytest.mark.timeout(600)
 def test_the_notebook_runs_the_flatsat_plots_figure_14_and_sweeps(tmp_path, monkeypatch):

@@ -358,6 +358,7 @@ def test_timeline_figure_is_in_the_report(fault_run):
     )
 
 
+@pytest.mark.slow
 def test_a_tightened_check_fails_the_run_and_the_report_says_why(tmp_path):
     """The flat-sat's own checks with the lock window tightened to 1 s (the FSW locks 2.1 s
     after "monitoring only"): `blacklion run` exits 3, and report.md marks it FAILED with the

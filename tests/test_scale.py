@@ -23,6 +23,7 @@ N = 256
 TICKS = 3
 
 
+@pytest.mark.slow
 def test_256_null_nodes_complete_a_run(tmp_path):
     # the controller holds a few descriptors per node (control, frontend, backend pipes)
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)

@@ -372,6 +372,7 @@ def test_a_stalled_browser_blocks_only_its_own_stream(server):
 # --- real runs -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @needs_libs
 def test_browser_sees_the_attitude_move_during_a_paced_run(write_scenario, tmp_path):
     # 30 s of sim time at twice real time: ~15 s for the browser to watch (a slow host's
@@ -541,6 +542,7 @@ def test_a_browser_that_never_reads_does_not_change_a_max_pace_run(write_scenari
     )
 
 
+@pytest.mark.slow
 @needs_libs
 @pytest.mark.skipif(
     not (ROOT / "fsw" / "build" / "arm-baremetal" / "blacklion-fsw").exists(),
