@@ -23,6 +23,30 @@ os.environ["BLACKLION_NODE_TOKEN_FILE"] = str(NODE_TOKEN)
 EXTERNAL = f'external = true\ntoken_file = "{NODE_TOKEN}"\n'
 
 
+#: fixtures that take more than ~10 s (a 10-minute flat-sat, a wheel built, Yamcs started), as
+#: (the module that defines them, name): every test that needs one is marked ``slow`` (as the
+#: tests that take as long by themselves are, with ``@pytest.mark.slow``)
+SLOW_FIXTURES = {
+    ("conftest", "flatsat_pair"),
+    ("test_packaging", "dist"),
+    ("test_yamcs", "live"),
+    ("test_report", "run_dir"),
+    ("test_report", "fault_run"),
+    ("test_diff", "flatsat_runs"),
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """``slow`` on the tests that need one of SLOW_FIXTURES (``pytest -m "not slow"``)."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        for name in getattr(item, "fixturenames", ()):
+            defs = info.name2fixturedefs.get(name, ()) if info else ()
+            if any((d.func.__module__, name) in SLOW_FIXTURES for d in defs):
+                item.add_marker(pytest.mark.slow)
+                break
+
+
 @pytest.fixture(scope="module")
 def ds():
     """The flight computer's datasheet (fsw/datasheet.toml)."""
@@ -115,6 +139,39 @@ def alien_fsw(tmp_path):
     p.write_text(ALIEN_FSW)
     p.chmod(0o755)
     return p
+
+
+FLATSAT = ROOT / "scenarios" / "flatsat.toml"
+
+
+@pytest.fixture(scope="session")
+def flatsat_pair(tmp_path_factory):
+    """The paper's flat-sat as shipped (10 minutes of sim time), run twice side by side (one
+    core each): `blacklion run` in a child process and runner.run here; the second is also the
+    determinism check under load. ``[(run_dir, summary), (run_dir, summary)]``, once per
+    session: tests/test_flatsat.py checks these runs, and the variants there and in
+    tests/test_full_system.py compare their recordings with the first one's."""
+    from blacklion import runner, scenario
+
+    a = tmp_path_factory.mktemp("flatsat0") / "run"
+    b = tmp_path_factory.mktemp("flatsat1") / "run"
+    child = subprocess.Popen(
+        [sys.executable, "-m", "blacklion", "run", str(FLATSAT), "--out", str(b), "--quiet"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        summary = runner.run(scenario.load(FLATSAT), a, quiet=True)
+        _, err = child.communicate(timeout=300)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert summary["status"] == "completed", summary["error"]
+    assert child.returncode == 0, err
+    return [(a, summary), (b, json.loads((b / "summary.json").read_text()))]
 
 
 def run_endpoints(run_dir: Path, proc: subprocess.Popen, timeout: float = 60.0) -> dict:
