@@ -362,9 +362,10 @@ def test_without_the_clock_block_the_guest_time_is_the_instructions(tmp_path, va
 
 
 def test_the_mps2_clock_goes_on_past_its_timers_wrap(tmp_path):
-    """On mps2-an385 the clock is a 32-bit CMSDK timer at 25 MHz (bsp_mps2.c), which wraps
-    every 2^32 counts, 171.8 s of guest time; the BSP counts the wraps: 180 one-second cycles
-    (cycle_hz = 1, 1 s ticks) read the cycle's sim time at every start, across the wrap."""
+    """On mps2-an385 the clock is a 32-bit counter at 25 MHz, the FPGA block's COUNTER
+    (bsp_mps2.c), which wraps every 2^32 counts, 171.8 s of guest time; the BSP counts the
+    wraps: 180 one-second cycles (cycle_hz = 1, 1 s ticks) read the cycle's sim time at every
+    start, across the wrap."""
     second = 1_000_000_000
     got = _clock_run(tmp_path, 180, 0, "mps2-baremetal", 0x21FFF000, dt=second, cycle_hz=1)
     assert got == [(k * second, (k + 2) * second, -second % (1 << 64)) for k in range(180)]

@@ -1,10 +1,10 @@
 /* start.S: reset entry of the FSW on QEMU's `mps2-an385` (Cortex-M3, bare metal). The core
  * reads the initial stack pointer and the reset vector from the vector table at 0; reset:
- * start the clock's timer (CMSDK TIMER0, free-running from its first instructions:
- * bsp_mps2.c), mask interrupts (PRIMASK: the deadline timer's interrupt only wakes WFI, no
- * handler runs), zero .bss, call main. Every other vector — the faults, SVCall, PendSV,
- * SysTick and the 32 external interrupts — goes to bsp_fault (bsp_mps2.c): a message on the
- * UART, semihosting exit 1; with PRIMASK set none of the interrupts is ever taken. */
+ * mask interrupts (PRIMASK: the deadline timer's interrupt only wakes WFI, no handler runs),
+ * zero .bss, call main (the clock, the FPGA block's COUNTER, counts from reset: bsp_mps2.c).
+ * Every other vector — the faults, SVCall, PendSV, SysTick and the 32 external interrupts —
+ * goes to bsp_fault (bsp_mps2.c): a message on the UART, semihosting exit 1; with PRIMASK set
+ * none of the interrupts is ever taken. */
     .syntax unified
     .thumb
     .section .vectors, "a"
@@ -20,11 +20,6 @@ __vectors:
     .thumb_func
     .global _reset
 _reset:
-    ldr r0, =0x40000000        /* TIMER0: the clock (bsp_mps2.c, bsp_machine_now) */
-    mvn r1, #0
-    str r1, [r0, #8]           /* RELOAD = VALUE = 0xFFFFFFFF */
-    movs r1, #1
-    str r1, [r0]               /* CTRL: enabled, no interrupt */
     cpsid i
     ldr r0, =__bss_start
     ldr r1, =__bss_end
