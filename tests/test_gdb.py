@@ -1,8 +1,8 @@
 """The emulated flight software under a debugger: the SBC node with `gdb_port` starts
-`qemu-ppc -g PORT` (the board node the same; on the full-system ARM and RISC-V machines
-`qemu-system-arm -gdb tcp:...:PORT -S`, `qemu-system-riscv32`/`-riscv64`); gdb-multiarch
-attaches in batch mode, breaks in the ADCS cycle function, continues, and sees the breakpoint
-hit; after it detaches the run completes.
+`qemu-ppc -g PORT` (the board node the same; on the full-system ARM machines, virt and
+mps2-an385, `qemu-system-arm -gdb tcp:...:PORT -S`, on RISC-V `qemu-system-riscv32`/`-riscv64`);
+gdb-multiarch attaches in batch mode, breaks in the ADCS cycle function, continues, and sees
+the breakpoint hit; after it detaches the run completes.
 
 The FSW stops before its first instruction until gdb attaches, and while it sits at the
 breakpoint the SBC node waits in its step: the scenario gives the node a large tock_timeout.
@@ -88,11 +88,17 @@ FULL_SYSTEM_RISCV_NODE = {
     )
     for b in RISCV_FSW
 }
+MPS2_FSW = ROOT / "fsw" / "build" / "mps2-baremetal" / "blacklion-fsw"
+FULL_SYSTEM_MPS2_NODE = FULL_SYSTEM_NODE.replace(str(ARM_FSW), str(MPS2_FSW)).replace(
+    'machine = "virt"', 'machine = "mps2-an385"'
+)
 MTIME = 0x0200BFF8  # RISC-V virt's CLINT mtime
+COUNTER = 0x40028018  # mps2-an385's FPGA block COUNTER: the BSP's clock (bsp_mps2.c)
 NODES = {  # id: (node table, the FSW's ELF)
     "sbc-node": (SBC_NODE, PPC_FSW),
     "board-node": (BOARD_NODE, PPC_FSW),
     "full-system": (FULL_SYSTEM_NODE, ARM_FSW),
+    "full-system-mps2": (FULL_SYSTEM_MPS2_NODE, MPS2_FSW),
     "full-system-riscv32": (FULL_SYSTEM_RISCV_NODE[""], RISCV_FSW[""]),
     "full-system-riscv64": (FULL_SYSTEM_RISCV_NODE["64"], RISCV_FSW["64"]),
 }
@@ -101,7 +107,8 @@ NODES = {  # id: (node table, the FSW's ELF)
 @pytest.mark.parametrize("which", list(NODES))
 def test_gdb_breakpoint_in_the_adcs_cycle(tmp_path, procs, which):
     node, elf = NODES[which]
-    emulator = {"full-system": "qemu-system-arm", "full-system-riscv32": "qemu-system-riscv32",
+    emulator = {"full-system": "qemu-system-arm", "full-system-mps2": "qemu-system-arm",
+                "full-system-riscv32": "qemu-system-riscv32",
                 "full-system-riscv64": "qemu-system-riscv64"}.get(which)  # fmt: skip
     if not elf.exists() or (emulator and not shutil.which(emulator)):
         pytest.skip(f"needs {elf} (make fsw) and its emulator")
@@ -145,6 +152,7 @@ name = "sbc"
             "-ex",
             "x/1wx &fsw",
             *(["-ex", f"x/2wx {MTIME:#x}"] if which.startswith("full-system-riscv") else []),
+            *(["-ex", f"x/1wx {COUNTER:#x}"] if which == "full-system-mps2" else []),
             "-ex",
             "delete",
             "-ex",
@@ -168,5 +176,11 @@ name = "sbc"
         # vCPU, and the BSP once parked mtimecmp at "never": the run hung after the detach)
         lo, hi = re.search(rf"{MTIME:#x}:\t(0x\w+)\t(0x\w+)", text).groups()
         assert 1_000_000 <= int(hi, 16) << 32 | int(lo, 16) < 1_001_000, text
+    if which == "full-system-mps2":
+        # the same on mps2-an385: its clock, the FPGA block's COUNTER (40 ns counts), is
+        # cycle 0's start and its few instructions; QEMU arms no timer for it (the BSP's clock
+        # was a free-running CMSDK timer, always armed: the stop moved guest time ~171.8 s on)
+        count = int(re.search(rf"{COUNTER:#x}:\t(0x\w+)", text).group(1), 16)
+        assert 2_500_000 <= count < 2_502_500, text
     res = finish(p)
     assert res["rc"] == 0, res["stderr"]
